@@ -1,0 +1,49 @@
+# uvd: two commands do everything on a fresh machine.
+#   make demo   set-up, then the main job
+#   make test   set-up, then the tests
+# Set-up is idempotent: a second run checks and downloads nothing.
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.uvd-installed
+SHARED ?= ../shared
+PCL := $(SHARED)/data/pcl
+DEMO_OUT ?= out/demo
+
+.PHONY: setup sysdeps venv models demo test clean
+
+setup: sysdeps venv models
+
+# open3d and pyrealsense2 need libusb-1.0 to import
+sysdeps:
+	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then \
+	  echo "installing libusb-1.0-0 (apt-get)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	fi
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { echo "uvd needs Python >= 3.11"; exit 2; }
+	@[ -x $(BIN)/python ] || $(PYTHON) -m venv $(VENV)
+	@$(BIN)/pip install -q --upgrade pip
+	@$(BIN)/pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+models: $(STAMP)
+	@$(BIN)/uvd fetch-models
+
+demo: setup
+	@for f in table_scene_mug_stereo_textured:table milk_cartoon_all_small_clorox:floor; do \
+	  name=$${f%%:*}; prompt=$${f##*:}; \
+	  $(BIN)/uvd perceive $(PCL)/$$name.pcd --prompt "$$prompt" --out $(DEMO_OUT)/$$name || exit $$?; \
+	done
+
+test: setup
+	@$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

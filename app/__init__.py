@@ -1,0 +1,1 @@
+"""Orchestration: the CLI, config loading, stage runners, reports and benchmarks."""

@@ -1,0 +1,244 @@
+"""The embedded detector: geometry from depth, not the words of the prompt.
+
+No open-vocabulary detector's weights can be had from a package registry, so uvd ships a
+detector that needs none. It reads the scene from depth alone:
+
+* the **support surface** (table top, floor, bed, seat) is the largest plane found by RANSAC
+  (Open3D ``segment_plane``), preferring, when the camera pose is known, planes whose normal
+  is within ``max_plane_tilt_deg`` of the base's z axis; its box is the target's box, and it
+  carries point prompts for the segmenter: points on the plane (foreground) and on the objects
+  (background), so that the segmenter keeps the surface and leaves the objects out;
+* what **stands on or over it** (connected components of pixels between
+  ``min_object_height_m`` and ``max_object_height_m`` above the plane, inside the surface's
+  image hull) are the non-target objects; the thin and the small ones are returned for the
+  fine-feature pass, standing in for the paper's 'string. accessories' detections, and all
+  of them for the explicit non-target pass.
+
+The prompt's words are ignored: any target phrase gives the support surface. Objects without
+depth (too near, transparent, black) are invisible to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.config import GeometricDetectorConfig
+from perception.detection import Detection
+from uvd.errors import PerceptionError
+from uvd.frame import RgbdFrame
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """A connected component standing above the support plane."""
+
+    box_xyxy: tuple[float, float, float, float]
+    area_px: int
+    width_px: float  # short side of its minimum-area rectangle
+    height_p90_m: float
+    inner_xy: tuple[float, float]  # the pixel deepest inside it (for a background prompt)
+    mask: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class SceneGeometry:
+    """What the geometric detector read from one frame."""
+
+    plane: NDArray[np.float64]  # (a, b, c, d) in the camera frame, distance > 0 toward camera
+    surface: NDArray[np.bool_]  # plane inliers of the support region, (H, W)
+    height_m: NDArray[np.float32]  # signed height above the plane, NaN without depth
+    objects: tuple[SceneObject, ...]
+
+
+def _fit_planes(points: NDArray[np.float64], cfg: GeometricDetectorConfig) -> list[NDArray[np.float64]]:
+    import open3d as o3d
+
+    o3d.utility.random.seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    if len(points) > cfg.ransac_max_points:
+        points = points[rng.choice(len(points), cfg.ransac_max_points, replace=False)]
+    planes: list[NDArray[np.float64]] = []
+    rest = points
+    for _ in range(cfg.max_planes):
+        if len(rest) < 100:
+            break
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
+        model, inliers = pcd.segment_plane(cfg.plane_distance_m, 3, cfg.ransac_iterations)
+        if len(inliers) < 50:
+            break
+        plane = np.asarray(model, np.float64)
+        plane /= np.linalg.norm(plane[:3])
+        if plane[3] < 0:  # make the camera (origin) lie on the positive side
+            plane = -plane
+        planes.append(plane)
+        keep = np.ones(len(rest), bool)
+        keep[np.asarray(inliers)] = False
+        rest = rest[keep]
+    return planes
+
+
+def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
+    """Find the support surface and the objects on it."""
+    pts = frame.points_camera()
+    valid = frame.valid_depth()
+    if valid.sum() < 100:
+        raise PerceptionError(f"{frame.source or 'frame'}: fewer than 100 depth pixels; no surface can be found")
+    planes = _fit_planes(pts[valid].astype(np.float64), cfg)
+    if not planes:
+        raise PerceptionError(f"{frame.source or 'frame'}: no plane found in the depth image")
+    if frame.T_base_camera is not None:
+        z_cam = np.asarray(frame.T_base_camera)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        cos_max = np.cos(np.radians(cfg.max_plane_tilt_deg))
+        upright = [p for p in planes if abs(float(p[:3] @ z_cam)) >= cos_max]
+        if not upright:
+            raise PerceptionError(
+                f"{frame.source or 'frame'}: no plane within {cfg.max_plane_tilt_deg} deg of horizontal"
+            )
+        plane = upright[0]
+    else:
+        plane = planes[0]
+
+    with np.errstate(invalid="ignore"):
+        height = (pts @ plane[:3].astype(np.float32) + np.float32(plane[3])).astype(np.float32)
+        inlier = valid & (np.abs(height) < cfg.plane_distance_m)
+    # the support region: the largest connected patch of inliers, holes closed
+    closed = cv2.morphologyEx(inlier.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
+    if n < 2:
+        raise PerceptionError(f"{frame.source or 'frame'}: the plane has no connected support region")
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    region = lab == best
+    surface = region & inlier
+
+    # the image hull of the support region: objects must stand inside it
+    contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = np.zeros(region.shape, np.uint8)
+    cv2.fillPoly(hull, [cv2.convexHull(np.vstack(contours))], 1)
+
+    with np.errstate(invalid="ignore"):
+        above = valid & (height > cfg.min_object_height_m) & (height < cfg.max_object_height_m)
+    above &= hull.astype(bool)
+    above_u8 = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(above_u8, connectivity=8)
+    objects: list[SceneObject] = []
+    for i in range(1, n):
+        area = int(stats[i, cv2.CC_STAT_AREA])
+        if area < cfg.min_object_area_px:
+            continue
+        m = lab == i
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        ys, xs = np.nonzero(m)
+        (_, _), (rw, rh), _ = cv2.minAreaRect(np.stack([xs, ys], axis=1).astype(np.float32))
+        dt = cv2.distanceTransform(np.pad(m[y : y + h, x : x + w], 1).astype(np.uint8), cv2.DIST_L2, 3)
+        iy, ix = np.unravel_index(int(np.argmax(dt)), dt.shape)
+        objects.append(
+            SceneObject(
+                box_xyxy=(float(x), float(y), float(x + w), float(y + h)),
+                area_px=area,
+                width_px=float(min(rw, rh)),
+                height_p90_m=float(np.nanpercentile(height[m], 90)),
+                inner_xy=(float(x + ix - 1), float(y + iy - 1)),
+                mask=m,
+            )
+        )
+    objects.sort(key=lambda o: -o.area_px)
+    return SceneGeometry(plane=plane, surface=surface, height_m=height, objects=tuple(objects))
+
+
+def _surface_points(
+    surface: NDArray[np.bool_], n: int, keep_off: NDArray[np.bool_], clearance_px: int
+) -> NDArray[np.float32]:
+    """About ``n`` points spread over the surface, each well inside it and at least
+    ``clearance_px`` from every pixel of ``keep_off`` (the objects)."""
+    if n <= 0:
+        return np.zeros((0, 2), np.float32)
+    inner = cv2.erode(surface.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    if keep_off.any() and clearance_px > 0:
+        k = np.ones((2 * clearance_px + 1, 2 * clearance_px + 1), np.uint8)
+        inner &= ~cv2.dilate(keep_off.astype(np.uint8), k).astype(bool)
+    if not inner.any():
+        inner = surface
+    ys, xs = np.nonzero(inner)
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    aspect = (x1 - x0) / max(1, y1 - y0)
+    cols = max(1, int(round(np.sqrt(n * aspect))))
+    rows = max(1, int(round(n / cols)))
+    out: list[tuple[float, float]] = []
+    for r in range(rows):
+        for c in range(cols):
+            cx = x0 + (c + 0.5) * (x1 - x0) / cols
+            cy = y0 + (r + 0.5) * (y1 - y0) / rows
+            sel = (np.abs(xs - cx) < 0.5 * (x1 - x0) / cols) & (np.abs(ys - cy) < 0.5 * (y1 - y0) / rows)
+            if sel.sum() < 0.25 * ((x1 - x0) / cols) * ((y1 - y0) / rows):
+                continue  # a cell mostly off the surface gives no prompt
+            k = int(np.argmin((xs[sel] - cx) ** 2 + (ys[sel] - cy) ** 2))
+            out.append((float(xs[sel][k]), float(ys[sel][k])))
+    return np.asarray(out, np.float32).reshape(-1, 2)
+
+
+class GeometricDetector:
+    """Detector backend ``geometric`` (see the module docstring)."""
+
+    name = "geometric"
+
+    def __init__(self, cfg: GeometricDetectorConfig):
+        self.cfg = cfg
+        self._cache: tuple[int, SceneGeometry] | None = None
+
+    def scene(self, frame: RgbdFrame) -> SceneGeometry:
+        """The analysis of ``frame``, computed once per frame object."""
+        if self._cache is None or self._cache[0] != id(frame):
+            self._cache = (id(frame), analyse(frame, self.cfg))
+        return self._cache[1]
+
+    def detect(
+        self, frame: RgbdFrame, phrase: str, box_threshold: float, role: Literal["target", "fine", "nontarget"] = "target"
+    ) -> list[Detection]:
+        g = self.scene(frame)
+        if role == "target":
+            ys, xs = np.nonzero(g.surface)
+            snap, w, h = self.cfg.border_snap_px, frame.width, frame.height
+            bx0 = 0 if xs.min() <= snap else int(xs.min())
+            by0 = 0 if ys.min() <= snap else int(ys.min())
+            bx1 = w if xs.max() + 1 >= w - snap else int(xs.max() + 1)
+            by1 = h if ys.max() + 1 >= h - snap else int(ys.max() + 1)
+            box = (float(bx0), float(by0), float(bx1), float(by1))
+            valid = np.isfinite(g.height_m[by0:by1, bx0:bx1])
+            score = float(g.surface[by0:by1, bx0:bx1].sum() / max(1, valid.sum()))
+            objects = np.zeros(g.surface.shape, bool)
+            for o in g.objects:
+                objects |= o.mask
+            pos = _surface_points(g.surface, self.cfg.surface_prompt_points, objects, self.cfg.object_box_pad_px)
+            neg = np.asarray([o.inner_xy for o in g.objects], np.float32).reshape(-1, 2)
+            det = Detection(
+                box_xyxy=box,
+                score=min(1.0, score),
+                phrase=phrase,
+                points_xy=np.concatenate([pos, neg]).astype(np.float32),
+                point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(np.float32),
+            )
+            return [det] if det.score >= box_threshold else []
+        # the paper's fixed phrases pick their kind; any other fine phrase gets both kinds;
+        # the non-target pass gets every object
+        word = phrase.strip().lower()
+        every = role == "nontarget"
+        want_thin = every or word != "accessories"
+        want_small = every or word != "string"
+        out = []
+        for o in g.objects:
+            thin = o.width_px <= self.cfg.thin_max_width_px
+            small = o.area_px < self.cfg.small_max_area_px
+            if not (every or (thin and want_thin) or (small and want_small)):
+                continue
+            score = float(np.clip(o.height_p90_m / (3.0 * self.cfg.min_object_height_m), 0.0, 1.0))
+            if score >= box_threshold:
+                pad = self.cfg.object_box_pad_px
+                x0, y0, x1, y1 = o.box_xyxy
+                box = (max(0.0, x0 - pad), max(0.0, y0 - pad), min(frame.width, x1 + pad), min(frame.height, y1 + pad))
+                out.append(Detection(box_xyxy=box, score=score, phrase=phrase))
+        return sorted(out, key=lambda d: -d.score)
