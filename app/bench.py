@@ -47,18 +47,18 @@ def bench_perception(runs: int, config: str | None) -> dict[str, Any]:
 
 
 def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
+    """Stages as rows, cases as columns (fits a terminal whatever the number of stages)."""
     from rich.console import Console
     from rich.table import Table
 
-    stage_names = list(cases[0]["stages_ms"])
     t = Table(title=title)
-    t.add_column("case")
-    for s in stage_names:
-        t.add_column(s, justify="right")
-    t.add_column("total ms", justify="right")
+    t.add_column("stage")
     for c in cases:
-        t.add_row(c["name"], *(f"{c['stages_ms'][s]:.1f}" for s in stage_names), f"{c['total_ms']:.1f}")
-    Console().print(t)
+        t.add_column(c["name"], justify="right")
+    for s in cases[0]["stages_ms"]:
+        t.add_row(s, *(f"{c['stages_ms'][s]:.1f}" for c in cases))
+    t.add_row("total", *(f"{c['total_ms']:.1f}" for c in cases), style="bold")
+    Console(width=max(100, 30 + 34 * len(cases))).print(t)
 
 
 def run(what: str, as_json: bool, runs: int, config: str | None) -> int:

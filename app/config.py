@@ -41,7 +41,7 @@ def resolve_path(p: str) -> Path:
 class CameraConfig(Frozen):
     """Where the camera is: its pose in the arm's base frame, when known."""
 
-    T_base_camera: tuple[tuple[float, float, float, float], ...] | None = Field(
+    T_base_camera: tuple[tuple[float, ...], ...] | None = Field(
         None, description="4x4 row-major transform, base <- camera; null keeps clouds in the camera frame"
     )
 

@@ -1,0 +1,66 @@
+"""`uvd perceive` and `uvd bench perception` as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def uvd(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack) -> None:  # type: ignore[no-untyped-def]
+    src = shared_frame_paths["table_scene_mug_stereo_textured.pcd"]
+    out = tmp_path / "o"
+    r = uvd("perceive", str(src), "--prompt", "table", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in out.iterdir()}
+    assert names == {"overlay.png", "target_mask.png", "nontarget_mask.png", "target_points.npy",
+                     "nontarget_points.npy", "summary.json"}
+    for m in ("target_mask.png", "nontarget_mask.png"):
+        img = cv2.imread(str(out / m), cv2.IMREAD_UNCHANGED)
+        assert img.shape == (480, 640) and img.dtype == np.uint8 and set(np.unique(img)) <= {0, 255}
+    assert cv2.imread(str(out / "overlay.png")).shape == (480, 640, 3)
+    s = json.loads((out / "summary.json").read_text())
+    pts = np.load(out / "target_points.npy")
+    assert pts.shape == (s["counts"]["target_points"], 3)
+    assert np.load(out / "nontarget_points.npy").shape[0] == s["counts"]["nontarget_points"]
+    assert s["counts"]["target_mask_px"] == int((cv2.imread(str(out / "target_mask.png"), 0) > 0).sum())
+    assert {"detect_target", "encode", "decode_target", "masks", "clouds", "total"} <= set(s["timings_ms"])
+    assert s["model_files"]["segmenter_encoder"]["sha256"].startswith("18348d14")
+    assert s["parameters"]["perception"]["masks"]["target_box_threshold"] == 0.35
+    assert r.stdout == ""  # --quiet
+
+
+def test_perceive_user_errors_are_one_line_exit_2(tmp_path: Path) -> None:
+    r = uvd("perceive", str(tmp_path / "none.pcd"), "--prompt", "table", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
+    r = uvd("perceive", "x.pcd", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "--prompt" in r.stderr
+    assert not (tmp_path / "o").exists()  # nothing written for bad input
+
+
+def test_missing_model_is_a_clear_error(tmp_path: Path, shared_frame_paths) -> None:  # type: ignore[no-untyped-def]
+    c = tmp_path / "c.yaml"
+    c.write_text(f"perception:\n  segmenter:\n    encoder_path: {tmp_path}/nope.onnx\n")
+    src = shared_frame_paths["table_scene_mug_stereo_textured.pcd"]
+    r = uvd("perceive", str(src), "--prompt", "table", "--out", str(tmp_path / "o"), "--config", str(c), "--quiet")
+    assert r.returncode == 2 and "encoder model missing" in r.stderr and "make models" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bench_perception_json(stack) -> None:  # type: ignore[no-untyped-def]
+    r = uvd("bench", "perception", "--json", "--runs", "1")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    names = {c["name"] for c in res["cases"]}
+    assert names == {"table_scene_mug_stereo_textured", "milk_cartoon_all_small_clorox"}
+    for c in res["cases"]:
+        assert c["total_ms"] > 0 and c["total_ms"] >= max(c["stages_ms"].values())
+        assert {"encode", "decode_target", "masks", "clouds"} <= set(c["stages_ms"])

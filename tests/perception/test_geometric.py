@@ -1,0 +1,61 @@
+"""The geometric detector on a synthetic scene with a known plane and known objects."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from perception.config import GeometricDetectorConfig
+from perception.geometric import GeometricDetector
+from uvd.frame import CameraIntrinsics, RgbdFrame
+
+
+def scene() -> RgbdFrame:
+    """A camera 1 m above a table, tilted 30 deg; a box and a pencil on the table."""
+    h, w = 240, 320
+    k = CameraIntrinsics(300, 300, 160, 120, w, h)
+    tilt = np.radians(30)
+    n = np.array([0, np.cos(tilt), np.sin(tilt)])  # unit normal pointing away from the camera
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, float)], axis=2)
+    # plane: n . p = 1 (1 m from the camera)
+    t = 1.0 / (rays @ n)
+    depth = np.where(t > 0, t, np.nan)
+    depth[90:140, 60:120] *= 0.93  # a box standing on the table (about 7 cm above)
+    depth[150:154, 180:300] *= 0.97  # a thin pencil (about 3 cm)
+    color = np.full((h, w, 3), 200, np.uint8)
+    return RgbdFrame(color, depth.astype(np.float32), k)
+
+
+def test_finds_plane_and_objects() -> None:
+    f = scene()
+    det = GeometricDetector(GeometricDetectorConfig(min_object_area_px=50))
+    g = det.scene(f)
+    assert abs(g.plane[3] - 1.0) < 0.01  # 1 m from the camera
+    assert len(g.objects) == 2
+    big, thin = g.objects
+    assert big.box_xyxy == (60.0, 90.0, 120.0, 140.0)
+    assert thin.width_px <= 5
+    targets = det.detect(f, "any words at all", 0.35)
+    assert len(targets) == 1 and targets[0].score > 0.8
+    pos = targets[0].points_xy[targets[0].point_labels == 1]
+    neg = targets[0].points_xy[targets[0].point_labels == 0]
+    assert len(pos) >= 20 and len(neg) == 2
+    for x, y in pos.astype(int):  # no foreground prompt on or near an object
+        assert not big.mask[max(0, y - 5) : y + 5, max(0, x - 5) : x + 5].any()
+    strings = det.detect(f, "string", 0.2, role="fine")
+    assert len(strings) == 1 and strings[0].box_xyxy[0] <= 180
+    small = det.detect(f, "accessories", 0.2, role="fine")
+    assert len(small) == 2  # both are under 20,000 px
+    assert len(det.detect(f, "objects", 0.3, role="nontarget")) == 2
+
+
+def test_camera_pose_rejects_walls() -> None:
+    f = scene()
+    T = np.eye(4)  # camera axes = base axes: the table normal is 30 deg from base -y, not z
+    g = RgbdFrame(f.color, f.depth_m, f.intrinsics, T_base_camera=T)
+    import pytest
+
+    from uvd.errors import PerceptionError
+
+    with pytest.raises(PerceptionError, match="horizontal"):
+        GeometricDetector(GeometricDetectorConfig()).scene(g)
