@@ -18,6 +18,13 @@ in pixels. **It approximates the exact step** in two stages:
    mean and std are taken.
 
 Its agreement with the exact rule is measured by the tests on the shared frames.
+
+Status (issue 3, in progress): agreement 99.1% (mug) and 99.4% (carpet) with Open3D, but
+the refinement band is wide, so the step takes 0.16 s (mug) and 1.2-1.7 s (carpet) against
+Open3D's 3-5 s: not yet the 10x nor the 30 ms the issue asks. Measured: near the threshold
+the ratio exact/estimate spreads 12-16% (mug) and 21-25% (carpet, a far slanted floor) for
+windows of radius 8-12 px, square or disk; a better first-stage estimate (anisotropic window
+along the surface's slant, or per-depth calibration) is what would narrow the band.
 """
 
 from __future__ import annotations
