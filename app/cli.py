@@ -41,6 +41,7 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     from app.config import load_config
     from app.overlay import perception_overlay
     from app.perceive import OutputDir, build_stack, perceive, summary, write_perception
+    from app.select_stage import cleaning_points_csv, draw_selection, select
     from drivers.frame_files import load_frame
 
     cfg = load_config(args.config)
@@ -49,6 +50,8 @@ def cmd_perceive(args: argparse.Namespace) -> int:
         say("loading models")  # type: ignore[operator]
         stack = build_stack(cfg)
         result = perceive(frame, args.prompt, stack, cfg, progress=say)  # type: ignore[arg-type]
+        say("select")  # type: ignore[operator]
+        sel, select_ms = select(result, cfg)
         say("writing outputs")  # type: ignore[operator]
         out = OutputDir(Path(args.out))
         try:
@@ -57,15 +60,24 @@ def cmd_perceive(args: argparse.Namespace) -> int:
                 frame.color, m.target, m.nontarget, result.target_detections,
                 result.fine_detections + result.nontarget_detections,
             )
+            img = draw_selection(img, result, sel, cfg.selection.buffer)
             write_perception(result, out, img)
-            out.write_json("summary.json", summary(result, stack, cfg))
+            out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
+            s = summary(result, stack, cfg)
+            s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
+            s["timings_ms"]["select"] = round(select_ms, 2)
+            s["timings_ms"]["total"] = round(result.total_ms + select_ms, 2)
+            out.write_json("summary.json", s)
             out.commit()
         except BaseException:
             out.abort()
             raise
     if not args.quiet:
         c = len(result.target_cloud), len(result.nontarget_cloud)
-        print(f"{frame.source}: {c[0]} target and {c[1]} non-target points in {result.total_ms:.0f} ms")
+        print(
+            f"{frame.source}: {c[0]} target and {c[1]} non-target points, {len(sel.points)} cleaning "
+            f"points in {result.total_ms + select_ms:.0f} ms"
+        )
         print(f"pictures: {Path(args.out) / 'overlay.png'}")
     return 0
 

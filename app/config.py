@@ -20,7 +20,9 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from perception.config import Frozen, PerceptionConfig
+from perception.config import PerceptionConfig
+from selection.config import SelectionConfig
+from uvd.frozen import Frozen
 from uvd.errors import ConfigError
 
 PROJECT_HOME = Path(__file__).resolve().parents[1]
@@ -65,6 +67,7 @@ class UvdConfig(Frozen):
     """The root of the configuration tree."""
 
     perception: PerceptionConfig = PerceptionConfig()
+    selection: SelectionConfig = SelectionConfig()
     camera: CameraConfig = CameraConfig()
 
 

@@ -37,6 +37,8 @@ perception:
     target_box_threshold: 0.35
     target_erode_px: 10         # 10x10 kernel of ones on the target mask
     inverse_erode_px: 20        # 20x20 kernel of ones on the inverted unfiltered target
+    inverse_filter: opening     # opening (erode then dilate: noise out, objects keep their size)
+                                # | erosion (the paper's: trims ~10 px off every object's rim)
     fine_prompt: "string. accessories"
     fine_box_threshold: 0.2
     fine_max_area_px: 20000     # fine-feature masks must have fewer pixels than this
@@ -48,6 +50,22 @@ perception:
   clouds:
     min_depth_m: 0.1
     max_depth_m: 5.0
+
+selection:                      # the paper's Algorithm 1 (cleaning points) plus normals
+  max_reach_m: 1.3              # UR10e reach; target points farther from reach_origin_m are dropped
+  reach_origin_m: [0.0, 0.0, 0.0] # in the clouds' frame (base frame with a camera pose)
+  sor_method: image             # image (fast, approximates; >= 99% identical decisions) | exact
+  sor_nb_neighbors: 300         # statistical outlier removal on the target (FusionVision's values)
+  sor_std_ratio: 2.0
+  sor_window_px: 6              # image path: window radius of the first estimate
+  sor_refine_band: 0.05         # image path: estimates this near the threshold are recomputed exactly
+  sor_calib_samples: 800        # image path: exact values that calibrate the estimate per range
+  voxel_target_m: 0.07          # v_t: spacing of cleaning points (half to full lamp diameter)
+  voxel_nontarget_m: 0.01       # v_nt
+  buffer_m: null                # null = v_t, as in the paper
+  normal_radius_m: 0.035        # neighbours of a cleaning point for its normal
+  normal_max_window_px: 40
+  seed: 0
 
 camera:
   T_base_camera: null           # 4x4 row-major base <- camera; null = clouds in camera frame

@@ -9,13 +9,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-
-class Frozen(BaseModel):
-    """Base of every config section: unknown keys are errors, values are immutable."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+from uvd.frozen import Frozen
 
 
 class GeometricDetectorConfig(Frozen):
@@ -76,6 +72,7 @@ class MaskConfig(Frozen):
     target_box_threshold: float = Field(0.35, ge=0.0, le=1.0)
     target_erode_px: int = Field(10, ge=0, le=200)
     inverse_erode_px: int = Field(20, ge=0, le=200)
+    inverse_filter: Literal["opening", "erosion"] = "opening"
     fine_prompt: str = "string. accessories"
     fine_box_threshold: float = Field(0.2, ge=0.0, le=1.0)
     fine_max_area_px: int = Field(20_000, ge=1)

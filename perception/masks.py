@@ -18,6 +18,13 @@ mask; uvd does that by removing the non-target mask from the target mask
 (``subtract_nontarget``, on by default; off gives the paper's "without NTM" variant).
 ``cv2.erode`` is called exactly as the paper does: a kernel of ones, default anchor and
 default border (the border never erodes).
+
+The filter of the inverted mask is a choice (``inverse_filter``). The paper's bare 20x20
+erosion removes noise but also trims about 10 pixels off the rim of every object too large
+for the fine-feature pass, 25 to 30 mm at 1.2 m: clearance the buffer of the selection step
+then lacks. The default, ``opening`` (the same erosion followed by a dilation with the same
+kernel), removes the same noise, islands and strips narrower than the kernel, without
+shrinking what remains. ``erosion`` is the paper's filter.
 """
 
 from __future__ import annotations
@@ -84,6 +91,12 @@ def combine_masks(
             target_raw |= m
     target_eroded = _erode(target_raw, cfg.target_erode_px)
     inverse_eroded = _erode(~target_raw, cfg.inverse_erode_px)
+    if cfg.inverse_filter == "opening" and cfg.inverse_erode_px > 0:
+        n = cfg.inverse_erode_px
+        k = np.ones((n, n), np.uint8)
+        # the reflected anchor of the erosion's default (n // 2): a true opening, no 1-px shift
+        a = n - 1 - n // 2
+        inverse_eroded = cv2.dilate(inverse_eroded.astype(np.uint8), k, anchor=(a, a)).astype(bool)
 
     fine = np.zeros((h, w), bool)
     kept: list[int] = []

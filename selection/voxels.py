@@ -20,27 +20,44 @@ def within_reach(
     return np.flatnonzero(d2 <= max_reach_m * max_reach_m).astype(np.int64)
 
 
+def voxel_cells(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
+    """Integer voxel coordinates (N, 3) on the grid anchored at the frame's origin: voxel
+    (i, j, k) holds [i v, (i + 1) v) x ... The grid does not move when a point is added
+    or removed, so re-planning after every capture keeps its voxels."""
+    return np.floor(points / voxel_m).astype(np.int64)
+
+
 def voxel_nearest_to_centroid(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
-    """For each occupied voxel of a grid anchored at the cloud's minimum corner, the index of
-    the real point nearest the voxel's centroid (ties: the lowest index). Sorted by voxel."""
+    """For each occupied voxel, the index of the real point nearest the voxel's centroid
+    (ties: the lowest index), ordered by voxel."""
     if voxel_m <= 0:
         raise ValueError(f"voxel size must be > 0, got {voxel_m}")
     n = len(points)
     if n == 0:
         return np.zeros(0, np.int64)
-    cell = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
+    cell = voxel_cells(points, voxel_m)
+    cell -= cell.min(axis=0)
     dims = cell.max(axis=0) + 1
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    uniq, inv = np.unique(key, return_inverse=True)
-    m = len(uniq)
+    if int(np.prod(dims)) <= 4 * n + 1024:
+        # a small dense grid: label voxels by bincount, no sort
+        occupied = np.bincount(key, minlength=int(np.prod(dims))) > 0
+        label = np.cumsum(occupied) - 1
+        inv = label[key]
+        m = int(occupied.sum())
+    else:
+        _, inv = np.unique(key, return_inverse=True)
+        m = int(inv.max()) + 1
     counts = np.bincount(inv, minlength=m).astype(np.float64)
-    centroid = np.stack([np.bincount(inv, points[:, c], minlength=m) for c in range(3)], axis=1) / counts[:, None]
+    centroid = np.stack([np.bincount(inv, points[:, c], minlength=m) for c in range(3)], axis=1)
+    centroid /= counts[:, None]
     d2 = ((points - centroid[inv]) ** 2).sum(axis=1)
-    # per voxel argmin: order by (voxel, distance, index) and take each voxel's first
-    order = np.lexsort((np.arange(n), d2, inv))
-    first = np.ones(n, bool)
-    first[1:] = inv[order][1:] != inv[order][:-1]
-    return order[first].astype(np.int64)
+    best = np.full(m, np.inf)
+    np.minimum.at(best, inv, d2)
+    winner = np.full(m, n, np.int64)
+    hit = np.flatnonzero(d2 == best[inv])
+    np.minimum.at(winner, inv[hit], hit)
+    return winner
 
 
 def outside_buffer(

@@ -22,7 +22,7 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
     assert r.returncode == 0, r.stderr
     names = {p.name for p in out.iterdir()}
     assert names == {"overlay.png", "target_mask.png", "nontarget_mask.png", "target_points.npy",
-                     "nontarget_points.npy", "summary.json"}
+                     "nontarget_points.npy", "summary.json", "cleaning_points.csv"}
     for m in ("target_mask.png", "nontarget_mask.png"):
         img = cv2.imread(str(out / m), cv2.IMREAD_UNCHANGED)
         assert img.shape == (480, 640) and img.dtype == np.uint8 and set(np.unique(img)) <= {0, 255}
@@ -35,6 +35,15 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
     assert {"detect_target", "encode", "decode_target", "masks", "clouds", "total"} <= set(s["timings_ms"])
     assert s["model_files"]["segmenter_encoder"]["sha256"].startswith("18348d14")
     assert s["parameters"]["perception"]["masks"]["target_box_threshold"] == 0.35
+    rows = (out / "cleaning_points.csv").read_text().splitlines()
+    assert rows[0] == "x,y,z,nx,ny,nz"
+    cp = np.loadtxt(out / "cleaning_points.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert len(cp) == s["counts"]["selection_cleaning_points"] > 0
+    assert np.allclose(np.linalg.norm(cp[:, 3:], axis=1), 1.0, atol=1e-5)
+    all_pts = np.load(out / "target_points.npy")
+    d = np.linalg.norm(all_pts[None, :, :] - cp[:, None, :3], axis=2).min(axis=1)
+    assert d.max() < 1e-5  # every cleaning point is a point of the target cloud (csv rounding)
+    assert "select" in s["timings_ms"]
     assert r.stdout == ""  # --quiet
 
 

@@ -30,14 +30,29 @@ def test_target_eroded_by_10x10_ones() -> None:
     assert np.array_equal(ms.target_eroded, rect(25, 25, 76, 76))
 
 
+PAPER = MaskConfig(inverse_filter="erosion")
+
+
 def test_inverse_of_unfiltered_target_eroded_by_20x20() -> None:
     a = rect(40, 40, 100, 100)
-    ms = combine_masks((H, W), [a], [1.0], [], [], CFG)
+    ms = combine_masks((H, W), [a], [1.0], [], [], PAPER)
     inv = ~a
     # the inverted mask loses 10 px / 9 px around the hole; the image border never erodes
     grown = rect(40 - 9, 40 - 9, 100 + 10, 100 + 10)
     assert np.array_equal(ms.inverse_eroded, inv & ~grown)
     assert ms.inverse_eroded[0, 0] and ms.inverse_eroded[H - 1, W - 1]
+
+
+def test_opening_removes_noise_but_keeps_object_size() -> None:
+    table = rect(0, 30, W, H) & ~rect(60, 60, 100, 90)  # a 40 x 30 px object cut out of the table
+    table[100, 20:23] = False  # 3 px of segmentation noise inside the table
+    ms = combine_masks((H, W), [table], [0.9], [], [], CFG)
+    obj = rect(60, 60, 100, 90)
+    assert ms.inverse_eroded[obj].all()  # the object keeps every pixel
+    assert not ms.inverse_eroded[100, 20:23].any()  # the noise is gone
+    assert not (ms.inverse_eroded & table).any()
+    paper = combine_masks((H, W), [table], [0.9], [], [], PAPER)
+    assert paper.inverse_eroded[obj].sum() < 0.3 * obj.sum()  # erosion trims 10 px off each side
 
 
 def test_fine_masks_below_20000_px_not_eroded() -> None:

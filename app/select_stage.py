@@ -1,0 +1,71 @@
+"""The selection stage of a run: perception's clouds -> cleaning points, timed and drawn."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from app.config import UvdConfig
+from app.perceive import PerceptionResult
+from selection.pipeline import CloudIn, Selection, select_cleaning_points
+
+CSV_HEADER = "x,y,z,nx,ny,nz"
+
+
+def camera_origin(result: PerceptionResult) -> NDArray[np.float64]:
+    """The camera centre in the clouds' frame."""
+    t = result.frame.T_base_camera
+    return np.zeros(3) if t is None else np.asarray(t)[:3, 3].copy()
+
+
+def select(result: PerceptionResult, cfg: UvdConfig) -> tuple[Selection, float]:
+    """Cleaning points of a perception result, and the milliseconds it took."""
+    f = result.frame
+    t0 = time.perf_counter()
+    sel = select_cleaning_points(
+        CloudIn(result.target_cloud.points, result.target_cloud.pixel_index),
+        CloudIn(result.nontarget_cloud.points, result.nontarget_cloud.pixel_index),
+        (f.height, f.width),
+        camera_origin(result),
+        f.intrinsics.fx,
+        cfg.selection,
+    )
+    return sel, (time.perf_counter() - t0) * 1e3
+
+
+def cleaning_points_csv(sel: Selection) -> str:
+    rows = [CSV_HEADER]
+    for p, n in zip(sel.points, sel.normals, strict=True):
+        rows.append(",".join(f"{v:.6f}" for v in (*p, *n)))
+    return "\n".join(rows) + "\n"
+
+
+def draw_selection(
+    overlay_bgr: NDArray[np.uint8], result: PerceptionResult, sel: Selection, buffer_m: float
+) -> NDArray[np.uint8]:
+    """The paper's Fig. 6 look: the buffer zone on the target (yellow), cleaning points (green
+    dots, ringed), candidates the buffer removed (small red crosses)."""
+    img = overlay_bgr.copy()
+    f = result.frame
+    tc = result.target_cloud
+    if len(tc) and len(sel.nontarget_down):
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(sel.nontarget_down).query(tc.points, k=1, distance_upper_bound=buffer_m)
+        near = tc.pixel_index[d < buffer_m]
+        zone = np.zeros(f.height * f.width, bool)
+        zone[near] = True
+        zone = zone.reshape(f.height, f.width)
+        img[zone] = (img[zone] * 0.45 + np.array([0, 220, 255]) * 0.55).astype(np.uint8)
+    w = f.width
+    for pix in sel.removed_pixel_index:
+        v, u = divmod(int(pix), w)
+        cv2.drawMarker(img, (u, v), (0, 0, 230), cv2.MARKER_TILTED_CROSS, 8, 2, cv2.LINE_AA)
+    for pix in sel.pixel_index:
+        v, u = divmod(int(pix), w)
+        cv2.circle(img, (u, v), 5, (255, 255, 255), -1, cv2.LINE_AA)
+        cv2.circle(img, (u, v), 4, (0, 170, 0), -1, cv2.LINE_AA)
+    return img
