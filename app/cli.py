@@ -113,9 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_perceive)
 
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
-    b.add_argument("what", choices=["perception"], help="which benchmark")
+    b.add_argument("what", choices=["perception", "selection"], help="which benchmark")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.add_argument("--runs", type=int, default=10, help="runs per case (default 10)")
+    b.add_argument("--runs", type=int, help="runs per case (default: 10 perception, 20 selection)")
     b.add_argument("--config", help="YAML file laid over config/default.yaml")
     b.set_defaults(fn=cmd_bench)
 

@@ -94,6 +94,8 @@ def sor_image(
         return np.ones(n, bool)
     k = min(nb_neighbors, n)
     est = _window_estimate(points, pixel_index, shape, k, radius_px)
+    if calib_samples == 0:  # the O(N) estimate alone: fastest, least faithful
+        return sor_decide(est, std_ratio)
     origin = np.zeros(3) if camera_origin is None else np.asarray(camera_origin, np.float64)
     rng_m = np.linalg.norm(points - origin, axis=1)
     tree = cKDTree(points, balanced_tree=False, compact_nodes=False)

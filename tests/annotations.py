@@ -56,3 +56,25 @@ def scores(ann: Annotation, target: NDArray[np.bool_], nontarget: NDArray[np.boo
     free = inner & ~near
     out["surface in target"] = float((free & target).sum() / max(1, free.sum()))
     return out
+
+
+#: An object's points stand more than this off the annotated surface's plane; pixels inside
+#: an outline whose depth is the surface's (seen past a silhouette) are surface, not object.
+OBJECT_MIN_HEIGHT_M = 0.005
+
+
+def object_points(ann: Annotation, points_hw3: NDArray[np.float32], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """3-D points of the annotated objects, in the frame of ``points_hw3`` (H, W, 3)."""
+    objs = np.zeros(valid.shape, bool)
+    for m in ann.objects.values():
+        objs |= m
+    surf = ann.surface & ~objs & valid
+    s = points_hw3[surf].astype(np.float64)
+    c = s.mean(axis=0)
+    n = np.linalg.svd(s - c, full_matrices=False)[2][2]
+    if n @ (-c) < 0:  # toward the camera (the origin of the camera frame)
+        n = -n
+    with np.errstate(invalid="ignore"):
+        h = (points_hw3.astype(np.float64) - c) @ n
+        sel = objs & valid & (h > OBJECT_MIN_HEIGHT_M)
+    return points_hw3[sel].astype(np.float64)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import pytest
 import numpy as np
 
 
@@ -73,3 +74,15 @@ def test_bench_perception_json(stack) -> None:  # type: ignore[no-untyped-def]
     for c in res["cases"]:
         assert c["total_ms"] > 0 and c["total_ms"] >= max(c["stages_ms"].values())
         assert {"encode", "decode_target", "masks", "clouds"} <= set(c["stages_ms"])
+
+
+def test_bench_selection_json(stack) -> None:  # type: ignore[no-untyped-def]
+    r = uvd("bench", "selection", "--json", "--runs", "1")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    names = [c["name"] for c in res["cases"]]
+    assert names == ["table_scene_mug_stereo_textured", "milk_cartoon_all_small_clorox", "synthetic_table_1280x720"]
+    for c in res["cases"]:
+        assert c["points_in"] > 100_000 and c["ours_ms"] > 0 and c["open3d_ms"] > 0
+        assert c["speedup"] == pytest.approx(c["open3d_ms"] / c["ours_ms"], rel=0.05)
+        assert c["cleaning_points"] > 0
