@@ -67,3 +67,133 @@ class ArmSpec:
     lower: tuple[float, ...] = (-2 * np.pi,) * 6
     upper: tuple[float, ...] = (2 * np.pi,) * 6
     link_radius_m: tuple[float, ...] = (0.08, 0.065, 0.055, 0.05, 0.05, 0.045)
+
+
+def _se3(t: NDArray[np.float64]):  # type: ignore[no-untyped-def]
+    import pinocchio as pin
+
+    return pin.SE3(np.asarray(t[:3, :3], np.float64).copy(), np.asarray(t[:3, 3], np.float64).copy())
+
+
+def _fixed_dh(a: float, d: float, alpha: float) -> NDArray[np.float64]:
+    return dh_transform(a, d, alpha, 0.0)
+
+
+class ArmModel:
+    """Pinocchio model, data and collision geometry of one arm with its lamp and camera.
+
+    Attributes:
+        model, data: Pinocchio kinematic model and its workspace.
+        geom: Pinocchio GeometryModel of the robot (links, lamp, camera), coal shapes.
+        lamp_frame, flange_frame, camera_frame: frame ids.
+        lower, upper, max_vel, max_acc: joint limits, shape (6,), rad, rad/s, rad/s^2.
+    """
+
+    def __init__(
+        self,
+        spec: ArmSpec,
+        T_flange_lamp: NDArray[np.float64],
+        T_flange_camera: NDArray[np.float64],
+        lamp_diameter_m: float = 0.125,
+        lamp_length_m: float = 0.08,
+    ):
+        import coal
+        import pinocchio as pin
+
+        self.spec = spec
+        m = pin.Model()
+        m.name = spec.name
+        dh = spec.dh
+        parent = 0
+        placement = pin.SE3.Identity()
+        joint_ids = []
+        for i in range(6):
+            jid = m.addJoint(
+                parent, pin.JointModelRZ(), placement, JOINT_NAMES[i],
+                np.array([330.0]), np.array([spec.max_vel[i]]),
+                np.array([spec.lower[i]]), np.array([spec.upper[i]]),
+            )
+            # kinematics only: a small inertia keeps the model well formed
+            m.appendBodyToJoint(jid, pin.Inertia.FromSphere(1.0, 0.05), pin.SE3.Identity())
+            joint_ids.append(jid)
+            placement = _se3(_fixed_dh(dh["a"][i], dh["d"][i], dh["alpha"][i]))
+            parent = jid
+        self.flange_frame = m.addFrame(pin.Frame("flange", parent, placement, pin.FrameType.OP_FRAME))
+        T_fl = np.asarray(T_flange_lamp, np.float64)
+        T_fc = np.asarray(T_flange_camera, np.float64)
+        self.T_flange_lamp = T_fl
+        self.T_flange_camera = T_fc
+        flange = placement
+        self.lamp_frame = m.addFrame(pin.Frame("lamp", parent, flange * _se3(T_fl), pin.FrameType.OP_FRAME))
+        self.camera_frame = m.addFrame(pin.Frame("camera", parent, flange * _se3(T_fc), pin.FrameType.OP_FRAME))
+        self.model = m
+        self.data = m.createData()
+        self.lower = np.asarray(spec.lower, np.float64)
+        self.upper = np.asarray(spec.upper, np.float64)
+        self.max_vel = np.asarray(spec.max_vel, np.float64)
+        self.max_acc = np.asarray(spec.max_acc, np.float64)
+
+        # collision geometry: a capsule along each DH segment of a link, in its joint's frame
+        g = pin.GeometryModel()
+        r = spec.link_radius_m
+        link_of: list[int] = []
+        for i in range(6):
+            jid = joint_ids[i]
+            a, d = dh["a"][i], dh["d"][i]
+            # the segment from this joint's origin along z by d, then along the rotated x by a
+            segs = []
+            if abs(d) > 1e-6:
+                segs.append((np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, d])))
+            if abs(a) > 1e-6:
+                segs.append((np.array([0.0, 0.0, d]), np.array([a, 0.0, d])))
+            for s_i, (p0, p1) in enumerate(segs):
+                length = float(np.linalg.norm(p1 - p0))
+                axis = (p1 - p0) / length
+                rot = _rotation_z_to(axis)
+                place = pin.SE3(rot, (p0 + p1) / 2)
+                obj = pin.GeometryObject(f"link{i + 1}_{s_i}", jid, place, coal.Capsule(r[i], length))
+                g.addGeometryObject(obj)
+                link_of.append(i)
+        # the lamp housing: a cylinder behind the lamp's disc, along tool z
+        lamp_place = flange * _se3(T_fl) * pin.SE3(np.eye(3), np.array([0.0, 0.0, -lamp_length_m / 2]))
+        g.addGeometryObject(pin.GeometryObject("lamp", joint_ids[5], lamp_place, coal.Cylinder(lamp_diameter_m / 2, lamp_length_m)))
+        link_of.append(6)
+        cam_place = flange * _se3(T_fc) * pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.0125]))
+        g.addGeometryObject(pin.GeometryObject("camera", joint_ids[5], cam_place, coal.Box(0.09, 0.025, 0.025)))
+        link_of.append(7)
+        self.geom = g
+        self.link_of = tuple(link_of)  # 0..5 links, 6 lamp, 7 camera
+        # self-collision pairs: bodies more than one joint apart (the lamp and camera ride on
+        # the flange, so they are checked against links 1 to 4)
+        for ia in range(len(link_of)):
+            for ib in range(ia + 1, len(link_of)):
+                la, lb = link_of[ia], link_of[ib]
+                body_a, body_b = min(la, 5), min(lb, 5)
+                if abs(body_a - body_b) > 1 or ({la, lb} & {6, 7} and min(la, lb) <= 3):
+                    if {la, lb} == {6, 7}:
+                        continue
+                    g.addCollisionPair(pin.CollisionPair(ia, ib))
+        self.geom_data = pin.GeometryData(g)
+
+    def forward(self, q: NDArray[np.float64]) -> None:
+        """Update every frame placement for configuration ``q``."""
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, np.float64))
+
+    def pose(self, q: NDArray[np.float64], frame: str = "lamp") -> NDArray[np.float64]:
+        """4x4 pose of ``frame`` ('flange', 'lamp' or 'camera') in the base frame."""
+        fid = {"flange": self.flange_frame, "lamp": self.lamp_frame, "camera": self.camera_frame}[frame]
+        self.forward(q)
+        return self.data.oMf[fid].homogeneous.copy()
+
+
+def _rotation_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A rotation taking z to ``axis`` (unit)."""
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(z, axis)
+    c = float(z @ axis)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))

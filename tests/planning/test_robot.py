@@ -1,0 +1,39 @@
+from __future__ import annotations
+
+import numpy as np
+
+from planning.robot import UR10E_MAX_VEL, ArmModel, ArmSpec, dh_forward
+
+
+def arm() -> ArmModel:
+    t = np.eye(4)
+    t[2, 3] = 0.12
+    c = np.eye(4)
+    c[:3, 3] = [0.0, -0.08, 0.03]
+    return ArmModel(ArmSpec(), t, c)
+
+
+def test_forward_kinematics_matches_independent_dh() -> None:
+    a = arm()
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        q = rng.uniform(-2 * np.pi, 2 * np.pi, 6)
+        assert np.abs(a.pose(q, "flange") - dh_forward(q)).max() < 1e-9
+        assert np.abs(a.pose(q, "lamp") - dh_forward(q) @ a.T_flange_lamp).max() < 1e-9
+        assert np.abs(a.pose(q, "camera") - dh_forward(q) @ a.T_flange_camera).max() < 1e-9
+
+
+def test_known_pose_at_zero() -> None:
+    # at q = 0 the UR10e's flange sits at x = -(0.6127 + 0.57155), y = -(0.17415 + 0.11655)
+    t = dh_forward(np.zeros(6))
+    assert np.allclose(t[:3, 3], [-1.18425, -0.2907, 0.1807 - 0.11985], atol=1e-9)
+
+
+def test_limits_and_geometry() -> None:
+    a = arm()
+    assert np.allclose(a.max_vel, UR10E_MAX_VEL)
+    assert np.allclose(np.degrees(a.max_vel), [120, 120, 180, 180, 180, 180])
+    assert np.allclose(a.upper, 2 * np.pi) and np.allclose(a.lower, -2 * np.pi)
+    names = [o.name for o in a.geom.geometryObjects]
+    assert "lamp" in names and "camera" in names and sum(n.startswith("link") for n in names) == 6
+    assert len(a.geom.collisionPairs) > 0
