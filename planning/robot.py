@@ -181,6 +181,15 @@ class ArmModel:
 
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, np.float64))
 
+    def poses(self, q: NDArray[np.float64], frame: str = "lamp") -> NDArray[np.float64]:
+        """(N, 4, 4) poses of ``frame`` for (N, 6) configurations, vectorised (DH chain)."""
+        t = dh_forward_batch(q, self.spec.dh)
+        if frame == "lamp":
+            return t @ self.T_flange_lamp
+        if frame == "camera":
+            return t @ self.T_flange_camera
+        return t
+
     def pose(self, q: NDArray[np.float64], frame: str = "lamp") -> NDArray[np.float64]:
         """4x4 pose of ``frame`` ('flange', 'lamp' or 'camera') in the base frame."""
         fid = {"flange": self.flange_frame, "lamp": self.lamp_frame, "camera": self.camera_frame}[frame]
@@ -197,3 +206,21 @@ def _rotation_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
     vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
     return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))
+
+
+def dh_forward_batch(q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH) -> NDArray[np.float64]:
+    """Base -> flange for many configurations at once: (N, 6) -> (N, 4, 4)."""
+    q = np.atleast_2d(np.asarray(q, np.float64))
+    n = len(q)
+    t = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    for i in range(6):
+        a, d, al = dh["a"][i], dh["d"][i], dh["alpha"][i]
+        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
+        ca, sa = np.cos(al), np.sin(al)
+        m = np.zeros((n, 4, 4))
+        m[:, 0, 0], m[:, 0, 1], m[:, 0, 2], m[:, 0, 3] = ct, -st * ca, st * sa, a * ct
+        m[:, 1, 0], m[:, 1, 1], m[:, 1, 2], m[:, 1, 3] = st, ct * ca, -ct * sa, a * st
+        m[:, 2, 1], m[:, 2, 2], m[:, 2, 3] = sa, ca, d
+        m[:, 3, 3] = 1.0
+        t = t @ m
+    return t

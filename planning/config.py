@@ -1,0 +1,73 @@
+"""Typed, frozen parameters of planning."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from uvd.frozen import Frozen
+
+Matrix4 = tuple[tuple[float, float, float, float], ...]
+
+
+def _translation(x: float, y: float, z: float) -> Matrix4:
+    return ((1.0, 0.0, 0.0, x), (0.0, 1.0, 0.0, y), (0.0, 0.0, 1.0, z), (0.0, 0.0, 0.0, 1.0))
+
+
+class BoxObstacle(Frozen):
+    """A static box in the base frame: table slab, wall, mobile base."""
+
+    name: str
+    size_m: tuple[float, float, float]
+    center_m: tuple[float, float, float]
+    yaw_deg: float = 0.0
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if min(v) <= 0:
+            raise ValueError("every side must be > 0")
+        return v
+
+    def transform(self) -> np.ndarray:
+        c, s = np.cos(np.radians(self.yaw_deg)), np.sin(np.radians(self.yaw_deg))
+        t = np.eye(4)
+        t[:2, :2] = [[c, -s], [s, c]]
+        t[:3, 3] = self.center_m
+        return t
+
+
+class PlanningConfig(Frozen):
+    robot: Literal["ur10e"] = "ur10e"
+    T_flange_lamp: Matrix4 = _translation(0.0, 0.0, 0.12)
+    T_flange_camera: Matrix4 = _translation(0.0, -0.085, 0.03)
+    lamp_diameter_m: float = Field(0.125, gt=0.0, le=0.5)
+    lamp_length_m: float = Field(0.08, gt=0.0, le=0.5)
+    standoff_m: float = Field(0.038, ge=0.025, le=0.05)
+    ordering: Literal["tsp", "zigzag"] = "tsp"
+    max_lamp_speed_m_s: float = Field(0.10, gt=0.0, le=1.0)
+    velocity_scale: float = Field(1.0, gt=0.0, le=1.0)
+    acceleration_scale: float = Field(1.0, gt=0.0, le=1.0)
+    max_jerk_rad_s3: float = Field(20.0, gt=0.0, le=1000.0)
+    stroke_max_gap_m: float = Field(0.11, gt=0.0, le=1.0)
+    stroke_max_joint_step_rad: float = Field(0.6, gt=0.0, le=6.3)
+    retreat_m: float = Field(0.08, ge=0.0, le=0.5)
+    home_q: tuple[float, float, float, float, float, float] = (3.1416, -1.3, 1.6, -1.87, -1.5708, 0.0)
+    collision_resolution_m: float = Field(0.01, gt=0.0, le=0.2)
+    check_step_rad: float = Field(0.01, gt=0.0, le=0.2)
+    ompl_time_s: float = Field(1.0, gt=0.0, le=60.0)
+    sample_hz: float = Field(500.0, gt=0.0, le=2000.0)
+    lamp_on_tolerance_m: float = Field(0.005, gt=0.0, le=0.05)
+    lamp_on_angle_deg: float = Field(5.0, gt=0.0, le=45.0)
+    obstacles: tuple[BoxObstacle, ...] = ()
+    seed: int = 0
+
+    @field_validator("T_flange_lamp", "T_flange_camera")
+    @classmethod
+    def _rigid(cls, v: Matrix4) -> Matrix4:
+        t = np.asarray(v, np.float64)
+        if t.shape != (4, 4) or not np.allclose(t[3], [0, 0, 0, 1]) or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6):
+            raise ValueError("must be a 4x4 rigid transform")
+        return v

@@ -1,0 +1,277 @@
+"""Cleaning points -> a timed, collision-checked joint trajectory with a lamp schedule.
+
+1. lamp targets on the normals at the standoff;
+2. visiting order (TSP or zigzag) over the lamp positions, from the lamp's home position;
+3. IK along the order, each solve seeded by the previous one (canonical seeds when that
+   fails); points with no collision-free solution are listed with the reason;
+4. strokes: runs of neighbouring waypoints (gap <= ``stroke_max_gap_m``, joint step
+   <= ``stroke_max_joint_step_rad``, straight joint segment collision-free);
+5. each stroke: a C2 spline through its configurations, checked densely, timed by TOPPRA
+   with the lamp speed cap; between strokes and from/to home: retreat along the normal,
+   a joint path (straight or OMPL), approach along the normal, each segment a Ruckig move;
+6. the pieces sampled at ``sample_hz``; the lamp on only on stroke samples where the lamp
+   is within the standoff tolerance over the target and facing it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planning.collision import Box, CollisionWorld
+from planning.config import PlanningConfig
+from planning.ik import LampIk, canonical_seeds
+from planning.ordering import path_length, tsp, zigzag
+from planning.paths import joint_path
+from planning.robot import ArmModel, ArmSpec
+from planning.timing import Piece, move_piece, stroke_piece
+from planning.waypoints import LampTarget, lamp_targets
+from uvd.errors import PlanningError
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    target: LampTarget
+    q: NDArray[np.float64]
+    pose: NDArray[np.float64]  # 4x4 lamp pose reached
+    index: int  # into the input points
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Sampled at a fixed rate. t (N,), q, qd, qdd (N, 6), lamp (N,) bool."""
+
+    t: NDArray[np.float64]
+    q: NDArray[np.float64]
+    qd: NDArray[np.float64]
+    qdd: NDArray[np.float64]
+    lamp: NDArray[np.bool_]
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1]) if len(self.t) else 0.0
+
+
+@dataclass
+class Plan:
+    arm: ArmModel
+    waypoints: list[Waypoint]
+    unreachable: list[tuple[int, str]]
+    strokes: list[list[int]]  # indices into waypoints
+    ordering: str
+    tour_length_m: float
+    trajectory: Trajectory
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def build_arm(cfg: PlanningConfig) -> ArmModel:
+    return ArmModel(
+        ArmSpec(),
+        np.asarray(cfg.T_flange_lamp, np.float64),
+        np.asarray(cfg.T_flange_camera, np.float64),
+        cfg.lamp_diameter_m,
+        cfg.lamp_length_m,
+    )
+
+
+def build_world(arm: ArmModel, cfg: PlanningConfig, cloud: NDArray[np.float64] | None) -> CollisionWorld:
+    boxes = [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles]
+    return CollisionWorld(arm, boxes, cloud, cfg.collision_resolution_m)
+
+
+def lamp_on_mask(
+    arm: ArmModel, q: NDArray[np.float64], targets: list[LampTarget], cfg: PlanningConfig
+) -> NDArray[np.bool_]:
+    """True where the lamp is over a target point's surface at the standoff (within the
+    tolerance) and facing it (within the angle), for each configuration in ``q``."""
+    from scipy.spatial import cKDTree
+
+    if not targets:
+        return np.zeros(len(q), bool)
+    pts = np.array([t.point for t in targets])
+    nrm = np.array([t.normal for t in targets])
+    poses = arm.poses(q, "lamp")
+    p, z = poses[:, :3, 3], poses[:, :3, 2]
+    _, j = cKDTree(pts).query(p)
+    rel = p - pts[j]
+    height = (rel * nrm[j]).sum(axis=1)
+    lateral = np.linalg.norm(rel - height[:, None] * nrm[j], axis=1)
+    facing = -(z * nrm[j]).sum(axis=1)
+    return (
+        (np.abs(height - cfg.standoff_m) <= cfg.lamp_on_tolerance_m)
+        & (facing >= np.cos(np.radians(cfg.lamp_on_angle_deg)))
+        & (lateral <= cfg.stroke_max_gap_m)
+    )
+
+
+def plan(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    cfg: PlanningConfig,
+    cloud: NDArray[np.float64] | None = None,
+    arm: ArmModel | None = None,
+) -> Plan:
+    """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t0
+        now = time.perf_counter()
+        timings[name] = (now - t0) * 1e3
+        t0 = now
+
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, np.float64).reshape(-1, 3)
+    if len(points) != len(normals):
+        raise PlanningError(f"{len(points)} points but {len(normals)} normals")
+    if not np.isfinite(points).all() or not np.isfinite(normals).all():
+        raise PlanningError("points and normals must be finite numbers")
+    if len(points) and (np.linalg.norm(normals, axis=1) < 1e-9).any():
+        raise PlanningError("a normal of length zero: every point needs a direction")
+    arm = arm or build_arm(cfg)
+    world = build_world(arm, cfg, cloud)
+    lap("setup")
+    home = np.asarray(cfg.home_q, np.float64)
+    if world.in_collision(home):
+        pair = world.colliding_pair(home)
+        raise PlanningError(f"home_q is in collision ({pair[0]} with {pair[1]})" if pair else "home_q is in collision")
+    targets = lamp_targets(points, normals, cfg.standoff_m)
+    home_lamp = arm.pose(home, "lamp")[:3, 3]
+    lamp_pos = np.array([t.position for t in targets]).reshape(-1, 3)
+    if cfg.ordering == "tsp":
+        order = tsp(lamp_pos, start=home_lamp)
+    else:
+        order = zigzag(lamp_pos, cfg.stroke_max_gap_m / 1.5, start=home_lamp)
+    lap("ordering")
+
+    ik = LampIk(arm)
+    vel = arm.max_vel * cfg.velocity_scale
+    acc = arm.max_acc * cfg.acceleration_scale
+    waypoints: list[Waypoint] = []
+    unreachable: list[tuple[int, str]] = []
+    seed = home
+    for i in order:
+        tg = targets[i]
+        res = ik.solve(tg.position, tg.axis, seed)
+        tried = [res]
+        if not res.ok or world.in_collision(res.q):
+            for s in canonical_seeds(tg.position):
+                r2 = ik.solve(tg.position, tg.axis, s)
+                tried.append(r2)
+                if r2.ok and not world.in_collision(r2.q):
+                    res = r2
+                    break
+        if res.ok and not world.in_collision(res.q):
+            waypoints.append(Waypoint(tg, res.q, arm.pose(res.q, "lamp"), int(i)))
+            seed = res.q
+        else:
+            ok = [r for r in tried if r.ok]
+            if ok:
+                pair = world.colliding_pair(ok[0].q)
+                why = f"every IK solution collides ({pair[0]} with {pair[1]})" if pair else "every IK solution collides"
+            else:
+                reach = float(np.linalg.norm(tg.position - np.array([0.0, 0.0, arm.spec.dh["d"][0]])))
+                why = f"no IK solution (lamp {reach:.2f} m from the shoulder); {tried[0].reason}"
+            unreachable.append((int(i), why))
+    lap("ik")
+
+    # strokes: runs of neighbouring, directly connectable waypoints
+    strokes: list[list[int]] = []
+    for k, w in enumerate(waypoints):
+        if strokes:
+            prev = waypoints[strokes[-1][-1]]
+            near = np.linalg.norm(w.target.position - prev.target.position) <= cfg.stroke_max_gap_m
+            step = np.abs(w.q - prev.q).max() <= cfg.stroke_max_joint_step_rad
+            if near and step and world.segment_free(prev.q, w.q, cfg.check_step_rad):
+                strokes[-1].append(k)
+                continue
+        strokes.append([k])
+    lap("strokes")
+
+    pieces: list[Piece] = []
+    where_q = home
+
+    def retreat_q(w: Waypoint) -> NDArray[np.float64]:
+        up = w.target.position + cfg.retreat_m * w.target.normal
+        r = ik.solve(up, w.target.axis, w.q)
+        if not r.ok or world.in_collision(r.q):
+            return w.q  # no room to retreat: leave straight from the waypoint
+        return r.q
+
+    def travel(qa: NDArray[np.float64], qb: NDArray[np.float64], where: str) -> None:
+        path = joint_path(world, qa, qb, cfg.ompl_time_s, cfg.check_step_rad, cfg.seed, where)
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            if np.abs(b - a).max() > 1e-9:
+                pieces.append(move_piece(a, b, vel, acc, cfg.max_jerk_rad_s3, where))
+
+    for si, stroke in enumerate(strokes):
+        first, last = waypoints[stroke[0]], waypoints[stroke[-1]]
+        above = retreat_q(first)
+        travel(where_q, above, f"stroke {si + 1}: approach")
+        if np.abs(first.q - above).max() > 1e-9:
+            if not world.segment_free(above, first.q, cfg.check_step_rad):
+                raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
+            pieces.append(move_piece(above, first.q, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: approach"))
+        if len(stroke) > 1:
+            qs = np.array([waypoints[k].q for k in stroke])
+            pieces.append(stroke_piece(qs, arm, cfg.max_lamp_speed_m_s, vel, acc, f"stroke {si + 1}"))
+        up = retreat_q(last)
+        if np.abs(up - last.q).max() > 1e-9:
+            if not world.segment_free(last.q, up, cfg.check_step_rad):
+                raise PlanningError(f"stroke {si + 1}: the retreat along the normal collides")
+            pieces.append(move_piece(last.q, up, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: retreat"))
+        where_q = up
+    travel(where_q, home, "return home")
+    lap("paths_and_timing")
+
+    traj = sample_pieces(pieces, cfg.sample_hz, home)
+    check_stroke_samples(world, traj, pieces, cfg)
+    on = lamp_on_mask(arm, traj.q[traj.lamp], [w.target for w in waypoints], cfg)
+    lamp = traj.lamp.copy()
+    lamp[np.flatnonzero(traj.lamp)[~on]] = False
+    traj = Trajectory(traj.t, traj.q, traj.qd, traj.qdd, lamp)
+    lap("sampling")
+    return Plan(
+        arm=arm,
+        waypoints=waypoints,
+        unreachable=unreachable,
+        strokes=strokes,
+        ordering=cfg.ordering,
+        tour_length_m=path_length(lamp_pos, order) if len(order) else 0.0,
+        trajectory=traj,
+        timings_ms=timings,
+    )
+
+
+def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> Trajectory:
+    """Sample the concatenated pieces every 1/hz s (each piece evaluated on the global grid);
+    samples of stroke pieces are the lamp's candidates."""
+    dt = 1.0 / hz
+    total = float(sum(p.duration for p in pieces))
+    n = int(np.ceil(total / dt - 1e-9)) + 1
+    grid = np.arange(n) * dt  # exactly every dt; the last sample holds the final rest state
+    q, qd, qdd = np.tile(home, (n, 1)), np.zeros((n, 6)), np.zeros((n, 6))
+    lamp = np.zeros(n, bool)
+    t0 = 0.0
+    for k, p in enumerate(pieces):
+        end = t0 + p.duration if k < len(pieces) - 1 else np.inf
+        sel = np.flatnonzero((grid >= t0 - 1e-12) & (grid <= end + 1e-12))
+        if len(sel):
+            a, b, c = p.sample(grid[sel] - t0)
+            q[sel], qd[sel], qdd[sel] = a, b, c
+            lamp[sel] = p.kind == "stroke"
+        t0 += p.duration
+    return Trajectory(grid, q, qd, qdd, lamp)
+
+
+def check_stroke_samples(world: CollisionWorld, traj: Trajectory, pieces: list[Piece], cfg: PlanningConfig) -> None:
+    """The splines of strokes leave the checked straight segments slightly: check them."""
+    idx = np.flatnonzero(traj.lamp)
+    for k in idx[:: max(1, int(cfg.sample_hz // 50))]:
+        if world.in_collision(traj.q[k]):
+            pair = world.colliding_pair(traj.q[k])
+            raise PlanningError(f"stroke spline at t={traj.t[k]:.2f} s collides ({pair[0]} with {pair[1]})" if pair else "stroke collides")

@@ -1,0 +1,122 @@
+"""The planner on the benchmark table: limits, collisions, lamp schedule, pose accuracy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planning.collision import Box, CollisionWorld
+from planning.config import BoxObstacle, PlanningConfig
+from planning.ik import LampIk, canonical_seeds
+from planning.planner import Plan, build_arm, lamp_on_mask, plan
+from uvd.errors import PlanningError
+
+TABLE = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
+
+
+def table_points(spacing: float = 0.07, x0: float = 0.5, depth: float = 0.6, width: float = 1.2) -> np.ndarray:
+    xs = np.arange(x0 + spacing / 2, x0 + depth, spacing)
+    ys = np.arange(-width / 2 + spacing / 2, width / 2, spacing)
+    x, y = np.meshgrid(xs, ys)
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+
+
+@pytest.fixture(scope="module", params=["zigzag", "tsp"])
+def planned(request) -> tuple[Plan, PlanningConfig, np.ndarray]:  # type: ignore[no-untyped-def]
+    pts = table_points()
+    cfg = PlanningConfig(obstacles=(TABLE,), ordering=request.param)
+    return plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg), cfg, pts
+
+
+def test_every_point_visited_or_listed(planned) -> None:  # type: ignore[no-untyped-def]
+    p, _, pts = planned
+    seen = sorted([w.index for w in p.waypoints] + [i for i, _ in p.unreachable])
+    assert seen == list(range(len(pts)))
+    assert len(p.waypoints) >= 0.9 * len(pts)
+    assert all(reason for _, reason in p.unreachable)
+
+
+def test_samples_within_limits(planned) -> None:  # type: ignore[no-untyped-def]
+    p, cfg, _ = planned
+    tr, arm = p.trajectory, p.arm
+    assert np.allclose(np.diff(tr.t), 1.0 / cfg.sample_hz, atol=1e-9)
+    assert (tr.q >= arm.lower - 1e-9).all() and (tr.q <= arm.upper + 1e-9).all()
+    assert (np.abs(tr.qd) <= arm.max_vel * (1 + 1e-6)).all()
+    assert (np.abs(tr.qdd) <= arm.max_acc * (1 + 1e-6)).all()
+    assert np.allclose(tr.q[0], cfg.home_q) and np.allclose(tr.q[-1], cfg.home_q, atol=1e-6)
+    assert np.allclose(tr.qd[[0, -1]], 0.0, atol=1e-6)
+
+
+def test_no_collision_at_any_sample(planned) -> None:  # type: ignore[no-untyped-def]
+    p, cfg, _ = planned
+    world = CollisionWorld(p.arm, [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles])
+    bad = [k for k in range(0, len(p.trajectory.t), 5) if world.in_collision(p.trajectory.q[k])]
+    assert not bad, p.trajectory.t[bad[:5]]
+
+
+def test_lamp_on_only_at_standoff_facing_the_target(planned) -> None:  # type: ignore[no-untyped-def]
+    p, cfg, pts = planned
+    tr = p.trajectory
+    assert tr.lamp.sum() > 0.5 * len(tr.t)
+    poses = p.arm.poses(tr.q[tr.lamp], "lamp")
+    height = poses[:, 2, 3]  # the table top is z = 0, its normal +z
+    assert (np.abs(height - cfg.standoff_m) <= 0.005).all()
+    assert (-poses[:, 2, 2] >= np.cos(np.radians(5.0))).all()
+    xy = poses[:, :2, 3]
+    assert (xy[:, 0] > 0.5 - 0.01).all() and (xy[:, 0] < 1.1 + 0.01).all() and (np.abs(xy[:, 1]) < 0.61).all()
+
+
+def test_waypoint_poses_within_1mm_and_1deg(planned) -> None:  # type: ignore[no-untyped-def]
+    p, cfg, _ = planned
+    for w in p.waypoints:
+        pose = p.arm.pose(w.q, "lamp")
+        assert np.linalg.norm(pose[:3, 3] - w.target.position) < 1e-3
+        assert np.degrees(np.arccos(np.clip(pose[:3, 2] @ w.target.axis, -1, 1))) < 1.0
+
+
+def test_ik_round_trips_and_seeds() -> None:
+    arm = build_arm(PlanningConfig())
+    ik = LampIk(arm)
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        t = arm.pose(q, "lamp")
+        r = ik.solve(t[:3, 3], t[:3, 2], q + rng.normal(0, 0.05, 6))
+        assert r.ok
+        back = arm.pose(r.q, "lamp")
+        assert np.linalg.norm(back[:3, 3] - t[:3, 3]) < 1e-4 and back[:3, 2] @ t[:3, 2] > np.cos(1e-3)
+    far = ik.solve(np.array([2.5, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]), canonical_seeds(np.array([2.5, 0, 0]))[0])
+    assert not far.ok and "no IK solution" in far.reason
+
+
+def test_unreachable_points_are_listed_with_reasons() -> None:
+    pts = np.array([[0.8, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    p = plan(pts, np.tile([0.0, 0.0, 1.0], (2, 1)), PlanningConfig(obstacles=(TABLE,)))
+    assert [w.index for w in p.waypoints] == [0]
+    assert p.unreachable[0][0] == 1 and "no IK solution" in p.unreachable[0][1]
+
+
+def test_bad_inputs() -> None:
+    cfg = PlanningConfig()
+    with pytest.raises(PlanningError, match="normals"):
+        plan(np.zeros((3, 3)), np.zeros((2, 3)), cfg)
+    with pytest.raises(PlanningError, match="finite"):
+        plan(np.array([[np.nan, 0, 0]]), np.array([[0, 0, 1.0]]), cfg)
+    with pytest.raises(PlanningError, match="length zero"):
+        plan(np.array([[0.8, 0, 0]]), np.array([[0, 0, 0.0]]), cfg)
+    blocked = PlanningConfig(obstacles=(BoxObstacle(name="wall", size_m=(3, 3, 3), center_m=(0, 0, 0)),))
+    with pytest.raises(PlanningError, match="home_q is in collision"):
+        plan(np.array([[0.8, 0, 0]]), np.array([[0, 0, 1.0]]), blocked)
+
+
+def test_lamp_mask_rejects_wrong_height() -> None:
+    cfg = PlanningConfig()
+    arm = build_arm(cfg)
+    ik = LampIk(arm)
+    from planning.waypoints import lamp_targets
+
+    tg = lamp_targets(np.array([[0.8, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]), cfg.standoff_m)
+    q_ok = ik.solve(tg[0].position, tg[0].axis, canonical_seeds(tg[0].position)[0]).q
+    q_high = ik.solve(tg[0].position + [0, 0, 0.01], tg[0].axis, q_ok).q
+    q_tilt = ik.solve(tg[0].position, np.array([np.sin(0.2), 0, -np.cos(0.2)]), q_ok).q
+    assert lamp_on_mask(arm, np.array([q_ok, q_high, q_tilt]), tg, cfg).tolist() == [True, False, False]
