@@ -109,6 +109,89 @@ def bench_selection(runs: int, config: str | None) -> dict[str, Any]:
     return {"cases": out}
 
 
+def bench_table_points(spacing: float = 0.07) -> Any:
+    """The planning benchmark: a 1.2 m x 0.6 m table, its near edge 0.5 m from the arm base,
+    points ``spacing`` apart on its top (z = 0, the base's mounting height)."""
+    import numpy as np
+
+    xs = np.arange(0.5 + spacing / 2, 1.1, spacing)
+    ys = np.arange(-0.6 + spacing / 2, 0.6, spacing)
+    x, y = np.meshgrid(xs, ys)
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+
+
+def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
+    import time
+
+    import numpy as np
+
+    from app.config import load_config
+    from app.tsp_reference import reference_path
+    from planning.config import BoxObstacle
+    from planning.ik import LampIk
+    from planning.ordering import path_length, tsp
+    from planning.planner import build_arm, plan, stop_and_go_duration
+
+    base = load_config(config).planning
+    table = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
+    cfg = base.model_copy(update={"obstacles": (*base.obstacles, table)})
+    pts = bench_table_points()
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    arm = build_arm(cfg)
+    plans, totals = [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        plans.append(plan(pts, nrm, cfg, arm=arm))
+        totals.append((time.perf_counter() - t0) * 1e3)
+    p = plans[-1]
+    stages = {k: round(statistics.median(pl.timings_ms[k] for pl in plans), 1) for k in p.timings_ms}
+    # IK per waypoint, along the planned order, each seeded by the previous solution
+    ik = LampIk(arm)
+    ik_us = []
+    for _ in range(runs):
+        seed = p.waypoints[0].q
+        for w in p.waypoints:
+            t0 = time.perf_counter()
+            r = ik.solve(w.target.position, w.target.axis, seed)
+            ik_us.append((time.perf_counter() - t0) * 1e6)
+            seed = r.q
+    speeds = []
+    for v in (0.05, 0.10, 0.20):
+        c = cfg.model_copy(update={"max_lamp_speed_m_s": v})
+        pv = plan(pts, nrm, c, arm=arm)
+        b = stop_and_go_duration(pv, c)
+        speeds.append({"max_lamp_speed_m_s": v, "duration_s": round(pv.trajectory.duration_s, 1),
+                       "stop_and_go_s": round(b, 1), "ratio": round(b / pv.trajectory.duration_s, 2)})
+    rng = np.random.default_rng(0)
+    tsp_cases = []
+    for _ in range(5):
+        q = rng.uniform(0, 1, (200, 3)) * [1.2, 0.6, 0.02]
+        ts = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            o = tsp(q, start=np.zeros(3))
+            ts.append((time.perf_counter() - t0) * 1e3)
+        ref = reference_path(q, int(o[0]), seconds=2.0)
+        tsp_cases.append({"ms": statistics.median(ts), "gap": path_length(q, o) / path_length(q, ref) - 1})
+    return {
+        "points": len(pts),
+        "waypoints": len(p.waypoints),
+        "unreachable": len(p.unreachable),
+        "strokes": len(p.strokes),
+        "plan_ms": round(statistics.median(totals), 1),
+        "stages_ms": stages,
+        "ik_us_per_waypoint": round(statistics.median(ik_us), 1),
+        "duration_s": round(p.trajectory.duration_s, 1),
+        "stop_and_go_s": round(stop_and_go_duration(p, cfg), 1),
+        "lamp_speeds": speeds,
+        "tsp_200": {
+            "ms_median": round(statistics.median(c["ms"] for c in tsp_cases), 1),
+            "gap_to_reference_max": round(max(c["gap"] for c in tsp_cases), 4),
+            "gap_to_reference_median": round(statistics.median(c["gap"] for c in tsp_cases), 4),
+        },
+    }
+
+
 def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
     """Stages as rows, cases as columns (fits a terminal whatever the number of stages)."""
     from rich.console import Console
@@ -126,7 +209,7 @@ def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
 
 def run(what: str, as_json: bool, runs: int | None, config: str | None) -> int:
     if runs is None:
-        runs = 20 if what == "selection" else 10
+        runs = {"selection": 20, "planning": 5}.get(what, 10)
     if runs < 1:
         raise ConfigError(f"--runs: {runs} is out of range (allowed: >= 1)")
     if what == "perception":
@@ -152,4 +235,28 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None) -> int:
                           f"{c['speedup']:.1f}x", f"{c['cleaning_points']} / {c['cleaning_points_open3d']}")
             Console(width=120).print(t)
         return 0
-    raise ConfigError(f"bench: unknown benchmark '{what}' (allowed: perception, selection)")
+    if what == "planning":
+        res = bench_planning(runs, config)
+        if as_json:
+            print(json.dumps(res))
+        else:
+            from rich.console import Console
+            from rich.table import Table
+
+            t = Table(title=f"planning: 1.2 x 0.6 m table, {res['points']} points 70 mm apart, median of {runs} runs")
+            t.add_column("measure")
+            t.add_column("value", justify="right")
+            t.add_row("waypoints / unreachable / strokes", f"{res['waypoints']} / {res['unreachable']} / {res['strokes']}")
+            t.add_row("whole plan (ms)", f"{res['plan_ms']:.0f}")
+            for k, v in res["stages_ms"].items():
+                t.add_row(f"  {k} (ms)", f"{v:.1f}")
+            t.add_row("IK per waypoint (us)", f"{res['ik_us_per_waypoint']:.0f}")
+            for sp in res["lamp_speeds"]:
+                t.add_row(f"duration at {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
+                          f"{sp['duration_s']} / {sp['stop_and_go_s']} ({sp['ratio']}x)")
+            ts = res["tsp_200"]
+            t.add_row("TSP 200 points: ms / gap to OR-Tools (median, max)",
+                      f"{ts['ms_median']:.1f} / {100 * ts['gap_to_reference_median']:.2f}%, {100 * ts['gap_to_reference_max']:.2f}%")
+            Console(width=110).print(t)
+        return 0
+    raise ConfigError(f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning)")

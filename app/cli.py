@@ -82,6 +82,14 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    from app.config import load_config
+    from app.plan_cmd import run_plan
+
+    cfg = load_config(args.config)
+    return run_plan(Path(args.points), Path(args.frame) if args.frame else None, cfg, Path(args.out), args.quiet)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from app import bench
 
@@ -112,10 +120,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress display and no summary lines")
     s.set_defaults(fn=cmd_perceive)
 
+    pl = sub.add_parser("plan", help="cleaning points -> a timed joint trajectory with a lamp schedule")
+    pl.add_argument("--points", required=True, help="CSV with header x,y,z,nx,ny,nz (metres, base frame)")
+    pl.add_argument("--frame", help="a 'uvd perceive' output folder: its clouds become the collision scene")
+    pl.add_argument("--out", required=True, help="output folder")
+    pl.add_argument("--config", help="YAML file laid over config/default.yaml")
+    pl.add_argument("--quiet", action="store_true", help="no summary lines")
+    pl.set_defaults(fn=cmd_plan)
+
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
-    b.add_argument("what", choices=["perception", "selection"], help="which benchmark")
+    b.add_argument("what", choices=["perception", "selection", "planning"], help="which benchmark")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.add_argument("--runs", type=int, help="runs per case (default: 10 perception, 20 selection)")
+    b.add_argument("--runs", type=int, help="runs per case (default: 10 perception, 20 selection, 5 planning)")
     b.add_argument("--config", help="YAML file laid over config/default.yaml")
     b.set_defaults(fn=cmd_bench)
 

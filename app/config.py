@@ -21,6 +21,7 @@ import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
 from perception.config import PerceptionConfig
+from planning.config import PlanningConfig
 from selection.config import SelectionConfig
 from uvd.frozen import Frozen
 from uvd.errors import ConfigError
@@ -68,6 +69,7 @@ class UvdConfig(Frozen):
 
     perception: PerceptionConfig = PerceptionConfig()
     selection: SelectionConfig = SelectionConfig()
+    planning: PlanningConfig = PlanningConfig()
     camera: CameraConfig = CameraConfig()
 
 

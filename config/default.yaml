@@ -68,5 +68,40 @@ selection:                      # the paper's Algorithm 1 (cleaning points) plus
   normal_max_window_px: 40
   seed: 0
 
+planning:                       # cleaning points -> joint trajectory (uvd plan)
+  robot: ur10e                  # the UR10e from UR's DH parameters
+  T_flange_lamp:                # flange -> lamp centre; tool z = the lamp's axis, out of the disc
+    - [1.0, 0.0, 0.0, 0.0]
+    - [0.0, 1.0, 0.0, 0.0]
+    - [0.0, 0.0, 1.0, 0.12]
+    - [0.0, 0.0, 0.0, 1.0]
+  T_flange_camera:              # flange -> wrist camera optical frame
+    - [1.0, 0.0, 0.0, 0.0]
+    - [0.0, 1.0, 0.0, -0.085]
+    - [0.0, 0.0, 1.0, 0.03]
+    - [0.0, 0.0, 0.0, 1.0]
+  lamp_diameter_m: 0.125        # the paper's LED disc
+  lamp_length_m: 0.08           # housing behind the disc (collision cylinder)
+  standoff_m: 0.038             # lamp to surface along the normal, 0.025 to 0.05 (1 to 2 inches)
+  ordering: tsp                 # tsp | zigzag
+  max_lamp_speed_m_s: 0.10      # cap on the lamp's speed while over the target
+  velocity_scale: 1.0           # of the UR10e joint speed limits (120/120/180/180/180/180 deg/s)
+  acceleration_scale: 1.0       # of uvd's joint accelerations (2/2/3/4/4/4 rad/s^2)
+  max_jerk_rad_s3: 20.0         # Ruckig moves
+  stroke_max_gap_m: null        # waypoints farther apart start a new stroke (null: 1.6 x the
+                                # median spacing of the points)
+  stroke_max_joint_step_rad: 0.6
+  retreat_m: 0.08               # lift along the normal before moving between strokes
+  home_q: [3.1416, -1.3, 1.6, -1.87, -1.5708, 0.0]  # rad; arm over the workspace in front (+x)
+  collision_resolution_m: 0.01  # octree cell of the perceived clouds
+  check_step_rad: 0.01          # largest joint step between collision checks
+  ompl_time_s: 1.0              # RRTConnect budget per transition
+  sample_hz: 500.0              # trajectory.csv rate (the e-series servo rate)
+  lamp_on_tolerance_m: 0.005    # lamp on only within this of the standoff...
+  lamp_on_angle_deg: 5.0        # ...and facing the surface within this
+  obstacles: []                 # static boxes in the base frame: table slab, walls, mobile base, e.g.
+                                # - {name: table, size_m: [0.6, 1.2, 0.05], center_m: [0.8, 0.0, -0.026], yaw_deg: 0.0}
+  seed: 0
+
 camera:
   T_base_camera: null           # 4x4 row-major base <- camera; null = clouds in camera frame

@@ -51,7 +51,7 @@ class PlanningConfig(Frozen):
     velocity_scale: float = Field(1.0, gt=0.0, le=1.0)
     acceleration_scale: float = Field(1.0, gt=0.0, le=1.0)
     max_jerk_rad_s3: float = Field(20.0, gt=0.0, le=1000.0)
-    stroke_max_gap_m: float = Field(0.11, gt=0.0, le=1.0)
+    stroke_max_gap_m: float | None = Field(None, gt=0.0, le=1.0)  # None: 1.6 x the points' spacing
     stroke_max_joint_step_rad: float = Field(0.6, gt=0.0, le=6.3)
     retreat_m: float = Field(0.08, ge=0.0, le=0.5)
     home_q: tuple[float, float, float, float, float, float] = (3.1416, -1.3, 1.6, -1.87, -1.5708, 0.0)

@@ -27,7 +27,7 @@ from planning.ik import LampIk, canonical_seeds
 from planning.ordering import path_length, tsp, zigzag
 from planning.paths import joint_path
 from planning.robot import ArmModel, ArmSpec
-from planning.timing import Piece, move_piece, stroke_piece
+from planning.timing import Piece, dwell_piece, move_piece, stroke_piece
 from planning.waypoints import LampTarget, lamp_targets
 from uvd.errors import PlanningError
 
@@ -65,6 +65,7 @@ class Plan:
     tour_length_m: float
     trajectory: Trajectory
     timings_ms: dict[str, float] = field(default_factory=dict)
+    transition_s: float = 0.0  # time outside strokes: approach, retreat, travel, home
 
 
 def build_arm(cfg: PlanningConfig) -> ArmModel:
@@ -83,7 +84,7 @@ def build_world(arm: ArmModel, cfg: PlanningConfig, cloud: NDArray[np.float64] |
 
 
 def lamp_on_mask(
-    arm: ArmModel, q: NDArray[np.float64], targets: list[LampTarget], cfg: PlanningConfig
+    arm: ArmModel, q: NDArray[np.float64], targets: list[LampTarget], cfg: PlanningConfig, lateral_m: float = 0.1
 ) -> NDArray[np.bool_]:
     """True where the lamp is over a target point's surface at the standoff (within the
     tolerance) and facing it (within the angle), for each configuration in ``q``."""
@@ -103,7 +104,7 @@ def lamp_on_mask(
     return (
         (np.abs(height - cfg.standoff_m) <= cfg.lamp_on_tolerance_m)
         & (facing >= np.cos(np.radians(cfg.lamp_on_angle_deg)))
-        & (lateral <= cfg.stroke_max_gap_m)
+        & (lateral <= lateral_m)
     )
 
 
@@ -145,7 +146,21 @@ def plan(
     if cfg.ordering == "tsp":
         order = tsp(lamp_pos, start=home_lamp)
     else:
-        order = zigzag(lamp_pos, cfg.stroke_max_gap_m / 1.5, start=home_lamp)
+        spacing = cfg.stroke_max_gap_m / 1.6 if cfg.stroke_max_gap_m else 0.07
+        if cfg.stroke_max_gap_m is None and len(lamp_pos) >= 2:
+            from scipy.spatial import cKDTree
+
+            spacing = float(np.median(cKDTree(lamp_pos).query(lamp_pos, k=2)[0][:, 1]))
+        order = zigzag(lamp_pos, spacing, start=home_lamp)
+    if cfg.stroke_max_gap_m is not None:
+        gap = cfg.stroke_max_gap_m
+    elif len(lamp_pos) >= 2:
+        from scipy.spatial import cKDTree
+
+        nn, _ = cKDTree(lamp_pos).query(lamp_pos, k=2)
+        gap = 1.6 * float(np.median(nn[:, 1]))
+    else:
+        gap = 0.1
     lap("ordering")
 
     ik = LampIk(arm)
@@ -184,7 +199,7 @@ def plan(
     for k, w in enumerate(waypoints):
         if strokes:
             prev = waypoints[strokes[-1][-1]]
-            near = np.linalg.norm(w.target.position - prev.target.position) <= cfg.stroke_max_gap_m
+            near = np.linalg.norm(w.target.position - prev.target.position) <= gap
             step = np.abs(w.q - prev.q).max() <= cfg.stroke_max_joint_step_rad
             if near and step and world.segment_free(prev.q, w.q, cfg.check_step_rad):
                 strokes[-1].append(k)
@@ -217,8 +232,10 @@ def plan(
                 raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
             pieces.append(move_piece(above, first.q, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: approach"))
         if len(stroke) > 1:
-            qs = np.array([waypoints[k].q for k in stroke])
+            qs = stroke_knots([waypoints[k] for k in stroke], ik)
             pieces.append(stroke_piece(qs, arm, cfg.max_lamp_speed_m_s, vel, acc, f"stroke {si + 1}"))
+        else:  # a lone point: rest over it as long as a sweep would spend on it
+            pieces.append(dwell_piece(first.q, (gap / 1.6) / cfg.max_lamp_speed_m_s))
         up = retreat_q(last)
         if np.abs(up - last.q).max() > 1e-9:
             if not world.segment_free(last.q, up, cfg.check_step_rad):
@@ -230,7 +247,7 @@ def plan(
 
     traj = sample_pieces(pieces, cfg.sample_hz, home)
     check_stroke_samples(world, traj, pieces, cfg)
-    on = lamp_on_mask(arm, traj.q[traj.lamp], [w.target for w in waypoints], cfg)
+    on = lamp_on_mask(arm, traj.q[traj.lamp], [w.target for w in waypoints], cfg, gap)
     lamp = traj.lamp.copy()
     lamp[np.flatnonzero(traj.lamp)[~on]] = False
     traj = Trajectory(traj.t, traj.q, traj.qd, traj.qdd, lamp)
@@ -244,7 +261,49 @@ def plan(
         tour_length_m=path_length(lamp_pos, order) if len(order) else 0.0,
         trajectory=traj,
         timings_ms=timings,
+        transition_s=float(sum(pc.duration for pc in pieces if pc.kind == "move")),
     )
+
+
+#: Where, along each straight lamp segment of a stroke, extra spline knots are put: a cubic
+#: spline through the waypoints alone swings wide of the straight lines at every corner.
+KNOT_FRACTIONS = (0.1, 0.5, 0.9)
+
+
+def stroke_knots(ws: list[Waypoint], ik: LampIk) -> NDArray[np.float64]:
+    """Joint knots of a stroke: the waypoints, and IK solutions on the straight lamp line
+    between neighbours (the lamp's axis interpolated), each seeded by the previous knot."""
+    out = [ws[0].q]
+    for a, b in zip(ws[:-1], ws[1:], strict=True):
+        for f in KNOT_FRACTIONS:
+            pos = (1 - f) * a.target.position + f * b.target.position
+            ax = (1 - f) * a.target.axis + f * b.target.axis
+            r = ik.solve(pos, ax / np.linalg.norm(ax), out[-1])
+            if r.ok:
+                out.append(r.q)
+        out.append(b.q)
+    return np.asarray(out)
+
+
+def stop_and_go_duration(p: Plan, cfg: PlanningConfig) -> float:
+    """The baseline a user would otherwise run: move to each waypoint, rest, move on.
+
+    Same order, same joint limits, the same transitions between strokes and home; within a
+    stroke, each hop is a rest-to-rest move (Ruckig, lamp off) and at each waypoint the lamp
+    rests for ``spacing / max_lamp_speed`` (the time the continuous sweep spends per point,
+    so both deliver the same mean exposure per point).
+    """
+    arm = p.arm
+    vel, acc = arm.max_vel * cfg.velocity_scale, arm.max_acc * cfg.acceleration_scale
+    total = 0.0
+    for stroke in p.strokes:
+        ws = [p.waypoints[k] for k in stroke]
+        for a, b in zip(ws[:-1], ws[1:], strict=True):
+            hop = move_piece(a.q, b.q, vel, acc, cfg.max_jerk_rad_s3, "baseline")
+            dwell = float(np.linalg.norm(b.target.position - a.target.position)) / cfg.max_lamp_speed_m_s
+            total += hop.duration + dwell
+    # the transitions (approach, retreat, travel, home) are the same pieces in both
+    return total + p.transition_s
 
 
 def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> Trajectory:

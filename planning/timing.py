@@ -2,10 +2,10 @@
 
 Both libraries are hidden here behind :class:`Piece`, uvd's own trajectory piece. TOPPRA
 gets the joint velocity and acceleration limits and the lamp speed cap (as a joint-velocity
-limit that varies along the path so that |J_p q'(s)| s' <= v_max); limits are handed over
-with a 3% margin, since TOPPRA's constant-acceleration parametrisation can overshoot a
-bound slightly between grid points, and every sample is checked against the real limits
-afterwards. Ruckig makes rest-to-rest, jerk-limited moves (never ``intermediate_positions``,
+limit that varies along the path so that |dp/ds| s' <= v_max); limits are handed over with
+a 3% margin, TOPPRA's grid holds a point on every knot and four per knot interval, and the
+result is sampled at 1 kHz against the real limits: where the spline between grid points
+still overshoots, the acceleration bound is tightened and TOPPRA runs again. Ruckig makes rest-to-rest, jerk-limited moves (never ``intermediate_positions``,
 which its free build sends to a cloud service). Every result is checked; a failure is a
 :class:`uvd.PlanningError` saying what failed where.
 """
@@ -38,7 +38,6 @@ def stroke_piece(
     where: str,
 ) -> Piece:
     """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline)."""
-    import pinocchio as pin
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
@@ -50,28 +49,44 @@ def stroke_piece(
     ss = np.concatenate([[0.0], np.cumsum(np.maximum(seg, 1e-6))])
     path = ta.SplineInterpolator(ss, qs, bc_type="clamped")
     vmax = vel * MARGIN
-    m, d, fid = arm.model, arm.data, arm.lamp_frame
-    ref = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    # grid points on every knot and 4 per knot interval: the spline's curvature changes at knots
+    sub = np.linspace(0.0, 1.0, 5)[:-1]
+    grid = np.append((ss[:-1, None] + np.diff(ss)[:, None] * sub[None, :]).ravel(), ss[-1])
+    # lamp speed per unit path speed, |dp/ds|, at every grid point at once (vectorised FK)
+    eps = 1e-5
+    lo, hi = np.clip(grid - eps, 0, ss[-1]), np.clip(grid + eps, 0, ss[-1])
+    p_lo = (arm.poses(path(lo)))[:, :3, 3]
+    p_hi = (arm.poses(path(hi)))[:, :3, 3]
+    lamp_per_sd = np.linalg.norm(p_hi - p_lo, axis=1) / np.maximum(hi - lo, 1e-12)
+    dq_grid = np.abs(path(grid, 1))
 
     def vlim(s: float) -> NDArray[np.float64]:
-        q = path(s)
-        dq = path(s, 1)
-        jp = pin.computeFrameJacobian(m, d, q, fid, ref)[:3]
-        speed_per_sd = float(np.linalg.norm(jp @ dq))
+        k = min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)
         lim = vmax.copy()
-        if speed_per_sd > 1e-9:
-            lim = np.minimum(lim, np.abs(dq) * (max_lamp_speed * MARGIN / speed_per_sd) + 1e-9)
+        if lamp_per_sd[k] > 1e-9:
+            lim = np.minimum(lim, dq_grid[k] * (max_lamp_speed * MARGIN / lamp_per_sd[k]) + 1e-9)
         return np.stack([-lim, lim], axis=1)
 
-    cons = [
-        constraint.JointVelocityConstraintVarying(vlim),
-        constraint.JointAccelerationConstraint(np.stack([-acc * MARGIN, acc * MARGIN], axis=1)),
-    ]
-    n_grid = int(min(400, max(50, 20 * len(qs))))
-    inst = algo.TOPPRA(cons, path, parametrizer="ParametrizeConstAccel", gridpoints=np.linspace(0, ss[-1], n_grid))
-    traj = inst.compute_trajectory(0.0, 0.0)
-    if traj is None:
-        raise PlanningError(f"{where}: TOPPRA found no time parameterisation of the stroke")
+    scale = 1.0
+    for _attempt in range(6):
+        cons = [
+            constraint.JointVelocityConstraintVarying(vlim),
+            constraint.JointAccelerationConstraint(np.stack([-acc * MARGIN * scale, acc * MARGIN * scale], axis=1)),
+        ]
+        inst = algo.TOPPRA(cons, path, parametrizer="ParametrizeSpline", gridpoints=grid)
+        traj = inst.compute_trajectory(0.0, 0.0)
+        if traj is None:
+            raise PlanningError(f"{where}: TOPPRA found no time parameterisation of the stroke")
+        # the limits hold at the grid points; between them the splines' curvature can push the
+        # acceleration over: check densely and tighten until every sample is within bounds
+        tt = np.linspace(0.0, float(traj.duration), max(200, int(float(traj.duration) * 1000)))
+        over = float((np.abs(traj(tt, 2)) / acc).max())
+        over_v = float((np.abs(traj(tt, 1)) / vel).max())
+        if over <= 1.0 and over_v <= 1.0:
+            break
+        scale *= 0.95 / max(over, 1.0)
+    else:
+        raise PlanningError(f"{where}: the stroke's accelerations stay over the limits after tightening")
     dur = float(traj.duration)
 
     def sample(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -79,6 +94,17 @@ def stroke_piece(
         return np.atleast_2d(traj(tt)), np.atleast_2d(traj(tt, 1)), np.atleast_2d(traj(tt, 2))
 
     return Piece(dur, sample, "stroke")
+
+
+def dwell_piece(q: NDArray[np.float64], duration: float) -> Piece:
+    """The arm at rest at ``q`` (a lone waypoint's exposure)."""
+    qq = np.asarray(q, np.float64)
+
+    def sample(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        n = len(np.atleast_1d(t))
+        return np.tile(qq, (n, 1)), np.zeros((n, 6)), np.zeros((n, 6))
+
+    return Piece(float(duration), sample, "stroke")
 
 
 def move_piece(
