@@ -69,7 +69,7 @@ selection:                      # the paper's Algorithm 1 (cleaning points) plus
   seed: 0
 
 planning:                       # cleaning points -> joint trajectory (uvd plan)
-  robot: ur10e                  # the UR10e from UR's DH parameters
+  robot: ur10e                  # ur10e (UR's DH, capsules) | ur10 (CB-series, example-robot-data meshes)
   T_flange_lamp:                # flange -> lamp centre; tool z = the lamp's axis, out of the disc
     - [1.0, 0.0, 0.0, 0.0]
     - [0.0, 1.0, 0.0, 0.0]

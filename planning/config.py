@@ -40,7 +40,7 @@ class BoxObstacle(Frozen):
 
 
 class PlanningConfig(Frozen):
-    robot: Literal["ur10e"] = "ur10e"
+    robot: Literal["ur10e", "ur10"] = "ur10e"
     T_flange_lamp: Matrix4 = _translation(0.0, 0.0, 0.12)
     T_flange_camera: Matrix4 = _translation(0.0, -0.085, 0.03)
     lamp_diameter_m: float = Field(0.125, gt=0.0, le=0.5)

@@ -26,7 +26,7 @@ from planning.config import PlanningConfig
 from planning.ik import LampIk, canonical_seeds
 from planning.ordering import path_length, tsp, zigzag
 from planning.paths import joint_path
-from planning.robot import ArmModel, ArmSpec
+from planning.robot import ArmModel, arm_spec
 from planning.timing import Piece, dwell_piece, move_piece, stroke_piece
 from planning.waypoints import LampTarget, lamp_targets
 from uvd.errors import PlanningError
@@ -70,7 +70,7 @@ class Plan:
 
 def build_arm(cfg: PlanningConfig) -> ArmModel:
     return ArmModel(
-        ArmSpec(),
+        arm_spec(cfg.robot),
         np.asarray(cfg.T_flange_lamp, np.float64),
         np.asarray(cfg.T_flange_camera, np.float64),
         cfg.lamp_diameter_m,

@@ -33,6 +33,15 @@ UR10E_MAX_VEL = tuple(np.radians(v) for v in (120.0, 120.0, 180.0, 180.0, 180.0,
 #: conservative for a 2 kg lamp payload and smooth enough to keep servoJ tracking tight.
 UR10E_MAX_ACC = (2.0, 2.0, 3.0, 4.0, 4.0, 4.0)
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+#: The CB-series UR10 (UR's published DH), the second model: its collision meshes come from
+#: example-robot-data, which ships this robot (not the e-series).
+UR10_DH = {
+    "a": (0.0, -0.612, -0.5723, 0.0, 0.0, 0.0),
+    "d": (0.1273, 0.0, 0.0, 0.163941, 0.1157, 0.0922),
+    "alpha": (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0),
+}
+#: example-robot-data's URDF base_link is UR's DH base turned by pi about z.
+T_URDF_DH = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
 def dh_transform(a: float, d: float, alpha: float, theta: float) -> NDArray[np.float64]:
@@ -67,6 +76,29 @@ class ArmSpec:
     lower: tuple[float, ...] = (-2 * np.pi,) * 6
     upper: tuple[float, ...] = (2 * np.pi,) * 6
     link_radius_m: tuple[float, ...] = (0.08, 0.065, 0.055, 0.05, 0.05, 0.045)
+    meshes: bool = False  # collision from example-robot-data's UR10 meshes instead of capsules
+
+
+def arm_spec(name: str) -> ArmSpec:
+    """The arm models uvd knows: 'ur10e' (capsules) and 'ur10' (CB-series, meshes)."""
+    if name == "ur10e":
+        return ArmSpec()
+    if name == "ur10":
+        return ArmSpec(name="ur10", dh=dict(UR10_DH), meshes=True)
+    raise ValueError(f"unknown robot {name!r} (known: ur10e, ur10)")
+
+
+def ur10_urdf() -> tuple[str, str]:
+    """Paths of example-robot-data's UR10 URDF and of the folder its package:// URLs start in."""
+    import importlib.metadata as md
+    from pathlib import Path
+
+    files = md.files("example-robot-data") or []
+    hits = [f for f in files if str(f).endswith("ur_description/urdf/ur10_robot.urdf")]
+    if not hits:
+        raise FileNotFoundError("example-robot-data does not ship ur10_robot.urdf")
+    urdf = Path(str(hits[0].locate()))
+    return str(urdf), str(urdf.parents[4])  # .../share, which holds example-robot-data/
 
 
 def _se3(t: NDArray[np.float64]):  # type: ignore[no-untyped-def]
@@ -133,11 +165,13 @@ class ArmModel:
         self.max_vel = np.asarray(spec.max_vel, np.float64)
         self.max_acc = np.asarray(spec.max_acc, np.float64)
 
-        # collision geometry: a capsule along each DH segment of a link, in its joint's frame
         g = pin.GeometryModel()
         r = spec.link_radius_m
         link_of: list[int] = []
-        for i in range(6):
+        if spec.meshes:
+            link_of = self._add_meshes(g, joint_ids)
+        for i in range(6 if not spec.meshes else 0):
+            # collision geometry: a capsule along each DH segment of a link, in its joint's frame
             jid = joint_ids[i]
             a, d = dh["a"][i], dh["d"][i]
             # the segment from this joint's origin along z by d, then along the rotated x by a
@@ -174,6 +208,34 @@ class ArmModel:
                         continue
                     g.addCollisionPair(pin.CollisionPair(ia, ib))
         self.geom_data = pin.GeometryData(g)
+
+    def _add_meshes(self, g, joint_ids: list[int]) -> list[int]:  # type: ignore[no-untyped-def]
+        """example-robot-data's UR10 collision meshes, moved onto this model's DH joints.
+
+        Both models turn about the same physical axes, so each URDF link sits at a fixed
+        placement in the DH joint frame of the same joint: found once at q = 0."""
+        import pinocchio as pin
+
+        urdf, share = ur10_urdf()
+        um = pin.buildModelFromUrdf(urdf)
+        ug = pin.buildGeomFromUrdf(um, urdf, pin.GeometryType.COLLISION, package_dirs=[share])
+        ud = um.createData()
+        q0 = np.zeros(6)
+        pin.forwardKinematics(um, ud, q0)
+        pin.forwardKinematics(self.model, self.data, q0)
+        to_dh = _se3(np.linalg.inv(T_URDF_DH))
+        link_of = []
+        for obj in ug.geometryObjects:
+            uj = obj.parentJoint
+            if uj == 0:
+                continue  # the base mesh: the mounting, not a moving link
+            dj = joint_ids[uj - 1]
+            world = to_dh * ud.oMi[uj] * obj.placement
+            place = self.data.oMi[dj].inverse() * world
+            mesh = pin.GeometryObject(obj.name, dj, place, obj.geometry)
+            g.addGeometryObject(mesh)
+            link_of.append(uj - 1)
+        return link_of
 
     def forward(self, q: NDArray[np.float64]) -> None:
         """Update every frame placement for configuration ``q``."""

@@ -111,29 +111,38 @@ def move_piece(
     qa: NDArray[np.float64], qb: NDArray[np.float64], vel: NDArray[np.float64], acc: NDArray[np.float64],
     jerk: float, where: str,
 ) -> Piece:
-    """A rest-to-rest, jerk-limited move along the straight joint segment (Ruckig)."""
-    from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+    """A rest-to-rest, jerk-limited move along the straight joint segment.
 
-    dof = 6
-    otg = Ruckig(dof)
-    inp = InputParameter(dof)
-    inp.current_position, inp.target_position = list(map(float, qa)), list(map(float, qb))
-    inp.current_velocity = inp.current_acceleration = [0.0] * dof
-    inp.target_velocity = inp.target_acceleration = [0.0] * dof
-    inp.max_velocity = list(map(float, vel))
-    inp.max_acceleration = list(map(float, acc))
-    inp.max_jerk = [float(jerk)] * dof
-    # phase synchronisation keeps the move on the straight (collision-checked) joint segment
-    inp.synchronization = Synchronization.Phase
-    traj = Trajectory(dof)
+    Ruckig times the path parameter s from 0 to 1 (one degree of freedom) with the tightest
+    of the joints' limits scaled by their share of the move, so q(t) = qa + s(t)(qb - qa)
+    stays exactly on the segment the collision checker passed (a 6-DoF Ruckig move, even
+    phase-synchronised, may leave it when the joints' limits differ).
+    """
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
+    dq = qb - qa
+    span = np.abs(dq)
+    moving = span > 1e-12
+    if not moving.any():
+        return Piece(0.0, lambda t: (np.tile(qa, (len(t), 1)), np.zeros((len(t), 6)), np.zeros((len(t), 6))), "move")
+    v = float(np.min(vel[moving] / span[moving]))
+    a = float(np.min(acc[moving] / span[moving]))
+    j = float(np.min(jerk / span[moving]))
+    otg = Ruckig(1)
+    inp = InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [1.0]
+    inp.current_velocity = inp.current_acceleration = [0.0]
+    inp.target_velocity = inp.target_acceleration = [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
+    traj = Trajectory(1)
     res = otg.calculate(inp, traj)
     if res not in (Result.Working, Result.Finished):
         raise PlanningError(f"{where}: Ruckig failed ({res.name})")
     dur = float(traj.duration)
 
     def sample(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        out = [traj.at_time(float(x)) for x in np.clip(t, 0.0, dur)]
-        q = np.array([o[0] for o in out])
-        return q, np.array([o[1] for o in out]), np.array([o[2] for o in out])
+        st = np.array([traj.at_time(float(x)) for x in np.clip(t, 0.0, dur)]).reshape(-1, 3)
+        return qa + st[:, :1] * dq, st[:, 1:2] * dq, st[:, 2:3] * dq
 
     return Piece(dur, sample, "move")

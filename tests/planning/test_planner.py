@@ -120,3 +120,26 @@ def test_lamp_mask_rejects_wrong_height() -> None:
     q_high = ik.solve(tg[0].position + [0, 0, 0.01], tg[0].axis, q_ok).q
     q_tilt = ik.solve(tg[0].position, np.array([np.sin(0.2), 0, -np.cos(0.2)]), q_ok).q
     assert lamp_on_mask(arm, np.array([q_ok, q_high, q_tilt]), tg, cfg).tolist() == [True, False, False]
+
+
+def test_ur10_plans_too() -> None:
+    pts = table_points(0.14)
+    cfg = PlanningConfig(robot="ur10", obstacles=(TABLE,))
+    p = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg)
+    assert len(p.waypoints) >= 0.8 * len(pts)
+    assert p.trajectory.lamp.any()
+    world = CollisionWorld(p.arm, [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles])
+    assert not any(world.in_collision(p.trajectory.q[k]) for k in range(0, len(p.trajectory.t), 25))
+
+
+def test_perceived_scene_is_an_obstacle() -> None:
+    """A box-shaped object cloud next to the points: no sample of the lamp or arm enters it."""
+    pts = table_points(0.07, x0=0.6, depth=0.3, width=0.4)
+    xs, ys, zs = np.meshgrid(np.linspace(0.7, 0.76, 7), np.linspace(-0.03, 0.03, 7), np.linspace(0.0, 0.12, 13))
+    obj = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+    keep = np.min(np.linalg.norm(pts[:, None, :2] - obj[None, :, :2], axis=2), axis=1) > 0.1
+    cfg = PlanningConfig(obstacles=(TABLE,))
+    p = plan(pts[keep], np.tile([0.0, 0.0, 1.0], (int(keep.sum()), 1)), cfg, cloud=obj)
+    world = CollisionWorld(p.arm, [], obj, cfg.collision_resolution_m)
+    assert not any(world.in_collision(p.trajectory.q[k]) for k in range(0, len(p.trajectory.t), 5))
+    assert len(p.waypoints) > 0

@@ -37,3 +37,30 @@ def test_limits_and_geometry() -> None:
     names = [o.name for o in a.geom.geometryObjects]
     assert "lamp" in names and "camera" in names and sum(n.startswith("link") for n in names) == 6
     assert len(a.geom.collisionPairs) > 0
+
+
+def test_ur10_meshes_follow_the_urdf() -> None:
+    """The second model: UR10 (CB-series) DH kinematics with example-robot-data's meshes."""
+    import pinocchio as pin
+
+    from planning.robot import T_URDF_DH, arm_spec, ur10_urdf
+
+    t = np.eye(4)
+    t[2, 3] = 0.12
+    a = ArmModel(arm_spec("ur10"), t, np.eye(4))
+    urdf, share = ur10_urdf()
+    um = pin.buildModelFromUrdf(urdf)
+    ug = pin.buildGeomFromUrdf(um, urdf, pin.GeometryType.COLLISION, package_dirs=[share])
+    ud, ugd = um.createData(), pin.GeometryData(ug)
+    names = [o.name for o in ug.geometryObjects]
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        assert np.abs(a.pose(q, "flange") - dh_forward(q, a.spec.dh)).max() < 1e-9
+        pin.updateGeometryPlacements(um, ud, ug, ugd, q)
+        pin.updateGeometryPlacements(a.model, a.data, a.geom, a.geom_data, q)
+        for k, obj in enumerate(a.geom.geometryObjects):
+            if obj.name in names:
+                expected = np.linalg.inv(T_URDF_DH) @ ugd.oMg[names.index(obj.name)].homogeneous
+                assert np.abs(expected - a.geom_data.oMg[k].homogeneous).max() < 1e-9
+    assert sum(o.name.endswith("_link_0") for o in a.geom.geometryObjects) >= 6
