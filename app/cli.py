@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from uvd import __version__
-from uvd.errors import UvdError
+from uvd.errors import ConfigError, UvdError
 
 log = logging.getLogger("uvd")
 
@@ -90,6 +90,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return run_plan(Path(args.points), Path(args.frame) if args.frame else None, cfg, Path(args.out), args.quiet)
 
 
+def cmd_sim_robot(args: argparse.Namespace) -> int:
+    from drivers.ursim.server import main as sim_main
+
+    if not args.host.startswith("127.") and not args.any_address:
+        raise ConfigError(f"--host {args.host}: loopback only (127.x.y.z) unless --any-address is given")
+    print(f"simulated UR10e controller on {args.host}: dashboard 29999, script 30003, RTDE 30004, faults {args.fault_port}",
+          flush=True)
+    return sim_main(args.host, args.fault_port)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from app import bench
 
@@ -127,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--config", help="YAML file laid over config/default.yaml")
     pl.add_argument("--quiet", action="store_true", help="no summary lines")
     pl.set_defaults(fn=cmd_plan)
+
+    sr = sub.add_parser("sim-robot", help="a simulated UR10e controller that ur_rtde drives")
+    sr.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    sr.add_argument("--fault-port", type=int, default=30099, help="fault-injection text port (default 30099)")
+    sr.add_argument("--any-address", action="store_true", help="allow a non-loopback --host")
+    sr.set_defaults(fn=cmd_sim_robot)
 
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
     b.add_argument("what", choices=["perception", "selection", "planning"], help="which benchmark")

@@ -1,0 +1,312 @@
+"""The arm over ur_rtde: state, moveJ for home moves, and 500 Hz trajectory streaming.
+
+The same class drives a real UR10e and the controller simulator (``uvd sim-robot``): only
+the address changes. Streaming runs in a dedicated process that owns its own RTDE
+interfaces (``initPeriod`` / ``servoJ`` / ``waitPeriod`` every 2 ms), so nothing else in uvd
+can delay a cycle. The lamp is a standard digital output switched from the trajectory's lamp
+schedule in the same cycle. A watchdog in that loop stops on: protective or emergency stop,
+a lost connection, an opened interlock (a digital input), or a stream underrun (a cycle that
+could not be served in time): servoStop, lamp off, and a :class:`StreamFault` to the caller
+with the trajectory time reached, so a run can resume from there.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvd.errors import DriverError
+
+
+#: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
+STALE_S = 0.02
+#: Minimum command rate the control script accepts before it stops the program.
+WATCHDOG_HZ = 100.0
+
+
+class StreamFault(DriverError):
+    """Streaming stopped on a fault; ``t_reached`` is the trajectory time last commanded."""
+
+    def __init__(self, kind: str, t_reached: float, detail: str = ""):
+        super().__init__(f"streaming stopped: {kind} at t = {t_reached:.3f} s{': ' + detail if detail else ''}")
+        self.kind, self.t_reached, self.detail = kind, t_reached, detail
+
+
+@dataclass(frozen=True)
+class ArmState:
+    q: tuple[float, ...]
+    tcp_pose: tuple[float, ...]
+    robot_mode: int
+    safety_mode: int
+    protective_stop: bool
+    emergency_stop: bool
+    digital_in: int
+    digital_out: int
+    connected: bool
+
+
+@dataclass(frozen=True)
+class StreamResult:
+    t_reached: float
+    cycles: int
+    late_cycles: int
+    period_ms_p50: float
+    period_ms_p99: float
+    period_ms_max: float
+
+
+def _stream_worker(host: str, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
+                   lamp_output: int, interlock_input: int | None, lookahead: float, gain: float,
+                   out: Any) -> None:
+    """The streaming loop, in its own process."""
+    import rtde_control
+    import rtde_io
+    import rtde_receive
+
+    k_reached = 0
+    lamp_on = False
+    try:
+        ctrl = rtde_control.RTDEControlInterface(host)
+        recv = rtde_receive.RTDEReceiveInterface(host)
+        io = rtde_io.RTDEIOInterface(host)
+    except RuntimeError as e:
+        out.send(("fault", "connect", 0.0, str(e)))
+        return
+
+    def lamp_off() -> None:
+        try:
+            io.setStandardDigitalOut(lamp_output, False)
+        except Exception:  # noqa: BLE001 - the connection may be gone; the controller's safety I/O then takes over
+            pass
+
+    def fault(kind: str, detail: str = "") -> None:
+        lamp_off()
+        try:
+            ctrl.servoStop(10.0)
+        except Exception:  # noqa: BLE001
+            pass
+        if kind in ("program-stopped", "disconnect"):
+            # the interfaces see the controller on separate links: give the safety state a
+            # moment to arrive, then name the cause
+            deadline = time.monotonic() + 0.1
+            while time.monotonic() < deadline:
+                try:
+                    if recv.isEmergencyStopped():
+                        kind, detail = "estop", "emergency stop"
+                        break
+                    if recv.isProtectiveStopped():
+                        kind, detail = "protective-stop", "protective stop"
+                        break
+                except Exception:  # noqa: BLE001
+                    break
+                time.sleep(0.005)
+        out.send(("fault", kind, float(t[k_reached]), detail))
+
+    periods = []
+    late = 0
+    try:
+        lamp_off()
+        # the control script stops the program (and the controller drops the lamp output) if
+        # this loop stops feeding it for 1/100 s: a hung process or a lost link cannot leave
+        # the lamp on
+        ctrl.setWatchdog(WATCHDOG_HZ)
+        last = None
+        stamp, stamp_seen = -1.0, time.monotonic()
+        for k in range(len(t)):
+            t0 = ctrl.initPeriod()
+            now = time.monotonic()
+            if last is not None:
+                periods.append(now - last)
+                if now - last > 0.004:
+                    late += 1
+            last = now
+            if not (ctrl.isConnected() and recv.isConnected()):
+                return fault("disconnect", "RTDE connection lost")
+            ts = recv.getTimestamp()
+            if ts != stamp:
+                stamp, stamp_seen = ts, now
+            elif now - stamp_seen > STALE_S:
+                return fault("stale-state", f"no controller state for {1000 * (now - stamp_seen):.0f} ms")
+            if recv.isEmergencyStopped():
+                return fault("estop", "emergency stop")
+            if recv.isProtectiveStopped():
+                return fault("protective-stop", "protective stop")
+            if interlock_input is not None and not recv.getDigitalInState(interlock_input):
+                return fault("interlock", f"interlock input {interlock_input} opened")
+            if not ctrl.isProgramRunning():
+                return fault("program-stopped", "the control script is not running")
+            ok = ctrl.servoJ(q[k].tolist(), 0.0, 0.0, 0.002, lookahead, gain)
+            if not ok:
+                return fault("servo-refused", "servoJ was refused")
+            if bool(lamp[k]) != lamp_on:
+                io.setStandardDigitalOut(lamp_output, bool(lamp[k]))
+                lamp_on = bool(lamp[k])
+            k_reached = k
+            ctrl.waitPeriod(t0)
+        lamp_off()
+        ctrl.servoStop(10.0)
+        p = np.asarray(periods) * 1e3 if periods else np.zeros(1)
+        out.send(("done", float(t[k_reached]), len(t), late, float(np.median(p)), float(np.percentile(p, 99)), float(p.max())))
+    except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
+        fault("error", str(e).splitlines()[0] if str(e) else type(e).__name__)
+    finally:
+        try:
+            ctrl.disconnect()
+            recv.disconnect()
+            io.disconnect()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def _driver_main(host: str, lamp_output: int, interlock_input: int | None, lookahead: float, gain: float,
+                 conn: Any) -> None:
+    """The driver process: it alone holds ur_rtde interfaces (a dropped link can abort a
+    process from ur_rtde's receive thread; it must not be uvd's)."""
+    import rtde_control
+    import rtde_io
+    import rtde_receive
+
+    try:
+        recv = rtde_receive.RTDEReceiveInterface(host)
+        io = rtde_io.RTDEIOInterface(host)
+    except RuntimeError as e:
+        conn.send(("error", f"{host}: cannot connect to the controller ({e})"))
+        return
+    conn.send(("ok", None))
+    ctrl = None
+    while True:
+        try:
+            req = conn.recv()
+        except EOFError:
+            break
+        op = req[0]
+        try:
+            if op == "state":
+                conn.send(("ok", (tuple(recv.getActualQ()), tuple(recv.getActualTCPPose()), recv.getRobotMode(),
+                                  recv.getSafetyMode(), recv.isProtectiveStopped(), recv.isEmergencyStopped(),
+                                  recv.getActualDigitalInputBits(), recv.getActualDigitalOutputBits(),
+                                  recv.isConnected())))
+            elif op == "lamp":
+                io.setStandardDigitalOut(lamp_output, bool(req[1]))
+                conn.send(("ok", None))
+            elif op == "move_j":
+                io.setStandardDigitalOut(lamp_output, False)
+                if ctrl is None or not ctrl.isConnected():
+                    ctrl = rtde_control.RTDEControlInterface(host)
+                ok = ctrl.moveJ([float(v) for v in req[1]], req[2], req[3])
+                conn.send(("ok", None) if ok else ("error", "moveJ refused or interrupted (protective stop, program stopped?)"))
+            elif op == "execute":
+                if ctrl is not None:
+                    ctrl.disconnect()
+                    ctrl = None
+                _stream_worker(host, req[1], req[2], req[3], lamp_output, interlock_input, lookahead, gain, conn)
+            elif op == "quit":
+                break
+        except RuntimeError as e:
+            conn.send(("error", str(e).splitlines()[0] if str(e) else "ur_rtde error"))
+    for x in (ctrl, recv, io):
+        try:
+            if x is not None:
+                x.disconnect()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class UrRtdeArm:
+    """A UR arm (real or simulated) through ur_rtde 1.6.5, from a dedicated driver process."""
+
+    def __init__(self, host: str = "127.0.0.1", lamp_output: int = 0, interlock_input: int | None = None,
+                 lookahead_s: float = 0.1, gain: float = 300.0):
+        if not 0 <= lamp_output <= 7:
+            raise DriverError(f"lamp_output {lamp_output}: a standard digital output is 0 to 7")
+        if not 0.03 <= lookahead_s <= 0.2:
+            raise DriverError(f"lookahead_s {lookahead_s}: servoJ allows 0.03 to 0.2 s")
+        self.host, self.lamp_output, self.interlock_input = host, lamp_output, interlock_input
+        self.lookahead, self.gain = lookahead_s, gain
+        self._proc: Any = None
+        self._conn: Any = None
+
+    def connect(self, timeout_s: float = 20.0) -> None:
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_driver_main,
+            args=(self.host, self.lamp_output, self.interlock_input, self.lookahead, self.gain, child),
+            daemon=True,
+        )
+        self._proc.start()
+        self._conn = parent
+        status, detail = self._reply(timeout_s, "connect")
+        if status != "ok":
+            self.disconnect()
+            raise DriverError(detail)
+
+    def _reply(self, timeout_s: float, what: str) -> tuple[Any, ...]:
+        if self._conn is None:
+            raise DriverError("not connected")
+        try:
+            if not self._conn.poll(timeout_s):
+                raise DriverError(f"{self.host}: no answer to {what} within {timeout_s:.0f} s")
+            return tuple(self._conn.recv())
+        except (EOFError, OSError, BrokenPipeError):
+            raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
+
+    def _call(self, req: tuple[Any, ...], timeout_s: float = 10.0) -> Any:
+        if self._conn is None:
+            raise DriverError("not connected")
+        try:
+            self._conn.send(req)
+        except (OSError, BrokenPipeError):
+            raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
+        status, detail = self._reply(timeout_s, req[0])[:2]
+        if status != "ok":
+            raise DriverError(f"{self.host}: {detail}")
+        return detail
+
+    def disconnect(self) -> None:
+        if self._conn is not None:
+            try:
+                self._conn.send(("quit",))
+            except (OSError, BrokenPipeError):
+                pass
+        if self._proc is not None:
+            self._proc.join(3.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+        self._proc = self._conn = None
+
+    def state(self) -> ArmState:
+        v = self._call(("state",))
+        return ArmState(q=v[0], tcp_pose=v[1], robot_mode=v[2], safety_mode=v[3], protective_stop=v[4],
+                        emergency_stop=v[5], digital_in=v[6], digital_out=v[7], connected=v[8])
+
+    def lamp(self, on: bool) -> None:
+        self._call(("lamp", bool(on)))
+
+    def move_j(self, q: NDArray[np.float64], speed: float = 0.5, acceleration: float = 1.0) -> None:
+        self._call(("move_j", [float(v) for v in q], speed, acceleration), timeout_s=120.0)
+
+    def execute(self, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
+                timeout_s: float | None = None) -> StreamResult:
+        """Stream a sampled trajectory (2 ms apart) from the driver process; blocks until done."""
+        if len(t) < 2 or not np.allclose(np.diff(t), 0.002, atol=1e-6):
+            raise DriverError("the trajectory must be sampled every 2 ms (500 Hz)")
+        if self._conn is None:
+            raise DriverError("not connected")
+        self._conn.send(("execute", np.asarray(t), np.asarray(q), np.asarray(lamp, bool)))
+        limit = timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0
+        try:
+            msg = self._reply(limit, "execute")
+        except DriverError as e:
+            raise StreamFault("disconnect", float(t[0]), str(e)) from None
+        if msg[0] == "fault":
+            raise StreamFault(msg[1], msg[2], msg[3])
+        if msg[0] == "error":
+            raise StreamFault("error", float(t[0]), msg[1])
+        _, t_reached, cycles, late, p50, p99, pmax = msg
+        return StreamResult(t_reached, cycles, late, p50, p99, pmax)

@@ -1,0 +1,628 @@
+"""A UR e-series controller simulator that the real ur_rtde client drives.
+
+It answers the dashboard (29999), RTDE (30004) and script (30003) ports at the protocol
+level and emulates ur_rtde's control-script register protocol (it does not interpret
+URScript): a script upload that starts with ``def rtde_control():`` starts the program; then
+commands arrive in ``input_int_register_0`` with arguments in the input registers, and the
+simulator answers in ``output_int_register_0`` (1 ready, 2 done) as the script does.
+Motion follows the UR10e kinematics and joint limits of ``planning.robot``.
+
+Run it as its own process (``uvd sim-robot``): in the same process ur_rtde's constructors,
+which hold the GIL while blocking on socket reads, deadlock it. Several instances run side by
+side on 127.0.0.1, 127.0.0.2, ...
+
+Fault injection: a text port (default 30099) takes one command per line and answers ``ok``:
+``protective_stop``, ``estop``, ``release`` (clears both), ``drop`` (closes every client
+connection), ``freeze MS`` (RTDE output stops for MS milliseconds), ``di N 0|1`` (a standard
+digital input, e.g. the door interlock), ``state`` (one JSON line: the controller's state and
+the time, on its clock, of every change of the digital outputs), ``quit``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.ursim.rtde_types import input_type, output_type, pack, unpack
+
+log = logging.getLogger(__name__)
+
+DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT, FAULT_PORT = 29999, 30003, 30004, 30099
+CONTROLLER_VERSION = (5, 11, 0, 108249)
+SERIAL = "20235500001"
+PERIOD_S = 0.002
+
+# robot / safety / runtime codes (UR's RTDE guide)
+ROBOT_MODE_RUNNING, ROBOT_MODE_IDLE, ROBOT_MODE_POWER_OFF = 7, 5, 3
+SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP, SAFETY_ROBOT_EMERGENCY_STOP = 1, 3, 7
+RUNTIME_STOPPED, RUNTIME_PLAYING = 1, 2
+
+# control-script commands (ur_rtde 1.6) the simulator carries out
+CMD_MOVEJ, CMD_MOVEL, CMD_SPEEDJ, CMD_SERVOJ, CMD_SPEED_STOP, CMD_SERVO_STOP = 1, 3, 9, 11, 15, 16
+CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_STOPJ, CMD_SET_WATCHDOG, CMD_STOP_SCRIPT = 31, 33, 34, 35, 255
+#: commands the script serves without a done handshake (ur_rtde 1.6's list)
+REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
+
+
+@dataclass
+class State:
+    """The controller's state; every field is guarded by ``Sim.lock``."""
+
+    q: np.ndarray = field(default_factory=lambda: np.array([np.pi, -1.3, 1.6, -1.87, -np.pi / 2, 0.0]))
+    qd: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    qdd: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    target: np.ndarray = field(default_factory=lambda: np.array([np.pi, -1.3, 1.6, -1.87, -np.pi / 2, 0.0]))
+    robot_mode: int = ROBOT_MODE_RUNNING
+    safety_mode: int = SAFETY_NORMAL
+    runtime_state: int = RUNTIME_STOPPED
+    din: int = 0
+    dout: int = 0
+    in_int: list[int] = field(default_factory=lambda: [0] * 48)
+    in_double: list[float] = field(default_factory=lambda: [0.0] * 48)
+    out_int: list[int] = field(default_factory=lambda: [0] * 48)
+    out_double: list[float] = field(default_factory=lambda: [0.0] * 48)
+    mode: str = "idle"  # idle | movej | servoj | speedj | stop
+    cmd_active: int = 0
+    move_speed: float = 1.05
+    move_acc: float = 1.4
+    servo_time: float = 0.002
+    servo_lookahead: float = 0.1
+    servo_gain: float = 300.0
+    speed_target: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    stop_dec: float = 2.0
+    freeze_until: float = 0.0
+    t0: float = field(default_factory=time.monotonic)
+    dout_log: list[tuple[float, int]] = field(default_factory=list)
+    fault_log: list[tuple[float, str]] = field(default_factory=list)
+    watchdog_hz: float = 0.0
+    last_input: float = 0.0
+    servo_log: list[float] = field(default_factory=list)  # sim time of every servoJ command
+
+
+class Sim:
+    """The simulated controller: state, 500 Hz motion loop and the four servers."""
+
+    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT):
+        from planning.robot import UR10E_MAX_ACC, UR10E_MAX_VEL, dh_forward
+
+        self.host, self.fault_port = host, fault_port
+        self.lock = threading.RLock()
+        self.s = State()
+        self.vmax = np.asarray(UR10E_MAX_VEL)
+        self.amax = np.asarray(UR10E_MAX_ACC) * 2.0
+        self._fk = dh_forward
+        self.stopping = threading.Event()
+        self.clients: list[socket.socket] = []
+        self.threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------------ clock and state
+    def now(self) -> float:
+        return time.monotonic() - self.s.t0
+
+    def _set_dout(self, bits: int) -> None:
+        if bits != self.s.dout:
+            self.s.dout = bits
+            self.s.dout_log.append((self.now(), bits))
+
+    def _program_stop(self, why: str) -> None:
+        """The program stops. The controller's I/O setup uvd requires (and the simulator
+        models): the standard digital outputs go low when the program is not running, so the
+        lamp is off whatever the client does."""
+        s = self.s
+        if s.runtime_state == RUNTIME_PLAYING:
+            s.fault_log.append((self.now(), why))
+        s.mode = "stop"
+        s.runtime_state = RUNTIME_STOPPED
+        s.out_int[0] = 0
+        s.watchdog_hz = 0.0
+        self._set_dout(0)
+
+    def _safety_stop(self, mode: int) -> None:
+        self.s.safety_mode = mode
+        self.s.fault_log.append((self.now(), "protective stop" if mode == SAFETY_PROTECTIVE_STOP else "emergency stop"))
+        self._program_stop("safety stop")
+
+    def tcp_pose(self, q: np.ndarray) -> list[float]:
+        """UR's base frame is the DH base turned by pi about z; pose as [x, y, z, rx, ry, rz]."""
+        t = np.diag([-1.0, -1.0, 1.0, 1.0]) @ self._fk(q)
+        r = t[:3, :3]
+        ang = float(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+        if ang < 1e-9:
+            rv = np.zeros(3)
+        elif np.pi - ang < 1e-6:
+            k = int(np.argmax(np.diag(r)))
+            axis = r[:, k] + np.eye(3)[k]
+            rv = axis / np.linalg.norm(axis) * ang
+        else:
+            rv = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) * ang / (2 * np.sin(ang))
+        return [*t[:3, 3].tolist(), *rv.tolist()]
+
+    # ------------------------------------------------------------------ motion
+    def _step(self, dt: float) -> None:
+        s = self.s
+        q_prev, qd_prev = s.q.copy(), s.qd.copy()
+        if s.mode == "movej":
+            err = s.target - s.q
+            # trapezoidal joint move, all joints synchronised to the slowest
+            dist = np.abs(err)
+            if dist.max() < 1e-6 and np.abs(s.qd).max() < 1e-4:
+                s.q, s.qd = s.target.copy(), np.zeros(6)
+                s.mode = "idle"
+                self._command_done()
+            else:
+                v = min(s.move_speed, float(np.min(self.vmax)))
+                a = s.move_acc
+                # speed allowed by the remaining distance (brake in time)
+                vnorm = float(np.linalg.norm(err))
+                direction = err / max(vnorm, 1e-12)
+                speed = float(np.linalg.norm(s.qd))
+                allowed = min(v, np.sqrt(2 * a * vnorm))
+                speed = min(allowed, speed + a * dt) if speed < allowed else max(allowed, speed - a * dt)
+                step = min(speed * dt, vnorm)
+                s.q = s.q + direction * step
+                s.qd = direction * (step / dt)
+        elif s.mode == "servoj":
+            # servoJ tracks its target through a first-order lag set by lookahead and gain:
+            # tau = lookahead / 3 * 300 / gain, about the 34 ms reported for 0.1 s and 300
+            tau = max(s.servo_lookahead, 0.03) / 3.0 * 300.0 / max(s.servo_gain, 100.0)
+            lam = min(1.0, dt / tau)
+            want = s.q + lam * (s.target - s.q)
+            qd = np.clip((want - s.q) / dt, -self.vmax, self.vmax)
+            qd = np.clip(qd, s.qd - self.amax * dt, s.qd + self.amax * dt)
+            s.q = s.q + qd * dt
+            s.qd = qd
+        elif s.mode == "speedj":
+            qd = np.clip(s.speed_target, -self.vmax, self.vmax)
+            qd = np.clip(qd, s.qd - s.move_acc * dt, s.qd + s.move_acc * dt)
+            s.qd = qd
+            s.q = s.q + qd * dt
+        elif s.mode == "stop":
+            dec = s.stop_dec * dt
+            mag = np.abs(s.qd)
+            s.qd = np.sign(s.qd) * np.maximum(mag - dec, 0.0)
+            s.q = s.q + s.qd * dt
+            if np.abs(s.qd).max() < 1e-9:
+                s.mode = "idle"
+                self._command_done()
+        else:
+            s.qd = np.zeros(6)
+        s.q = np.clip(s.q, -2 * np.pi, 2 * np.pi)
+        s.qdd = (s.qd - qd_prev) / dt
+        del q_prev
+
+    def _command_done(self) -> None:
+        s = self.s
+        if s.cmd_active and s.cmd_active not in REALTIME and s.runtime_state == RUNTIME_PLAYING:
+            s.out_int[0] = 2
+
+    def _script(self) -> None:
+        """The emulated control script: the register handshake of ur_rtde's rtde_control."""
+        s = self.s
+        if s.runtime_state != RUNTIME_PLAYING:
+            return
+        cmd = s.in_int[0]
+        if cmd == 0:
+            if s.out_int[0] == 2 or s.out_int[0] == 0:
+                s.out_int[0] = 1  # ready for the next command
+            if s.cmd_active in REALTIME:
+                pass  # a streaming command stays in force until stopped
+            else:
+                s.cmd_active = 0
+            return
+        if s.out_int[0] != 1 and cmd not in REALTIME:
+            return  # busy or waiting for the client to clear
+        d = s.in_double
+        if cmd == CMD_SERVOJ:
+            s.target = np.array(d[0:6])
+            s.servo_time, s.servo_lookahead, s.servo_gain = d[8], d[9], d[10]
+            if s.mode != "servoj":
+                s.mode = "servoj"
+            s.cmd_active = cmd
+            s.servo_log.append(self.now())
+            return
+        if cmd == CMD_SPEEDJ:
+            s.speed_target = np.array(d[0:6])
+            s.move_acc = max(d[6], 1e-3)
+            s.mode = "speedj"
+            s.cmd_active = cmd
+            return
+        s.cmd_active = cmd
+        if cmd == CMD_MOVEJ:
+            s.target = np.array(d[0:6])
+            s.move_speed, s.move_acc = max(d[6], 1e-3), max(d[7], 1e-3)
+            s.mode = "movej"
+            if s.in_int[1] == 1:  # asynchronous: done at once, progress in register 2
+                s.out_int[0] = 2
+        elif cmd in (CMD_SERVO_STOP, CMD_SPEED_STOP, CMD_STOPJ, CMD_STOPL):
+            s.stop_dec = max(d[0], 1e-3)
+            s.mode = "stop"
+            if np.abs(s.qd).max() < 1e-9:
+                s.mode = "idle"
+                s.out_int[0] = 2
+        elif cmd == CMD_SET_WATCHDOG:
+            s.watchdog_hz = max(d[0], 0.0)
+            s.last_input = self.now()
+            s.out_int[0] = 2
+        elif cmd == CMD_PROTECTIVE_STOP:
+            self._safety_stop(SAFETY_PROTECTIVE_STOP)
+        elif cmd == CMD_STOP_SCRIPT:
+            self._program_stop("stopScript")
+        else:
+            s.out_int[0] = 2  # commands uvd does not use: acknowledged, no motion
+
+    def _loop(self) -> None:
+        nxt = time.monotonic()
+        while not self.stopping.is_set():
+            nxt += PERIOD_S
+            with self.lock:
+                s = self.s
+                if s.watchdog_hz > 0 and s.runtime_state == RUNTIME_PLAYING and self.now() - s.last_input > 1.0 / s.watchdog_hz:
+                    self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
+                self._script()
+                self._step(PERIOD_S)
+                self.s.out_int[2] = 1 if self.s.mode == "movej" else 0
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                nxt = time.monotonic()
+
+    # ------------------------------------------------------------------ servers
+    def _listen(self, port: int, handler) -> None:  # type: ignore[no-untyped-def]
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((self.host, port))
+        srv.listen(8)
+        srv.settimeout(0.2)
+
+        def accept() -> None:
+            while not self.stopping.is_set():
+                try:
+                    conn, _ = srv.accept()
+                except TimeoutError:
+                    continue
+                except OSError:
+                    break
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                with self.lock:
+                    self.clients.append(conn)
+                threading.Thread(target=self._guard, args=(handler, conn), daemon=True).start()
+            srv.close()
+
+        t = threading.Thread(target=accept, daemon=True)
+        t.start()
+        self.threads.append(t)
+
+    def _guard(self, handler, conn: socket.socket) -> None:  # type: ignore[no-untyped-def]
+        try:
+            handler(conn)
+        except (OSError, ConnectionError, struct.error):
+            pass
+        finally:
+            with self.lock:
+                if conn in self.clients:
+                    self.clients.remove(conn)
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def _dashboard(self, conn: socket.socket) -> None:
+        conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
+        f = conn.makefile("rb")
+        for raw in f:
+            cmd = raw.decode(errors="replace").strip()
+            reply = self._dashboard_reply(cmd)
+            conn.sendall((reply + "\n").encode())
+            if cmd == "quit":
+                return
+
+    def _dashboard_reply(self, cmd: str) -> str:
+        s = self.s
+        with self.lock:
+            low = cmd.lower()
+            if low == "polyscopeversion":
+                return "URSoftware 5.11.0.108249 (Nov 21 2021)"
+            if low == "get serial number":
+                return SERIAL
+            if low == "is in remote control":
+                return "true"
+            if low == "robotmode":
+                names = {7: "RUNNING", 5: "IDLE", 3: "POWER_OFF"}
+                return f"Robotmode: {names.get(s.robot_mode, 'RUNNING')}"
+            if low in ("safetymode", "safetystatus"):
+                names = {1: "NORMAL", 3: "PROTECTIVE_STOP", 7: "ROBOT_EMERGENCY_STOP"}
+                return f"{'Safetymode' if low == 'safetymode' else 'Safetystatus'}: {names.get(s.safety_mode, 'NORMAL')}"
+            if low == "power on":
+                s.robot_mode = ROBOT_MODE_IDLE
+                return "Powering on"
+            if low == "power off":
+                s.robot_mode = ROBOT_MODE_POWER_OFF
+                return "Powering off"
+            if low == "brake release":
+                s.robot_mode = ROBOT_MODE_RUNNING
+                return "Brake releasing"
+            if low == "unlock protective stop":
+                if s.safety_mode == SAFETY_PROTECTIVE_STOP:
+                    s.safety_mode = SAFETY_NORMAL
+                    return "Protective stop releasing"
+                return "Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective stop before unlocking"
+            if low == "close safety popup":
+                return "closing safety popup"
+            if low == "stop":
+                s.runtime_state = RUNTIME_STOPPED
+                return "Stopped"
+            if low == "play":
+                s.runtime_state = RUNTIME_PLAYING
+                return "Starting program"
+            if low == "pause":
+                return "Pausing program"
+            if low.startswith("load "):
+                return f"Loading program: {cmd[5:]}"
+            if low == "programstate":
+                return "PLAYING rtde_control" if s.runtime_state == RUNTIME_PLAYING else "STOPPED <unnamed>"
+            if low == "running":
+                return f"Program running: {'true' if s.runtime_state == RUNTIME_PLAYING else 'false'}"
+            if low == "restart safety":
+                s.safety_mode = SAFETY_NORMAL
+                return "Restarting safety"
+            if low == "quit":
+                return "Disconnected"
+            return f"could not understand: '{cmd}'"
+
+    def _script_port(self, conn: socket.socket) -> None:
+        buf = b""
+        while True:
+            chunk = conn.recv(65536)
+            if not chunk:
+                return
+            buf += chunk
+            self.last_script = buf
+            if b"def rtde_control():" in buf and b"\nend" in buf[buf.index(b"def rtde_control():") :]:
+                with self.lock:
+                    if self.s.safety_mode == SAFETY_NORMAL:
+                        self.s.runtime_state = RUNTIME_PLAYING
+                        self.s.out_int[0] = 1
+                        self.s.cmd_active = 0
+                        self.s.mode = "idle"
+                buf = b""
+
+    def _recv_exact(self, conn: socket.socket, n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            chunk = conn.recv(n - len(data))
+            if not chunk:
+                raise ConnectionError("closed")
+            data += chunk
+        return data
+
+    def _send(self, conn: socket.socket, kind: bytes, payload: bytes) -> None:
+        conn.sendall(struct.pack(">HB", 3 + len(payload), kind[0]) + payload)
+
+    def _rtde(self, conn: socket.socket) -> None:
+        outputs: dict[int, tuple[list[str], list[str], float]] = {}
+        inputs: dict[int, tuple[list[str], list[str]]] = {}
+        started = threading.Event()
+        stop_sender = threading.Event()
+
+        def sender() -> None:
+            nxt = time.monotonic()
+            while not stop_sender.is_set() and not self.stopping.is_set():
+                freq = max((r[2] for r in outputs.values()), default=500.0)
+                nxt += 1.0 / min(max(freq, 1.0), 500.0)
+                if started.is_set() and time.monotonic() >= self.s.freeze_until:
+                    for rid, (names, types, _) in list(outputs.items()):
+                        with self.lock:
+                            vals = [self._output_value(n) for n in names]
+                        try:
+                            self._send(conn, b"U", bytes([rid]) + pack(types, vals))
+                        except OSError:
+                            return
+                delay = nxt - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    nxt = time.monotonic()
+
+        threading.Thread(target=sender, daemon=True).start()
+        try:
+            while True:
+                size, kind = struct.unpack(">HB", self._recv_exact(conn, 3))
+                body = self._recv_exact(conn, size - 3)
+                k = chr(kind)
+                if k == "V":
+                    self._send(conn, b"V", b"\x01")
+                elif k == "v":
+                    self._send(conn, b"v", struct.pack(">IIII", *CONTROLLER_VERSION))
+                elif k == "O":
+                    freq = struct.unpack(">d", body[:8])[0]
+                    names = [n for n in body[8:].decode().split(",") if n]
+                    types = [output_type(n) or "NOT_FOUND" for n in names]
+                    rid = 1 + len(outputs)
+                    if "NOT_FOUND" in types:
+                        log.warning("unknown RTDE outputs: %s", [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"])
+                        self._send(conn, b"O", b"\x00" + ",".join(types).encode())
+                    else:
+                        outputs[rid] = (names, types, freq)
+                        self._send(conn, b"O", bytes([rid]) + ",".join(types).encode())
+                elif k == "I":
+                    names = [n for n in body.decode().split(",") if n]
+                    types = [input_type(n) or "NOT_FOUND" for n in names]
+                    rid = 1 + len(inputs)
+                    if "NOT_FOUND" in types:
+                        log.warning("unknown RTDE inputs: %s", names)
+                        self._send(conn, b"I", b"\x00" + ",".join(types).encode())
+                    else:
+                        inputs[rid] = (names, types)
+                        self._send(conn, b"I", bytes([rid]) + ",".join(types).encode())
+                elif k == "S":
+                    started.set()
+                    self._send(conn, b"S", b"\x01")
+                elif k == "P":
+                    started.clear()
+                    self._send(conn, b"P", b"\x01")
+                elif k == "U":
+                    rid = body[0]
+                    if rid in inputs:
+                        names, types = inputs[rid]
+                        vals = unpack(types, body[1:])
+                        with self.lock:
+                            for n, v in zip(names, vals, strict=True):
+                                self._write_input(n, v)
+                            if "input_int_register_0" in names:
+                                self.s.last_input = self.now()
+                elif k == "M":
+                    pass
+        finally:
+            stop_sender.set()
+
+    def _write_input(self, name: str, v: object) -> None:
+        s = self.s
+        if name.startswith("input_int_register_"):
+            s.in_int[int(name.rsplit("_", 1)[1]) % 48] = int(v)  # type: ignore[call-overload]
+        elif name.startswith("input_double_register_"):
+            s.in_double[int(name.rsplit("_", 1)[1]) % 48] = float(v)  # type: ignore[arg-type]
+        elif name == "standard_digital_output":
+            self._pending_dout = int(v)  # type: ignore[call-overload]
+            mask = getattr(self, "_pending_mask", 0)
+            self._apply_dout(mask, int(v))  # type: ignore[call-overload]
+        elif name == "standard_digital_output_mask":
+            self._pending_mask = int(v)  # type: ignore[call-overload]
+
+    def _apply_dout(self, mask: int, value: int) -> None:
+        s = self.s
+        if s.safety_mode != SAFETY_NORMAL and value & mask:
+            return  # outputs stay low while stopped
+        self._set_dout((s.dout & ~mask) | (value & mask))
+
+    def _output_value(self, name: str) -> object:
+        s = self.s
+        if name == "timestamp":
+            return self.now()
+        if name in ("actual_q", "target_q"):
+            return s.q.tolist()
+        if name in ("actual_qd", "target_qd"):
+            return s.qd.tolist()
+        if name == "target_qdd":
+            return s.qdd.tolist()
+        if name in ("actual_TCP_pose", "target_TCP_pose"):
+            return self.tcp_pose(s.q)
+        if name == "robot_mode":
+            return s.robot_mode
+        if name == "safety_mode":
+            return s.safety_mode
+        if name == "safety_status":
+            return s.safety_mode
+        if name == "runtime_state":
+            return s.runtime_state
+        if name == "robot_status_bits":
+            running = s.runtime_state == RUNTIME_PLAYING
+            return (1 if s.robot_mode != ROBOT_MODE_POWER_OFF else 0) | (2 if running else 0)
+        if name == "safety_status_bits":
+            # bit 0 normal, 2 protective stopped, 6 robot emergency stopped, 7 emergency
+            # stopped, 10 stopped due to safety (UR's RTDE guide)
+            if s.safety_mode == SAFETY_PROTECTIVE_STOP:
+                return (1 << 2) | (1 << 10)
+            if s.safety_mode == SAFETY_ROBOT_EMERGENCY_STOP:
+                return (1 << 6) | (1 << 7) | (1 << 10)
+            return 1
+        if name == "actual_digital_input_bits":
+            return s.din
+        if name == "actual_digital_output_bits":
+            return s.dout
+        if name.startswith("output_int_register_"):
+            return s.out_int[int(name.rsplit("_", 1)[1]) % 48]
+        if name.startswith("output_double_register_"):
+            return s.out_double[int(name.rsplit("_", 1)[1]) % 48]
+        if name.startswith("input_int_register_"):
+            return s.in_int[int(name.rsplit("_", 1)[1]) % 48]
+        if name.startswith("input_double_register_"):
+            return s.in_double[int(name.rsplit("_", 1)[1]) % 48]
+        if name in ("speed_scaling", "target_speed_fraction"):
+            return 1.0
+        if name == "joint_mode":
+            return [253] * 6  # JOINT_RUNNING_MODE
+        if name == "joint_temperatures":
+            return [30.0] * 6
+        if name == "actual_main_voltage":
+            return 48.0
+        if name == "actual_robot_voltage":
+            return 48.0
+        t = output_type(name) or "DOUBLE"
+        zero = {"VECTOR6D": [0.0] * 6, "VECTOR3D": [0.0] * 3, "VECTOR6INT32": [0] * 6, "VECTOR6UINT32": [0] * 6,
+                "DOUBLE": 0.0, "BOOL": False}
+        return zero.get(t, 0)
+
+    def _faults(self, conn: socket.socket) -> None:
+        f = conn.makefile("rb")
+        for raw in f:
+            words = raw.decode(errors="replace").split()
+            if not words:
+                continue
+            w = words[0]
+            reply = "ok"
+            with self.lock:
+                if w == "protective_stop":
+                    self._safety_stop(SAFETY_PROTECTIVE_STOP)
+                elif w == "estop":
+                    self._safety_stop(SAFETY_ROBOT_EMERGENCY_STOP)
+                elif w == "release":
+                    self.s.safety_mode = SAFETY_NORMAL
+                    self.s.mode = "idle"
+                elif w == "drop":
+                    self.s.fault_log.append((self.now(), "connections dropped"))
+                    for c in list(self.clients):
+                        if c is not conn:
+                            try:
+                                c.shutdown(socket.SHUT_RDWR)
+                            except OSError:
+                                pass
+                elif w == "freeze" and len(words) == 2:
+                    self.s.fault_log.append((self.now(), "output frozen"))
+                    self.s.freeze_until = time.monotonic() + float(words[1]) / 1000.0
+                elif w == "di" and len(words) == 3:
+                    n, level = int(words[1]), int(words[2])
+                    self.s.fault_log.append((self.now(), f"digital input {n} = {level}"))
+                    self.s.din = (self.s.din | (1 << n)) if level else (self.s.din & ~(1 << n))
+                elif w == "state":
+                    s = self.s
+                    reply = json.dumps({
+                        "t": self.now(), "q": s.q.tolist(), "safety_mode": s.safety_mode,
+                        "runtime_state": s.runtime_state, "dout": s.dout, "din": s.din,
+                        "dout_log": s.dout_log[-200:], "fault_log": s.fault_log[-50:], "servo_count": len(s.servo_log),
+                        "servo_log": s.servo_log[-100000:],
+                    })
+                elif w == "quit":
+                    conn.sendall(b"ok\n")
+                    self.stopping.set()
+                    return
+                else:
+                    reply = f"unknown command '{w}'"
+            conn.sendall((reply + "\n").encode())
+
+    def start(self) -> None:
+        self._listen(DASHBOARD_PORT, self._dashboard)
+        self._listen(SCRIPT_PORT, self._script_port)
+        self._listen(RTDE_PORT, self._rtde)
+        self._listen(self.fault_port, self._faults)
+        t = threading.Thread(target=self._loop, daemon=True)
+        t.start()
+        self.threads.append(t)
+
+    def serve_forever(self) -> None:
+        self.start()
+        while not self.stopping.wait(0.5):
+            pass
+
+
+def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT) -> int:
+    sim = Sim(host, fault_port)
+    sim.serve_forever()
+    return 0

@@ -1,0 +1,96 @@
+"""The controller simulator, driven by the real ur_rtde 1.6.5 client, and the arm driver.
+
+The simulator runs as a subprocess (in-process it deadlocks ur_rtde) on its own loopback
+address; the tests touch nothing else.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from drivers.arm import StreamFault, UrRtdeArm
+from drivers.ursim.launch import SimulatorProcess
+from planning.robot import dh_forward
+
+HOST = "127.0.0.7"
+LAMP, INTERLOCK = 0, 1
+
+
+@pytest.fixture()
+def sim():  # type: ignore[no-untyped-def]
+    with SimulatorProcess(HOST) as s:
+        s.fault(f"di {INTERLOCK} 1")  # the door is closed
+        yield s
+
+
+def test_unmodified_ur_rtde_interfaces_work(sim) -> None:  # type: ignore[no-untyped-def]
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    probe = Path(__file__).with_name("ur_rtde_probe.py")
+    r = subprocess.run([sys.executable, str(probe), HOST], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["dash_connected"] and "RUNNING" in out["robotmode"]
+    t = dh_forward(np.array(out["q"]))
+    assert np.allclose(out["tcp"][:3], [-t[0, 3], -t[1, 3], t[2, 3]], atol=1e-9)  # UR's base: DH turned by pi
+    assert out["robot_mode"] == 7 and out["safety_mode"] == 1
+    assert out["dout3"] and out["din1"] and out["program_running"]
+    assert out["movej_ok"] and out["movej_error"] < 1e-4
+    assert out["servo_error"] < 0.01
+    assert out["speedj_moved"] > 0.02 and out["stopj_stopped_short"]
+    assert out["pstop_seen"] and out["pstop_program_stopped"] and out["pstop_released"]
+    assert out["reupload"] and out["running_again"]
+    assert out["estop_seen"] and out["trigger_pstop"]
+
+
+def test_stream_and_lamp_schedule(sim) -> None:  # type: ignore[no-untyped-def]
+    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
+    arm.connect()
+    q0 = np.array(arm.state().q)
+    t = np.arange(0, 2.0, 0.002)
+    q = q0 + np.outer(0.1 * np.sin(2 * t), [1, 0, 0, 0, 0, 0])
+    lamp = (t > 0.5) & (t < 1.5)
+    res = arm.execute(t, q, lamp)
+    assert res.cycles == len(t) and res.t_reached == pytest.approx(t[-1])  # periods: uvd bench streaming
+    log = sim.state()["dout_log"]
+    ons = [e for e in log if e[1] & 1]
+    offs = [e for e in log if not e[1] & 1 and e[0] > ons[0][0]]
+    assert ons and offs and 0.9 < offs[0][0] - ons[0][0] < 1.1  # about 1 s of lamp, as scheduled
+    arm.disconnect()
+
+
+@pytest.mark.parametrize(
+    ("fault", "kind"),
+    [("protective_stop", "protective-stop"), ("estop", "estop"), (f"di {INTERLOCK} 0", "interlock"),
+     ("drop", "disconnect"), ("freeze 200", "stale-state")],
+)
+def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None:  # type: ignore[no-untyped-def]
+    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
+    arm.connect()
+    q0 = np.array(arm.state().q)
+    t = np.arange(0, 3.0, 0.002)
+    q = q0 + np.outer(0.05 * t, [1, 0, 0, 0, 0, 0])
+    lamp = np.ones(len(t), bool)
+    timer = threading.Timer(2.0, lambda: sim.fault(fault))
+    timer.start()
+    with pytest.raises(StreamFault) as e:
+        arm.execute(t, q, lamp)
+    timer.join()
+    if kind == "disconnect":
+        assert e.value.kind in ("disconnect", "program-stopped", "error", "stale-state")
+    else:
+        assert e.value.kind == kind
+    assert 0.0 < e.value.t_reached < 3.0
+    st = sim.state()
+    t_fault = [f[0] for f in st["fault_log"] if f[0] > 0][-1]
+    off = [d[0] for d in st["dout_log"] if d[0] >= t_fault - 1e-9 and not d[1] & 1]
+    assert off, st["dout_log"]
+    assert off[0] - t_fault <= 0.010 + (0.012 if kind in ("disconnect", "stale-state") else 0.0)
+    assert st["dout"] & 1 == 0
+    arm.disconnect()
