@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import time
 from pathlib import Path
 from typing import Any
 
@@ -192,6 +193,67 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     }
 
 
+def bench_streaming(seconds: float, config: str | None, with_perception: bool = True) -> dict[str, Any]:
+    """Stream a smooth trajectory at 500 Hz to the simulator while perception runs."""
+    import threading
+
+    import numpy as np
+
+    from drivers.arm import UrRtdeArm
+    from drivers.ursim.launch import SimulatorProcess
+
+    stop = threading.Event()
+    loops = [0]
+
+    def perceive_loop() -> None:
+        from app.config import load_config
+        from app.perceive import build_stack, perceive
+        from drivers.frame_files import load_frame
+
+        cfg = load_config(config)
+        stack = build_stack(cfg)
+        name, path, prompt = _frames()[1]
+        frame = load_frame(path)
+        while not stop.is_set():
+            perceive(frame, prompt, stack, cfg)
+            loops[0] += 1
+
+    host = "127.0.0.11"
+    with SimulatorProcess(host) as sim:
+        arm = UrRtdeArm(host, lamp_output=0)
+        arm.connect()
+        q0 = np.array(arm.state().q)
+        t = np.arange(0.0, seconds, 0.002)
+        # a smooth sweep on every joint, well inside the limits
+        amp = np.array([0.3, 0.15, 0.2, 0.3, 0.3, 0.5])
+        q = q0 + np.sin(2 * np.pi * 0.1 * t)[:, None] * amp
+        lamp = (np.sin(2 * np.pi * 0.05 * t) > 0)
+        worker = threading.Thread(target=perceive_loop, daemon=True)
+        if with_perception:
+            worker.start()
+            time.sleep(3.0)  # models loaded, perception at full load before the stream starts
+        sim.fault("reset_stats")
+        try:
+            res = arm.execute(t, q, lamp)
+            st = sim.state()
+        finally:
+            stop.set()
+            if worker.is_alive():
+                worker.join(30.0)
+            arm.disconnect()
+    arrivals = np.asarray(st["servo_log"])
+    periods = np.diff(arrivals) * 1e3
+    return {
+        "cycles": int(len(arrivals)),
+        "commanded": int(res.cycles),
+        "missed": int(max(0, res.cycles - len(arrivals)) + int((periods > 4.0).sum())),
+        "period_ms": {"p50": round(float(np.median(periods)), 3), "p99": round(float(np.percentile(periods, 99)), 3),
+                      "max": round(float(periods.max()), 3)},
+        "tracking_error_rad_max": round(float(st["servo_err_max"]), 5),
+        "perception_runs_meanwhile": loops[0],
+    }
+
+
 def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
     """Stages as rows, cases as columns (fits a terminal whatever the number of stages)."""
     from rich.console import Console
@@ -235,6 +297,14 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None) -> int:
                           f"{c['speedup']:.1f}x", f"{c['cleaning_points']} / {c['cleaning_points_open3d']}")
             Console(width=120).print(t)
         return 0
+    if what == "streaming":
+        res = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config)
+        print(json.dumps(res) if as_json else (
+            f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
+            f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "
+            f"max {res['period_ms']['max']} ms; tracking error max {res['tracking_error_rad_max']} rad; "
+            f"{res['perception_runs_meanwhile']} perception runs meanwhile"))
+        return 0
     if what == "planning":
         res = bench_planning(runs, config)
         if as_json:
@@ -259,4 +329,4 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None) -> int:
                       f"{ts['ms_median']:.1f} / {100 * ts['gap_to_reference_median']:.2f}%, {100 * ts['gap_to_reference_max']:.2f}%")
             Console(width=110).print(t)
         return 0
-    raise ConfigError(f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning)")
+    raise ConfigError(f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, streaming)")

@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     sr.set_defaults(fn=cmd_sim_robot)
 
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
-    b.add_argument("what", choices=["perception", "selection", "planning"], help="which benchmark")
+    b.add_argument("what", choices=["perception", "selection", "planning", "streaming"], help="which benchmark")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--runs", type=int, help="runs per case (default: 10 perception, 20 selection, 5 planning)")
     b.add_argument("--config", help="YAML file laid over config/default.yaml")

@@ -23,6 +23,8 @@ from numpy.typing import NDArray
 from uvd.errors import DriverError
 
 
+#: SCHED_FIFO priority of the driver process (when the OS allows it).
+RT_PRIORITY = 80
 #: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
 STALE_S = 0.02
 #: Minimum command rate the control script accepts before it stops the program.
@@ -60,20 +62,18 @@ class StreamResult:
     period_ms_max: float
 
 
-def _stream_worker(host: str, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
-                   lamp_output: int, interlock_input: int | None, lookahead: float, gain: float,
-                   out: Any) -> None:
-    """The streaming loop, in its own process."""
+def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDArray[np.float64],
+                   lamp: NDArray[np.bool_], lamp_output: int, interlock_input: int | None, lookahead: float,
+                   gain: float, out: Any) -> None:
+    """The streaming loop, in the driver process, with its receive and IO interfaces (an
+    input field belongs to one RTDE connection: a second IO interface would be refused)."""
     import rtde_control
-    import rtde_io
-    import rtde_receive
 
     k_reached = 0
     lamp_on = False
     try:
-        ctrl = rtde_control.RTDEControlInterface(host)
-        recv = rtde_receive.RTDEReceiveInterface(host)
-        io = rtde_io.RTDEIOInterface(host)
+        ctrl = rtde_control.RTDEControlInterface(host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT,
+                                                 50002, RT_PRIORITY)
     except RuntimeError as e:
         out.send(("fault", "connect", 0.0, str(e)))
         return
@@ -107,8 +107,12 @@ def _stream_worker(host: str, t: NDArray[np.float64], q: NDArray[np.float64], la
                 time.sleep(0.005)
         out.send(("fault", kind, float(t[k_reached]), detail))
 
+    import gc
+
     periods = []
     late = 0
+    gc.collect()
+    gc.disable()  # no collector pause inside the 2 ms loop
     try:
         lamp_off()
         # the control script stops the program (and the controller drops the lamp output) if
@@ -155,10 +159,9 @@ def _stream_worker(host: str, t: NDArray[np.float64], q: NDArray[np.float64], la
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
         fault("error", str(e).splitlines()[0] if str(e) else type(e).__name__)
     finally:
+        gc.enable()
         try:
             ctrl.disconnect()
-            recv.disconnect()
-            io.disconnect()
         except Exception:  # noqa: BLE001
             pass
 
@@ -171,8 +174,11 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
     import rtde_io
     import rtde_receive
 
+    from drivers.ursim.server import realtime_priority
+
+    rt = realtime_priority(RT_PRIORITY)  # nothing else in uvd may delay a cycle
     try:
-        recv = rtde_receive.RTDEReceiveInterface(host)
+        recv = rtde_receive.RTDEReceiveInterface(host, -1.0, [], False, False, RT_PRIORITY if rt else 0)
         io = rtde_io.RTDEIOInterface(host)
     except RuntimeError as e:
         conn.send(("error", f"{host}: cannot connect to the controller ({e})"))
@@ -204,7 +210,8 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
                 if ctrl is not None:
                     ctrl.disconnect()
                     ctrl = None
-                _stream_worker(host, req[1], req[2], req[3], lamp_output, interlock_input, lookahead, gain, conn)
+                _stream_worker(host, recv, io, req[1], req[2], req[3], lamp_output, interlock_input, lookahead, gain,
+                               conn)
             elif op == "quit":
                 break
         except RuntimeError as e:

@@ -14,8 +14,9 @@ side on 127.0.0.1, 127.0.0.2, ...
 Fault injection: a text port (default 30099) takes one command per line and answers ``ok``:
 ``protective_stop``, ``estop``, ``release`` (clears both), ``drop`` (closes every client
 connection), ``freeze MS`` (RTDE output stops for MS milliseconds), ``di N 0|1`` (a standard
-digital input, e.g. the door interlock), ``state`` (one JSON line: the controller's state and
-the time, on its clock, of every change of the digital outputs), ``quit``.
+digital input, e.g. the door interlock), ``state`` (one JSON line: the controller's state,
+the time on its clock of every change of the digital outputs, of every fault and of every
+servoJ command, and the largest servo tracking error), ``reset_stats``, ``quit``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.ursim.rtde_types import input_type, output_type, pack, unpack
+from drivers.ursim.rtde_types import FORMATS, input_type, output_type, unpack
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,8 @@ class State:
     fault_log: list[tuple[float, str]] = field(default_factory=list)
     watchdog_hz: float = 0.0
     last_input: float = 0.0
-    servo_log: list[float] = field(default_factory=list)  # sim time of every servoJ command
+    servo_log: list[float] = field(default_factory=list)  # sim time of every servoJ command (last 10 min)
+    servo_err_max: float = 0.0  # largest |target - q| while servoing, rad
 
 
 class Sim:
@@ -100,6 +102,8 @@ class Sim:
         self._fk = dh_forward
         self.stopping = threading.Event()
         self.clients: list[socket.socket] = []
+        self.input_owner: dict[str, int] = {}
+        self._tcp_cache: tuple[object, list[float]] = (None, [])  # input field -> id of the connection that set it up
         self.threads: list[threading.Thread] = []
 
     # ------------------------------------------------------------------ clock and state
@@ -178,6 +182,7 @@ class Sim:
             qd = np.clip(qd, s.qd - self.amax * dt, s.qd + self.amax * dt)
             s.q = s.q + qd * dt
             s.qd = qd
+            s.servo_err_max = max(s.servo_err_max, float(np.abs(s.target - s.q).max()))
         elif s.mode == "speedj":
             qd = np.clip(s.speed_target, -self.vmax, self.vmax)
             qd = np.clip(qd, s.qd - s.move_acc * dt, s.qd + s.move_acc * dt)
@@ -226,6 +231,8 @@ class Sim:
                 s.mode = "servoj"
             s.cmd_active = cmd
             s.servo_log.append(self.now())
+            if len(s.servo_log) > 300_000:
+                del s.servo_log[:100_000]
             return
         if cmd == CMD_SPEEDJ:
             s.speed_target = np.array(d[0:6])
@@ -411,6 +418,7 @@ class Sim:
         inputs: dict[int, tuple[list[str], list[str]]] = {}
         started = threading.Event()
         stop_sender = threading.Event()
+        compiled: dict[int, struct.Struct] = {}
 
         def sender() -> None:
             nxt = time.monotonic()
@@ -419,10 +427,19 @@ class Sim:
                 nxt += 1.0 / min(max(freq, 1.0), 500.0)
                 if started.is_set() and time.monotonic() >= self.s.freeze_until:
                     for rid, (names, types, _) in list(outputs.items()):
+                        fmt = compiled.get(rid)
+                        if fmt is None:
+                            fmt = compiled[rid] = struct.Struct(">HBB" + "".join(FORMATS[t] for t in types))
                         with self.lock:
-                            vals = [self._output_value(n) for n in names]
+                            flat: list[object] = []
+                            for n in names:
+                                v = self._output_value(n)
+                                if isinstance(v, list):
+                                    flat.extend(v)
+                                else:
+                                    flat.append(v)
                         try:
-                            self._send(conn, b"U", bytes([rid]) + pack(types, vals))
+                            conn.sendall(fmt.pack(fmt.size, ord("U"), rid, *flat))
                         except OSError:
                             return
                 delay = nxt - time.monotonic()
@@ -455,6 +472,14 @@ class Sim:
                 elif k == "I":
                     names = [n for n in body.decode().split(",") if n]
                     types = [input_type(n) or "NOT_FOUND" for n in names]
+                    with self.lock:
+                        busy = [n for n in names if self.input_owner.get(n, id(conn)) != id(conn)]
+                        if busy and "NOT_FOUND" not in types:
+                            types = ["IN_USE" if n in busy else tp for n, tp in zip(names, types, strict=True)]
+                            self._send(conn, b"I", b"\x00" + ",".join(types).encode())
+                            continue
+                        for n in names:
+                            self.input_owner[n] = id(conn)
                     rid = 1 + len(inputs)
                     if "NOT_FOUND" in types:
                         log.warning("unknown RTDE inputs: %s", names)
@@ -482,6 +507,9 @@ class Sim:
                     pass
         finally:
             stop_sender.set()
+            with self.lock:
+                for n in [n for n, o in self.input_owner.items() if o == id(conn)]:
+                    del self.input_owner[n]
 
     def _write_input(self, name: str, v: object) -> None:
         s = self.s
@@ -513,7 +541,9 @@ class Sim:
         if name == "target_qdd":
             return s.qdd.tolist()
         if name in ("actual_TCP_pose", "target_TCP_pose"):
-            return self.tcp_pose(s.q)
+            if self._tcp_cache[0] is not s.q:
+                self._tcp_cache = (s.q, self.tcp_pose(s.q))
+            return self._tcp_cache[1]
         if name == "robot_mode":
             return s.robot_mode
         if name == "safety_mode":
@@ -596,9 +626,12 @@ class Sim:
                     reply = json.dumps({
                         "t": self.now(), "q": s.q.tolist(), "safety_mode": s.safety_mode,
                         "runtime_state": s.runtime_state, "dout": s.dout, "din": s.din,
-                        "dout_log": s.dout_log[-200:], "fault_log": s.fault_log[-50:], "servo_count": len(s.servo_log),
+                        "dout_log": s.dout_log[-200:], "fault_log": s.fault_log[-50:], "servo_count": len(s.servo_log), "servo_err_max": s.servo_err_max,
                         "servo_log": s.servo_log[-100000:],
                     })
+                elif w == "reset_stats":
+                    self.s.servo_log.clear()
+                    self.s.servo_err_max = 0.0
                 elif w == "quit":
                     conn.sendall(b"ok\n")
                     self.stopping.set()
@@ -622,7 +655,25 @@ class Sim:
             pass
 
 
+def realtime_priority(priority: int) -> bool:
+    """SCHED_FIFO for this process's threads (as a real controller's are), when allowed."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, AttributeError, OSError):
+        return False
+
+
 def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT) -> int:
+    if not realtime_priority(60):
+        log.warning("no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load")
+    import gc
+
     sim = Sim(host, fault_port)
+    gc.collect()
+    gc.freeze()
+    gc.disable()  # no collector pauses in the 500 Hz loops; the state holds no reference cycles
     sim.serve_forever()
     return 0

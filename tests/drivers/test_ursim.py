@@ -94,3 +94,17 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
     assert off[0] - t_fault <= 0.010 + (0.012 if kind in ("disconnect", "stale-state") else 0.0)
     assert st["dout"] & 1 == 0
     arm.disconnect()
+
+
+def test_bench_streaming_json() -> None:
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "app", "bench", "streaming", "--json", "--runs", "1"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["commanded"] == 3000 and res["cycles"] >= 3000
+    assert set(res["period_ms"]) == {"p50", "p99", "max"} and res["period_ms"]["p50"] > 0
+    assert res["tracking_error_rad_max"] >= 0 and "missed" in res
