@@ -1,0 +1,185 @@
+"""A simulated RGB-D camera: coloured meshes rendered by ray casting (Open3D).
+
+D435-like intrinsics (640x480: fx = fy = 615, 1280x720: 920), depth noise growing with the
+square of range (sigma = 0.5 mm + 1.2 mm x z^2, about the D435's published RMS error),
+depth dropout on grazing surfaces, and a per-pixel ground-truth label image. The camera is
+fixed (``T_base_camera``) or rides on the arm (``pose_source``: a callable giving the
+camera's pose, e.g. from the simulated controller's joint angles).
+
+The default scene: a white hospital over-bed table top (1.2 x 0.6 m, 30 mm thick) with an ear
+thermometer, a mobile phone and a pair of eyeglasses (thin frames) on it, shaped and sized
+like the real things, in front of the arm.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvd.frame import CameraIntrinsics, RgbdFrame
+
+BACKGROUND, TARGET = 0, 1
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """A mesh with a colour and a label (TARGET for surfaces to clean, >= 2 for objects)."""
+
+    name: str
+    vertices: NDArray[np.float64]
+    triangles: NDArray[np.int32]
+    rgb: tuple[int, int, int]
+    label: int
+
+
+def _box(size: tuple[float, float, float], center: tuple[float, float, float], yaw: float = 0.0):  # type: ignore[no-untyped-def]
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh.create_box(*size)
+    m.translate(-np.asarray(size) / 2)
+    m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, 0, yaw)), center=(0, 0, 0))
+    m.translate(center)
+    return m
+
+
+def _cylinder(r: float, h: float, center: tuple[float, float, float], axis: str = "z", yaw: float = 0.0):  # type: ignore[no-untyped-def]
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh.create_cylinder(r, h, resolution=24)
+    if axis == "x":
+        m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, np.pi / 2, 0)), center=(0, 0, 0))
+    m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, 0, yaw)), center=(0, 0, 0))
+    m.translate(center)
+    return m
+
+
+def _obj(name: str, meshes: list, rgb: tuple[int, int, int], label: int) -> SceneObject:  # type: ignore[type-arg]
+    v, t, off = [], [], 0
+    for m in meshes:
+        vv, tt = np.asarray(m.vertices), np.asarray(m.triangles)
+        v.append(vv)
+        t.append(tt + off)
+        off += len(vv)
+    return SceneObject(name, np.vstack(v), np.vstack(t).astype(np.int32), rgb, label)
+
+
+def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_top_z: float = 0.0) -> list[SceneObject]:
+    """The default scene (base frame, metres): table top at ``table_top_z``."""
+    cx, cy = table_center
+    z = table_top_z
+    table = _obj("white table", [_box((0.6, 1.2, 0.03), (cx, cy, z - 0.015))], (236, 236, 230), TARGET)
+    # ear thermometer: a 150 mm body (about 35 mm across) with a probe cone, lying down
+    thermo = _obj(
+        "ear thermometer",
+        [_cylinder(0.018, 0.13, (0.0, 0.0, 0.0), axis="x"), _cylinder(0.008, 0.025, (0.075, 0.0, 0.0), axis="x")],
+        (245, 245, 250), 2,
+    )
+    thermo = _place(thermo, (cx - 0.12, cy + 0.25, z + 0.018), yaw=0.4)
+    phone = _obj("mobile phone", [_box((0.150, 0.072, 0.008), (0.0, 0.0, 0.0))], (25, 25, 30), 3)
+    phone = _place(phone, (cx + 0.1, cy - 0.2, z + 0.004), yaw=-0.3)
+    # eyeglasses: two rims (thin boxes around 50 x 40 mm lenses), a bridge and folded temples
+    rims = []
+    for sx in (-0.032, 0.032):
+        for (w, h, dx, dy) in ((0.05, 0.003, 0, 0.02), (0.05, 0.003, 0, -0.02), (0.003, 0.04, 0.025, 0), (0.003, 0.04, -0.025, 0)):
+            rims.append(_box((w, h, 0.004), (sx + dx, dy, 0.0)))
+    rims.append(_box((0.014, 0.003, 0.004), (0.0, 0.01, 0.0)))
+    rims.append(_box((0.13, 0.003, 0.004), (0.0, -0.03, 0.006)))
+    glasses = _obj("eyeglasses", rims, (40, 30, 25), 4)
+    glasses = _place(glasses, (cx - 0.05, cy - 0.05, z + 0.002), yaw=0.9)
+    return [table, thermo, phone, glasses]
+
+
+def _place(o: SceneObject, at: tuple[float, float, float], yaw: float) -> SceneObject:
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return SceneObject(o.name, o.vertices @ r.T + np.asarray(at), o.triangles, o.rgb, o.label)
+
+
+def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
+    f = {(640, 480): 615.0, (1280, 720): 920.0}.get((width, height), 0.96 * width)
+    return CameraIntrinsics(f, f, width / 2 - 0.5, height / 2 - 0.5, width, height)
+
+
+def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> NDArray[np.float64]:
+    """T_base_camera of an optical frame (z forward, y down) at ``eye`` looking at ``target``."""
+    e, t = np.asarray(eye, float), np.asarray(target, float)
+    z = (t - e) / np.linalg.norm(t - e)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0.0, -1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, e
+    return m
+
+
+@dataclass
+class SimulatedCamera:
+    """Renders ``scene`` through D435-like optics; ``capture()`` gives one RgbdFrame."""
+
+    scene: list[SceneObject] = field(default_factory=hospital_table_scene)
+    intrinsics: CameraIntrinsics = field(default_factory=d435_intrinsics)
+    T_base_camera: NDArray[np.float64] = field(default_factory=lambda: look_at((0.35, 0.0, 0.75), (0.85, 0.0, 0.0)))
+    pose_source: Callable[[], NDArray[np.float64]] | None = None
+    noise: bool = True
+    seed: int = 0
+    last_labels: NDArray[np.uint8] | None = None
+
+    def __post_init__(self) -> None:
+        import open3d as o3d
+
+        self._rs = o3d.t.geometry.RaycastingScene()
+        self._ids: dict[int, SceneObject] = {}
+        for o in self.scene:
+            gid = self._rs.add_triangles(
+                o3d.core.Tensor(o.vertices.astype(np.float32)), o3d.core.Tensor(o.triangles.astype(np.uint32))
+            )
+            self._ids[int(gid)] = o
+        self._rng = np.random.default_rng(self.seed)
+
+    def capture(self) -> RgbdFrame:
+        import open3d as o3d
+
+        k = self.intrinsics
+        pose = self.pose_source() if self.pose_source is not None else self.T_base_camera
+        pose = np.asarray(pose, np.float64)
+        h, w = k.height, k.width
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        d_cam = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=2)
+        d_base = d_cam @ pose[:3, :3].T
+        origin = np.broadcast_to(pose[:3, 3], d_base.shape)
+        rays = o3d.core.Tensor(np.concatenate([origin, d_base], axis=2).astype(np.float32))
+        hit = self._rs.cast_rays(rays)
+        t = hit["t_hit"].numpy().astype(np.float64)  # along d, whose camera z is 1: t is depth
+        gid = hit["geometry_ids"].numpy().astype(np.int64)
+        nrm = hit["primitive_normals"].numpy().astype(np.float64)
+        valid = np.isfinite(t)
+        depth = np.where(valid, t, np.nan)
+        labels = np.zeros((h, w), np.uint8)
+        color = np.zeros((h, w, 3), np.float64)
+        color[:] = (70, 75, 80)  # the room behind
+        view = -d_base / np.linalg.norm(d_base, axis=2, keepdims=True)
+        shade = np.clip(np.abs((nrm * view).sum(axis=2)), 0.0, 1.0)
+        for g, o in self._ids.items():
+            m = valid & (gid == g)
+            labels[m] = o.label
+            color[m] = np.asarray(o.rgb, np.float64) * (0.55 + 0.45 * shade[m, None])
+        if self.noise:
+            z = np.nan_to_num(depth)
+            depth = depth + self._rng.normal(0.0, 1.0, depth.shape) * (0.0005 + 0.0012 * z * z)
+            grazing = valid & (shade < 0.15) & (self._rng.random(depth.shape) < 0.7)
+            depth[grazing] = np.nan
+            color += self._rng.normal(0.0, 3.0, color.shape)
+        self.last_labels = labels
+        return RgbdFrame(
+            color=np.clip(color, 0, 255).astype(np.uint8),
+            depth_m=depth.astype(np.float32),
+            intrinsics=k,
+            T_base_camera=pose,
+            timestamp_s=0.0,
+            source="simulated camera",
+        )
