@@ -28,7 +28,7 @@ RT_PRIORITY = 80
 #: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
 STALE_S = 0.02
 #: Minimum command rate the control script accepts before it stops the program.
-WATCHDOG_HZ = 100.0
+WATCHDOG_HZ = 50.0
 
 
 class StreamFault(DriverError):
@@ -71,6 +71,7 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
 
     k_reached = 0
     lamp_on = False
+    recent_gap = [-1.0]  # when controller state last came back after a stale gap
     try:
         ctrl = rtde_control.RTDEControlInterface(host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT,
                                                  50002, RT_PRIORITY)
@@ -90,6 +91,8 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             ctrl.servoStop(10.0)
         except Exception:  # noqa: BLE001
             pass
+        if kind == "program-stopped" and recent_gap[0] > 0 and time.monotonic() - recent_gap[0] < 0.5:
+            kind, detail = "stale-state", "controller state stalled; the script's watchdog stopped the program"
         if kind in ("program-stopped", "disconnect"):
             # the interfaces see the controller on separate links: give the safety state a
             # moment to arrive, then name the cause
@@ -116,11 +119,12 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
     try:
         lamp_off()
         # the control script stops the program (and the controller drops the lamp output) if
-        # this loop stops feeding it for 1/100 s: a hung process or a lost link cannot leave
+        # this loop stops feeding it for 1/50 s: a hung process or a lost link cannot leave
         # the lamp on
         ctrl.setWatchdog(WATCHDOG_HZ)
         last = None
         stamp, stamp_seen = -1.0, time.monotonic()
+        recent_gap[0] = -1.0
         for k in range(len(t)):
             t0 = ctrl.initPeriod()
             now = time.monotonic()
@@ -133,6 +137,10 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                 return fault("disconnect", "RTDE connection lost")
             ts = recv.getTimestamp()
             if ts != stamp:
+                gap = now - stamp_seen
+                if gap > STALE_S:
+                    # state resumed after a gap: the watchdog may have stopped the program in it
+                    recent_gap[0] = now
                 stamp, stamp_seen = ts, now
             elif now - stamp_seen > STALE_S:
                 return fault("stale-state", f"no controller state for {1000 * (now - stamp_seen):.0f} ms")

@@ -83,6 +83,7 @@ class State:
     dout_log: list[tuple[float, int]] = field(default_factory=list)
     fault_log: list[tuple[float, str]] = field(default_factory=list)
     watchdog_hz: float = 0.0
+    executing: bool = False
     last_input: float = 0.0
     servo_log: list[float] = field(default_factory=list)  # sim time of every servoJ command (last 10 min)
     servo_err_max: float = 0.0  # largest |target - q| while servoing, rad
@@ -172,6 +173,8 @@ class Sim:
                 step = min(speed * dt, vnorm)
                 s.q = s.q + direction * step
                 s.qd = direction * (step / dt)
+        elif s.mode == "movel":
+            self._step_movel(dt)
         elif s.mode == "servoj":
             # servoJ tracks its target through a first-order lag set by lookahead and gain:
             # tau = lookahead / 3 * 300 / gain, about the 34 ms reported for 0.1 s and 300
@@ -202,6 +205,62 @@ class Sim:
         s.qdd = (s.qd - qd_prev) / dt
         del q_prev
 
+    def _start_movel(self, pose: np.ndarray, speed: float, acc: float) -> None:
+        """moveL: the TCP (the flange; ur_rtde sets no TCP offset) on a straight line, its
+        orientation slerped, at a trapezoidal speed along the path; IK every cycle."""
+        from planning.ik import solve_flange_pose
+        from planning.robot import ArmModel, ArmSpec
+
+        if not hasattr(self, "_arm"):
+            self._arm = ArmModel(ArmSpec(), np.eye(4), np.eye(4))
+        b = np.diag([-1.0, -1.0, 1.0, 1.0])
+        start = np.linalg.inv(b) @ self._pose_matrix(self.tcp_pose(self.s.q))
+        goal = np.linalg.inv(b) @ self._pose_matrix(list(pose))
+        import pinocchio as pin
+
+        rel = pin.log3(start[:3, :3].T @ goal[:3, :3])  # the rotation, as one axis-angle, slerped
+        self._lin = {"start": start, "goal": goal, "len": float(np.linalg.norm(goal[:3, 3] - start[:3, 3])),
+                     "s": 0.0, "v": 0.0, "speed": speed, "acc": acc, "ik": solve_flange_pose, "rel": rel,
+                     "exp": pin.exp3}
+        self.s.mode = "movel"
+
+    @staticmethod
+    def _pose_matrix(p: list[float]) -> np.ndarray:
+        rv = np.asarray(p[3:6], np.float64)
+        ang = float(np.linalg.norm(rv))
+        k = rv / ang if ang > 1e-12 else np.zeros(3)
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        t = np.eye(4)
+        t[:3, :3] = np.eye(3) + np.sin(ang) * kx + (1 - np.cos(ang)) * kx @ kx
+        t[:3, 3] = p[:3]
+        return t
+
+    def _step_movel(self, dt: float) -> None:
+        lin, s = self._lin, self.s
+        length = max(lin["len"], 1e-9)
+        remaining = length * (1.0 - lin["s"])
+        v = lin["v"]
+        allowed = min(lin["speed"], float(np.sqrt(2 * lin["acc"] * remaining)))
+        v = min(allowed, v + lin["acc"] * dt) if v < allowed else max(allowed, v - lin["acc"] * dt)
+        lin["v"] = v
+        lin["s"] = min(1.0, lin["s"] + max(v, 1e-4) * dt / length) if lin["len"] > 1e-9 else 1.0
+        a, g = lin["start"], lin["goal"]
+        rot = a[:3, :3] @ lin["exp"](lin["s"] * lin["rel"])
+        t = np.eye(4)
+        t[:3, :3] = rot
+        t[:3, 3] = a[:3, 3] + lin["s"] * (g[:3, 3] - a[:3, 3])
+        res = lin["ik"](self._arm, t, s.q)
+        if not res.ok:
+            s.fault_log.append((self.now(), "moveL: no IK solution on the path"))
+            s.mode = "stop"
+            return
+        s.qd = (res.q - s.q) / dt
+        s.q = res.q
+        if lin["s"] >= 1.0:
+            s.mode = "idle"
+            s.qd = np.zeros(6)
+            self._command_done()
+
     def _command_done(self) -> None:
         s = self.s
         if s.cmd_active and s.cmd_active not in REALTIME and s.runtime_state == RUNTIME_PLAYING:
@@ -213,16 +272,20 @@ class Sim:
         if s.runtime_state != RUNTIME_PLAYING:
             return
         cmd = s.in_int[0]
-        if cmd == 0:
-            if s.out_int[0] == 2 or s.out_int[0] == 0:
-                s.out_int[0] = 1  # ready for the next command
-            if s.cmd_active in REALTIME:
-                pass  # a streaming command stays in force until stopped
-            else:
-                s.cmd_active = 0
-            return
-        if s.out_int[0] != 1 and cmd not in REALTIME:
-            return  # busy or waiting for the client to clear
+        if cmd not in REALTIME:
+            # regular commands, as the script's loop: each is processed once, until the
+            # client writes 0 again; then the script signals ready
+            if cmd == 0:
+                s.executing = False
+                if s.out_int[0] in (0, 2):
+                    s.out_int[0] = 1
+                if s.cmd_active not in REALTIME:
+                    s.cmd_active = 0
+                return
+            if s.executing:
+                return
+            s.executing = True
+            s.out_int[0] = 0  # busy until done
         d = s.in_double
         if cmd == CMD_SERVOJ:
             s.target = np.array(d[0:6])
@@ -230,6 +293,7 @@ class Sim:
             if s.mode != "servoj":
                 s.mode = "servoj"
             s.cmd_active = cmd
+            s.out_int[0] = 1  # real-time commands: processed, ready again
             s.servo_log.append(self.now())
             if len(s.servo_log) > 300_000:
                 del s.servo_log[:100_000]
@@ -239,6 +303,7 @@ class Sim:
             s.move_acc = max(d[6], 1e-3)
             s.mode = "speedj"
             s.cmd_active = cmd
+            s.out_int[0] = 1
             return
         s.cmd_active = cmd
         if cmd == CMD_MOVEJ:
@@ -246,6 +311,10 @@ class Sim:
             s.move_speed, s.move_acc = max(d[6], 1e-3), max(d[7], 1e-3)
             s.mode = "movej"
             if s.in_int[1] == 1:  # asynchronous: done at once, progress in register 2
+                s.out_int[0] = 2
+        elif cmd == CMD_MOVEL:
+            self._start_movel(np.array(d[0:6]), max(d[6], 1e-3), max(d[7], 1e-3))
+            if s.in_int[1] == 1:
                 s.out_int[0] = 2
         elif cmd in (CMD_SERVO_STOP, CMD_SPEED_STOP, CMD_STOPJ, CMD_STOPL):
             s.stop_dec = max(d[0], 1e-3)
@@ -266,15 +335,19 @@ class Sim:
 
     def _loop(self) -> None:
         nxt = time.monotonic()
+        last = nxt
         while not self.stopping.is_set():
             nxt += PERIOD_S
+            now = time.monotonic()
+            dt = min(max(now - last, 1e-4), 0.02)  # motion follows the wall clock, even when late
+            last = now
             with self.lock:
                 s = self.s
                 if s.watchdog_hz > 0 and s.runtime_state == RUNTIME_PLAYING and self.now() - s.last_input > 1.0 / s.watchdog_hz:
                     self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
                 self._script()
-                self._step(PERIOD_S)
-                self.s.out_int[2] = 1 if self.s.mode == "movej" else 0
+                self._step(dt)
+                self.s.out_int[2] = 1 if self.s.mode in ("movej", "movel") else 0
             delay = nxt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)

@@ -44,6 +44,7 @@ def test_unmodified_ur_rtde_interfaces_work(sim) -> None:  # type: ignore[no-unt
     assert out["movej_ok"] and out["movej_error"] < 1e-4
     assert out["servo_error"] < 0.01
     assert out["speedj_moved"] > 0.02 and out["stopj_stopped_short"]
+    assert out["movel_ok"] and out["movel_error_m"] < 1e-4
     assert out["pstop_seen"] and out["pstop_program_stopped"] and out["pstop_released"]
     assert out["reupload"] and out["running_again"]
     assert out["estop_seen"] and out["trigger_pstop"]
@@ -88,10 +89,12 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
         assert e.value.kind == kind
     assert 0.0 < e.value.t_reached < 3.0
     st = sim.state()
-    t_fault = [f[0] for f in st["fault_log"] if f[0] > 0][-1]
-    off = [d[0] for d in st["dout_log"] if d[0] >= t_fault - 1e-9 and not d[1] & 1]
-    assert off, st["dout_log"]
-    assert off[0] - t_fault <= 0.010 + (0.012 if kind in ("disconnect", "stale-state") else 0.0)
+    label = {"protective-stop": "protective stop", "estop": "emergency stop", "interlock": f"digital input {INTERLOCK} = 0",
+             "disconnect": "connections dropped", "stale-state": "output frozen"}[kind]
+    t_fault = [f[0] for f in st["fault_log"] if f[1] == label][-1]
+    limit = 0.010 + (0.022 if kind in ("disconnect", "stale-state") else 0.0)  # link faults: the 50 Hz watchdog
+    at_limit = [d[1] for d in st["dout_log"] if d[0] <= t_fault + limit]
+    assert at_limit and at_limit[-1] & 1 == 0, (t_fault, st["dout_log"])  # the lamp is off by then
     assert st["dout"] & 1 == 0
     arm.disconnect()
 

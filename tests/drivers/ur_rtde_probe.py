@@ -70,6 +70,11 @@ def main(host: str) -> None:
     ctrl.stopJ(2.0)
     time.sleep(0.3)
     out["stopj_stopped_short"] = float(recv.getActualQ()[0] - s3[0]) < 0.29
+    pose = list(recv.getActualTCPPose())
+    target = pose.copy()
+    target[2] += 0.05
+    out["movel_ok"] = ctrl.moveL(target, 0.1, 0.5)
+    out["movel_error_m"] = float(np.abs(np.array(recv.getActualTCPPose()[:3]) - target[:3]).max())
     fault(host, "protective_stop")
     time.sleep(0.05)
     out["pstop_seen"] = recv.isProtectiveStopped()
