@@ -26,7 +26,7 @@ from uvd.errors import DriverError
 #: SCHED_FIFO priority of the driver process (when the OS allows it).
 RT_PRIORITY = 80
 #: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
-STALE_S = 0.02
+STALE_S = 0.05
 #: Minimum command rate the control script accepts before it stops the program.
 WATCHDOG_HZ = 50.0
 

@@ -743,7 +743,9 @@ def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT) -> int:
     if not realtime_priority(60):
         log.warning("no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load")
     import gc
+    import sys
 
+    sys.setswitchinterval(0.0002)  # short GIL slices: no thread waits long for the 500 Hz loops
     sim = Sim(host, fault_port)
     gc.collect()
     gc.freeze()
