@@ -23,12 +23,14 @@ from numpy.typing import NDArray
 from uvd.errors import DriverError
 
 
+#: Cycles between progress reports to the caller (100 ms).
+PROGRESS_EVERY = 50
 #: SCHED_FIFO priority of the driver process (when the OS allows it).
 RT_PRIORITY = 80
 #: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
 STALE_S = 0.05
 #: Minimum command rate the control script accepts before it stops the program.
-WATCHDOG_HZ = 50.0
+WATCHDOG_HZ = 25.0
 
 
 class StreamFault(DriverError):
@@ -91,8 +93,6 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             ctrl.servoStop(10.0)
         except Exception:  # noqa: BLE001
             pass
-        if kind == "program-stopped" and recent_gap[0] > 0 and time.monotonic() - recent_gap[0] < 0.5:
-            kind, detail = "stale-state", "controller state stalled; the script's watchdog stopped the program"
         if kind in ("program-stopped", "disconnect"):
             # the interfaces see the controller on separate links: give the safety state a
             # moment to arrive, then name the cause
@@ -108,6 +108,9 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                 except Exception:  # noqa: BLE001
                     break
                 time.sleep(0.005)
+            else:
+                if kind == "program-stopped" and recent_gap[0] > 0 and time.monotonic() - recent_gap[0] < 0.6:
+                    kind, detail = "stale-state", "controller state stalled; the script's watchdog stopped the program"
         out.send(("fault", kind, float(t[k_reached]), detail))
 
     import gc
@@ -119,7 +122,7 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
     try:
         lamp_off()
         # the control script stops the program (and the controller drops the lamp output) if
-        # this loop stops feeding it for 1/50 s: a hung process or a lost link cannot leave
+        # this loop stops feeding it for 1/25 s: a hung process or a lost link cannot leave
         # the lamp on
         ctrl.setWatchdog(WATCHDOG_HZ)
         last = None
@@ -159,6 +162,8 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                 io.setStandardDigitalOut(lamp_output, bool(lamp[k]))
                 lamp_on = bool(lamp[k])
             k_reached = k
+            if k % PROGRESS_EVERY == 0:
+                out.send(("progress", float(t[k])))  # the caller keeps t_reached even if this process dies
             ctrl.waitPeriod(t0)
         lamp_off()
         ctrl.servoStop(10.0)
@@ -314,11 +319,16 @@ class UrRtdeArm:
         if self._conn is None:
             raise DriverError("not connected")
         self._conn.send(("execute", np.asarray(t), np.asarray(q), np.asarray(lamp, bool)))
-        limit = timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0
-        try:
-            msg = self._reply(limit, "execute")
-        except DriverError as e:
-            raise StreamFault("disconnect", float(t[0]), str(e)) from None
+        deadline = time.monotonic() + (timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0)
+        reached = float(t[0])
+        while True:
+            try:
+                msg = self._reply(max(0.1, deadline - time.monotonic()), "execute")
+            except DriverError as e:
+                raise StreamFault("disconnect", reached, str(e)) from None
+            if msg[0] != "progress":
+                break
+            reached = float(msg[1])
         if msg[0] == "fault":
             raise StreamFault(msg[1], msg[2], msg[3])
         if msg[0] == "error":

@@ -92,7 +92,7 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
     label = {"protective-stop": "protective stop", "estop": "emergency stop", "interlock": f"digital input {INTERLOCK} = 0",
              "disconnect": "connections dropped", "stale-state": "output frozen"}[kind]
     t_fault = [f[0] for f in st["fault_log"] if f[1] == label][-1]
-    limit = 0.010 + (0.022 if kind in ("disconnect", "stale-state") else 0.0)  # link faults: the 50 Hz watchdog
+    limit = 0.010 + (0.042 if kind in ("disconnect", "stale-state") else 0.0)  # link faults: the 25 Hz watchdog
     at_limit = [d[1] for d in st["dout_log"] if d[0] <= t_fault + limit]
     assert at_limit and at_limit[-1] & 1 == 0, (t_fault, st["dout_log"])  # the lamp is off by then
     assert st["dout"] & 1 == 0
