@@ -269,7 +269,7 @@ def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
     Console(width=max(100, 30 + 34 * len(cases))).print(t)
 
 
-def run(what: str, as_json: bool, runs: int | None, config: str | None) -> int:
+def run(what: str, as_json: bool, runs: int | None, config: str | None, load: str = "perception") -> int:
     if runs is None:
         runs = {"selection": 20, "planning": 5}.get(what, 10)
     if runs < 1:
@@ -298,7 +298,7 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None) -> int:
             Console(width=120).print(t)
         return 0
     if what == "streaming":
-        res = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config)
+        res = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception")
         print(json.dumps(res) if as_json else (
             f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
             f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "

@@ -7,6 +7,7 @@ address; the tests touch nothing else.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -104,10 +105,41 @@ def test_bench_streaming_json() -> None:
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "app", "bench", "streaming", "--json", "--runs", "1"],
+    # the JSON contract; the figures under load are the benchmark's business, not a test's
+    r = subprocess.run([sys.executable, "-m", "app", "bench", "streaming", "--json", "--runs", "1", "--load", "none"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["commanded"] == 3000 and res["cycles"] >= 3000
     assert set(res["period_ms"]) == {"p50", "p99", "max"} and res["period_ms"]["p50"] > 0
     assert res["tracking_error_rad_max"] >= 0 and "missed" in res
+
+
+def test_reconnect_after_a_controller_restart() -> None:
+    from uvd.errors import DriverError
+
+    host = "127.0.0.8"
+    arm = UrRtdeArm(host, lamp_output=LAMP)
+    with SimulatorProcess(host):
+        arm.connect()
+        assert arm.state().connected
+    # the controller is gone: the driver says so (state not connected, or an error), it does
+    # not hang and does not take uvd down with it
+    gone = False
+    for _ in range(60):
+        try:
+            gone = not arm.state().connected
+        except DriverError:
+            gone = True
+        if gone:
+            break
+        time.sleep(0.05)
+    assert gone
+    arm.disconnect()
+    with SimulatorProcess(host):
+        arm.connect()
+        st = arm.state()
+        assert st.connected and st.safety_mode == 1
+        arm.move_j(np.array(st.q) + [0.05, 0, 0, 0, 0, 0], 1.0, 1.4)
+        assert abs(arm.state().q[0] - st.q[0] - 0.05) < 1e-3
+        arm.disconnect()
