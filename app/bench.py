@@ -246,6 +246,7 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
     return {
         "cycles": int(len(arrivals)),
         "commanded": int(res.cycles),
+        # a command that never arrived, or a gap of two periods or more at the simulator
         "missed": int(max(0, res.cycles - len(arrivals)) + int((periods > 4.0).sum())),
         "period_ms": {"p50": round(float(np.median(periods)), 3), "p99": round(float(np.percentile(periods, 99)), 3),
                       "max": round(float(periods.max()), 3)},

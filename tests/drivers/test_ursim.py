@@ -93,7 +93,8 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
     label = {"protective-stop": "protective stop", "estop": "emergency stop", "interlock": f"digital input {INTERLOCK} = 0",
              "disconnect": "connections dropped", "stale-state": "output frozen"}[kind]
     t_fault = [f[0] for f in st["fault_log"] if f[1] == label][-1]
-    limit = 0.010 + (0.042 if kind in ("disconnect", "stale-state") else 0.0)  # link faults: the 25 Hz watchdog
+    # a lost link: the 25 Hz script watchdog; frozen state: the driver's 50 ms stale-state guard
+    limit = 0.010 + {"disconnect": 0.042, "stale-state": 0.052}.get(kind, 0.0)
     at_limit = [d[1] for d in st["dout_log"] if d[0] <= t_fault + limit]
     assert at_limit and at_limit[-1] & 1 == 0, (t_fault, st["dout_log"])  # the lamp is off by then
     assert st["dout"] & 1 == 0
@@ -110,7 +111,8 @@ def test_bench_streaming_json() -> None:
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert res["commanded"] == 3000 and res["cycles"] >= 3000
+    # servoJ commands as the simulator's 500 Hz loop saw them (one per loop tick while servoing)
+    assert res["commanded"] == 3000 and 2850 <= res["cycles"] <= 3150
     assert set(res["period_ms"]) == {"p50", "p99", "max"} and res["period_ms"]["p50"] > 0
     assert res["tracking_error_rad_max"] >= 0 and "missed" in res
 
