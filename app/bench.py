@@ -270,6 +270,12 @@ def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
     Console(width=max(100, 30 + 34 * len(cases))).print(t)
 
 
+def _print_json(res: dict[str, Any]) -> int:
+    """The benchmarks' machine-readable form: one JSON object, the last line printed."""
+    print(json.dumps(res))
+    return 0
+
+
 def run(what: str, as_json: bool, runs: int | None, config: str | None, load: str = "perception") -> int:
     if runs is None:
         runs = {"selection": 20, "planning": 5}.get(what, 10)
@@ -278,14 +284,14 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None, load: st
     if what == "perception":
         res = bench_perception(runs, config)
         if as_json:
-            print(json.dumps(res))
+            return _print_json(res)
         else:
             _print_table(f"perception, median of {runs} runs (ms)", res["cases"])
         return 0
     if what == "selection":
         res = bench_selection(runs, config)
         if as_json:
-            print(json.dumps(res))
+            return _print_json(res)
         else:
             from rich.console import Console
             from rich.table import Table
@@ -300,7 +306,9 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None, load: st
         return 0
     if what == "streaming":
         res = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception")
-        print(json.dumps(res) if as_json else (
+        if as_json:
+            return _print_json(res)
+        print((
             f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
             f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "
             f"max {res['period_ms']['max']} ms; tracking error max {res['tracking_error_rad_max']} rad; "
@@ -309,7 +317,7 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None, load: st
     if what == "planning":
         res = bench_planning(runs, config)
         if as_json:
-            print(json.dumps(res))
+            return _print_json(res)
         else:
             from rich.console import Console
             from rich.table import Table

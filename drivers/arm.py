@@ -187,7 +187,7 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
     import rtde_io
     import rtde_receive
 
-    from drivers.ursim.server import realtime_priority
+    from drivers.rt import realtime_priority
 
     rt = realtime_priority(RT_PRIORITY)  # nothing else in uvd may delay a cycle
     try:

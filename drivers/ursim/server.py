@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drivers.rt import realtime_priority
 from drivers.ursim.rtde_types import FORMATS, input_type, output_type, unpack
 
 log = logging.getLogger(__name__)
@@ -726,17 +727,6 @@ class Sim:
         self.start()
         while not self.stopping.wait(0.5):
             pass
-
-
-def realtime_priority(priority: int) -> bool:
-    """SCHED_FIFO for this process's threads (as a real controller's are), when allowed."""
-    import os
-
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return True
-    except (PermissionError, AttributeError, OSError):
-        return False
 
 
 def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT) -> int:
