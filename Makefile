@@ -9,8 +9,6 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.uvd-installed
 SHARED ?= ../shared
-PCL := $(SHARED)/data/pcl
-DEMO_OUT ?= out/demo
 
 .PHONY: setup sysdeps venv models demo test clean
 
@@ -36,14 +34,13 @@ $(STAMP): pyproject.toml
 models: $(STAMP)
 	@$(BIN)/uvd fetch-models
 
+# the main job: a dry run of the kiosk config end to end (controller simulator, simulated
+# wrist camera); prints the report's path
 demo: setup
-	@for f in table_scene_mug_stereo_textured:table milk_cartoon_all_small_clorox:floor; do \
-	  name=$${f%%:*}; prompt=$${f##*:}; \
-	  $(BIN)/uvd perceive $(PCL)/$$name.pcd --prompt "$$prompt" --out $(DEMO_OUT)/$$name || exit $$?; \
-	done
+	@$(BIN)/uvd run --config config/kiosk.yaml --dry-run
 
 test: setup
 	@$(BIN)/python -m pytest -q
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out runs .pytest_cache

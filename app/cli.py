@@ -97,7 +97,49 @@ def cmd_sim_robot(args: argparse.Namespace) -> int:
         raise ConfigError(f"--host {args.host}: loopback only (127.x.y.z) unless --any-address is given")
     print(f"simulated UR10e controller on {args.host}: dashboard 29999, script 30003, RTDE 30004, faults {args.fault_port}",
           flush=True)
-    return sim_main(args.host, args.fault_port)
+    q0 = None
+    if args.initial_q:
+        try:
+            q0 = [float(v) for v in args.initial_q.split(",")]
+        except ValueError:
+            q0 = []
+        if len(q0) != 6:
+            raise ConfigError(f"--initial-q {args.initial_q!r}: six joint angles in rad, comma-separated")
+    din = 0
+    for n in args.input_high or []:
+        if not 0 <= n <= 7:
+            raise ConfigError(f"--input-high {n}: a standard digital input is 0 to 7")
+        din |= 1 << n
+    return sim_main(args.host, args.fault_port, q0, din)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from app.run_cmd import run
+
+    if args.config is None and args.resume is None:
+        raise ConfigError("uvd run needs --config FILE (e.g. config/kiosk.yaml) or --resume RUN_DIR")
+    return run(args.config, args.dry_run, args.inject, args.resume, args.quiet)
+
+
+def cmd_jobs(args: argparse.Namespace) -> int:
+    import json
+
+    from app.config import load_config, resolve_path
+    from app.jobs import JobStore, format_jobs
+
+    cfg = load_config(args.config)
+    d = Path(args.runs_dir) if args.runs_dir else resolve_path(cfg.run.runs_dir)
+    rows = JobStore(d / "jobs.sqlite").list(args.limit) if (d / "jobs.sqlite").exists() else []
+    print(json.dumps(rows) if args.json else (format_jobs(rows) if rows else f"no runs recorded in {d}"))
+    return 0
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from app.config import load_config
+    from app.monitor import monitor
+
+    cfg = load_config(args.config)
+    return monitor(cfg, args.site, args.once, args.json, args.wait)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -142,7 +184,34 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     sr.add_argument("--fault-port", type=int, default=30099, help="fault-injection text port (default 30099)")
     sr.add_argument("--any-address", action="store_true", help="allow a non-loopback --host")
+    sr.add_argument("--initial-q", help="six joint angles (rad, comma-separated) to start at (default: home)")
+    sr.add_argument("--input-high", type=int, action="append",
+                    help="a standard digital input that starts high, e.g. a closed door interlock (repeatable)")
     sr.set_defaults(fn=cmd_sim_robot)
+
+    r = sub.add_parser("run", help="one disinfection run (real, or --dry-run on the simulator)")
+    r.add_argument("--config", help="YAML file laid over config/default.yaml, e.g. config/kiosk.yaml")
+    r.add_argument("--dry-run", action="store_true", help="controller simulator and simulated camera")
+    r.add_argument("--inject", metavar="FAULT@FRACTION",
+                   help="dry runs: protective-stop, estop, disconnect or interlock when FRACTION of the trajectory is done")
+    r.add_argument("--resume", metavar="RUN_DIR", help="complete a faulted run (config and mode from the folder)")
+    r.add_argument("--quiet", action="store_true", help="only the run folder's path")
+    r.set_defaults(fn=cmd_run)
+
+    j = sub.add_parser("jobs", help="the job records (SQLite in run.runs_dir)")
+    j.add_argument("--config", help="YAML file laid over config/default.yaml (for run.runs_dir)")
+    j.add_argument("--runs-dir", help="the folder holding jobs.sqlite (default: run.runs_dir)")
+    j.add_argument("--limit", type=int, default=50, help="newest first, at most this many (default 50)")
+    j.add_argument("--json", action="store_true", help="one JSON list")
+    j.set_defaults(fn=cmd_jobs)
+
+    m = sub.add_parser("monitor", help="live table of every robot seen on Zenoh")
+    m.add_argument("--site", help="only this site (default: every site)")
+    m.add_argument("--once", action="store_true", help="listen for --wait seconds, print once, exit")
+    m.add_argument("--json", action="store_true", help="with --once: one JSON object")
+    m.add_argument("--wait", type=float, default=2.5, help="with --once: seconds to listen (default 2.5)")
+    m.add_argument("--config", help="YAML file laid over config/default.yaml (for status.zenoh)")
+    m.set_defaults(fn=cmd_monitor)
 
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
     b.add_argument("what", choices=["perception", "selection", "planning", "streaming"], help="which benchmark")

@@ -14,12 +14,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
+from app.run_config import RunConfig, SimConfig, StatusConfig
+from drivers.config import RobotConfig
 from perception.config import PerceptionConfig
 from planning.config import PlanningConfig
 from selection.config import SelectionConfig
@@ -42,7 +44,15 @@ def resolve_path(p: str) -> Path:
 
 
 class CameraConfig(Frozen):
-    """Where the camera is: its pose in the arm's base frame, when known."""
+    """The camera of a run, and where it is: its pose in the arm's base frame, when known."""
+
+    source: Literal["simulated", "realsense", "file"] = "simulated"
+    mount: Literal["wrist", "fixed"] = "wrist"  # wrist: pose from the arm's q and planning.T_flange_camera
+    file: str | None = None  # source file: an organized .pcd or a frame folder
+    width: int = 640
+    height: int = 480
+    realsense_serial: str | None = None
+    realsense_filters: tuple[Literal["spatial", "temporal", "hole_filling"], ...] = ()
 
     T_base_camera: tuple[tuple[float, ...], ...] | None = Field(
         None, description="4x4 row-major transform, base <- camera; null keeps clouds in the camera frame"
@@ -60,6 +70,13 @@ class CameraConfig(Frozen):
             raise ValueError("must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
         return v
 
+    @field_validator("height")
+    @classmethod
+    def _size(cls, v: int, info: Any) -> int:
+        if (info.data.get("width"), v) not in ((640, 480), (1280, 720)):
+            raise ValueError("width x height must be 640 x 480 or 1280 x 720 (the D435i's colour modes)")
+        return v
+
     def transform(self) -> np.ndarray | None:
         return None if self.T_base_camera is None else np.asarray(self.T_base_camera, np.float64)
 
@@ -71,6 +88,10 @@ class UvdConfig(Frozen):
     selection: SelectionConfig = SelectionConfig()
     planning: PlanningConfig = PlanningConfig()
     camera: CameraConfig = CameraConfig()
+    robot: RobotConfig = RobotConfig()
+    run: RunConfig = RunConfig()
+    status: StatusConfig = StatusConfig()
+    sim: SimConfig = SimConfig()
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -169,6 +190,13 @@ def load_config(path: str | os.PathLike[str] | None = None) -> UvdConfig:
         raise ConfigError(f"{src}: {_format_error(err, UvdConfig)}{more}") from None
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{path or DEFAULT_CONFIG}: values must be plain YAML scalars, lists and mappings ({e})") from None
+
+
+def config_hash(cfg: UvdConfig) -> str:
+    """A short, stable digest of every parameter (job records tell runs of one config apart)."""
+    import hashlib
+
+    return hashlib.sha256(cfg.model_dump_json().encode()).hexdigest()[:12]
 
 
 def config_as_dict(cfg: UvdConfig) -> dict[str, Any]:

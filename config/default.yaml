@@ -105,3 +105,59 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
 
 camera:
   T_base_camera: null           # 4x4 row-major base <- camera; null = clouds in camera frame
+  source: simulated             # uvd run: simulated | realsense | file (dry runs always simulate)
+  mount: wrist                  # wrist: pose from the arm's q and planning.T_flange_camera | fixed: T_base_camera
+  file: null                    # source file: an organized .pcd or a frame folder
+  width: 640                    # 640 x 480 | 1280 x 720
+  height: 480
+  realsense_serial: null        # null = the first D435i found
+  realsense_filters: []         # any of spatial, temporal, hole_filling
+
+robot:                          # the UR controller (uvd run)
+  host: 192.168.56.101          # real runs; a dry run uses sim.host
+  lamp_output: 0                # standard digital output switching the lamp
+  interlock_input: null         # standard digital input that is high while the door is closed
+  servo_lookahead_s: 0.1        # servoJ lookahead (0.03 to 0.2)
+  servo_gain: 300.0             # servoJ gain (100 to 2000)
+  connect_timeout_s: 20.0
+  stale_state_s: 0.05           # controller state older than this stops the stream (lamp off)
+  watchdog_hz: 25.0             # the control script stops the program (outputs low) below this command rate
+
+run:                            # uvd run
+  site: site                    # Zenoh key uvd/<site>/<robot_name>/...; letters, digits, - and _
+  robot_name: uvd-01
+  prompt: white table           # the target surface
+  runs_dir: runs                # run folders and jobs.sqlite go here
+  tick_hz: 20.0                 # state-machine ticks per second (guards re-checked every tick)
+  heartbeat_timeout_s: 0.5      # the driver must report this often, or the run faults
+  max_replans: 1                # re-plans around unreachable points
+  min_cleaning_points: 1        # fewer than this = no target found: capture again
+  capture:
+    look_from_m: [0.35, 0.0, 0.75]  # wrist camera position for the capture (base frame)
+    look_at_m: [0.8, 0.0, 0.0]      # ...looking at this point
+    max_attempts: 3               # captures tried while no target is found
+
+status:                         # status on Zenoh (not safety-critical)
+  enabled: true
+  required: false               # true: no run without its status session
+  rate_hz: 20.0                 # during motion (10 to 100; one per tick at run.tick_hz 20)
+  idle_rate_hz: 1.0             # otherwise; plus one message per transition
+  zenoh:                        # defaults are Zenoh's peer defaults: multicast scouting
+    mode: peer                  # peer | client
+    connect: []                 # e.g. [tcp/10.0.0.2:7447] (a fleet's router)
+    listen: []
+    multicast_scouting: true
+    config_file: null           # a Zenoh JSON5 config (TLS, access control); keys above override it
+
+sim:                            # dry runs: controller simulator + simulated camera
+  host: 127.0.0.1               # loopback only
+  fault_port: 30099
+  scene:
+    table_size_m: [0.6, 1.2]
+    table_center_m: [0.8, 0.0]
+    table_top_z_m: 0.0
+    objects: true               # ear thermometer, mobile phone, eyeglasses
+  camera_noise: true
+  seed: 0
+  stale_state_s: 0.2            # the Python simulator pauses where a controller never does: dry runs
+  watchdog_hz: 10.0             # tolerate that instead of robot.stale_state_s / robot.watchdog_hz

@@ -13,6 +13,7 @@ with the trajectory time reached, so a run can resume from there.
 from __future__ import annotations
 
 import multiprocessing as mp
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -23,12 +24,14 @@ from numpy.typing import NDArray
 from uvd.errors import DriverError
 
 
-#: Cycles between progress reports to the caller (100 ms).
-PROGRESS_EVERY = 50
+#: Cycles between progress reports to the caller (50 ms: status at 20 Hz during motion).
+PROGRESS_EVERY = 25
 #: SCHED_FIFO priority of the driver process (when the OS allows it).
 RT_PRIORITY = 80
 #: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
 STALE_S = 0.05
+#: Time the driver may take to start a stream (control script upload) before its first report.
+STARTUP_S = 5.0
 #: Minimum command rate the control script accepts before it stops the program.
 WATCHDOG_HZ = 25.0
 
@@ -55,6 +58,16 @@ class ArmState:
 
 
 @dataclass(frozen=True)
+class StreamProgress:
+    """The latest report of a running stream: trajectory time commanded, measured q, lamp."""
+
+    t_reached: float
+    q: tuple[float, ...]
+    lamp_on: bool
+    age_s: float  # since this report arrived (the driver's heartbeat)
+
+
+@dataclass(frozen=True)
 class StreamResult:
     t_reached: float
     cycles: int
@@ -66,7 +79,8 @@ class StreamResult:
 
 def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDArray[np.float64],
                    lamp: NDArray[np.bool_], lamp_output: int, interlock_input: int | None, lookahead: float,
-                   gain: float, out: Any) -> None:
+                   gain: float, out: Any, stop: Any = None, stale_s: float = STALE_S,
+                   watchdog_hz: float = WATCHDOG_HZ) -> None:
     """The streaming loop, in the driver process, with its receive and IO interfaces (an
     input field belongs to one RTDE connection: a second IO interface would be refused)."""
     import rtde_control
@@ -74,6 +88,8 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
     k_reached = 0
     lamp_on = False
     recent_gap = [-1.0]  # when controller state last came back after a stale gap
+    for th in _PENDING_DISCONNECT:
+        th.join(5.0)
     try:
         ctrl = rtde_control.RTDEControlInterface(host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT,
                                                  50002, RT_PRIORITY)
@@ -124,7 +140,7 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         # the control script stops the program (and the controller drops the lamp output) if
         # this loop stops feeding it for 1/25 s: a hung process or a lost link cannot leave
         # the lamp on
-        ctrl.setWatchdog(WATCHDOG_HZ)
+        ctrl.setWatchdog(watchdog_hz)
         last = None
         stamp, stamp_seen = -1.0, time.monotonic()
         recent_gap[0] = -1.0
@@ -141,11 +157,11 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             ts = recv.getTimestamp()
             if ts != stamp:
                 gap = now - stamp_seen
-                if gap > STALE_S:
+                if gap > stale_s:
                     # state resumed after a gap: the watchdog may have stopped the program in it
                     recent_gap[0] = now
                 stamp, stamp_seen = ts, now
-            elif now - stamp_seen > STALE_S:
+            elif now - stamp_seen > stale_s:
                 return fault("stale-state", f"no controller state for {1000 * (now - stamp_seen):.0f} ms")
             if recv.isEmergencyStopped():
                 return fault("estop", "emergency stop")
@@ -155,6 +171,8 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                 return fault("interlock", f"interlock input {interlock_input} opened")
             if not ctrl.isProgramRunning():
                 return fault("program-stopped", "the control script is not running")
+            if stop is not None and stop.is_set():
+                return fault("stopped", "stop requested by uvd")
             ok = ctrl.servoJ(q[k].tolist(), 0.0, 0.0, 0.002, lookahead, gain)
             if not ok:
                 return fault("servo-refused", "servoJ was refused")
@@ -163,7 +181,8 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                 lamp_on = bool(lamp[k])
             k_reached = k
             if k % PROGRESS_EVERY == 0:
-                out.send(("progress", float(t[k])))  # the caller keeps t_reached even if this process dies
+                # the caller keeps t_reached even if this process dies; q for status and resume
+                out.send(("progress", float(t[k]), tuple(recv.getActualQ()), lamp_on))
             ctrl.waitPeriod(t0)
         lamp_off()
         ctrl.servoStop(10.0)
@@ -173,14 +192,27 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         fault("error", str(e).splitlines()[0] if str(e) else type(e).__name__)
     finally:
         gc.enable()
-        try:
-            ctrl.disconnect()
-        except Exception:  # noqa: BLE001
-            pass
+        # ur_rtde's disconnect waits about 0.5 s for the script to stop: in the background,
+        # so the driver answers the caller's next request (state, lamp) at once
+        th = threading.Thread(target=_quiet_disconnect, args=(ctrl,), daemon=True)
+        th.start()
+        _PENDING_DISCONNECT[:] = [th]
+
+
+#: the last stream's control interface, still disconnecting (the next stream waits for it:
+#: its stopScript would stop the new script)
+_PENDING_DISCONNECT: list[threading.Thread] = []
+
+
+def _quiet_disconnect(x: Any) -> None:
+    try:
+        x.disconnect()
+    except Exception:  # noqa: BLE001
+        pass
 
 
 def _driver_main(host: str, lamp_output: int, interlock_input: int | None, lookahead: float, gain: float,
-                 conn: Any) -> None:
+                 conn: Any, stop: Any = None, stale_s: float = STALE_S, watchdog_hz: float = WATCHDOG_HZ) -> None:
     """The driver process: it alone holds ur_rtde interfaces (a dropped link can abort a
     process from ur_rtde's receive thread; it must not be uvd's)."""
     import rtde_control
@@ -224,7 +256,7 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
                     ctrl.disconnect()
                     ctrl = None
                 _stream_worker(host, recv, io, req[1], req[2], req[3], lamp_output, interlock_input, lookahead, gain,
-                               conn)
+                               conn, stop, stale_s, watchdog_hz)
             elif op == "quit":
                 break
         except RuntimeError as e:
@@ -241,22 +273,28 @@ class UrRtdeArm:
     """A UR arm (real or simulated) through ur_rtde 1.6.5, from a dedicated driver process."""
 
     def __init__(self, host: str = "127.0.0.1", lamp_output: int = 0, interlock_input: int | None = None,
-                 lookahead_s: float = 0.1, gain: float = 300.0):
+                 lookahead_s: float = 0.1, gain: float = 300.0, stale_s: float = STALE_S,
+                 watchdog_hz: float = WATCHDOG_HZ):
         if not 0 <= lamp_output <= 7:
             raise DriverError(f"lamp_output {lamp_output}: a standard digital output is 0 to 7")
         if not 0.03 <= lookahead_s <= 0.2:
             raise DriverError(f"lookahead_s {lookahead_s}: servoJ allows 0.03 to 0.2 s")
         self.host, self.lamp_output, self.interlock_input = host, lamp_output, interlock_input
         self.lookahead, self.gain = lookahead_s, gain
+        self.stale_s, self.watchdog_hz = stale_s, watchdog_hz
         self._proc: Any = None
         self._conn: Any = None
+        self._stream: dict[str, Any] | None = None
+        self._stop: Any = None
 
     def connect(self, timeout_s: float = 20.0) -> None:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
+        self._stop = ctx.Event()
         self._proc = ctx.Process(
             target=_driver_main,
-            args=(self.host, self.lamp_output, self.interlock_input, self.lookahead, self.gain, child),
+            args=(self.host, self.lamp_output, self.interlock_input, self.lookahead, self.gain, child, self._stop,
+                  self.stale_s, self.watchdog_hz),
             daemon=True,
         )
         self._proc.start()
@@ -279,6 +317,8 @@ class UrRtdeArm:
     def _call(self, req: tuple[Any, ...], timeout_s: float = 10.0) -> Any:
         if self._conn is None:
             raise DriverError("not connected")
+        if self._stream is not None:
+            raise DriverError(f"{req[0]}: not while a trajectory is streaming (use poll_execute)")
         try:
             self._conn.send(req)
         except (OSError, BrokenPipeError):
@@ -299,6 +339,7 @@ class UrRtdeArm:
             if self._proc.is_alive():
                 self._proc.kill()
         self._proc = self._conn = None
+        self._stream = None
 
     def state(self) -> ArmState:
         v = self._call(("state",))
@@ -314,24 +355,78 @@ class UrRtdeArm:
     def execute(self, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
                 timeout_s: float | None = None) -> StreamResult:
         """Stream a sampled trajectory (2 ms apart) from the driver process; blocks until done."""
+        self.start_execute(t, q, lamp, timeout_s)
+        while True:
+            r = self.poll_execute(0.2)
+            if isinstance(r, StreamResult):
+                return r
+
+    def start_execute(self, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
+                      timeout_s: float | None = None) -> None:
+        """Start streaming; follow it with :meth:`poll_execute` (the caller never blocks)."""
         if len(t) < 2 or not np.allclose(np.diff(t), 0.002, atol=1e-6):
             raise DriverError("the trajectory must be sampled every 2 ms (500 Hz)")
         if self._conn is None:
             raise DriverError("not connected")
+        if self._stream is not None:
+            raise DriverError("a trajectory is already streaming")
+        if self._stop is not None:
+            self._stop.clear()
         self._conn.send(("execute", np.asarray(t), np.asarray(q), np.asarray(lamp, bool)))
         deadline = time.monotonic() + (timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0)
-        reached = float(t[0])
+        self._stream = {"deadline": deadline, "t": float(t[0]), "q": tuple(float(v) for v in q[0]),
+                        "lamp": False, "seen": time.monotonic(), "started": False}
+
+    def poll_execute(self, wait_s: float = 0.0) -> StreamProgress | StreamResult:
+        """Progress of the running stream, or its result when it ended; a fault raises
+        :class:`StreamFault` (lamp off, servo stopped) with the trajectory time reached."""
+        st = self._stream
+        if st is None or self._conn is None:
+            raise DriverError("no trajectory is streaming")
+        end = time.monotonic() + wait_s
         while True:
             try:
-                msg = self._reply(max(0.1, deadline - time.monotonic()), "execute")
-            except DriverError as e:
-                raise StreamFault("disconnect", reached, str(e)) from None
-            if msg[0] != "progress":
-                break
-            reached = float(msg[1])
-        if msg[0] == "fault":
-            raise StreamFault(msg[1], msg[2], msg[3])
-        if msg[0] == "error":
-            raise StreamFault("error", float(t[0]), msg[1])
-        _, t_reached, cycles, late, p50, p99, pmax = msg
-        return StreamResult(t_reached, cycles, late, p50, p99, pmax)
+                ready = self._conn.poll(max(0.0, end - time.monotonic()))
+                msg = tuple(self._conn.recv()) if ready else None
+            except (EOFError, OSError, BrokenPipeError):
+                self._stream = None
+                raise StreamFault("disconnect", st["t"], f"{self.host}: the driver process died") from None
+            if msg is None:
+                if time.monotonic() > st["deadline"]:
+                    self._stream = None
+                    raise StreamFault("disconnect", st["t"], f"{self.host}: the stream ran past its deadline")
+                age = time.monotonic() - st["seen"]
+                if not st["started"]:  # the driver is still setting up the control script
+                    age = 0.0 if age < STARTUP_S else age
+                return StreamProgress(st["t"], st["q"], st["lamp"], age)
+            if msg[0] == "progress":
+                st.update(t=float(msg[1]), q=tuple(msg[2]), lamp=bool(msg[3]), seen=time.monotonic(), started=True)
+                if not self._conn.poll(0):
+                    return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
+                continue
+            self._stream = None
+            if msg[0] == "fault":
+                raise StreamFault(msg[1], msg[2], msg[3])
+            if msg[0] == "error":
+                raise StreamFault("error", st["t"], msg[1])
+            _, t_reached, cycles, late, p50, p99, pmax = msg
+            return StreamResult(t_reached, cycles, late, p50, p99, pmax)
+
+    def request_stop(self) -> None:
+        """Ask the running stream to stop at its next cycle (servoStop, lamp off); its
+        :meth:`poll_execute` then raises :class:`StreamFault` of kind ``stopped``."""
+        if self._stop is not None:
+            self._stop.set()
+
+    def abandon_stream(self) -> None:
+        """The caller gave up on a stream (no heartbeat): kill the driver process. The
+        control script's watchdog then stops the program and the controller drops the lamp."""
+        self._stream = None
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(2.0)
+        self._proc = self._conn = None
+
+    @property
+    def streaming(self) -> bool:
+        return self._stream is not None

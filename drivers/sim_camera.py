@@ -66,20 +66,25 @@ def _obj(name: str, meshes: list, rgb: tuple[int, int, int], label: int) -> Scen
     return SceneObject(name, np.vstack(v), np.vstack(t).astype(np.int32), rgb, label)
 
 
-def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_top_z: float = 0.0) -> list[SceneObject]:
-    """The default scene (base frame, metres): table top at ``table_top_z``."""
+def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_top_z: float = 0.0,
+                         table_size: tuple[float, float] = (0.6, 1.2), objects: bool = True) -> list[SceneObject]:
+    """The default scene (base frame, metres): table top at ``table_top_z``. The objects keep
+    their places relative to the table's centre, scaled into a smaller table."""
     cx, cy = table_center
     z = table_top_z
-    table = _obj("white table", [_box((0.6, 1.2, 0.03), (cx, cy, z - 0.015))], (236, 236, 230), TARGET)
+    table = _obj("white table", [_box((table_size[0], table_size[1], 0.03), (cx, cy, z - 0.015))], (236, 236, 230), TARGET)
+    if not objects:
+        return [table]
+    sx, sy = min(1.0, table_size[0] / 0.6), min(1.0, table_size[1] / 1.2)
     # ear thermometer: a 150 mm body (about 35 mm across) with a probe cone, lying down
     thermo = _obj(
         "ear thermometer",
         [_cylinder(0.018, 0.13, (0.0, 0.0, 0.0), axis="x"), _cylinder(0.008, 0.025, (0.075, 0.0, 0.0), axis="x")],
         (245, 245, 250), 2,
     )
-    thermo = _place(thermo, (cx - 0.12, cy + 0.25, z + 0.018), yaw=0.4)
+    thermo = _place(thermo, (cx - 0.12 * sx, cy + 0.25 * sy, z + 0.018), yaw=0.4)
     phone = _obj("mobile phone", [_box((0.150, 0.072, 0.008), (0.0, 0.0, 0.0))], (25, 25, 30), 3)
-    phone = _place(phone, (cx + 0.1, cy - 0.2, z + 0.004), yaw=-0.3)
+    phone = _place(phone, (cx + 0.1 * sx, cy - 0.2 * sy, z + 0.004), yaw=-0.3)
     # eyeglasses: two rims (thin boxes around 50 x 40 mm lenses), a bridge and folded temples
     rims = []
     for sx in (-0.032, 0.032):
@@ -88,7 +93,7 @@ def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_t
     rims.append(_box((0.014, 0.003, 0.004), (0.0, 0.01, 0.0)))
     rims.append(_box((0.13, 0.003, 0.004), (0.0, -0.03, 0.006)))
     glasses = _obj("eyeglasses", rims, (40, 30, 25), 4)
-    glasses = _place(glasses, (cx - 0.05, cy - 0.05, z + 0.002), yaw=0.9)
+    glasses = _place(glasses, (cx - 0.05 * sx, cy - 0.05 * sy, z + 0.002), yaw=0.9)
     return [table, thermo, phone, glasses]
 
 

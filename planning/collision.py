@@ -53,6 +53,9 @@ class CollisionWorld:
             t = np.asarray(b.T_base_box, np.float64)
             place = pin.SE3(t[:3, :3].copy(), t[:3, 3].copy())
             scene.append(g.addGeometryObject(pin.GeometryObject(b.name, 0, place, coal.Box(*b.size_m))))
+        self.boxes = list(boxes)
+        self.cloud = None if cloud is None else np.asarray(cloud, np.float64)
+        self._cloud_tree = None
         self.has_cloud = cloud is not None and len(cloud) > 0
         if self.has_cloud:
             octree = coal.makeOctree(np.ascontiguousarray(cloud, np.float64), resolution_m)
@@ -92,3 +95,19 @@ class CollisionWorld:
             if self.in_collision(qa + s * (qb - qa)):
                 return False
         return True
+
+    def point_clearance(self, p: NDArray[np.float64]) -> float:
+        """Distance (m) from a point to the nearest scene point or box (inf with no scene)."""
+        best = np.inf
+        if self.has_cloud:
+            if self._cloud_tree is None:
+                from scipy.spatial import cKDTree
+
+                self._cloud_tree = cKDTree(self.cloud)
+            best = float(self._cloud_tree.query(p)[0])
+        for b in self.boxes:
+            t = np.asarray(b.T_base_box, np.float64)
+            local = t[:3, :3].T @ (np.asarray(p, np.float64) - t[:3, 3])
+            out = np.maximum(np.abs(local) - np.asarray(b.size_m) / 2, 0.0)
+            best = min(best, float(np.linalg.norm(out)))
+        return best

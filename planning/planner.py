@@ -66,6 +66,10 @@ class Plan:
     trajectory: Trajectory
     timings_ms: dict[str, float] = field(default_factory=dict)
     transition_s: float = 0.0  # time outside strokes: approach, retreat, travel, home
+    #: per waypoint (same order): the trajectory time after which its dose is delivered (the
+    #: lamp has passed half-way to the next waypoint of its stroke, or left the stroke).
+    #: A stream stopped at t has disinfected exactly the waypoints with done_t <= t.
+    waypoint_done_t: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def build_arm(cfg: PlanningConfig) -> ArmModel:
@@ -114,8 +118,11 @@ def plan(
     cfg: PlanningConfig,
     cloud: NDArray[np.float64] | None = None,
     arm: ArmModel | None = None,
+    start_q: NDArray[np.float64] | None = None,
 ) -> Plan:
-    """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``."""
+    """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``,
+    starting at ``start_q`` (default ``home_q``; a start near a surface first backs the lamp
+    off along its axis) and ending at ``home_q``."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
 
@@ -140,8 +147,13 @@ def plan(
     if world.in_collision(home):
         pair = world.colliding_pair(home)
         raise PlanningError(f"home_q is in collision ({pair[0]} with {pair[1]})" if pair else "home_q is in collision")
+    start = home if start_q is None else np.asarray(start_q, np.float64).reshape(6)
+    if start_q is not None and world.in_collision(start):
+        pair = world.colliding_pair(start)
+        raise PlanningError(f"the start configuration is in collision ({pair[0]} with {pair[1]})" if pair
+                            else "the start configuration is in collision")
     targets = lamp_targets(points, normals, cfg.standoff_m)
-    home_lamp = arm.pose(home, "lamp")[:3, 3]
+    home_lamp = arm.pose(start, "lamp")[:3, 3]
     lamp_pos = np.array([t.position for t in targets]).reshape(-1, 3)
     if cfg.ordering == "tsp":
         order = tsp(lamp_pos, start=home_lamp)
@@ -168,7 +180,7 @@ def plan(
     acc = arm.max_acc * cfg.acceleration_scale
     waypoints: list[Waypoint] = []
     unreachable: list[tuple[int, str]] = []
-    seed = home
+    seed = start
     for i in order:
         tg = targets[i]
         res = ik.solve(tg.position, tg.axis, seed)
@@ -208,7 +220,13 @@ def plan(
     lap("strokes")
 
     pieces: list[Piece] = []
-    where_q = home
+    stroke_piece_at: list[int] = []  # index in pieces of each stroke's lamp piece
+    where_q = start
+    if start_q is not None:
+        off = back_off_q(arm, ik, world, start, cfg)
+        if off is not None:
+            pieces.append(move_piece(start, off, vel, acc, cfg.max_jerk_rad_s3, "back off"))
+            where_q = off
 
     def retreat_q(w: Waypoint) -> NDArray[np.float64]:
         up = w.target.position + cfg.retreat_m * w.target.normal
@@ -231,6 +249,7 @@ def plan(
             if not world.segment_free(above, first.q, cfg.check_step_rad):
                 raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
             pieces.append(move_piece(above, first.q, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: approach"))
+        stroke_piece_at.append(len(pieces))
         if len(stroke) > 1:
             qs = stroke_knots([waypoints[k] for k in stroke], ik)
             pieces.append(stroke_piece(qs, arm, cfg.max_lamp_speed_m_s, vel, acc, f"stroke {si + 1}"))
@@ -251,6 +270,7 @@ def plan(
     lamp = traj.lamp.copy()
     lamp[np.flatnonzero(traj.lamp)[~on]] = False
     traj = Trajectory(traj.t, traj.q, traj.qd, traj.qdd, lamp)
+    done_t = waypoint_done_times(traj, pieces, stroke_piece_at, strokes, waypoints)
     lap("sampling")
     return Plan(
         arm=arm,
@@ -262,7 +282,69 @@ def plan(
         trajectory=traj,
         timings_ms=timings,
         transition_s=float(sum(pc.duration for pc in pieces if pc.kind == "move")),
+        waypoint_done_t=done_t,
     )
+
+
+def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
+                        strokes: list[list[int]], waypoints: list[Waypoint]) -> NDArray[np.float64]:
+    """When each waypoint's dose is complete: half-way (in time) from its arrival to the next
+    waypoint of the stroke; the end of the stroke's lamp piece for the last (and lone) one."""
+    starts = np.concatenate([[0.0], np.cumsum([p.duration for p in pieces])])
+    out = np.zeros(len(waypoints))
+    for si, stroke in enumerate(strokes):
+        k = stroke_piece_at[si]
+        t0, t1 = starts[k], starts[k + 1]
+        sel = np.flatnonzero((traj.t >= t0 - 1e-9) & (traj.t <= t1 + 1e-9))
+        arrive = []
+        lo = 0
+        for wi in stroke:  # the stroke passes its waypoints in order: search forward only
+            d = np.abs(traj.q[sel[lo:]] - waypoints[wi].q).max(axis=1)
+            j = lo + int(np.argmin(d))
+            arrive.append(float(traj.t[sel[j]]))
+            lo = j
+        for n, wi in enumerate(stroke):
+            out[wi] = (arrive[n] + arrive[n + 1]) / 2 if n + 1 < len(stroke) else float(t1)
+    return out
+
+
+def back_off_q(arm: ArmModel, ik: LampIk, world: CollisionWorld, q: NDArray[np.float64],
+               cfg: PlanningConfig) -> NDArray[np.float64] | None:
+    """A configuration with the lamp ``retreat_m`` back along its own axis (away from the
+    surface it may be facing), reachable by a free straight joint segment; None if the
+    lamp is not near anything, or there is no room."""
+    pose = arm.pose(q, "lamp")
+    if cfg.retreat_m <= 0 or world.point_clearance(pose[:3, 3]) > cfg.retreat_m + cfg.lamp_diameter_m / 2:
+        return None
+    up = pose[:3, 3] - cfg.retreat_m * pose[:3, 2]
+    r = ik.solve(up, pose[:3, 2], q)
+    if not r.ok or world.in_collision(r.q) or not world.segment_free(q, r.q, cfg.check_step_rad):
+        return None
+    return r.q
+
+
+def plan_transfer(q_from: NDArray[np.float64], q_to: NDArray[np.float64], cfg: PlanningConfig,
+                  cloud: NDArray[np.float64] | None = None, arm: ArmModel | None = None) -> Trajectory:
+    """A lamp-off move between two configurations: back off along the lamp axis when near a
+    surface, then a collision-free joint path (straight or OMPL), each segment a Ruckig move,
+    sampled at ``sample_hz``. Used for the moves to the capture pose and home."""
+    arm = arm or build_arm(cfg)
+    world = build_world(arm, cfg, cloud)
+    qa, qb = np.asarray(q_from, np.float64).reshape(6), np.asarray(q_to, np.float64).reshape(6)
+    vel, acc = arm.max_vel * cfg.velocity_scale, arm.max_acc * cfg.acceleration_scale
+    pieces: list[Piece] = []
+    off = back_off_q(arm, LampIk(arm), world, qa, cfg) if not world.in_collision(qa) else None
+    if off is not None:
+        pieces.append(move_piece(qa, off, vel, acc, cfg.max_jerk_rad_s3, "back off"))
+        qa = off
+    path = joint_path(world, qa, qb, cfg.ompl_time_s, cfg.check_step_rad, cfg.seed, "transfer")
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        if np.abs(b - a).max() > 1e-9:
+            pieces.append(move_piece(a, b, vel, acc, cfg.max_jerk_rad_s3, "transfer"))
+    if not pieces:
+        pieces.append(dwell_piece(qb, 2.0 / cfg.sample_hz))
+    traj = sample_pieces(pieces, cfg.sample_hz, qb)
+    return Trajectory(traj.t, traj.q, traj.qd, traj.qdd, np.zeros(len(traj.t), bool))
 
 
 #: Where, along each straight lamp segment of a stroke, extra spline knots are put: a cubic

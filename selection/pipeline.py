@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from selection.config import SelectionConfig
 from selection.normals import normals_at
 from selection.outliers import sor_decide, sor_exact_means, sor_image
-from selection.voxels import outside_buffer, voxel_nearest_to_centroid, within_reach
+from selection.voxels import outside_buffer, voxel_anchor, voxel_nearest_to_centroid, within_reach
 from uvd.errors import SelectionError
 
 
@@ -61,6 +61,8 @@ class Selection:
     removed_by_buffer: NDArray[np.float64]
     removed_pixel_index: NDArray[np.int64]
     counts: dict[str, int] = field(default_factory=dict)
+    #: the corner of the target's voxel grid (voxel_cells(points, v_t, lo) are its voxels)
+    target_grid_lo: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
 
 def _empty(nt_down: NDArray[np.float64], counts: dict[str, int]) -> Selection:
@@ -98,6 +100,7 @@ def select_cleaning_points(
         return _empty(nt_down, counts)
 
     tp, tpix = target.points[t_idx], target.pixel_index[t_idx]
+    grid_lo = voxel_anchor(tp, cfg.voxel_target_m)  # before outlier removal: one grid for both paths
     if cfg.sor_method == "exact":
         inl = sor_decide(sor_exact_means(tp, cfg.sor_nb_neighbors), cfg.sor_std_ratio)
     else:
@@ -111,7 +114,7 @@ def select_cleaning_points(
     if len(keep) == 0:
         counts.update(target_down=0, cleaning_points=0)
         return _empty(nt_down, counts)
-    down = keep[voxel_nearest_to_centroid(tp[keep], cfg.voxel_target_m)]
+    down = keep[voxel_nearest_to_centroid(tp[keep], cfg.voxel_target_m, grid_lo)]
     counts["target_down"] = len(down)
     ok = outside_buffer(tp[down], nt_down, cfg.buffer)
     removed = np.setdiff1d(np.arange(len(down)), ok)
@@ -130,6 +133,7 @@ def select_cleaning_points(
         removed_by_buffer=tp[down[removed]],
         removed_pixel_index=tpix[down[removed]],
         counts=counts,
+        target_grid_lo=grid_lo,
     )
 
 
@@ -150,9 +154,8 @@ def select_open3d(
         ok = np.isfinite(c.points).all(axis=1) & (r <= cfg.max_reach_m + margin)
         return np.flatnonzero(ok)
 
-    def down_nearest(pcd: o3d.geometry.PointCloud, v: float) -> NDArray[np.int64]:
-        # the grid anchored at the frame's origin, as uvd's own (see selection.voxels)
-        lo = np.floor(np.asarray(pcd.get_min_bound()) / v) * v
+    def down_nearest(pcd: o3d.geometry.PointCloud, v: float, lo: NDArray[np.float64]) -> NDArray[np.int64]:
+        # uvd's grid corner (see selection.voxels), given to Open3D's own call
         _, _, traces = pcd.voxel_down_sample_and_trace(v, lo, np.asarray(pcd.get_max_bound()) + v, False)
         pts = np.asarray(pcd.points)
         members = [np.asarray(t) for t in traces]
@@ -171,11 +174,12 @@ def select_open3d(
     _, inl = tp.remove_statistical_outlier(nb_neighbors=cfg.sor_nb_neighbors, std_ratio=cfg.sor_std_ratio)
     inl = np.asarray(inl, np.int64)
     tin = tp.select_by_index(inl)
-    down = down_nearest(tin, cfg.voxel_target_m)
+    down = down_nearest(tin, cfg.voxel_target_m, voxel_anchor(target.points[t_idx], cfg.voxel_target_m))
     tdown = tin.select_by_index(down)
     if len(nt_idx):
         ntp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(nontarget.points[nt_idx]))
-        ntdown = ntp.select_by_index(down_nearest(ntp, cfg.voxel_nontarget_m))
+        ntdown = ntp.select_by_index(down_nearest(ntp, cfg.voxel_nontarget_m,
+                                                  voxel_anchor(nontarget.points[nt_idx], cfg.voxel_nontarget_m)))
         dist = np.asarray(tdown.compute_point_cloud_distance(ntdown))
         ok = np.flatnonzero(dist >= cfg.buffer)
     else:

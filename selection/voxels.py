@@ -20,22 +20,41 @@ def within_reach(
     return np.flatnonzero(d2 <= max_reach_m * max_reach_m).astype(np.int64)
 
 
-def voxel_cells(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
-    """Integer voxel coordinates (N, 3) on the grid anchored at the frame's origin: voxel
-    (i, j, k) holds [i v, (i + 1) v) x ... The grid does not move when a point is added
-    or removed, so re-planning after every capture keeps its voxels."""
-    return np.floor(points / voxel_m).astype(np.int64)
+#: the percentile of the points that anchors the grid (robust to a few outliers below)
+ANCHOR_PERCENTILE = 0.5
 
 
-def voxel_nearest_to_centroid(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
-    """For each occupied voxel, the index of the real point nearest the voxel's centroid
-    (ties: the lowest index), ordered by voxel."""
+def voxel_anchor(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.float64]:
+    """The grid's corner for a cloud: half a voxel below its low (0.5th) percentile on
+    each axis (see :func:`voxel_cells`)."""
+    return np.percentile(points, ANCHOR_PERCENTILE, axis=0) - voxel_m / 2
+
+
+def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
+    """Integer voxel coordinates (N, 3): voxel (i, j, k) holds [lo + i v, lo + (i + 1) v) x ...
+
+    The corner ``lo`` comes from the cloud (default :func:`voxel_anchor`): half a voxel below
+    its low percentile, so a surface facing an axis sits mid-layer, 35 mm from either
+    boundary at v_t = 70 mm. A grid fixed to the frame would split a surface lying on one
+    of its planes (a table top at the arm base's height, z = 0) into two layers of voxels,
+    with pairs of cleaning points millimetres apart. A percentile rather than the minimum
+    (Open3D's choice): one stray point must not shift the whole grid. The pipeline takes
+    the anchor before outlier removal, so the fast and the exact paths share one grid.
+    """
+    lo = voxel_anchor(points, voxel_m) if lo is None else np.asarray(lo, np.float64)
+    return np.floor((points - lo) / voxel_m).astype(np.int64)
+
+
+def voxel_nearest_to_centroid(points: NDArray[np.float64], voxel_m: float,
+                              lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
+    """For each occupied voxel (grid corner ``lo``, see :func:`voxel_cells`), the index of
+    the real point nearest the voxel's centroid (ties: the lowest index), ordered by voxel."""
     if voxel_m <= 0:
         raise ValueError(f"voxel size must be > 0, got {voxel_m}")
     n = len(points)
     if n == 0:
         return np.zeros(0, np.int64)
-    cell = voxel_cells(points, voxel_m)
+    cell = voxel_cells(points, voxel_m, lo)
     cell -= cell.min(axis=0)
     dims = cell.max(axis=0) + 1
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]

@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from drivers.ursim.server import FAULT_PORT, RTDE_PORT
@@ -16,12 +17,16 @@ from uvd.errors import DriverError
 class SimulatorProcess:
     """``uvd sim-robot`` on ``host``; ``fault(...)`` sends fault-channel commands."""
 
-    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT, start_timeout_s: float = 15.0):
+    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT, start_timeout_s: float = 15.0,
+                 initial_q: Sequence[float] | None = None, inputs_high: Sequence[int] = ()):
         if not host.startswith("127."):
             raise DriverError(f"{host}: the simulator listens on loopback addresses only (127.x.y.z)")
         self.host, self.fault_port = host, fault_port
+        extra = ["--initial-q", ",".join(f"{float(v):.9f}" for v in initial_q)] if initial_q is not None else []
+        for n in inputs_high:
+            extra += ["--input-high", str(int(n))]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app", "sim-robot", "--host", host, "--fault-port", str(fault_port)],
+            [sys.executable, "-m", "app", "sim-robot", "--host", host, "--fault-port", str(fault_port), *extra],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         )
         deadline = time.monotonic() + start_timeout_s
@@ -50,8 +55,8 @@ class SimulatorProcess:
             f.flush()
             return f.readline().decode().strip()
 
-    def state(self) -> dict[str, Any]:
-        return json.loads(self.fault("state"))
+    def state(self, brief: bool = False) -> dict[str, Any]:
+        return json.loads(self.fault("state brief" if brief else "state"))
 
     def stop(self) -> None:
         if self.proc.poll() is None:

@@ -16,7 +16,8 @@ Fault injection: a text port (default 30099) takes one command per line and answ
 connection), ``freeze MS`` (RTDE output stops for MS milliseconds), ``di N 0|1`` (a standard
 digital input, e.g. the door interlock), ``state`` (one JSON line: the controller's state,
 the time on its clock of every change of the digital outputs, of every fault and of every
-servoJ command, and the largest servo tracking error), ``reset_stats``, ``quit``.
+servoJ command, the largest servo tracking error, and RTDE output gaps over 20 ms;
+``state brief`` leaves out the servoJ times), ``reset_stats``, ``quit``.
 """
 
 from __future__ import annotations
@@ -88,17 +89,23 @@ class State:
     last_input: float = 0.0
     servo_log: list[float] = field(default_factory=list)  # sim time of every servoJ command (last 10 min)
     servo_err_max: float = 0.0  # largest |target - q| while servoing, rad
+    output_gaps: list[tuple[float, float]] = field(default_factory=list)  # (sim time, ms) of RTDE output gaps > 20 ms
 
 
 class Sim:
     """The simulated controller: state, 500 Hz motion loop and the four servers."""
 
-    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT):
+    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT,
+                 initial_q: list[float] | None = None, din: int = 0):
         from planning.robot import UR10E_MAX_ACC, UR10E_MAX_VEL, dh_forward
 
         self.host, self.fault_port = host, fault_port
         self.lock = threading.RLock()
         self.s = State()
+        if initial_q is not None:  # a controller keeps its pose across restarts of uvd
+            self.s.q = np.asarray(initial_q, np.float64).copy()
+            self.s.target = self.s.q.copy()
+        self.s.din = din
         self.vmax = np.asarray(UR10E_MAX_VEL)
         self.amax = np.asarray(UR10E_MAX_ACC) * 2.0
         self._fk = dh_forward
@@ -496,6 +503,7 @@ class Sim:
 
         def sender() -> None:
             nxt = time.monotonic()
+            last_sent = None
             while not stop_sender.is_set() and not self.stopping.is_set():
                 freq = max((r[2] for r in outputs.values()), default=500.0)
                 nxt += 1.0 / min(max(freq, 1.0), 500.0)
@@ -516,6 +524,12 @@ class Sim:
                             conn.sendall(fmt.pack(fmt.size, ord("U"), rid, *flat))
                         except OSError:
                             return
+                    now = time.monotonic()
+                    if last_sent is not None and now - last_sent > 0.02 and now - last_sent < 1.0 and now > self.s.freeze_until + 0.01:
+                        with self.lock:
+                            self.s.output_gaps.append((self.now(), round((now - last_sent) * 1e3, 1)))
+                            del self.s.output_gaps[:-50]
+                    last_sent = now
                 delay = nxt - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
@@ -695,14 +709,17 @@ class Sim:
                     n, level = int(words[1]), int(words[2])
                     self.s.fault_log.append((self.now(), f"digital input {n} = {level}"))
                     self.s.din = (self.s.din | (1 << n)) if level else (self.s.din & ~(1 << n))
-                elif w == "state":
+                elif w == "state":  # "state brief": without the servo log
                     s = self.s
-                    reply = json.dumps({
+                    st = {
                         "t": self.now(), "q": s.q.tolist(), "safety_mode": s.safety_mode,
                         "runtime_state": s.runtime_state, "dout": s.dout, "din": s.din,
-                        "dout_log": s.dout_log[-200:], "fault_log": s.fault_log[-50:], "servo_count": len(s.servo_log), "servo_err_max": s.servo_err_max,
-                        "servo_log": s.servo_log[-100000:],
-                    })
+                        "dout_log": s.dout_log[-200:], "fault_log": s.fault_log[-50:], "servo_count": len(s.servo_log),
+                        "servo_err_max": s.servo_err_max, "output_gaps_ms": s.output_gaps[-50:],
+                    }
+                    if words[1:] != ["brief"]:
+                        st["servo_log"] = s.servo_log[-100000:]
+                    reply = json.dumps(st)
                 elif w == "reset_stats":
                     self.s.servo_log.clear()
                     self.s.servo_err_max = 0.0
@@ -729,14 +746,15 @@ class Sim:
             pass
 
 
-def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT) -> int:
+def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT, initial_q: list[float] | None = None,
+         din: int = 0) -> int:
     if not realtime_priority(60):
         log.warning("no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load")
     import gc
     import sys
 
     sys.setswitchinterval(0.0002)  # short GIL slices: no thread waits long for the 500 Hz loops
-    sim = Sim(host, fault_port)
+    sim = Sim(host, fault_port, initial_q, din)
     gc.collect()
     gc.freeze()
     gc.disable()  # no collector pauses in the 500 Hz loops; the state holds no reference cycles

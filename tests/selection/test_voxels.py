@@ -15,7 +15,8 @@ def test_voxel_points_are_real_and_nearest_to_centroid(seed: int, n: int, voxel:
     rng = np.random.default_rng(seed)
     pts = rng.uniform(-0.5, 0.5, (n, 3))
     idx = voxel_nearest_to_centroid(pts, voxel)
-    cell = np.floor(pts / voxel).astype(np.int64)
+    lo = np.percentile(pts, 0.5, axis=0) - voxel / 2  # the documented grid corner
+    cell = np.floor((pts - lo) / voxel).astype(np.int64)
     cells = {tuple(c) for c in cell}
     assert len(idx) == len(cells) == len({tuple(cell[i]) for i in idx})  # one per occupied voxel
     for i in idx:

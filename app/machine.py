@@ -1,0 +1,560 @@
+"""The run as a state machine: IDLE -> CONNECT -> HOME -> CAPTURE -> PERCEIVE -> SELECT ->
+PLAN -> EXECUTE -> VERIFY -> DONE, with FAULT and ABORTED reachable from every state.
+
+Rules it keeps:
+
+- every tick re-checks the guards before any step: emergency and protective stop, the door
+  interlock input, and the driver's heartbeat (an answered state request between motions, a
+  progress report at least every ``run.heartbeat_timeout_s`` during motion);
+- long work (capture, perception, selection, planning) runs in a worker thread and is
+  polled; motion is streamed by the driver process and polled: a tick never blocks;
+- the lamp is switched off on every way out of EXECUTE (the stream's own watchdog already
+  does; the machine does it again and reads the output back);
+- retries: capture again while no target is found (``run.capture.max_attempts``); plan again
+  with another seed and more time when planning fails (``run.max_replans``);
+- every transition is logged (time, from, to, reason), published on Zenoh, and kept in the
+  run folder with what the run has done so far, so a faulted run can be resumed from the
+  last completed waypoint without repeating dose already delivered.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.config import UvdConfig
+from drivers.arm import StreamFault, StreamProgress, StreamResult
+from planning.capture import capture_configuration
+from planning.planner import Plan, Trajectory, build_arm, build_world, plan, plan_transfer
+from uvd import __version__
+from uvd.errors import UvdError
+
+log = logging.getLogger(__name__)
+
+
+class State(enum.StrEnum):
+    IDLE = "IDLE"
+    CONNECT = "CONNECT"
+    HOME = "HOME"
+    CAPTURE = "CAPTURE"
+    PERCEIVE = "PERCEIVE"
+    SELECT = "SELECT"
+    PLAN = "PLAN"
+    EXECUTE = "EXECUTE"
+    VERIFY = "VERIFY"
+    DONE = "DONE"
+    FAULT = "FAULT"
+    ABORTED = "ABORTED"
+
+
+FINAL = (State.DONE, State.FAULT, State.ABORTED)
+MOTION = (State.HOME, State.EXECUTE)
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    state: str
+    detail: str
+    time: float
+    t_reached_s: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "state": self.state, "detail": self.detail, "time": self.time,
+                "t_reached_s": self.t_reached_s}
+
+
+@dataclass
+class Transition:
+    time: float
+    src: str
+    dst: str
+    reason: str
+
+
+@dataclass
+class Work:
+    """What the run has produced and done; the run folder keeps it (``progress.json``)."""
+
+    frame: Any = None
+    perception: Any = None
+    selection: Any = None
+    points: NDArray[np.float64] | None = None  # the run's cleaning points (base frame)
+    normals: NDArray[np.float64] | None = None
+    cloud: NDArray[np.float64] | None = None  # collision scene from perception
+    done: set[int] = field(default_factory=set)  # indices into points
+    unreachable: dict[int, str] = field(default_factory=dict)
+    plan: Plan | None = None
+    plan_points: NDArray[np.int64] | None = None  # plan's point i = points[plan_points[i]]
+    t_reached: float = 0.0
+    q: tuple[float, ...] | None = None
+    tcp: tuple[float, ...] | None = None
+    lamp: bool = False
+    capture_q: NDArray[np.float64] | None = None
+    capture_attempts: int = 0
+    plan_attempts: int = 0
+    stream: dict[str, Any] | None = None  # late cycles etc. of the last finished stream
+
+
+class Hooks:
+    """What the machine calls outside itself (overridden by the run command)."""
+
+    def capture(self, T_base_camera: NDArray[np.float64]) -> Any:
+        raise NotImplementedError
+
+    def perceive(self, frame: Any) -> Any:
+        raise NotImplementedError
+
+    def select(self, perception: Any) -> Any:
+        raise NotImplementedError
+
+    def saved(self, what: str, work: Work, extra: dict[str, Any] | None = None) -> None:
+        """A stage finished or progress was made: write it to the run folder."""
+
+    def save_plan(self, p: Plan, points: NDArray[np.float64]) -> None:
+        """In the planning worker: write the plan's files to the run folder."""
+
+    def inject(self, kind: str) -> None:
+        """Dry runs: trigger a fault in the simulator."""
+
+    def lamp_output_off(self) -> bool | None:
+        """Read the lamp output back (None: cannot be read)."""
+        return None
+
+
+class Machine:
+    def __init__(self, cfg: UvdConfig, arm: Any, hooks: Hooks, bus: Any, run_id: str, mode: str,
+                 log_line: Callable[[str], None], resume: Work | None = None,
+                 inject: tuple[str, float] | None = None):
+        self.cfg, self.arm, self.hooks, self.bus = cfg, arm, hooks, bus
+        self.run_id, self.mode, self.log_line = run_id, mode, log_line
+        self.state = State.IDLE
+        self.entered = time.monotonic()
+        self.transitions: list[Transition] = []
+        self.faults: list[Fault] = []
+        self.stages_s: dict[str, float] = {}
+        self.work = resume or Work()
+        self.resuming = resume is not None
+        self.inject, self.injected = inject, False
+        self.abort_reason: str | None = None
+        self.arm_model = build_arm(cfg.planning)
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="uvd-work")
+        self._job: Future[Any] | None = None
+        self._motion: str | None = None  # what the running stream is: 'home' | 'clean'
+        self._motion_traj: Trajectory | None = None
+        self._seq = 0
+        self._last_status = 0.0
+        self._next_status: float | None = None
+        self._last_progress_save = 0.0
+        self.started = time.time()
+        self.ended: float | None = None
+        self._connected = False
+        self._motion_done = False
+
+    # ----------------------------------------------------------------- outside
+    @property
+    def finished(self) -> bool:
+        return self.state in FINAL
+
+    def request_abort(self, reason: str) -> None:
+        """From a signal handler or an operator: the next tick stops the run (ABORTED)."""
+        self.abort_reason = reason
+
+    def points_total(self) -> int:
+        w = self.work
+        if w.points is None:
+            return 0
+        return len(w.points) - len(w.unreachable)
+
+    def progress(self) -> float:
+        total = self.points_total()
+        if total == 0:
+            return 1.0 if self.state == State.DONE else 0.0
+        done = len(self.work.done)
+        if self.state == State.EXECUTE and self._motion == "clean" and self.work.plan is not None:
+            p = self.work.plan
+            todo = len(p.waypoints)
+            frac = min(1.0, self.work.t_reached / max(p.trajectory.duration_s, 1e-9))
+            done = total - todo + frac * todo if todo else done
+        return float(min(1.0, max(0.0, done / total)))
+
+    def status_message(self) -> dict[str, Any]:
+        w = self.work
+        self._seq += 1
+        return {
+            "schema": "uvd.status/1", "site": self.cfg.run.site, "robot": self.cfg.run.robot_name,
+            "state": str(self.state), "run_id": self.run_id, "mode": self.mode, "progress": round(self.progress(), 4),
+            "points_done": len(w.done), "points_total": self.points_total(), "lamp": bool(w.lamp),
+            "q": [round(v, 6) for v in w.q] if w.q is not None else None,
+            "tcp_pose": [round(v, 6) for v in w.tcp] if w.tcp is not None else None,
+            "faults": [f.as_dict() for f in self.faults], "time": time.time(), "version": __version__, "seq": self._seq,
+        }
+
+    def summary(self) -> dict[str, Any]:
+        from app.config import config_hash
+
+        return {
+            "schema": "uvd.run/1", "run_id": self.run_id, "state": str(self.state), "mode": self.mode,
+            "prompt": self.cfg.run.prompt, "config_hash": config_hash(self.cfg), "started": self.started,
+            "ended": self.ended, "points_planned": self.points_total(), "points_done": len(self.work.done),
+            "faults": [f.as_dict() for f in self.faults],
+            "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()}, "run_dir": "",
+        }
+
+    # ----------------------------------------------------------------- the tick
+    def tick(self) -> None:
+        """One step: guards, then the current state's step. Never blocks for long."""
+        if self.finished:
+            return
+        try:
+            if self.abort_reason is not None:
+                return self._abort(self.abort_reason)
+            fault = self._guards()
+            if fault is not None:
+                return self._fault(*fault)
+            getattr(self, f"_step_{self.state.lower()}")()
+        except StreamFault as e:
+            self._take_progress(e.t_reached, None, False)  # the waypoints passed before it count as done
+            self._fault(e.kind, e.detail or str(e), e.t_reached)
+        except UvdError as e:
+            self._fault(getattr(e, "kind", type(e).__name__.replace("Error", "").lower() or "error"), str(e))
+        except Exception as e:  # noqa: BLE001 - anything unexpected: stop safely, report
+            log.exception("unexpected error in %s", self.state)
+            self._fault("error", f"{type(e).__name__}: {e}")
+        self._publish_periodic()
+
+    def _guards(self) -> tuple[str, str] | tuple[str, str, float] | None:
+        if not self._connected:
+            return None
+        if self.arm.streaming:
+            r = self.arm.poll_execute(0.0)
+            if isinstance(r, StreamProgress):
+                self._take_progress(r.t_reached, r.q, r.lamp_on)
+                if r.age_s > self.cfg.run.heartbeat_timeout_s:
+                    self.arm.abandon_stream()
+                    self._connected = False
+                    return ("heartbeat", f"no report from the driver for {r.age_s * 1000:.0f} ms", self.work.t_reached)
+            else:
+                self._stream_done(r)
+            return None
+        try:
+            st = self.arm.state()
+        except UvdError as e:
+            self._connected = False
+            return ("disconnect", f"driver heartbeat lost: {e}")
+        self.work.q, self.work.tcp = st.q, st.tcp_pose
+        self.work.lamp = bool(st.digital_out >> self.cfg.robot.lamp_output & 1)
+        if not st.connected:
+            return ("disconnect", "the controller connection is down")
+        if st.emergency_stop:
+            return ("estop", "emergency stop")
+        if st.protective_stop:
+            return ("protective-stop", "protective stop")
+        il = self.cfg.robot.interlock_input
+        if il is not None and not (st.digital_in >> il & 1):
+            return ("interlock", f"door interlock (digital input {il}) is open")
+        return None
+
+    # ----------------------------------------------------------------- transitions
+    def _go(self, dst: State, reason: str) -> None:
+        now = time.monotonic()
+        src = self.state
+        self.stages_s[str(src)] = self.stages_s.get(str(src), 0.0) + (now - self.entered)
+        if src == State.EXECUTE or (src in MOTION and self._motion is not None):
+            self._lamp_off_after_motion()
+        self.state, self.entered = dst, now
+        tr = Transition(time.time(), str(src), str(dst), reason)
+        self.transitions.append(tr)
+        self.log_line(f"{src} -> {dst}: {reason}")
+        self.bus.event({"schema": "uvd.event/1", "site": self.cfg.run.site, "robot": self.cfg.run.robot_name,
+                        "run_id": self.run_id, "kind": "transition", "from": str(src), "to": str(dst),
+                        "detail": reason, "time": tr.time})
+        if dst in FINAL:
+            self.ended = time.time()
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        self._publish()
+        self.hooks.saved("transition", self.work)
+
+    def _fault(self, kind: str, detail: str, t_reached: float | None = None) -> None:
+        if t_reached is None and self.state == State.EXECUTE:
+            t_reached = self.work.t_reached
+        f = Fault(kind, str(self.state), detail, time.time(), t_reached)
+        self.faults.append(f)
+        self.bus.event({"schema": "uvd.event/1", "site": self.cfg.run.site, "robot": self.cfg.run.robot_name,
+                        "run_id": self.run_id, "kind": "fault", "fault": kind, "detail": detail, "time": f.time})
+        self._stop_motion()
+        self._go(State.FAULT, f"{kind}: {detail}")
+
+    def _abort(self, reason: str) -> None:
+        self._stop_motion()
+        self._go(State.ABORTED, reason)
+
+    def _stop_motion(self) -> None:
+        """Whatever is streaming stops now: servoStop and lamp off in the driver."""
+        if self._connected and self.arm.streaming:
+            self.arm.request_stop()
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline and self.arm.streaming:
+                try:
+                    r = self.arm.poll_execute(0.05)
+                    if isinstance(r, StreamProgress):
+                        self._take_progress(r.t_reached, r.q, r.lamp_on)
+                except StreamFault as e:
+                    self._take_progress(e.t_reached, None, False)
+                    break
+            if self.arm.streaming:  # no answer: kill the driver; the script's watchdog stops the arm
+                self.arm.abandon_stream()
+                self._connected = False
+
+    def _lamp_off_after_motion(self) -> None:
+        """Every way out of a motion state: lamp off, and read back where it can be."""
+        self.work.lamp = False
+        if self._connected and not self.arm.streaming:
+            try:
+                self.arm.lamp(False)
+            except UvdError as e:
+                self.log_line(f"lamp off could not be sent ({e}); the controller drops outputs when its program stops")
+        off = self.hooks.lamp_output_off()
+        if off is False:
+            self.log_line("WARNING: the lamp output reads ON after the motion ended")
+        elif off is True:
+            self.log_line("lamp output read back: off")
+        self._motion = None
+
+    # ----------------------------------------------------------------- status
+    def _publish(self) -> None:
+        self._last_status = time.monotonic()
+        self.bus.status(self.status_message())
+        self.bus.set_summary(self.summary())
+
+    def _publish_periodic(self) -> None:
+        """On a fixed cadence (not 'a period after the last one', which tick jitter stretches)."""
+        if self.finished:
+            return
+        period = 1.0 / (self.cfg.status.rate_hz if self.state in MOTION else self.cfg.status.idle_rate_hz)
+        now = time.monotonic()
+        due = self._next_status if self._next_status is not None else self._last_status + period
+        if now >= due - 1e-3:
+            self._publish()
+            due = due + period if now - due < period else now + period
+        self._next_status = min(due, now + period)
+
+    def _take_progress(self, t: float, q: tuple[float, ...] | None, lamp: bool) -> None:
+        w = self.work
+        w.t_reached = max(w.t_reached, t) if self._motion == "clean" else t
+        if q is not None:
+            w.q = tuple(q)
+            fl = self.arm_model.pose(np.asarray(q), "flange")
+            from scipy.spatial.transform import Rotation
+
+            w.tcp = (*fl[:3, 3], *Rotation.from_matrix(fl[:3, :3]).as_rotvec())
+        w.lamp = lamp
+        if self._motion == "clean" and w.plan is not None and w.plan_points is not None:
+            newly = np.flatnonzero(w.plan.waypoint_done_t <= w.t_reached + 1e-9)
+            for k in newly:
+                w.done.add(int(w.plan_points[w.plan.waypoints[k].index]))
+            if time.monotonic() - self._last_progress_save > 1.0:
+                self._last_progress_save = time.monotonic()
+                self.hooks.saved("progress", w)
+        if (self.inject and not self.injected and self._motion == "clean" and w.plan is not None
+                and w.t_reached >= self.inject[1] * w.plan.trajectory.duration_s):
+            self.injected = True
+            self.log_line(f"injecting {self.inject[0]} at {100 * self.inject[1]:.0f}% of the trajectory "
+                          f"(t = {w.t_reached:.2f} s)")
+            self.hooks.inject(self.inject[0])
+
+    # ----------------------------------------------------------------- workers
+    def _submit(self, fn: Callable[[], Any]) -> None:
+        self._job = self._pool.submit(fn)
+
+    def _result(self) -> tuple[bool, Any]:
+        """(done, value); a worker's exception is raised here, in the tick."""
+        if self._job is None or not self._job.done():
+            return False, None
+        job, self._job = self._job, None
+        return True, job.result()
+
+    def _start_motion(self, what: str, traj: Trajectory) -> None:
+        self._motion, self._motion_traj = what, traj
+        self.arm.start_execute(traj.t, traj.q, traj.lamp)
+
+    def _stream_done(self, r: StreamResult) -> None:
+        self._take_progress(r.t_reached, None, False)
+        self.work.stream = {"cycles": r.cycles, "late_cycles": r.late_cycles, "period_ms_p50": r.period_ms_p50,
+                            "period_ms_p99": r.period_ms_p99, "period_ms_max": r.period_ms_max}
+        self._motion_done = True
+
+    # ----------------------------------------------------------------- states
+    def _step_idle(self) -> None:
+        self._publish()  # the fleet sees the run from its first state
+        self._go(State.CONNECT, f"{self.mode} run {self.run_id}" + (" (resume)" if self.resuming else ""))
+
+    def _step_connect(self) -> None:
+        if self._job is None:
+            self._submit(lambda: self.arm.connect(self.cfg.robot.connect_timeout_s))
+            return
+        done, _ = self._result()
+        if not done:
+            return
+        self._connected = True
+        if self.resuming:
+            left = self.points_total() - len(self.work.done)
+            self._go(State.PLAN, f"resume: {left} of {self.points_total()} points left; the arm plans from where it is")
+        else:
+            self._go(State.HOME, "connected")
+
+    def _step_home(self) -> None:
+        if self._motion is None and self._job is None:
+            q_now = np.asarray(self.work.q, np.float64)
+
+            def prepare() -> Trajectory:
+                pc = self.cfg.planning
+                world = build_world(self.arm_model, pc, None)
+                c = self.cfg.run.capture
+                if self.cfg.camera.mount == "wrist":
+                    self.work.capture_q = capture_configuration(self.arm_model, world, c.look_from_m, c.look_at_m,
+                                                                np.asarray(pc.home_q))
+                else:
+                    self.work.capture_q = np.asarray(pc.home_q, np.float64)
+                return plan_transfer(q_now, self.work.capture_q, pc, None, self.arm_model)
+
+            self._submit(prepare)
+            return
+        if self._motion is None:
+            done, traj = self._result()
+            if done:
+                self._motion_done = False
+                self._start_motion("home", traj)
+            return
+        if self._motion_done:
+            self._go(State.CAPTURE, "at the capture pose")
+
+    def _step_capture(self) -> None:
+        if self._job is None:
+            self.work.capture_attempts += 1
+            pose = self.arm_model.pose(np.asarray(self.work.q), "camera") if self.cfg.camera.mount == "wrist" else None
+            self._submit(lambda: self.hooks.capture(pose))
+            return
+        done, frame = self._result()
+        if done:
+            self.work.frame = frame
+            self.hooks.saved("capture", self.work)
+            self._go(State.PERCEIVE, f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts})")
+
+    def _step_perceive(self) -> None:
+        if self._job is None:
+            self._submit(lambda: self.hooks.perceive(self.work.frame))
+            return
+        done, res = self._result()
+        if not done:
+            return
+        self.work.perception = res
+        if len(res.target_cloud) == 0:
+            return self._retry_capture(f"no target found for '{self.cfg.run.prompt}'")
+        self._go(State.SELECT, f"{len(res.target_cloud)} target and {len(res.nontarget_cloud)} non-target points")
+
+    def _retry_capture(self, why: str) -> None:
+        if self.work.capture_attempts < self.cfg.run.capture.max_attempts:
+            self._go(State.CAPTURE, f"{why}: capture again")
+        else:
+            self._fault("no-target", f"{why} in {self.work.capture_attempts} captures")
+
+    def _step_select(self) -> None:
+        if self._job is None:
+            self._submit(lambda: self.hooks.select(self.work.perception))
+            return
+        done, sel = self._result()
+        if not done:
+            return
+        w = self.work
+        w.selection = sel
+        if len(sel.points) < self.cfg.run.min_cleaning_points:
+            return self._retry_capture(f"{len(sel.points)} cleaning points (run.min_cleaning_points "
+                                       f"{self.cfg.run.min_cleaning_points})")
+        w.points, w.normals = np.asarray(sel.points), np.asarray(sel.normals)
+        w.cloud = np.vstack([w.perception.target_cloud.points, w.perception.nontarget_cloud.points])
+        self.hooks.saved("selection", w)
+        self._go(State.PLAN, f"{len(sel.points)} cleaning points")
+
+    def _step_plan(self) -> None:
+        w = self.work
+        if self._job is None:
+            w.plan_attempts += 1
+            todo = np.array([i for i in range(len(w.points)) if i not in w.done and i not in w.unreachable], np.int64)
+            pc = self.cfg.planning
+            if w.plan_attempts > 1:  # a retry: another seed, more time for OMPL
+                k = w.plan_attempts - 1
+                pc = pc.model_copy(update={"seed": pc.seed + k, "ompl_time_s": pc.ompl_time_s * 2 ** k})
+            start = np.asarray(w.q, np.float64)
+            w.plan_points = todo
+
+            def job() -> Plan:
+                p = plan(w.points[todo], w.normals[todo], pc, cloud=w.cloud, arm=self.arm_model, start_q=start)
+                self.hooks.save_plan(p, w.points[todo])
+                return p
+
+            self._submit(job)
+            return
+        try:
+            done, p = self._result()
+        except UvdError as e:
+            if w.plan_attempts <= self.cfg.run.max_replans:
+                self.log_line(f"planning failed ({e}); planning again (attempt {w.plan_attempts + 1})")
+                return
+            raise
+        if not done:
+            return
+        for i, why in p.unreachable:
+            w.unreachable[int(w.plan_points[i])] = why
+        w.plan = p
+        w.t_reached = 0.0
+        self.hooks.saved("plan", w, {"attempt": w.plan_attempts})
+        if not p.waypoints:
+            if not self.resuming and not w.unreachable:
+                return self._fault("planning", "nothing to plan")
+            if self.points_total() == 0:
+                return self._fault("unreachable", f"all {len(w.unreachable)} cleaning points are unreachable")
+        self._go(State.EXECUTE, f"{len(p.waypoints)} waypoints in {len(p.strokes)} strokes, {len(p.unreachable)} "
+                                f"unreachable; {p.trajectory.duration_s:.1f} s")
+
+    def _step_execute(self) -> None:
+        w = self.work
+        if self._motion is None:
+            self._motion_done = False
+            self._start_motion("clean", w.plan.trajectory)
+            return
+        if self._motion_done:
+            missed = self.points_total() - len(w.done)
+            self._go(State.VERIFY, f"trajectory done ({w.t_reached:.1f} s); {len(w.done)} points done"
+                                   + (f", {missed} not" if missed else ""))
+
+    def _step_verify(self) -> None:
+        w = self.work
+        problems = []
+        if w.lamp:
+            problems.append("the lamp output is still on")
+        off = self.hooks.lamp_output_off()
+        if off is False:
+            problems.append("the lamp output reads on")
+        home = np.asarray(self.cfg.planning.home_q)
+        if w.q is not None and np.abs(np.asarray(w.q) - home).max() > 0.02:
+            problems.append(f"the arm is not home (max joint error {np.abs(np.asarray(w.q) - home).max():.3f} rad)")
+        missed = self.points_total() - len(w.done)
+        if missed:
+            problems.append(f"{missed} reachable points were not done")
+        if problems:
+            return self._fault("verify", "; ".join(problems))
+        self.hooks.saved("verified", w)
+        self._go(State.DONE, f"{len(w.done)} of {len(w.done) + len(w.unreachable)} cleaning points done"
+                             + (f", {len(w.unreachable)} unreachable (listed in the report)" if w.unreachable else ""))
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)

@@ -1,0 +1,366 @@
+"""``uvd run``: one disinfection run, real or dry, driven by :mod:`app.machine`.
+
+A dry run starts the controller simulator (``uvd sim-robot``) as a subprocess and renders
+the simulated scene from the wrist camera's pose, read from the simulator's joint angles.
+The real ur_rtde client drives the simulator exactly as it would a UR10e.
+
+Exit codes: 0 DONE, 2 bad input, 3 ended in FAULT, 4 ABORTED. The last line printed is the
+run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from app.config import UvdConfig, config_as_dict, config_hash, load_config, resolve_path
+from app.jobs import JobStore
+from app.machine import FINAL, Hooks, Machine, State, Work
+from app.rundir import RunDir, new_run_id
+from app.status import StatusBus
+from uvd.errors import ConfigError, DriverError
+
+INJECTABLE = {"protective-stop": "protective_stop", "estop": "estop", "disconnect": "drop", "interlock": None}
+EXIT = {State.DONE: 0, State.FAULT: 3, State.ABORTED: 4}
+
+
+def parse_inject(spec: str | None, cfg: UvdConfig, dry: bool) -> tuple[str, float] | None:
+    if spec is None:
+        return None
+    if not dry:
+        raise ConfigError(f"--inject {spec}: faults are injected in dry runs only (add --dry-run)")
+    kind, _, frac = spec.partition("@")
+    if kind not in INJECTABLE:
+        raise ConfigError(f"--inject {spec}: unknown fault '{kind}' (allowed: {', '.join(INJECTABLE)})")
+    try:
+        f = float(frac)
+    except ValueError:
+        raise ConfigError(f"--inject {spec}: FRACTION must be a number between 0 and 1, e.g. {kind}@0.5") from None
+    if not 0.0 < f < 1.0:
+        raise ConfigError(f"--inject {spec}: FRACTION must be between 0 and 1 (exclusive)")
+    if kind == "interlock" and cfg.robot.interlock_input is None:
+        raise ConfigError(f"--inject {spec}: robot.interlock_input is null; set the interlock's digital input")
+    return kind, f
+
+
+class RunHooks(Hooks):
+    """The machine's outside: camera, perception, selection, and the run folder."""
+
+    def __init__(self, cfg: UvdConfig, rd: RunDir, camera: Any, sim: Any):
+        self.cfg, self.rd, self.camera, self.sim = cfg, rd, camera, sim
+        self._stack: Any = None
+        self.stage_ms: dict[str, float] = {}
+
+    def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
+        t0 = time.perf_counter()
+        frame = self.camera.capture(T_base_camera)
+        self.stage_ms["capture"] = (time.perf_counter() - t0) * 1e3
+        return frame
+
+    def perceive(self, frame: Any) -> Any:
+        from app.perceive import build_stack, perceive
+
+        if self._stack is None:
+            t0 = time.perf_counter()
+            self._stack = build_stack(self.cfg)
+            self.stage_ms["load_models"] = (time.perf_counter() - t0) * 1e3
+        res = perceive(frame, self.cfg.run.prompt, self._stack, self.cfg)
+        self.stage_ms["perceive"] = res.total_ms
+        return res
+
+    def select(self, result: Any) -> Any:
+        from app.overlay import perception_overlay
+        from app.perceive import OutputDir, summary, write_perception
+        from app.select_stage import cleaning_points_csv, draw_selection, select
+
+        sel, ms = select(result, self.cfg)
+        self.stage_ms["select"] = ms
+        out = OutputDir(self.rd.path / "perception")
+        try:
+            m = result.masks
+            img = perception_overlay(result.frame.color, m.target, m.nontarget, result.target_detections,
+                                     result.fine_detections + result.nontarget_detections)
+            write_perception(result, out, draw_selection(img, result, sel, self.cfg.selection.buffer))
+            out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
+            s = summary(result, self._stack, self.cfg)
+            s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
+            s["timings_ms"]["select"] = round(ms, 2)
+            out.write_json("summary.json", s)
+            out.commit()
+        except BaseException:
+            out.abort()
+            raise
+        return sel
+
+    def save_plan(self, p: Any, points: NDArray[np.float64]) -> None:
+        from app.plan_cmd import plan_json, plan_png
+
+        n = 1
+        while (self.rd.path / ("plan" if n == 1 else f"plan-{n}")).exists():
+            n += 1
+        self.stage_ms["plan"] = float(sum(p.timings_ms.values()))
+        d = self.rd.sub("plan" if n == 1 else f"plan-{n}")
+        data = plan_json(p, self.cfg, points)
+        data["waypoint_done_t"] = [round(float(v), 4) for v in p.waypoint_done_t]
+        tmp = d / ".trajectory.npz.tmp.npz"
+        tr = p.trajectory
+        np.savez_compressed(tmp, t=tr.t, q=tr.q, qd=tr.qd, lamp=tr.lamp)
+        tmp.replace(d / "trajectory.npz")
+        plan_png(p, d / ".plan.png.tmp.png", points)
+        (d / ".plan.png.tmp.png").replace(d / "plan.png")
+        (d / "plan.json").write_text(json.dumps(data, indent=2) + "\n")
+
+    def saved(self, what: str, work: Work, extra: dict[str, Any] | None = None) -> None:
+        if what == "capture":
+            from drivers.frame_files import save_frame_folder
+
+            save_frame_folder(work.frame, self.rd.sub("capture"))
+            return
+        self.rd.write_json("progress.json", progress_json(work))
+
+    def inject(self, kind: str) -> None:
+        if self.sim is None:
+            return
+        cmd = INJECTABLE[kind] or f"di {self.cfg.robot.interlock_input} 0"
+        self.sim.fault(cmd)
+
+    def lamp_output_off(self) -> bool | None:
+        if self.sim is None:
+            return None
+        try:
+            return not (int(self.sim.state(brief=True)["dout"]) >> self.cfg.robot.lamp_output & 1)
+        except (OSError, ValueError, KeyError):
+            return None
+
+
+def progress_json(w: Work) -> dict[str, Any]:
+    return {
+        "t_reached_s": round(w.t_reached, 4),
+        "done": sorted(int(i) for i in w.done),
+        "unreachable": {str(k): v for k, v in sorted(w.unreachable.items())},
+        "points": 0 if w.points is None else len(w.points),
+        "last_q": None if w.q is None else [float(v) for v in w.q],
+        "plan_attempts": w.plan_attempts,
+    }
+
+
+class SimCameraSource:
+    """The simulated camera; the pose is given per capture (the wrist camera's, from the arm)."""
+
+    def __init__(self, cfg: UvdConfig):
+        from drivers.sim_camera import SimulatedCamera, d435_intrinsics, hospital_table_scene
+
+        sc = cfg.sim.scene
+        self.cfg = cfg
+        self.cam = SimulatedCamera(
+            scene=hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects),
+            intrinsics=d435_intrinsics(cfg.camera.width, cfg.camera.height),
+            noise=cfg.sim.camera_noise, seed=cfg.sim.seed,
+        )
+
+    def capture(self, T: NDArray[np.float64] | None) -> Any:
+        fixed = self.cfg.camera.transform()
+        self.cam.T_base_camera = np.asarray(T if T is not None else fixed if fixed is not None else self.cam.T_base_camera)
+        return self.cam.capture()
+
+
+class RealCameraSource:
+    """A D435i (pyrealsense2) or a frame file; the pose is the wrist camera's or the fixed one."""
+
+    def __init__(self, cfg: UvdConfig):
+        self.cfg = cfg
+        self.rs: Any = None
+        if cfg.camera.source == "realsense":
+            from drivers.realsense import RealSenseCamera, RealSenseConfig
+
+            self.rs = RealSenseCamera(RealSenseConfig(width=cfg.camera.width, height=cfg.camera.height,
+                                                      filters=cfg.camera.realsense_filters,
+                                                      serial=cfg.camera.realsense_serial))
+            self.rs.connect()
+        elif cfg.camera.source == "file" and not cfg.camera.file:
+            raise ConfigError("camera.file: camera.source is 'file' but no file is given")
+
+    def capture(self, T: NDArray[np.float64] | None) -> Any:
+        pose = T if T is not None else self.cfg.camera.transform()
+        if self.rs is not None:
+            self.rs.T_base_camera = pose
+            return self.rs.capture()
+        from drivers.frame_files import load_frame
+
+        return load_frame(resolve_path(self.cfg.camera.file or ""), T_base_camera=pose)
+
+    def close(self) -> None:
+        if self.rs is not None:
+            self.rs.disconnect()
+
+
+def restore_work(rd: RunDir) -> Work:
+    """What a faulted run had done: its cleaning points, scene, done and unreachable points."""
+    from app.plan_cmd import read_points_csv, scene_cloud
+
+    per = rd.path / "perception"
+    if not (per / "cleaning_points.csv").is_file():
+        raise ConfigError(f"{rd.path}: the run faulted before its cleaning points were chosen; start a new run")
+    pts, nrm = read_points_csv(per / "cleaning_points.csv")
+    prog = rd.read_json("progress.json")
+    w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))
+    w.done = {int(i) for i in prog.get("done", [])}
+    w.unreachable = {int(k): v for k, v in prog.get("unreachable", {}).items()}
+    w.plan_attempts = 0
+    if any(i >= len(pts) for i in w.done):
+        raise ConfigError(f"{rd.path / 'progress.json'}: done points do not match cleaning_points.csv")
+    return w
+
+
+def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool) -> int:
+    say = (lambda _s: None) if quiet else (lambda s: print(s, flush=True))
+    prior: dict[str, Any] = {}
+    work: Work | None = None
+    if resume is not None:
+        if config_path is not None:
+            raise ConfigError("--resume RUN_DIR takes its config from the run folder; leave out --config")
+        rd = RunDir.open_existing(Path(resume))
+        prior = rd.read_json("run.json")
+        if prior.get("outcome") == "DONE":
+            raise ConfigError(f"{rd.path}: this run is already DONE; nothing to resume")
+        cfg = load_config(rd.path / "config.yaml")
+        dry_run = prior.get("mode") == "dry"
+        work = restore_work(rd)
+        last_q = rd.read_json("progress.json").get("last_q")
+    else:
+        cfg = load_config(config_path)
+        rd = None  # type: ignore[assignment]
+        last_q = None
+    inject = parse_inject(inject_spec, cfg, dry_run)
+    mode = "dry" if dry_run else "real"
+    if rd is None:
+        rd = RunDir.create(resolve_path(cfg.run.runs_dir), new_run_id(cfg.run.robot_name))
+        (rd.path / "config.yaml").write_text(
+            "# the effective configuration of this run (every key); uvd run --resume reads it\n"
+            + yaml.safe_dump(config_as_dict(cfg), sort_keys=False))
+    jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")
+    attempts = int(prior.get("attempts", 0)) + 1
+    started = float(prior.get("started", time.time()))
+    meta = {"run_id": rd.run_id, "mode": mode, "prompt": cfg.run.prompt, "config_hash": config_hash(cfg),
+            "site": cfg.run.site, "robot": cfg.run.robot_name, "started": started, "attempts": attempts,
+            "inject": [*prior.get("inject", []), inject_spec] if inject_spec else prior.get("inject", []),
+            "outcome": "RUNNING", "history": prior.get("history", [])}
+    rd.write_json("run.json", meta)
+    if work is None:
+        rd.write_json("progress.json", progress_json(Work()))
+    jobs.upsert(run_id=rd.run_id, config_hash=meta["config_hash"], prompt=cfg.run.prompt, mode=mode, started=started,
+                ended=None, outcome="RUNNING", run_dir=str(rd.path), attempts=attempts)
+    rd.log(f"run {rd.run_id} attempt {attempts} ({mode}){' resume' if work else ''}")
+
+    bus = StatusBus(cfg.status, cfg.run.site, cfg.run.robot_name, resolve_path)
+    if bus.warning:
+        rd.log(f"WARNING: {bus.warning}")
+        print(f"uvd: warning: {bus.warning}", file=sys.stderr)
+    sim = camera = arm = machine = None
+    t_start = time.monotonic()
+    try:
+        from drivers.arm import UrRtdeArm
+
+        if dry_run:
+            from drivers.ursim.launch import SimulatorProcess
+
+            il = cfg.robot.interlock_input
+            sim = SimulatorProcess(cfg.sim.host, cfg.sim.fault_port, initial_q=last_q,
+                                   inputs_high=() if il is None else (il,))
+            camera = SimCameraSource(cfg)
+            host = cfg.sim.host
+        else:
+            camera = RealCameraSource(cfg)
+            host = cfg.robot.host
+        stale, wd = (cfg.sim.stale_state_s, cfg.sim.watchdog_hz) if dry_run else (cfg.robot.stale_state_s,
+                                                                                 cfg.robot.watchdog_hz)
+        arm = UrRtdeArm(host, cfg.robot.lamp_output, cfg.robot.interlock_input, cfg.robot.servo_lookahead_s,
+                        cfg.robot.servo_gain, stale, wd)
+        hooks = RunHooks(cfg, rd, camera, sim)
+
+        def log_line(line: str) -> None:
+            rd.log(line)
+            say(f"[{time.monotonic() - t_start:6.1f} s] {line}")
+
+        machine = Machine(cfg, arm, hooks, bus, rd.run_id, mode, log_line, resume=work, inject=inject)
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            machine.request_abort(f"stopped by {signal.Signals(signum).name}")
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            period = 1.0 / cfg.run.tick_hz
+            nxt = time.monotonic()
+            while not machine.finished:
+                machine.tick()
+                nxt += period
+                time.sleep(max(0.0, nxt - time.monotonic()))
+                if time.monotonic() - nxt > 1.0:
+                    nxt = time.monotonic()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    finally:
+        if machine is not None:
+            machine.close()
+        if arm is not None:
+            try:
+                if arm._conn is not None and not arm.streaming:
+                    arm.lamp(False)
+            except DriverError:
+                pass
+            arm.disconnect()
+        lamp_after = None
+        if sim is not None:
+            try:
+                sst = sim.state(brief=True)
+                lamp_after = not (int(sst["dout"]) >> cfg.robot.lamp_output & 1)
+                rd.write_json("simulator.json", sst)  # the controller's own record: output and fault times
+            except (OSError, ValueError, KeyError):
+                pass
+            sim.stop()
+        if camera is not None and hasattr(camera, "close"):
+            camera.close()
+    state = machine.state if machine is not None else State.FAULT
+    if machine is not None and state not in FINAL:
+        state = State.ABORTED
+    summary = machine.summary() if machine is not None else {}
+    summary["run_dir"] = str(rd.path)
+    wall = time.monotonic() - t_start
+    meta["history"] = [*meta["history"], {
+        "attempt": attempts, "outcome": str(state), "wall_s": round(wall, 2),
+        "stages_s": summary.get("stages_s", {}), "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()},
+        "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
+        "faults": summary.get("faults", []), "lamp_output_off_after": lamp_after,
+        "stream": machine.work.stream if machine else None, "inject": inject_spec,
+    }]
+    meta.update(outcome=str(state), ended=time.time(), points_planned=summary.get("points_planned", 0),
+                points_done=summary.get("points_done", 0),
+                faults=[f for h in meta["history"] for f in h["faults"]])
+    rd.write_json("run.json", meta)
+    if machine is not None:
+        rd.write_json("progress.json", progress_json(machine.work))
+    from app.report import write_report
+
+    write_report(rd, meta)
+    jobs.upsert(run_id=rd.run_id, config_hash=meta["config_hash"], prompt=cfg.run.prompt, mode=mode, started=started,
+                ended=meta["ended"], outcome=str(state), points_planned=meta["points_planned"],
+                points_done=meta["points_done"], faults=meta["faults"], run_dir=str(rd.path), attempts=attempts)
+    bus.set_summary({**summary, "state": str(state)})
+    bus.close()
+    if not quiet:
+        stages = ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("stages_s", {}).items())
+        print(f"{state}: {meta['points_done']} of {meta['points_planned']} points in {wall:.1f} s ({stages})")
+        if lamp_after is not None:
+            print(f"lamp output at the end: {'off' if lamp_after else 'ON'}")
+        print(f"report: {rd.path / 'report.html'}")
+    print(rd.path)
+    return EXIT[state]

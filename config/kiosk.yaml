@@ -1,0 +1,27 @@
+# Kiosk: the arm is fixed on a pedestal inside a cabinet; a tray-table top is brought in and
+# set down in front of it; the door closes (interlock on digital input 0) and the run starts.
+# The wrist camera looks down at the tray from above. Laid over config/default.yaml.
+#   uvd run --config config/kiosk.yaml --dry-run
+run:
+  site: lobby
+  robot_name: kiosk-01
+  prompt: white table
+  capture:
+    look_from_m: [0.45, 0.0, 0.70]
+    look_at_m: [0.75, 0.0, 0.0]
+
+robot:
+  interlock_input: 0            # the cabinet door: high while closed
+
+planning:
+  ordering: zigzag
+  obstacles:                    # the cabinet around the arm (base frame, metres)
+    - {name: floor, size_m: [2.0, 2.0, 0.05], center_m: [0.4, 0.0, -0.80]}
+    - {name: back wall, size_m: [0.05, 2.0, 1.8], center_m: [-0.45, 0.0, 0.1]}
+    - {name: tray stand, size_m: [0.40, 0.30, 0.70], center_m: [0.75, 0.0, -0.40]}
+
+sim:
+  scene:                        # the tray-table top brought in: 0.5 x 0.4 m, top at the base's height
+    table_size_m: [0.40, 0.50]
+    table_center_m: [0.75, 0.0]
+    table_top_z_m: 0.0

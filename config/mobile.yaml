@@ -1,0 +1,22 @@
+# Mobile base: the arm rides on a wheeled base parked beside a hospital over-bed table, the
+# table's near edge 0.5 m in front of the arm (40 to 70 cm is the parking window). The wrist
+# camera looks at the table from above the base. Laid over config/default.yaml.
+#   uvd run --config config/mobile.yaml --dry-run
+run:
+  site: ward-3
+  robot_name: mobile-01
+  prompt: white table
+  capture:
+    look_from_m: [0.35, 0.0, 0.80]
+    look_at_m: [0.85, 0.0, 0.0]
+
+planning:
+  obstacles:                    # the base under the arm and the floor (base frame, metres)
+    - {name: mobile base, size_m: [0.80, 0.60, 0.45], center_m: [-0.15, 0.0, -0.25]}
+    - {name: floor, size_m: [3.0, 3.0, 0.05], center_m: [0.5, 0.0, -0.75]}
+
+sim:
+  scene:                        # the over-bed table: 0.6 deep x 1.2 wide, near edge at x = 0.5 m
+    table_size_m: [0.6, 1.2]
+    table_center_m: [0.8, 0.0]
+    table_top_z_m: 0.0

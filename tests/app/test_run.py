@@ -1,0 +1,269 @@
+"""``uvd run`` end to end on the controller simulator, watched over Zenoh (loopback only).
+
+The test process opens a Zenoh router on a free 127.0.0.1 port; the run and ``uvd monitor``
+connect to it as clients (no multicast: nothing leaves loopback).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from app.status import SCHEMA_PATH
+
+ORDER = ["IDLE", "CONNECT", "HOME", "CAPTURE", "PERCEIVE", "SELECT", "PLAN", "EXECUTE", "VERIFY", "DONE"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Router:
+    """A Zenoh router on loopback recording every status, event and liveliness change."""
+
+    def __init__(self) -> None:
+        import zenoh
+
+        self.port = free_port()
+        c = zenoh.Config()
+        c.insert_json5("mode", '"router"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{self.port}"]))
+        self.session = zenoh.open(c)
+        self.lock = threading.Lock()
+        self.status: list[tuple[float, dict[str, Any]]] = []
+        self.events: list[dict[str, Any]] = []
+        self.live: list[tuple[float, str, str]] = []
+        self._subs = [
+            self.session.declare_subscriber("uvd/*/*/status", lambda s: self._add(self.status, (time.time(), json.loads(s.payload.to_string())))),
+            self.session.declare_subscriber("uvd/*/*/events", lambda s: self._add(self.events, json.loads(s.payload.to_string()))),
+            self.session.liveliness().declare_subscriber(
+                "uvd/*/*/alive", lambda s: self._add(self.live, (time.time(), str(s.key_expr), str(s.kind))), history=True),
+        ]
+
+    def _add(self, where: list[Any], item: Any) -> None:
+        with self.lock:
+            where.append(item)
+
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def router():  # type: ignore[no-untyped-def]
+    r = Router()
+    yield r
+    r.close()
+
+
+def run_config(tmp_path: Path, router: Router | None, host: str, **over: Any) -> Path:
+    cfg: dict[str, Any] = {
+        "run": {"site": "test", "robot_name": "r1", "runs_dir": str(tmp_path / "runs"),
+                "capture": {"look_from_m": [0.45, 0.0, 0.7], "look_at_m": [0.75, 0.0, 0.0]}},
+        "robot": {"interlock_input": 0},
+        "sim": {"host": host, "scene": {"table_size_m": [0.30, 0.40], "table_center_m": [0.75, 0.0]}},
+        "status": {"enabled": router is not None,
+                   "zenoh": {"mode": "client", "multicast_scouting": False,
+                             "connect": [router.endpoint()] if router else []}},
+    }
+    for k, v in over.items():
+        cfg.setdefault(k, {}).update(v)
+    p = tmp_path / "run.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def uvd(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def validator():  # type: ignore[no-untyped-def]
+    import jsonschema
+
+    return jsonschema.Draft202012Validator(json.loads(SCHEMA_PATH.read_text()))
+
+
+def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) -> None:
+    cfg = run_config(tmp_path, router, "127.0.0.21")
+    proc = subprocess.Popen([sys.executable, "-m", "app", "run", "--config", str(cfg), "--dry-run"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # while it runs: the run's summary answers a query, and the monitor lists the robot
+    summary, monitor = None, None
+    mon_cfg = tmp_path / "monitor.yaml"
+    mon_cfg.write_text(yaml.safe_dump({"status": {"zenoh": {"mode": "client", "multicast_scouting": False,
+                                                             "connect": [router.endpoint()]}}}))
+    deadline = time.time() + 200
+    while time.time() < deadline and proc.poll() is None:
+        with router.lock:
+            executing = any(m["state"] == "EXECUTE" for _, m in router.status)
+        if executing and summary is None:
+            replies = list(router.session.get("uvd/test/r1/run", timeout=5.0))
+            summary = json.loads(replies[0].ok.payload.to_string())
+            mon = uvd("monitor", "--once", "--json", "--wait", "1.5", "--config", str(mon_cfg), timeout=60)
+            assert mon.returncode == 0, mon.stderr
+            monitor = json.loads(mon.stdout.strip().splitlines()[-1])
+        time.sleep(0.1)
+    out, err = proc.communicate(timeout=60)
+    t_exit = time.time()
+    assert proc.returncode == 0, err
+    run_dir = Path(out.strip().splitlines()[-1])  # the last line is the run folder
+    assert (run_dir / "report.html").is_file()
+
+    v = validator()
+    with router.lock:
+        status = list(router.status)
+        events = list(router.events)
+    states = [m["state"] for _, m in status]
+    seen = [s for k, s in enumerate(states) if k == 0 or s != states[k - 1]]
+    assert seen == ORDER
+    for _, m in status:
+        v.validate(m)
+        assert m["schema"] == "uvd.status/1" and m["site"] == "test" and m["robot"] == "r1"
+    for e in events:
+        v.validate(e)
+    transitions = [(e["from"], e["to"]) for e in events if e["kind"] == "transition"]
+    assert transitions == list(zip(ORDER[:-1], ORDER[1:], strict=True))
+    # at least 10 Hz during motion, with no long gap
+    t_exec = [t for t, m in status if m["state"] == "EXECUTE"]
+    assert len(t_exec) > 20 and (len(t_exec) - 1) / (t_exec[-1] - t_exec[0]) >= 10.0
+    assert np.diff(t_exec).max() < 0.12
+    # progress rises to 1 with every point done, the lamp was on during EXECUTE only
+    final = status[-1][1]
+    assert final["progress"] == 1.0 and final["points_done"] == final["points_total"] > 0
+    assert any(m["lamp"] for _, m in status if m["state"] == "EXECUTE")
+    assert not any(m["lamp"] for _, m in status if m["state"] != "EXECUTE")
+    # the queryable answered during the run; the monitor saw the robot online in EXECUTE
+    assert summary is not None and summary["state"] == "EXECUTE"
+    v.validate(summary)
+    assert monitor is not None
+    (robot,) = [r for r in monitor["robots"] if r["robot"] == "r1"]
+    assert robot["online"] and robot["state"] == "EXECUTE" and robot["site"] == "test"
+    # the liveliness token went away when the program ended
+    time.sleep(0.5)
+    with router.lock:
+        kinds = [(k, when) for when, key, k in router.live if key == "uvd/test/r1/alive"]
+    assert kinds[0][0].endswith("PUT") and kinds[-1][0].endswith("DELETE")
+    assert kinds[-1][1] - t_exit < 2.0
+    # the run folder: outputs of every stage, a job record, the lamp off at the end
+    for f in ("capture/color.png", "perception/overlay.png", "perception/cleaning_points.csv", "plan/plan.json",
+              "plan/trajectory.npz", "log.txt", "config.yaml", "simulator.json"):
+        assert (run_dir / f).is_file(), f
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    assert sim["dout"] & 1 == 0
+    assert any(bits & 1 for _, bits in sim["dout_log"])  # the lamp was switched on, then off
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] > 0
+    jobs = uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json", timeout=60)
+    (job,) = json.loads(jobs.stdout)
+    assert job["run_id"] == run_dir.name and job["outcome"] == "DONE" and job["points_done"] == meta["points_done"]
+
+
+def test_protective_stop_faults_with_lamp_off_and_resume_completes(tmp_path: Path, router: Router) -> None:
+    cfg = run_config(tmp_path, router, "127.0.0.22")
+    r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", "protective-stop@0.5")
+    assert r.returncode == 3, r.stdout + r.stderr
+    run_dir = Path(r.stdout.strip().splitlines()[-1])
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["outcome"] == "FAULT" and meta["faults"][0]["kind"] == "protective-stop"
+    assert meta["faults"][0]["state"] == "EXECUTE"
+    # the controller's own record: the lamp output is low after the fault
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    assert sim["dout"] & 1 == 0
+    fault_t = [t for t, what in sim["fault_log"] if what == "protective stop"][0]
+    after = [bits for t, bits in sim["dout_log"] if t >= fault_t]
+    assert after and after[-1] & 1 == 0
+    with router.lock:
+        states = [m["state"] for _, m in router.status]
+        faults = [e for e in router.events if e["kind"] == "fault"]
+    assert states[-1] == "FAULT" and faults[0]["fault"] == "protective-stop"
+    prog = json.loads((run_dir / "progress.json").read_text())
+    done_before = set(prog["done"])
+    total = prog["points"]
+    assert 0 < len(done_before) < total
+
+    r2 = uvd("run", "--resume", str(run_dir))
+    assert r2.returncode == 0, r2.stdout + r2.stderr
+    assert Path(r2.stdout.strip().splitlines()[-1]) == run_dir
+    meta2 = json.loads((run_dir / "run.json").read_text())
+    assert meta2["outcome"] == "DONE" and meta2["attempts"] == 2
+    prog2 = json.loads((run_dir / "progress.json").read_text())
+    assert len(prog2["done"]) + len(prog2["unreachable"]) == total
+    # the resumed plan visits only the points not yet done: no dose repeated
+    from app.plan_cmd import read_points_csv
+
+    pts, _ = read_points_csv(run_dir / "perception" / "cleaning_points.csv")
+    plan2 = json.loads((run_dir / "plan-2" / "plan.json").read_text())
+    visited = {tuple(np.round(w["source_point"], 5)) for w in plan2["waypoints"]}
+    assert len(plan2["waypoints"]) == total - len(done_before) - len(prog["unreachable"])
+    assert not visited & {tuple(np.round(pts[i], 5)) for i in done_before}
+    # the resumed run skipped capture and perception, and went straight to planning
+    trans = meta2["history"][-1]["transitions"]
+    assert [t["dst"] for t in trans] == ["CONNECT", "PLAN", "EXECUTE", "VERIFY", "DONE"]
+    jobs = json.loads(uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json", timeout=60).stdout)
+    assert jobs[0]["outcome"] == "DONE" and jobs[0]["attempts"] == 2
+
+
+@pytest.mark.parametrize("kind", ["estop", "interlock", "disconnect"])
+def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) -> None:
+    host = {"estop": "127.0.0.23", "interlock": "127.0.0.24", "disconnect": "127.0.0.25"}[kind]
+    cfg = run_config(tmp_path, None, host)
+    r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", f"{kind}@0.3")
+    assert r.returncode == 3, r.stdout + r.stderr
+    run_dir = Path(r.stdout.strip().splitlines()[-1])
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["outcome"] == "FAULT"
+    expected = {"estop": {"estop"}, "interlock": {"interlock"}, "disconnect": {"disconnect", "program-stopped", "stale-state"}}
+    assert meta["faults"][0]["kind"] in expected[kind], meta["faults"]
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    assert sim["dout"] & 1 == 0
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--inject", "protective-stop@0.5"], "dry runs only"),
+    (["--dry-run", "--inject", "meteor@0.5"], "unknown fault 'meteor'"),
+    (["--dry-run", "--inject", "estop@1.5"], "between 0 and 1"),
+    (["--dry-run", "--inject", "estop@half"], "must be a number"),
+])
+def test_bad_run_arguments_are_one_line_errors(tmp_path: Path, args: list[str], needle: str) -> None:
+    cfg = run_config(tmp_path, None, "127.0.0.26")
+    r = uvd("run", "--config", str(cfg), *args, timeout=60)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+
+
+@pytest.mark.parametrize("over, needle", [
+    ({"run": {"site": "ward 3/a"}}, "run.site"),
+    ({"run": {"speed": 3}}, "run.speed: unknown key"),
+    ({"sim": {"host": "10.0.0.5"}}, "loopback"),
+    ({"status": {"rate_hz": 2}}, "status.rate_hz"),
+    ({"camera": {"width": 800}}, "camera.height"),
+    ({"robot": {"lamp_output": 9}}, "robot.lamp_output"),
+])
+def test_bad_configs_exit_2_with_one_line(tmp_path: Path, over: dict[str, Any], needle: str) -> None:
+    cfg = run_config(tmp_path, None, "127.0.0.26", **over)
+    r = uvd("run", "--config", str(cfg), "--dry-run", timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr and str(cfg) in r.stderr
+
+
+def test_resume_needs_a_run_folder(tmp_path: Path) -> None:
+    r = uvd("run", "--resume", str(tmp_path), timeout=60)
+    assert r.returncode == 2 and "run folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = uvd("run", timeout=60)
+    assert r.returncode == 2 and "--config" in r.stderr
