@@ -90,6 +90,7 @@ class Work:
     points: NDArray[np.float64] | None = None  # the run's cleaning points (base frame)
     normals: NDArray[np.float64] | None = None
     cloud: NDArray[np.float64] | None = None  # collision scene from perception
+    keep_out: NDArray[np.float64] | None = None  # non-target points: the lamp is off near them
     done: set[int] = field(default_factory=set)  # indices into points
     unreachable: dict[int, str] = field(default_factory=dict)
     plan: Plan | None = None
@@ -481,6 +482,7 @@ class Machine:
                                        f"{self.cfg.run.min_cleaning_points})")
         w.points, w.normals = np.asarray(sel.points), np.asarray(sel.normals)
         w.cloud = np.vstack([w.perception.target_cloud.points, w.perception.nontarget_cloud.points])
+        w.keep_out = np.asarray(sel.nontarget_down)
         self.hooks.saved("selection", w)
         self._go(State.PLAN, f"{len(sel.points)} cleaning points")
 
@@ -497,7 +499,8 @@ class Machine:
             w.plan_points = todo
 
             def job() -> Plan:
-                p = plan(w.points[todo], w.normals[todo], pc, cloud=w.cloud, arm=self.arm_model, start_q=start)
+                p = plan(w.points[todo], w.normals[todo], pc, cloud=w.cloud, arm=self.arm_model, start_q=start,
+                         keep_out=w.keep_out, keep_out_m=self.cfg.selection.buffer)
                 self.hooks.save_plan(p, w.points[todo])
                 return p
 

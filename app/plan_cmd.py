@@ -164,7 +164,11 @@ def run_plan(points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: 
         surf = fitted_surface(pts)
         if surf is not None:
             pc = pc.model_copy(update={"obstacles": (*pc.obstacles, surf)})
-    result = plan(pts, nrm, pc, cloud=cloud)
+    keep_out = None
+    if frame_dir is not None:
+        nt = np.load(frame_dir / "nontarget_points.npy")
+        keep_out = nt[np.isfinite(nt).all(axis=1)]
+    result = plan(pts, nrm, pc, cloud=cloud, keep_out=keep_out, keep_out_m=cfg.selection.buffer)
     out = OutputDir(out_dir)
     try:
         out.path("trajectory.csv").write_text(trajectory_csv(result))

@@ -212,6 +212,8 @@ def restore_work(rd: RunDir) -> Work:
     pts, nrm = read_points_csv(per / "cleaning_points.csv")
     prog = rd.read_json("progress.json")
     w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))
+    nt = np.load(per / "nontarget_points.npy")
+    w.keep_out = nt[np.isfinite(nt).all(axis=1)]
     w.done = {int(i) for i in prog.get("done", [])}
     w.unreachable = {int(k): v for k, v in prog.get("unreachable", {}).items()}
     w.plan_attempts = 0

@@ -12,7 +12,7 @@ run:
 
 planning:
   obstacles:                    # the base under the arm and the floor (base frame, metres)
-    - {name: mobile base, size_m: [0.80, 0.60, 0.45], center_m: [-0.15, 0.0, -0.25]}
+    - {name: mobile base, size_m: [0.80, 0.60, 0.45], center_m: [-0.15, 0.0, -0.32]}  # top 95 mm under the base plane: the shoulder capsule (r 80 mm) reaches below it
     - {name: floor, size_m: [3.0, 3.0, 0.05], center_m: [0.5, 0.0, -0.75]}
 
 sim:

@@ -88,14 +88,24 @@ def build_world(arm: ArmModel, cfg: PlanningConfig, cloud: NDArray[np.float64] |
 
 
 def lamp_on_mask(
-    arm: ArmModel, q: NDArray[np.float64], targets: list[LampTarget], cfg: PlanningConfig, lateral_m: float = 0.1
+    arm: ArmModel, q: NDArray[np.float64], targets: list[LampTarget], cfg: PlanningConfig, lateral_m: float = 0.1,
+    keep_out: NDArray[np.float64] | None = None, keep_out_m: float = 0.0,
 ) -> NDArray[np.bool_]:
     """True where the lamp is over a target point's surface at the standoff (within the
-    tolerance) and facing it (within the angle), for each configuration in ``q``."""
+    tolerance) and facing it (within the angle), for each configuration in ``q``, and its
+    footprint (the lamp centre projected along its axis by the standoff) is at least
+    ``keep_out_m`` from every ``keep_out`` point: a stroke between two cleaning points may
+    pass over an object lying between them, and the lamp is then off."""
     from scipy.spatial import cKDTree
 
     if not targets:
         return np.zeros(len(q), bool)
+    if keep_out is not None and len(keep_out) and keep_out_m > 0 and len(q):
+        poses = arm.poses(q, "lamp")
+        foot = poses[:, :3, 3] + cfg.standoff_m * poses[:, :3, 2]
+        d, _ = cKDTree(keep_out).query(foot, distance_upper_bound=keep_out_m)
+        clear = ~(d < keep_out_m)
+        return clear & lamp_on_mask(arm, q, targets, cfg, lateral_m)
     pts = np.array([t.point for t in targets])
     nrm = np.array([t.normal for t in targets])
     poses = arm.poses(q, "lamp")
@@ -119,10 +129,13 @@ def plan(
     cloud: NDArray[np.float64] | None = None,
     arm: ArmModel | None = None,
     start_q: NDArray[np.float64] | None = None,
+    keep_out: NDArray[np.float64] | None = None,
+    keep_out_m: float = 0.0,
 ) -> Plan:
     """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``,
     starting at ``start_q`` (default ``home_q``; a start near a surface first backs the lamp
-    off along its axis) and ending at ``home_q``."""
+    off along its axis) and ending at ``home_q``. The lamp stays off wherever its footprint
+    comes within ``keep_out_m`` of a ``keep_out`` point (the non-target cloud)."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
 
@@ -266,7 +279,7 @@ def plan(
 
     traj = sample_pieces(pieces, cfg.sample_hz, home)
     check_stroke_samples(world, traj, pieces, cfg)
-    on = lamp_on_mask(arm, traj.q[traj.lamp], [w.target for w in waypoints], cfg, gap)
+    on = lamp_on_mask(arm, traj.q[traj.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m)
     lamp = traj.lamp.copy()
     lamp[np.flatnonzero(traj.lamp)[~on]] = False
     traj = Trajectory(traj.t, traj.q, traj.qd, traj.qdd, lamp)

@@ -267,3 +267,36 @@ def test_resume_needs_a_run_folder(tmp_path: Path) -> None:
     assert r.returncode == 2 and "run folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = uvd("run", timeout=60)
     assert r.returncode == 2 and "--config" in r.stderr
+
+
+@pytest.mark.parametrize("name", ["kiosk", "mobile"])
+def test_shipped_configs_load_and_their_capture_pose_is_reachable(name: str) -> None:
+    from app.config import PROJECT_HOME, load_config
+    from planning.capture import capture_configuration
+    from planning.planner import build_arm, build_world
+
+    cfg = load_config(PROJECT_HOME / "config" / f"{name}.yaml")
+    arm = build_arm(cfg.planning)
+    world = build_world(arm, cfg.planning, None)
+    assert not world.in_collision(np.asarray(cfg.planning.home_q))
+    q = capture_configuration(arm, world, cfg.run.capture.look_from_m, cfg.run.capture.look_at_m,
+                              np.asarray(cfg.planning.home_q))
+    cam = arm.pose(q, "camera")
+    assert np.allclose(cam[:3, 3], cfg.run.capture.look_from_m, atol=1e-5)
+    look = np.asarray(cfg.run.capture.look_at_m) - cam[:3, 3]
+    assert np.dot(cam[:3, 2], look / np.linalg.norm(look)) > 0.9999
+
+
+def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
+    from app.config import PROJECT_HOME
+
+    cfg = yaml.safe_load((PROJECT_HOME / "config" / "kiosk.yaml").read_text())
+    cfg["run"]["runs_dir"] = str(tmp_path / "runs")
+    cfg["sim"]["host"] = "127.0.0.27"
+    cfg["status"] = {"enabled": False}
+    p = tmp_path / "kiosk.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    r = uvd("run", "--config", str(p), "--dry-run")
+    assert r.returncode == 0, r.stdout + r.stderr
+    meta = json.loads((Path(r.stdout.strip().splitlines()[-1]) / "run.json").read_text())
+    assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 10

@@ -143,3 +143,40 @@ def test_perceived_scene_is_an_obstacle() -> None:
     world = CollisionWorld(p.arm, [], obj, cfg.collision_resolution_m)
     assert not any(world.in_collision(p.trajectory.q[k]) for k in range(0, len(p.trajectory.t), 5))
     assert len(p.waypoints) > 0
+
+
+def test_lamp_stays_off_over_keep_out_points_and_waypoint_times_are_ordered() -> None:
+    # one row of points 70 mm apart; a (flat) object lies beside the middle of the row, 50 mm
+    # off its line: the stroke passes it, and the lamp must be off while its footprint is
+    # within the 70 mm buffer of the object
+    xs = np.arange(0.55, 1.0, 0.07)
+    pts = np.stack([xs, np.zeros_like(xs), np.zeros_like(xs)], axis=1)
+    obj = np.array([[0.76, 0.05, 0.004]])
+    cfg = PlanningConfig(obstacles=(TABLE,), ordering="zigzag")
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    free = plan(pts, nrm, cfg)
+    kept = plan(pts, nrm, cfg, keep_out=obj, keep_out_m=0.07)
+    arm, tr = kept.arm, kept.trajectory
+    foot = arm.poses(tr.q[tr.lamp], "lamp")
+    foot = foot[:, :3, 3] + cfg.standoff_m * foot[:, :3, 2]
+    assert np.linalg.norm(foot - obj, axis=1).min() >= 0.07
+    assert 0 < kept.trajectory.lamp.sum() < free.trajectory.lamp.sum()
+    assert np.array_equal(free.trajectory.q, kept.trajectory.q)  # same motion, only the lamp differs
+    # a waypoint's dose is complete in order along its stroke, and before the trajectory ends
+    d = kept.waypoint_done_t
+    assert len(d) == len(kept.waypoints) and (np.diff(d) > 0).all() and d[-1] <= tr.duration_s
+
+
+def test_start_near_the_surface_backs_off_first() -> None:
+    pts = table_points(depth=0.21, width=0.21)
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    cfg = PlanningConfig(obstacles=(TABLE,))
+    first = plan(pts, nrm, cfg)
+    start = first.waypoints[0].q  # the lamp hovering 38 mm over the table
+    p = plan(pts[1:], nrm[1:], cfg, start_q=start)
+    arm, tr = p.arm, p.trajectory
+    assert np.allclose(tr.q[0], start) and np.allclose(tr.q[-1], cfg.home_q, atol=1e-6)
+    lamp = arm.poses(tr.q[:400], "lamp")[:, :3, 3]
+    rise = lamp[:, 2] - lamp[0, 2]
+    k = int(np.argmax(rise >= cfg.retreat_m - 1e-3))
+    assert k > 0 and np.abs(lamp[: k + 1, :2] - lamp[0, :2]).max() < 0.005  # straight up first
