@@ -19,6 +19,9 @@ perception:
       surface_prompt_points: 48 # foreground points on the plane given to the segmenter
       object_box_pad_px: 10     # object boxes grow by this (rims often lack depth); prompts keep this far off
       border_snap_px: 24        # a surface this near the image edge gets a box to the edge
+      color_outliers: true      # objects too flat for depth (a phone lying down) found by colour:
+      color_min_delta: 25.0     #   CIELAB distance to the surface's median colour over this...
+      color_mad_k: 6.0          #   ...and over its median + k robust deviations (texture raises it)
       seed: 0
     grounding_dino:             # Hugging Face ONNX export contract (weights not shipped)
       model_path: models/grounding-dino/model.onnx

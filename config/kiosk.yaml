@@ -7,8 +7,8 @@ run:
   robot_name: kiosk-01
   prompt: white table
   capture:
-    look_from_m: [0.45, 0.0, 0.70]
-    look_at_m: [0.75, 0.0, 0.0]
+    look_from_m: [0.45, 0.0, 0.85]
+    look_at_m: [0.78, 0.0, 0.0]
 
 robot:
   interlock_input: 0            # the cabinet door: high while closed
@@ -18,10 +18,10 @@ planning:
   obstacles:                    # the cabinet around the arm (base frame, metres)
     - {name: floor, size_m: [2.0, 2.0, 0.05], center_m: [0.4, 0.0, -0.80]}
     - {name: back wall, size_m: [0.05, 2.0, 1.8], center_m: [-0.45, 0.0, 0.1]}
-    - {name: tray stand, size_m: [0.40, 0.30, 0.70], center_m: [0.75, 0.0, -0.40]}
+    - {name: tray stand, size_m: [0.40, 0.40, 0.70], center_m: [0.78, 0.0, -0.40]}
 
 sim:
-  scene:                        # the tray-table top brought in: 0.5 x 0.4 m, top at the base's height
-    table_size_m: [0.40, 0.50]
-    table_center_m: [0.75, 0.0]
+  scene:                        # the tray-table top brought in: 0.5 x 0.6 m, top at the base's height
+    table_size_m: [0.50, 0.60]
+    table_center_m: [0.78, 0.0]
     table_top_z_m: 0.0

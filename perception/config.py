@@ -30,6 +30,9 @@ class GeometricDetectorConfig(Frozen):
     surface_prompt_points: int = Field(48, ge=0, le=200)
     object_box_pad_px: int = Field(10, ge=0, le=100)
     border_snap_px: int = Field(24, ge=0, le=200)
+    color_outliers: bool = True
+    color_min_delta: float = Field(25.0, gt=0.0, le=200.0)
+    color_mad_k: float = Field(6.0, gt=0.0, le=100.0)
     seed: int = 0
 
     @model_validator(mode="after")

@@ -12,10 +12,16 @@ detector that needs none. It reads the scene from depth alone:
   ``min_object_height_m`` and ``max_object_height_m`` above the plane, inside the surface's
   image hull) are the non-target objects; the thin and the small ones are returned for the
   fine-feature pass, standing in for the paper's 'string. accessories' detections, and all
-  of them for the explicit non-target pass.
+  of them for the explicit non-target pass;
+* objects **too flat for depth** (a phone lying down is 8 mm, eyeglasses' frames 4 mm, under
+  the depth noise margin) are found by colour instead: pixels of the support region whose
+  CIELAB colour is far from the surface's (farther than ``color_min_delta`` and than the
+  surface's median distance plus ``color_mad_k`` robust deviations, so a textured surface
+  raises its own threshold) join the object pixels.
 
-The prompt's words are ignored: any target phrase gives the support surface. Objects without
-depth (too near, transparent, black) are invisible to it.
+The prompt's words are ignored: any target phrase gives the support surface. An object with
+neither height nor a colour unlike the surface's (white paper on a white table) is
+invisible to it.
 """
 
 from __future__ import annotations
@@ -123,6 +129,8 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
     with np.errstate(invalid="ignore"):
         above = valid & (height > cfg.min_object_height_m) & (height < cfg.max_object_height_m)
     above &= hull.astype(bool)
+    if cfg.color_outliers:
+        above |= color_outliers(frame.color, surface, hull.astype(bool), cfg)
     above_u8 = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(above_u8, connectivity=8)
     objects: list[SceneObject] = []
@@ -148,6 +156,25 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
         )
     objects.sort(key=lambda o: -o.area_px)
     return SceneGeometry(plane=plane, surface=surface, height_m=height, objects=tuple(objects))
+
+
+def color_outliers(color: NDArray[np.uint8], surface: NDArray[np.bool_], hull: NDArray[np.bool_],
+                   cfg: GeometricDetectorConfig) -> NDArray[np.bool_]:
+    """Pixels inside ``hull`` whose colour is unlike the support surface's: CIELAB distance
+    to the surface's median colour above max(color_min_delta, median + k x 1.4826 MAD)."""
+    if surface.sum() < 100:
+        return np.zeros(surface.shape, bool)
+    lab = cv2.cvtColor(cv2.GaussianBlur(color, (3, 3), 0), cv2.COLOR_RGB2LAB).astype(np.float32)
+    lab[..., 0] *= 100.0 / 255.0  # OpenCV's 8-bit Lab: L in 0-255, a and b offset by 128
+    lab[..., 1:] -= 128.0
+    ref = np.median(lab[surface], axis=0)
+    d = np.linalg.norm(lab - ref, axis=2)
+    ds = d[surface]
+    med = float(np.median(ds))
+    mad = float(np.median(np.abs(ds - med))) * 1.4826
+    tau = max(cfg.color_min_delta, med + cfg.color_mad_k * mad)
+    out = (d > tau) & hull
+    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
 
 def _surface_points(

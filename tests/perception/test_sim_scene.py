@@ -1,0 +1,66 @@
+"""Perception and selection on the simulated kiosk scene, scored against its ground-truth
+labels: the flat objects (a phone lying down, eyeglasses) must be kept out like the tall ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from app.config import PROJECT_HOME, load_config
+from app.perceive import build_stack, perceive
+from app.select_stage import select
+from drivers.sim_camera import TARGET
+from planning.capture import capture_configuration
+from planning.planner import build_arm, build_world
+
+
+def run_kiosk(color_outliers: bool = True):  # type: ignore[no-untyped-def]
+    from app.run_cmd import SimCameraSource
+
+    cfg = load_config(PROJECT_HOME / "config" / "kiosk.yaml")
+    if not color_outliers:
+        g = cfg.perception.detector.geometric.model_copy(update={"color_outliers": False})
+        det = cfg.perception.detector.model_copy(update={"geometric": g})
+        cfg = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"detector": det})})
+    arm = build_arm(cfg.planning)
+    q = capture_configuration(arm, build_world(arm, cfg.planning, None), cfg.run.capture.look_from_m,
+                              cfg.run.capture.look_at_m, np.asarray(cfg.planning.home_q))
+    cam = SimCameraSource(cfg)
+    frame = cam.capture(arm.pose(q, "camera"))
+    labels = cam.cam.last_labels
+    res = perceive(frame, cfg.run.prompt, build_stack(cfg), cfg)
+    sel, _ = select(res, cfg)
+    return cfg, frame, labels, res, sel
+
+
+@pytest.fixture(scope="module")
+def kiosk():  # type: ignore[no-untyped-def]
+    return run_kiosk()
+
+
+def test_every_object_is_out_of_the_target_and_buffered(kiosk) -> None:  # type: ignore[no-untyped-def]
+    cfg, frame, labels, res, sel = kiosk
+    objects = sorted(set(np.unique(labels)) - {0, TARGET})
+    assert len(objects) == 3  # thermometer, phone, eyeglasses
+    cam_pts = frame.points_camera()
+    T = np.asarray(frame.T_base_camera)
+    for lab in objects:
+        m = labels == lab
+        # at most 2% of an object's pixels in the target mask (its rim, where depth and colour blur)
+        assert (res.masks.target & m).sum() <= 0.02 * m.sum(), lab
+        p = cam_pts[m & frame.valid_depth()]
+        p = p @ T[:3, :3].T + T[:3, 3]
+        if len(sel.points):
+            d, _ = cKDTree(p).query(sel.points)
+            # every cleaning point keeps the buffer from the object's true points, less a
+            # centimetre (the non-target points are the 10 mm voxels of what the camera saw)
+            assert d.min() >= cfg.selection.buffer - cfg.selection.voxel_nontarget_m, lab
+    assert len(sel.points) >= 10  # and the free table is still cleaned
+
+
+def test_without_the_colour_cue_the_flat_phone_is_taken_for_table() -> None:
+    """Why the geometric detector looks at colour: the phone (8 mm) is under the depth margin."""
+    _, _, labels, res, _ = run_kiosk(color_outliers=False)
+    phone = labels == 3
+    assert (res.masks.target & phone).sum() > 0.5 * phone.sum()
