@@ -74,9 +74,9 @@ def router():  # type: ignore[no-untyped-def]
 def run_config(tmp_path: Path, router: Router | None, host: str, **over: Any) -> Path:
     cfg: dict[str, Any] = {
         "run": {"site": "test", "robot_name": "r1", "runs_dir": str(tmp_path / "runs"),
-                "capture": {"look_from_m": [0.45, 0.0, 0.7], "look_at_m": [0.75, 0.0, 0.0]}},
+                "capture": {"look_from_m": [0.45, 0.0, 0.8], "look_at_m": [0.78, 0.0, 0.0]}},
         "robot": {"interlock_input": 0},
-        "sim": {"host": host, "scene": {"table_size_m": [0.30, 0.40], "table_center_m": [0.75, 0.0]}},
+        "sim": {"host": host, "scene": {"table_size_m": [0.45, 0.55], "table_center_m": [0.78, 0.0]}},
         "status": {"enabled": router is not None,
                    "zenoh": {"mode": "client", "multicast_scouting": False,
                              "connect": [router.endpoint()] if router else []}},
@@ -120,7 +120,7 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
         time.sleep(0.1)
     out, err = proc.communicate(timeout=60)
     t_exit = time.time()
-    assert proc.returncode == 0, err
+    assert proc.returncode == 0, out + err
     run_dir = Path(out.strip().splitlines()[-1])  # the last line is the run folder
     assert (run_dir / "report.html").is_file()
 
@@ -185,8 +185,10 @@ def test_protective_stop_faults_with_lamp_off_and_resume_completes(tmp_path: Pat
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0
     fault_t = [t for t, what in sim["fault_log"] if what == "protective stop"][0]
-    after = [bits for t, bits in sim["dout_log"] if t >= fault_t]
-    assert after and after[-1] & 1 == 0
+    before = [bits for t, bits in sim["dout_log"] if t < fault_t]
+    after = [(t, bits) for t, bits in sim["dout_log"] if t >= fault_t]
+    if before and before[-1] & 1:  # the lamp was on when the stop came: off within a cycle
+        assert after and after[0][1] & 1 == 0 and after[0][0] - fault_t < 0.01
     with router.lock:
         states = [m["state"] for _, m in router.status]
         faults = [e for e in router.events if e["kind"] == "fault"]
