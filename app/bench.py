@@ -218,9 +218,15 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
             perceive(frame, prompt, stack, cfg)
             loops[0] += 1
 
+    from app.config import load_config
+
+    sim_cfg = load_config(config).sim
     host = "127.0.0.11"
     with SimulatorProcess(host) as sim:
-        arm = UrRtdeArm(host, lamp_output=0)
+        # the simulator's tolerances (sim.stale_state_s, sim.watchdog_hz), as in a dry run:
+        # its Python loop can pause where a controller would not; the benchmark counts the
+        # late periods instead of stopping at the first one
+        arm = UrRtdeArm(host, lamp_output=0, stale_s=sim_cfg.stale_state_s, watchdog_hz=sim_cfg.watchdog_hz)
         arm.connect()
         q0 = np.array(arm.state().q)
         t = np.arange(0.0, seconds, 0.002)

@@ -30,6 +30,8 @@ PROGRESS_EVERY = 25
 RT_PRIORITY = 80
 #: The controller's state may be this old (s) before the stream stops: a frozen RTDE output.
 STALE_S = 0.05
+#: The servo period: the e-series controller's 500 Hz.
+PERIOD_S = 0.002
 #: Time the driver may take to start a stream (control script upload) before its first report.
 STARTUP_S = 5.0
 #: Minimum command rate the control script accepts before it stops the program.
@@ -145,8 +147,10 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         stamp, stamp_seen = -1.0, time.monotonic()
         recent_gap[0] = -1.0
         for k in range(len(t)):
-            t0 = ctrl.initPeriod()
             now = time.monotonic()
+            if last is None:
+                cycle_end = now
+            cycle_end += PERIOD_S
             if last is not None:
                 periods.append(now - last)
                 if now - last > 0.004:
@@ -183,7 +187,7 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             if k % PROGRESS_EVERY == 0:
                 # the caller keeps t_reached even if this process dies; q for status and resume
                 out.send(("progress", float(t[k]), tuple(recv.getActualQ()), lamp_on))
-            ctrl.waitPeriod(t0)
+            wait_until(cycle_end)
         lamp_off()
         ctrl.servoStop(10.0)
         p = np.asarray(periods) * 1e3 if periods else np.zeros(1)
@@ -197,6 +201,18 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         th = threading.Thread(target=_quiet_disconnect, args=(ctrl,), daemon=True)
         th.start()
         _PENDING_DISCONNECT[:] = [th]
+
+
+def wait_until(deadline: float) -> None:
+    """Sleep to ``deadline`` (monotonic), spinning only for its last 0.25 ms. ur_rtde's
+    ``waitPeriod`` spins for the whole remainder of the period: with SCHED_FIFO that keeps a
+    core busy, and the kernel's real-time throttling (95% of each second by default) then
+    stops every real-time thread on it for up to 50 ms, which the watchdogs see as a stall."""
+    rest = deadline - time.monotonic()
+    if rest > 0.00025:
+        time.sleep(rest - 0.00025)
+    while time.monotonic() < deadline:
+        pass
 
 
 #: the last stream's control interface, still disconnecting (the next stream waits for it:
