@@ -2,8 +2,8 @@
 
 The same class drives a real UR10e and the controller simulator (``uvd sim-robot``): only
 the address changes. Streaming runs in a dedicated process that owns its own RTDE
-interfaces (``initPeriod`` / ``servoJ`` / ``waitPeriod`` every 2 ms), so nothing else in uvd
-can delay a cycle. The lamp is a standard digital output switched from the trajectory's lamp
+interfaces (``servoJ`` every 2 ms on absolute deadlines), so nothing else in uvd can delay
+a cycle. The lamp is a standard digital output switched from the trajectory's lamp
 schedule in the same cycle. A watchdog in that loop stops on: protective or emergency stop,
 a lost connection, an opened interlock (a digital input), or a stream underrun (a cycle that
 could not be served in time): servoStop, lamp off, and a :class:`StreamFault` to the caller
