@@ -91,6 +91,7 @@ class Work:
     normals: NDArray[np.float64] | None = None
     cloud: NDArray[np.float64] | None = None  # collision scene from perception
     keep_out: NDArray[np.float64] | None = None  # non-target points: the lamp is off near them
+    target_cloud: NDArray[np.float64] | None = None  # the full target cloud: the dose map's surface
     done: set[int] = field(default_factory=set)  # indices into points
     unreachable: dict[int, str] = field(default_factory=dict)
     plan: Plan | None = None
@@ -103,6 +104,21 @@ class Work:
     capture_attempts: int = 0
     plan_attempts: int = 0
     stream: dict[str, Any] | None = None  # late cycles etc. of the last finished stream
+
+
+def surface_samples(cloud: NDArray[np.float64], points: NDArray[np.float64], normals: NDArray[np.float64],
+                    spacing_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The dose map's target samples: the real target points nearest the centroids of a
+    ``spacing_m`` grid, each with the normal of its nearest cleaning point."""
+    from scipy.spatial import cKDTree
+
+    from selection.voxels import voxel_nearest_to_centroid
+
+    c = np.asarray(cloud, np.float64)
+    c = c[np.isfinite(c).all(axis=1)]
+    s = c[voxel_nearest_to_centroid(c, spacing_m)]
+    _, j = cKDTree(points).query(s)
+    return s, np.asarray(normals)[j]
 
 
 class Hooks:
@@ -483,6 +499,7 @@ class Machine:
         w.points, w.normals = np.asarray(sel.points), np.asarray(sel.normals)
         w.cloud = np.vstack([w.perception.target_cloud.points, w.perception.nontarget_cloud.points])
         w.keep_out = np.asarray(sel.nontarget_down)
+        w.target_cloud = np.asarray(w.perception.target_cloud.points)
         self.hooks.saved("selection", w)
         self._go(State.PLAN, f"{len(sel.points)} cleaning points")
 
@@ -499,8 +516,12 @@ class Machine:
             w.plan_points = todo
 
             def job() -> Plan:
+                surface = None
+                if w.target_cloud is not None and len(w.target_cloud) and pc.dose.enabled:
+                    surface = surface_samples(w.target_cloud, w.points, w.normals, pc.dose.sample_spacing_m)
                 p = plan(w.points[todo], w.normals[todo], pc, cloud=w.cloud, arm=self.arm_model, start_q=start,
-                         keep_out=w.keep_out, keep_out_m=self.cfg.selection.buffer)
+                         keep_out=w.keep_out, keep_out_m=self.cfg.selection.buffer, surface=surface,
+                         nontarget_samples=w.keep_out)
                 self.hooks.save_plan(p, w.points[todo])
                 return p
 

@@ -98,7 +98,52 @@ def plan_json(p: Plan, cfg: UvdConfig, points: NDArray[np.float64]) -> dict[str,
         "timings_ms": {k: round(v, 2) for k, v in p.timings_ms.items()},
         "duration_s": round(p.trajectory.duration_s, 4),
         "lamp_on_s": round(float(p.trajectory.lamp.sum()) / cfg.planning.sample_hz, 4),
+        "dose": p.dose.summary() if p.dose is not None else None,
     }
+
+
+def dose_line(p: Plan) -> str:
+    if p.dose is None:
+        return "dose: off (planning.dose.enabled is false)"
+    d = p.dose.summary()
+    return (f"dose: {100 * d['covered_fraction']:.1f}% of {d['target_area_m2']:.3f} m^2 at >= {d['required_mJ_cm2']:g} mJ/cm^2, "
+            f"overdose mean {d['overdose_mean']:.2f}x max {d['overdose_max']:.2f}x, non-target max "
+            f"{d['nontarget_max_mJ_cm2']:.2f} mJ/cm^2 ({100 * d['nontarget_max_mJ_cm2'] / d['required_mJ_cm2']:.0f}% of D); "
+            f"lamp on {d['lamp_on_s']:.1f} s = {d['lamp_on_over_lower_bound']:.2f}x the lower bound {d['lower_bound_s']:.1f} s")
+
+
+def dose_png(p: Plan, path: Path) -> bool:
+    """The dose heat map over the target samples (from above), as a multiple of D."""
+    if p.dose is None:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = p.dose
+    fig, ax = plt.subplots(figsize=(8, 6))
+    ratio = d.dose / d.required
+    r = d.reachable
+    sc = ax.scatter(d.samples[r, 0], d.samples[r, 1], c=np.minimum(ratio[r], 3.0), s=4, cmap="viridis", vmin=0, vmax=3)
+    if (~r).any():
+        ax.scatter(d.samples[~r, 0], d.samples[~r, 1], c="0.8", s=2, label="buffer zone / outside (not counted)")
+    short = r & (ratio < 1.0)
+    if short.any():
+        ax.scatter(d.samples[short, 0], d.samples[short, 1], marker="x", c="red", s=10, label="under the dose")
+    fig.colorbar(sc, ax=ax, label="dose / required (capped at 3)")
+    s = d.summary()
+    ax.set_title(f"dose: {100 * s['covered_fraction']:.1f}% >= {s['required_mJ_cm2']:g} mJ/cm^2, "
+                 f"mean {s['overdose_mean']:.2f}x, non-target max {s['nontarget_max_mJ_cm2']:.2f} mJ/cm^2")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, base frame)")
+    ax.set_ylabel("y (m)")
+    if (~r).any() or short.any():
+        ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return True
 
 
 def trajectory_csv(p: Plan) -> str:
@@ -164,16 +209,20 @@ def run_plan(points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: 
         surf = fitted_surface(pts)
         if surf is not None:
             pc = pc.model_copy(update={"obstacles": (*pc.obstacles, surf)})
-    keep_out = None
+    keep_out = surface = None
     if frame_dir is not None:
+        from app.machine import surface_samples
+
         nt = np.load(frame_dir / "nontarget_points.npy")
         keep_out = nt[np.isfinite(nt).all(axis=1)]
-    result = plan(pts, nrm, pc, cloud=cloud, keep_out=keep_out, keep_out_m=cfg.selection.buffer)
+        surface = surface_samples(np.load(frame_dir / "target_points.npy"), pts, nrm, pc.dose.sample_spacing_m)
+    result = plan(pts, nrm, pc, cloud=cloud, keep_out=keep_out, keep_out_m=cfg.selection.buffer, surface=surface)
     out = OutputDir(out_dir)
     try:
         out.path("trajectory.csv").write_text(trajectory_csv(result))
         out.write_json("plan.json", plan_json(result, cfg, pts))
         plan_png(result, out.path("plan.png"), pts)
+        dose_png(result, out.path("dose.png"))
         out.commit()
     except BaseException:
         out.abort()
@@ -184,6 +233,7 @@ def run_plan(points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: 
             f"unreachable; trajectory {result.trajectory.duration_s:.1f} s, lamp on "
             f"{result.trajectory.lamp.sum() / pc.sample_hz:.1f} s; planned in {sum(result.timings_ms.values()):.0f} ms"
         )
+        print(dose_line(result))
         print(f"plan: {out_dir / 'plan.json'}")
     return 0
 

@@ -103,6 +103,16 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
                                 ["waypoints", "unreachable", "strokes", "ordering", "duration (s)", "lamp on (s)"]))
             if d["unreachable"]:
                 parts.append(_table([[u["point_index"], u["reason"]] for u in d["unreachable"]], ["point", "why unreachable"]))
+            if d.get("dose"):
+                dz = d["dose"]
+                parts.append("<h3>UV dose</h3>")
+                parts.append(_table([[dz["required_mJ_cm2"], dz["target_area_m2"], f"{100 * dz['covered_fraction']:.1f}%",
+                                      dz["overdose_mean"], dz["overdose_max"], dz["nontarget_max_mJ_cm2"],
+                                      dz["lamp_on_s"], dz["lower_bound_s"], dz["lamp_on_over_lower_bound"]]],
+                                    ["required (mJ/cm^2)", "target area (m^2)", "area at >= required", "overdose mean (x D)",
+                                     "overdose max (x D)", "non-target max (mJ/cm^2)", "lamp on (s)", "lower bound (s)",
+                                     "lamp on / bound"]))
+                parts.append(_img(p / "dose.png", "dose over the target surface as a multiple of the required dose"))
             parts.append(_table([[k, v] for k, v in d["timings_ms"].items()], ["planning step", "ms"]))
         parts.append(_img(p / "plan.png", "joints and speeds against their limits (lamp on shaded), lamp path from above"))
     for h in meta.get("history", []):

@@ -101,7 +101,7 @@ class RunHooks(Hooks):
         return sel
 
     def save_plan(self, p: Any, points: NDArray[np.float64]) -> None:
-        from app.plan_cmd import plan_json, plan_png
+        from app.plan_cmd import dose_png, plan_json, plan_png
 
         n = 1
         while (self.rd.path / ("plan" if n == 1 else f"plan-{n}")).exists():
@@ -116,6 +116,12 @@ class RunHooks(Hooks):
         tmp.replace(d / "trajectory.npz")
         plan_png(p, d / ".plan.png.tmp.png", points)
         (d / ".plan.png.tmp.png").replace(d / "plan.png")
+        if dose_png(p, d / ".dose.png.tmp.png"):
+            (d / ".dose.png.tmp.png").replace(d / "dose.png")
+        if p.dose is not None:
+            np.savez_compressed(d / ".dose.npz.tmp.npz", samples=p.dose.samples, dose=p.dose.dose,
+                                reachable=p.dose.reachable, nontarget_dose=p.dose.nontarget_dose)
+            (d / ".dose.npz.tmp.npz").replace(d / "dose.npz")
         (d / "plan.json").write_text(json.dumps(data, indent=2) + "\n")
 
     def saved(self, what: str, work: Work, extra: dict[str, Any] | None = None) -> None:
@@ -214,6 +220,8 @@ def restore_work(rd: RunDir) -> Work:
     w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))
     nt = np.load(per / "nontarget_points.npy")
     w.keep_out = nt[np.isfinite(nt).all(axis=1)]
+    tc = np.load(per / "target_points.npy")
+    w.target_cloud = tc[np.isfinite(tc).all(axis=1)]
     w.done = {int(i) for i in prog.get("done", [])}
     w.unreachable = {int(k): v for k, v in prog.get("unreachable", {}).items()}
     w.plan_attempts = 0
@@ -363,6 +371,13 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
         print(f"{state}: {meta['points_done']} of {meta['points_planned']} points in {wall:.1f} s ({stages})")
         if lamp_after is not None:
             print(f"lamp output at the end: {'off' if lamp_after else 'ON'}")
+        for pj in sorted(rd.path.glob("plan*/plan.json")):
+            dz = json.loads(pj.read_text()).get("dose")
+            if dz:
+                print(f"dose ({pj.parent.name}): {100 * dz['covered_fraction']:.1f}% of {dz['target_area_m2']:.3f} m^2 "
+                      f"at >= {dz['required_mJ_cm2']:g} mJ/cm^2, overdose mean {dz['overdose_mean']:.2f}x max "
+                      f"{dz['overdose_max']:.2f}x, non-target max {dz['nontarget_max_mJ_cm2']:.2f} mJ/cm^2, lamp on "
+                      f"{dz['lamp_on_s']:.1f} s = {dz['lamp_on_over_lower_bound']:.2f}x the lower bound")
         print(f"report: {rd.path / 'report.html'}")
     print(rd.path)
     return EXIT[state]

@@ -99,6 +99,16 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
   collision_resolution_m: 0.01  # octree cell of the perceived clouds
   check_step_rad: 0.01          # largest joint step between collision checks
   ompl_time_s: 1.0              # RRTConnect budget per transition
+  dose:                         # UV dose (planning.dose): lamp model, dose to deliver, dose map
+    enabled: true               # false: the lamp speed cap alone times the strokes
+    required_mJ_cm2: 10.0       # D: about 3-log (99.9%) of vegetative bacteria (E. coli, S. aureus)
+                                # on clean surfaces at 254-275 nm; spores (C. difficile) need several times more
+    irradiance_mW_cm2: 4.0      # the lamp's irradiance on its axis at reference_distance_m (datasheet)
+    reference_distance_m: 0.038
+    sample_spacing_m: 0.01      # target surface samples of the dose map
+    time_step_s: 0.04           # trajectory samples of the dose map (4 mm of lamp travel at 0.1 m/s)
+    margin: 1.01                # aim this much over D (the map is already conservative by <= 1.6%)
+    max_iterations: 6           # speed corrections after the first dose map
   sample_hz: 500.0              # trajectory.csv rate (the e-series servo rate)
   lamp_on_tolerance_m: 0.005    # lamp on only within this of the standoff...
   lamp_on_angle_deg: 5.0        # ...and facing the surface within this

@@ -7,7 +7,7 @@ run:
   robot_name: kiosk-01
   prompt: white table
   capture:
-    look_from_m: [0.45, 0.0, 0.85]
+    look_from_m: [0.45, 0.0, 0.80]
     look_at_m: [0.78, 0.0, 0.0]
 
 robot:
@@ -21,7 +21,7 @@ planning:
     - {name: tray stand, size_m: [0.40, 0.40, 0.70], center_m: [0.78, 0.0, -0.40]}
 
 sim:
-  scene:                        # the tray-table top brought in: 0.5 x 0.6 m, top at the base's height
-    table_size_m: [0.50, 0.60]
+  scene:                        # the tray-table top brought in: 0.45 x 0.55 m, top at the base's height
+    table_size_m: [0.45, 0.55]
     table_center_m: [0.78, 0.0]
     table_top_z_m: 0.0

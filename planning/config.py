@@ -39,6 +39,25 @@ class BoxObstacle(Frozen):
         return t
 
 
+class DoseConfig(Frozen):
+    """UV dose: the lamp model, the dose to deliver, and how the dose map is sampled.
+
+    ``required_mJ_cm2`` 10 stands for about a 3-log (99.9%) reduction of vegetative bacteria
+    such as E. coli and S. aureus on clean, smooth surfaces under 254 to 275 nm UVC, the range
+    of published UVC studies (some need up to twice that); bacterial spores (C. difficile)
+    and some fungi need several times more. Set it for the organisms that matter.
+    """
+
+    enabled: bool = True
+    required_mJ_cm2: float = Field(10.0, gt=0.0, le=10000.0)
+    irradiance_mW_cm2: float = Field(4.0, gt=0.0, le=10000.0)  # on the lamp's axis at reference_distance_m
+    reference_distance_m: float = Field(0.038, gt=0.0, le=2.0)
+    sample_spacing_m: float = Field(0.01, ge=0.002, le=0.05)  # target surface samples of the dose map
+    time_step_s: float = Field(0.04, ge=0.002, le=0.2)  # trajectory samples of the dose map
+    margin: float = Field(1.01, ge=1.0, le=2.0)  # aim this much over the required dose
+    max_iterations: int = Field(6, ge=0, le=20)  # speed corrections after the first dose map
+
+
 class PlanningConfig(Frozen):
     robot: Literal["ur10e", "ur10"] = "ur10e"
     T_flange_lamp: Matrix4 = _translation(0.0, 0.0, 0.12)
@@ -58,6 +77,7 @@ class PlanningConfig(Frozen):
     collision_resolution_m: float = Field(0.01, gt=0.0, le=0.2)
     check_step_rad: float = Field(0.01, gt=0.0, le=0.2)
     ompl_time_s: float = Field(1.0, gt=0.0, le=60.0)
+    dose: DoseConfig = DoseConfig()
     sample_hz: float = Field(500.0, gt=0.0, le=2000.0)
     lamp_on_tolerance_m: float = Field(0.005, gt=0.0, le=0.05)
     lamp_on_angle_deg: float = Field(5.0, gt=0.0, le=45.0)

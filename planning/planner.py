@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,6 +71,7 @@ class Plan:
     #: lamp has passed half-way to the next waypoint of its stroke, or left the stroke).
     #: A stream stopped at t has disinfected exactly the waypoints with done_t <= t.
     waypoint_done_t: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    dose: Any = None  # planning.dose.DoseReport when cfg.dose.enabled
 
 
 def build_arm(cfg: PlanningConfig) -> ArmModel:
@@ -131,6 +133,8 @@ def plan(
     start_q: NDArray[np.float64] | None = None,
     keep_out: NDArray[np.float64] | None = None,
     keep_out_m: float = 0.0,
+    surface: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    nontarget_samples: NDArray[np.float64] | None = None,
 ) -> Plan:
     """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``,
     starting at ``start_q`` (default ``home_q``; a start near a surface first backs the lamp
@@ -234,6 +238,18 @@ def plan(
 
     pieces: list[Piece] = []
     stroke_piece_at: list[int] = []  # index in pieces of each stroke's lamp piece
+    stroke_qs: list[NDArray[np.float64] | None] = []  # its knots (None: a lone point's dwell)
+    stroke_speed: list[NDArray[np.float64]] = []  # the lamp's speed cap at each knot (dwell: its s)
+    # the points' spacing (a voxel): what each point stands for, at most the lamp's diameter
+    spacing = min(gap / 1.6, cfg.lamp_diameter_m)
+    lamp_model = None
+    v0 = cfg.max_lamp_speed_m_s
+    dc = cfg.dose
+    if dc.enabled:
+        from planning.dose import LampModel, sweep_speed
+
+        lamp_model = LampModel.from_reference(cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m)
+        v0 = min(v0, sweep_speed(lamp_model, cfg.standoff_m, spacing, dc.required_mJ_cm2 * dc.margin))
     where_q = start
     if start_q is not None:
         off = back_off_q(arm, ik, world, start, cfg)
@@ -265,9 +281,13 @@ def plan(
         stroke_piece_at.append(len(pieces))
         if len(stroke) > 1:
             qs = stroke_knots([waypoints[k] for k in stroke], ik)
-            pieces.append(stroke_piece(qs, arm, cfg.max_lamp_speed_m_s, vel, acc, f"stroke {si + 1}"))
+            stroke_qs.append(qs)
+            stroke_speed.append(np.full(len(qs), v0))
+            pieces.append(stroke_piece(qs, arm, stroke_speed[-1], vel, acc, f"stroke {si + 1}"))
         else:  # a lone point: rest over it as long as a sweep would spend on it
-            pieces.append(dwell_piece(first.q, (gap / 1.6) / cfg.max_lamp_speed_m_s))
+            stroke_qs.append(None)
+            stroke_speed.append(np.array([spacing / v0]))
+            pieces.append(dwell_piece(first.q, spacing / v0))
         up = retreat_q(last)
         if np.abs(up - last.q).max() > 1e-9:
             if not world.segment_free(last.q, up, cfg.check_step_rad):
@@ -277,14 +297,30 @@ def plan(
     travel(where_q, home, "return home")
     lap("paths_and_timing")
 
-    traj = sample_pieces(pieces, cfg.sample_hz, home)
-    check_stroke_samples(world, traj, pieces, cfg)
-    on = lamp_on_mask(arm, traj.q[traj.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m)
-    lamp = traj.lamp.copy()
-    lamp[np.flatnonzero(traj.lamp)[~on]] = False
-    traj = Trajectory(traj.t, traj.q, traj.qd, traj.qdd, lamp)
-    done_t = waypoint_done_times(traj, pieces, stroke_piece_at, strokes, waypoints)
+    def schedule() -> Trajectory:
+        tr = sample_pieces(pieces, cfg.sample_hz, home)
+        check_stroke_samples(world, tr, pieces, cfg)
+        on = lamp_on_mask(arm, tr.q[tr.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m)
+        lamp = tr.lamp.copy()
+        lamp[np.flatnonzero(tr.lamp)[~on]] = False
+        return Trajectory(tr.t, tr.q, tr.qd, tr.qdd, lamp)
+
+    traj = schedule()
     lap("sampling")
+    dose_report = None
+    if lamp_model is not None and waypoints:
+        from planning.dose import tangent_samples
+
+        if surface is None:
+            surface = tangent_samples(np.array([w.target.point for w in waypoints]),
+                                      np.array([w.target.normal for w in waypoints]), spacing / 2, dc.sample_spacing_m)
+        traj, dose_report = dose_timing(
+            traj, schedule, pieces, stroke_piece_at, stroke_qs, stroke_speed, strokes, waypoints, arm, lamp_model,
+            surface, nontarget_samples if nontarget_samples is not None else keep_out, keep_out, keep_out_m, spacing,
+            cfg, vel, acc,
+        )
+        lap("dose")
+    done_t = waypoint_done_times(traj, pieces, stroke_piece_at, strokes, waypoints)
     return Plan(
         arm=arm,
         waypoints=waypoints,
@@ -296,7 +332,107 @@ def plan(
         timings_ms=timings,
         transition_s=float(sum(pc.duration for pc in pieces if pc.kind == "move")),
         waypoint_done_t=done_t,
+        dose=dose_report,
     )
+
+
+def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_piece_at: list[int],
+                stroke_qs: list[NDArray[np.float64] | None], stroke_speed: list[NDArray[np.float64]],
+                strokes: list[list[int]], waypoints: list[Waypoint], arm: ArmModel, lamp: Any,
+                surface: tuple[NDArray[np.float64], NDArray[np.float64]], nontarget: NDArray[np.float64] | None,
+                keep_out: NDArray[np.float64] | None, keep_out_m: float, spacing: float, cfg: PlanningConfig,
+                vel: NDArray[np.float64], acc: NDArray[np.float64]) -> tuple[Trajectory, Any]:
+    """Dose-constrained timing: the strokes start at the sweep speed that doses the rows'
+    worst point (``sweep_speed``); then, from the dose map of the whole lamp-on trajectory,
+    every target sample still under the dose slows the knots of the stroke that passes
+    nearest it (the TOPPRA lamp-speed cap at those knots, so the rest of the stroke keeps its
+    speed), or lengthens the dwell of a lone point, until every reachable sample has it."""
+    from scipy.spatial import cKDTree
+
+    from planning.dose import DoseReport, dose_map
+
+    dc = cfg.dose
+    D = dc.required_mJ_cm2
+    pts, nrm = (np.asarray(a, np.float64) for a in surface)
+    if nontarget is not None and len(nontarget):
+        from selection.voxels import voxel_nearest_to_centroid
+
+        nt = np.asarray(nontarget, np.float64)
+        nt = nt[voxel_nearest_to_centroid(nt, dc.sample_spacing_m)]
+    else:
+        nt = np.zeros((0, 3))
+    # the samples the cleaning points stand for: within a voxel's half-diagonal of a waypoint's
+    # point, outside the non-target buffer (the paper's buffer zone is not cleaned by design)
+    wp = np.array([w.target.point for w in waypoints])
+    radius = cfg.lamp_diameter_m / 2
+    reach = cKDTree(wp).query(pts)[0] <= min(spacing * np.sqrt(2) / 2, radius) + 1e-9
+    if keep_out is not None and len(keep_out) and keep_out_m > 0:
+        reach &= ~(cKDTree(keep_out).query(pts, distance_upper_bound=keep_out_m)[0] < keep_out_m)
+    stride = max(1, int(round(dc.time_step_s * cfg.sample_hz)))
+    dt = stride / cfg.sample_hz
+    # per stroke sample: which stroke it belongs to (its time within the pieces)
+    v_start = float(max((sp.max() for q_, sp in zip(stroke_qs, stroke_speed, strict=True) if q_ is not None),
+                        default=spacing / max(float(stroke_speed[0][0]), 1e-9)))
+    it = 0
+    for it in range(dc.max_iterations + 1):
+        idx = np.flatnonzero(traj.lamp)[::stride]
+        poses = arm.poses(traj.q[idx], "lamp") if len(idx) else np.zeros((0, 4, 4))
+        dose = dose_map(lamp, poses, dt, pts, nrm)
+        short = np.flatnonzero(reach & (dose < D))
+        if len(short) == 0 or it == dc.max_iterations or len(idx) == 0:
+            break
+        starts = np.concatenate([[0.0], np.cumsum([p.duration for p in pieces])])
+        foot = poses[:, :3, 3] + cfg.standoff_m * poses[:, :3, 2]
+        dist, j = cKDTree(foot).query(pts[short])
+        factor: dict[tuple[int, int], float] = {}
+        piece_of = np.searchsorted(starts, traj.t[idx[j]], side="right") - 1
+        for sample_k, (d_, jj, pc) in enumerate(zip(dist, j, piece_of, strict=True)):
+            if d_ > radius or pc not in stroke_piece_at:
+                continue  # no pass under the lamp's disc: slowing cannot help
+            si = stroke_piece_at.index(int(pc))
+            qs = stroke_qs[si]
+            knot = 0 if qs is None else int(np.argmin(np.abs(qs - traj.q[idx[jj]]).max(axis=1)))
+            f = min(3.0, D * dc.margin / max(dose[short[sample_k]], 1e-3 * D))
+            # the lamp doses a point over the stretch of pass within its radius of it: slow the
+            # nearest knot and its neighbours (knots are a quarter spacing apart)
+            n_k = 1 if qs is None else len(qs)
+            reach_k = 1  # (measured on the benchmark table: 1 knot each side wastes the least lamp time)
+            for kk in range(max(0, knot - reach_k), min(n_k, knot + reach_k + 1)):
+                factor[(si, kk)] = max(factor.get((si, kk), 1.0), f)
+        if not factor:
+            break
+        touched = set()
+        for (si, knot), f in factor.items():
+            # never slower than a tenth of the sweep speed (or a dwell ten times longer): a
+            # sample the model cannot dose there stays short, and is reported
+            if stroke_qs[si] is None:
+                new = min(stroke_speed[si][0] * f, 10.0 * spacing / v_start)
+            else:
+                new = max(stroke_speed[si][knot] / f, v_start / 10.0)
+            if new != stroke_speed[si][knot if stroke_qs[si] is not None else 0]:
+                stroke_speed[si][knot if stroke_qs[si] is not None else 0] = new
+                touched.add(si)
+        for si in touched:
+            k = stroke_piece_at[si]
+            qs = stroke_qs[si]
+            if qs is None:
+                pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
+            else:
+                pieces[k] = stroke_piece(qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}")
+        if not touched:
+            break
+        traj = schedule()
+    idx = np.flatnonzero(traj.lamp)[::stride]
+    poses = arm.poses(traj.q[idx], "lamp") if len(idx) else np.zeros((0, 4, 4))
+    dose = dose_map(lamp, poses, dt, pts, nrm)
+    nt_dose = dose_map(lamp, poses, dt, nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1)), ) if len(nt) else np.zeros(0)
+    area = dc.sample_spacing_m**2
+    report = DoseReport(
+        required=D, samples=pts, dose=dose, reachable=reach, sample_area_m2=area, nontarget_dose=nt_dose,
+        lower_bound_s=D * float(reach.sum()) * area / lamp.power_on_plane,
+        lamp_on_s=float(traj.lamp.sum()) / cfg.sample_hz, iterations=it,
+    )
+    return traj, report
 
 
 def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],

@@ -34,10 +34,12 @@ class Piece:
 
 
 def stroke_piece(
-    qs: NDArray[np.float64], arm: ArmModel, max_lamp_speed: float, vel: NDArray[np.float64], acc: NDArray[np.float64],
-    where: str,
+    qs: NDArray[np.float64], arm: ArmModel, max_lamp_speed: float | NDArray[np.float64], vel: NDArray[np.float64],
+    acc: NDArray[np.float64], where: str,
 ) -> Piece:
-    """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline)."""
+    """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline), the
+    lamp no faster than ``max_lamp_speed``: one number, or one per knot of ``qs`` (m/s,
+    linear in the path parameter between knots: the dose's speed limits)."""
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
@@ -59,12 +61,13 @@ def stroke_piece(
     p_hi = (arm.poses(path(hi)))[:, :3, 3]
     lamp_per_sd = np.linalg.norm(p_hi - p_lo, axis=1) / np.maximum(hi - lo, 1e-12)
     dq_grid = np.abs(path(grid, 1))
+    cap = np.interp(grid, ss, np.broadcast_to(np.asarray(max_lamp_speed, np.float64), (len(qs),)))
 
     def vlim(s: float) -> NDArray[np.float64]:
         k = min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)
         lim = vmax.copy()
         if lamp_per_sd[k] > 1e-9:
-            lim = np.minimum(lim, dq_grid[k] * (max_lamp_speed * MARGIN / lamp_per_sd[k]) + 1e-9)
+            lim = np.minimum(lim, dq_grid[k] * (cap[k] * MARGIN / lamp_per_sd[k]) + 1e-9)
         return np.stack([-lim, lim], axis=1)
 
     scale = 1.0

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planning.collision import Box, CollisionWorld
-from planning.config import BoxObstacle, PlanningConfig
+from planning.config import BoxObstacle, DoseConfig, PlanningConfig
 from planning.ik import LampIk, canonical_seeds
 from planning.planner import Plan, build_arm, lamp_on_mask, plan
 from uvd.errors import PlanningError
@@ -152,7 +152,8 @@ def test_lamp_stays_off_over_keep_out_points_and_waypoint_times_are_ordered() ->
     xs = np.arange(0.55, 1.0, 0.07)
     pts = np.stack([xs, np.zeros_like(xs), np.zeros_like(xs)], axis=1)
     obj = np.array([[0.76, 0.05, 0.004]])
-    cfg = PlanningConfig(obstacles=(TABLE,), ordering="zigzag")
+    # without dose timing, so both plans move alike (with it, the lamp's pauses change the speeds)
+    cfg = PlanningConfig(obstacles=(TABLE,), ordering="zigzag", dose=DoseConfig(enabled=False))
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     free = plan(pts, nrm, cfg)
     kept = plan(pts, nrm, cfg, keep_out=obj, keep_out_m=0.07)

@@ -1,0 +1,115 @@
+"""The lamp model against closed forms; dose accumulation; dose-constrained timing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planning.config import BoxObstacle, DoseConfig, PlanningConfig
+from planning.dose import LampModel, dose_map, sweep_speed
+from planning.planner import plan
+
+LAMP = LampModel.from_reference(0.125, 4.0, 0.038)
+
+
+def facing_down(x: float, y: float, z: float, tilt_rad: float = 0.0) -> np.ndarray:
+    """A lamp pose at (x, y, z) shining down (-z), tilted about y."""
+    c, s = np.cos(tilt_rad), np.sin(tilt_rad)
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[c, 0, -s], [0, -1, 0], [-s, 0, -c]])  # columns: x, y, z (z down, tilted)
+    pose[:3, 3] = (x, y, z)
+    return pose
+
+
+UP = np.array([[0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize("h", [0.025, 0.038, 0.05, 0.3, 1.0])
+def test_on_axis_matches_the_lambertian_disc_closed_form(h: float) -> None:
+    e = LAMP.irradiance(np.zeros((1, 3)), UP, facing_down(0, 0, h))[0]
+    assert e == pytest.approx(float(LAMP.on_axis(h)), rel=5e-3)
+    assert LAMP.on_axis(0.038) == pytest.approx(4.0)  # the reference it was built from
+    # at 1 to 2 inches a point source (inverse square) is badly wrong: 3.7x at 38 mm
+    point_source = LAMP.radiance * np.pi * LAMP.radius_m**2 / 0.038**2
+    assert point_source / LAMP.on_axis(0.038) > 3.0
+
+
+@pytest.mark.parametrize("rho, tilt_deg", [(0.3, 0.0), (0.8, 0.0), (0.5, 30.0)])
+def test_far_point_is_inverse_square_with_both_cosines(rho: float, tilt_deg: float) -> None:
+    h = 1.5
+    pose = facing_down(0, 0, h, np.radians(tilt_deg))
+    p = np.array([[rho, 0.0, 0.0]])
+    w = p[0] - pose[:3, 3]
+    d = np.linalg.norm(w)
+    cos_s = w @ pose[:3, 2] / d
+    cos_r = -w @ UP[0] / d
+    expected = LAMP.radiance * np.pi * LAMP.radius_m**2 * cos_s * cos_r / d**2
+    assert LAMP.irradiance(p, UP, pose)[0] == pytest.approx(expected, rel=5e-3)
+
+
+@pytest.mark.parametrize("h, rho, tilt_deg", [(0.038, 0.0, 0), (0.038, 0.05, 0), (0.025, 0.09, 0), (0.038, 0.05, 10),
+                                              (0.05, 0.03, 20), (0.2, 0.15, 15)])
+def test_closed_form_light_vector_equals_the_quadrature(h: float, rho: float, tilt_deg: float) -> None:
+    t = np.radians(tilt_deg)
+    n = np.array([[np.sin(t), 0.0, np.cos(t)]])  # a tilted surface
+    p = np.array([[rho, 0.0, 0.0]])
+    pose = facing_down(0, 0, h)
+    quad = LAMP.irradiance(p, n, pose)[0]
+    fast = LAMP.irradiance_fast(p, n, pose[None])[0, 0]
+    assert fast == pytest.approx(quad, rel=2e-3, abs=1e-6)
+    if tilt_deg == 0:
+        assert float(LAMP.parallel(h, rho)) == pytest.approx(quad, rel=2e-3)
+
+
+def test_all_power_lands_on_the_plane_it_faces() -> None:
+    rho = np.linspace(0, 3.0, 300001)
+    on_plane = np.trapezoid(2 * np.pi * rho * LAMP.parallel(0.038, rho), rho)
+    assert on_plane == pytest.approx(LAMP.power_on_plane, rel=0.01)
+
+
+def test_dwell_dose_is_irradiance_times_time_and_doses_add() -> None:
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-0.1, 0.1, (200, 2)), np.zeros(200)])
+    nrm = np.tile(UP, (200, 1))
+    pose = facing_down(0.0, 0.0, 0.038)
+    e = LAMP.irradiance_fast(pts, nrm, pose[None])[0]
+    assert np.allclose(dose_map(LAMP, pose[None], 2.5, pts, nrm), 2.5 * e)
+    poses = np.stack([facing_down(x, 0.01 * x, 0.038) for x in np.linspace(-0.1, 0.1, 41)])
+    whole = dose_map(LAMP, poses, 0.02, pts, nrm)
+    parts = dose_map(LAMP, poses[:17], 0.02, pts, nrm) + dose_map(LAMP, poses[17:], 0.02, pts, nrm)
+    assert np.allclose(whole, parts)
+    assert np.allclose(whole, sum(dose_map(LAMP, p[None], 0.02, pts, nrm) for p in poses))
+
+
+def test_parallel_passes_at_the_sweep_speed_give_the_dose_between_them() -> None:
+    spacing, D = 0.07, 10.0
+    v = sweep_speed(LAMP, 0.038, spacing, D)
+    dt = 0.005
+    xs = np.arange(-0.6, 0.6, v * dt)
+    poses = np.stack([facing_down(x, k * spacing, 0.038) for k in range(-6, 7) for x in xs])
+    probe = np.column_stack([np.zeros(8), np.linspace(0, spacing / 2, 8), np.zeros(8)])
+    d = dose_map(LAMP, poses, dt, probe, np.tile(UP, (8, 1)))
+    assert d.min() == pytest.approx(D, rel=0.02)
+    assert d.min() >= D * 0.99
+
+
+def test_plan_delivers_the_dose_on_a_small_table() -> None:
+    xs = np.arange(0.665, 0.95, 0.07)
+    ys = np.arange(-0.105, 0.11, 0.07)
+    x, y = np.meshgrid(xs, ys)
+    pts = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    table = BoxObstacle(name="table", size_m=(0.4, 0.4, 0.05), center_m=(0.8, 0.0, -0.026))
+    cfg = PlanningConfig(obstacles=(table,), ordering="zigzag")
+    p = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg)
+    s = p.dose.summary()
+    assert s["covered_fraction"] >= 0.99
+    assert s["lamp_on_s"] >= s["lower_bound_s"] > 0
+    assert s["target_area_m2"] == pytest.approx(len(pts) * 0.07**2, rel=0.05)
+    assert s["nontarget_max_mJ_cm2"] == 0.0
+    # a stronger lamp gets there faster; without the dose model the speed cap alone times it
+    strong = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
+                  cfg.model_copy(update={"dose": DoseConfig(irradiance_mW_cm2=8.0)}))
+    assert strong.dose.lamp_on_s < 0.8 * p.dose.lamp_on_s and strong.dose.covered_fraction >= 0.99
+    off = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
+               cfg.model_copy(update={"dose": DoseConfig(enabled=False)}))
+    assert off.dose is None
