@@ -157,8 +157,11 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
             ik_us.append((time.perf_counter() - t0) * 1e6)
             seed = r.q
     speeds = []
+    from planning.config import DoseConfig
+
     for v in (0.05, 0.10, 0.20):
-        c = cfg.model_copy(update={"max_lamp_speed_m_s": v})
+        # issue 4's comparison: the speed cap alone (no dose model), the same rest per point
+        c = cfg.model_copy(update={"max_lamp_speed_m_s": v, "dose": DoseConfig(enabled=False)})
         pv = plan(pts, nrm, c, arm=arm)
         b = stop_and_go_duration(pv, c)
         speeds.append({"max_lamp_speed_m_s": v, "duration_s": round(pv.trajectory.duration_s, 1),
@@ -183,7 +186,7 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
         "stages_ms": stages,
         "ik_us_per_waypoint": round(statistics.median(ik_us), 1),
         "duration_s": round(p.trajectory.duration_s, 1),
-        "stop_and_go_s": round(stop_and_go_duration(p, cfg), 1),
+        "dose": p.dose.summary() if p.dose is not None else None,
         "lamp_speeds": speeds,
         "tsp_200": {
             "ms_median": round(statistics.median(c["ms"] for c in tsp_cases), 1),
@@ -336,8 +339,15 @@ def run(what: str, as_json: bool, runs: int | None, config: str | None, load: st
             for k, v in res["stages_ms"].items():
                 t.add_row(f"  {k} (ms)", f"{v:.1f}")
             t.add_row("IK per waypoint (us)", f"{res['ik_us_per_waypoint']:.0f}")
+            dz = res.get("dose")
+            if dz:
+                t.add_row(f"dose {dz['required_mJ_cm2']:g} mJ/cm^2: area at >= D", f"{100 * dz['covered_fraction']:.2f}%")
+                t.add_row("dose: overdose mean / max (x D)", f"{dz['overdose_mean']} / {dz['overdose_max']}")
+                t.add_row("dose: lamp on / lower bound D A / P (s)",
+                          f"{dz['lamp_on_s']} / {dz['lower_bound_s']} ({dz['lamp_on_over_lower_bound']}x)")
+                t.add_row("duration with the dose model (s)", f"{res['duration_s']}")
             for sp in res["lamp_speeds"]:
-                t.add_row(f"duration at {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
+                t.add_row(f"no dose model, cap {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
                           f"{sp['duration_s']} / {sp['stop_and_go_s']} ({sp['ratio']}x)")
             ts = res["tsp_200"]
             t.add_row("TSP 200 points: ms / gap to OR-Tools (median, max)",

@@ -28,7 +28,7 @@ def test_plan_writes_trajectory_plan_and_picture(tmp_path: Path) -> None:
     out = tmp_path / "o"
     r = uvd("plan", "--points", str(csv), "--out", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
-    assert {p.name for p in out.iterdir()} == {"trajectory.csv", "plan.json", "plan.png"}
+    assert {p.name for p in out.iterdir()} == {"trajectory.csv", "plan.json", "plan.png", "dose.png"}
     head = (out / "trajectory.csv").read_text().splitlines()[0]
     assert head == "t," + ",".join(f"q{i}" for i in range(1, 7)) + "," + ",".join(f"qd{i}" for i in range(1, 7)) + ",lamp"
     tr = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
@@ -41,7 +41,12 @@ def test_plan_writes_trajectory_plan_and_picture(tmp_path: Path) -> None:
     assert abs(plan["duration_s"] - tr[-1, 0]) < 0.003
     w = plan["waypoints"][0]
     assert len(w["pose"]) == 16 and w["ik"] == "ok" and len(w["source_point"]) == 3
-    assert {"ordering", "ik", "paths_and_timing", "sampling"} <= set(plan["timings_ms"])
+    assert {"ordering", "ik", "paths_and_timing", "sampling", "dose"} <= set(plan["timings_ms"])
+    d = plan["dose"]
+    assert set(d) >= {"required_mJ_cm2", "target_area_m2", "covered_fraction", "overdose_mean", "overdose_max",
+                      "nontarget_max_mJ_cm2", "lower_bound_s"}
+    assert d["covered_fraction"] >= 0.99 and d["overdose_max"] >= d["overdose_mean"] >= 1.0
+    assert d["target_area_m2"] > 0 and 0 < d["lower_bound_s"] <= d["lamp_on_s"]
 
 
 def test_plan_bad_points_file(tmp_path: Path) -> None:
@@ -68,5 +73,8 @@ def test_bench_planning_json() -> None:
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["points"] == 153 and res["waypoints"] + res["unreachable"] == 153
     assert res["plan_ms"] > 0 and res["ik_us_per_waypoint"] > 0
-    assert res["duration_s"] > 0 and res["stop_and_go_s"] > res["duration_s"]
+    assert res["duration_s"] > 0
+    assert all(sp["stop_and_go_s"] > sp["duration_s"] for sp in res["lamp_speeds"])
+    d = res["dose"]  # the benchmark table's dose: the whole table covered, lamp on within 1.5x the bound
+    assert d["covered_fraction"] >= 0.99 and d["lamp_on_s"] <= 1.5 * d["lower_bound_s"]
     assert res["tsp_200"]["gap_to_reference_max"] <= 0.03

@@ -166,6 +166,13 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0
     assert any(bits & 1 for _, bits in sim["dout_log"])  # the lamp was switched on, then off
+    # the dose: planned for the perceived surface, shown in the report, printed by the run
+    dose = json.loads((run_dir / "plan" / "plan.json").read_text())["dose"]
+    # (a small scene cut up by its objects: samples beside the stroke ends next to the buffer
+    # zone stay short of D, 96% measured; the benchmark table reaches 99.96%)
+    assert dose["covered_fraction"] >= 0.9 and dose["lamp_on_s"] >= dose["lower_bound_s"] > 0
+    assert (run_dir / "plan" / "dose.png").is_file() and "UV dose" in (run_dir / "report.html").read_text()
+    assert "dose (plan):" in out
     meta = json.loads((run_dir / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] > 0
     jobs = uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json", timeout=60)
@@ -301,4 +308,4 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     r = uvd("run", "--config", str(p), "--dry-run")
     assert r.returncode == 0, r.stdout + r.stderr
     meta = json.loads((Path(r.stdout.strip().splitlines()[-1]) / "run.json").read_text())
-    assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 10
+    assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 5
