@@ -110,16 +110,9 @@ def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
 
 def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> NDArray[np.float64]:
     """T_base_camera of an optical frame (z forward, y down) at ``eye`` looking at ``target``."""
-    e, t = np.asarray(eye, float), np.asarray(target, float)
-    z = (t - e) / np.linalg.norm(t - e)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    if np.linalg.norm(x) < 1e-6:
-        x = np.array([0.0, -1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, e
-    return m
+    from planning.capture import look_at as _look_at
+
+    return _look_at(eye, target)
 
 
 @dataclass
