@@ -150,8 +150,9 @@ class Hooks:
 class Machine:
     def __init__(self, cfg: UvdConfig, arm: Any, hooks: Hooks, bus: Any, run_id: str, mode: str,
                  log_line: Callable[[str], None], resume: Work | None = None,
-                 inject: tuple[str, float] | None = None):
+                 inject: tuple[str, float] | None = None, run_dir: str = ""):
         self.cfg, self.arm, self.hooks, self.bus = cfg, arm, hooks, bus
+        self.run_dir = run_dir
         self.run_id, self.mode, self.log_line = run_id, mode, log_line
         self.state = State.IDLE
         self.entered = time.monotonic()
@@ -223,7 +224,7 @@ class Machine:
             "prompt": self.cfg.run.prompt, "config_hash": config_hash(self.cfg), "started": self.started,
             "ended": self.ended, "points_planned": self.points_total(), "points_done": len(self.work.done),
             "faults": [f.as_dict() for f in self.faults],
-            "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()}, "run_dir": "",
+            "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()}, "run_dir": self.run_dir,
         }
 
     # ----------------------------------------------------------------- the tick

@@ -300,7 +300,8 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
             rd.log(line)
             say(f"[{time.monotonic() - t_start:6.1f} s] {line}")
 
-        machine = Machine(cfg, arm, hooks, bus, rd.run_id, mode, log_line, resume=work, inject=inject)
+        machine = Machine(cfg, arm, hooks, bus, rd.run_id, mode, log_line, resume=work, inject=inject,
+                          run_dir=str(rd.path))
 
         def on_signal(signum: int, _frame: Any) -> None:
             machine.request_abort(f"stopped by {signal.Signals(signum).name}")

@@ -148,7 +148,7 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
     assert any(m["lamp"] for _, m in status if m["state"] == "EXECUTE")
     assert not any(m["lamp"] for _, m in status if m["state"] != "EXECUTE")
     # the queryable answered during the run; the monitor saw the robot online in EXECUTE
-    assert summary is not None and summary["state"] == "EXECUTE"
+    assert summary is not None and summary["state"] == "EXECUTE" and summary["run_dir"] == str(run_dir)
     v.validate(summary)
     assert monitor is not None
     (robot,) = [r for r in monitor["robots"] if r["robot"] == "r1"]
