@@ -250,6 +250,10 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
         rd = None  # type: ignore[assignment]
         last_q = None
     inject = parse_inject(inject_spec, cfg, dry_run)
+    if not dry_run and cfg.camera.source == "simulated":
+        src = config_path if config_path is not None else rd.path / "config.yaml"
+        raise ConfigError(f"{src}: camera.source: 'simulated' is for dry runs; add --dry-run, or set "
+                          "camera.source to realsense or file for a real run")
     mode = "dry" if dry_run else "real"
     if rd is None:
         rd = RunDir.create(resolve_path(cfg.run.runs_dir), new_run_id(cfg.run.robot_name))

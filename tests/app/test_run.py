@@ -247,6 +247,7 @@ def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) 
     (["--dry-run", "--inject", "meteor@0.5"], "unknown fault 'meteor'"),
     (["--dry-run", "--inject", "estop@1.5"], "between 0 and 1"),
     (["--dry-run", "--inject", "estop@half"], "must be a number"),
+    ([], "'simulated' is for dry runs"),
 ])
 def test_bad_run_arguments_are_one_line_errors(tmp_path: Path, args: list[str], needle: str) -> None:
     cfg = run_config(tmp_path, None, "127.0.0.26")
