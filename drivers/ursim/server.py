@@ -41,8 +41,6 @@ DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT, FAULT_PORT = 29999, 30003, 30004, 30099
 CONTROLLER_VERSION = (5, 11, 0, 108249)
 SERIAL = "20235500001"
 PERIOD_S = 0.002
-#: SCHED_FIFO priority of the simulator's threads (the arm driver's are 80)
-SIM_RT_PRIORITY = 85
 
 # robot / safety / runtime codes (UR's RTDE guide)
 ROBOT_MODE_RUNNING, ROBOT_MODE_IDLE, ROBOT_MODE_POWER_OFF = 7, 5, 3
@@ -750,9 +748,7 @@ class Sim:
 
 def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT, initial_q: list[float] | None = None,
          din: int = 0) -> int:
-    # above the driver's 80: a real controller has its own computer, and no load on uvd's side
-    # can stall it; on one machine the simulator must not be the one that waits
-    if not realtime_priority(SIM_RT_PRIORITY):
+    if not realtime_priority(60):
         log.warning("no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load")
     import gc
     import sys
