@@ -393,6 +393,13 @@ class Machine:
     def _submit(self, fn: Callable[[], Any]) -> None:
         self._job = self._pool.submit(fn)
 
+    def _job_result(self, fn: Callable[[], Any]) -> tuple[bool, Any]:
+        """A state's background work: started on the first call, (done, value) after."""
+        if self._job is None:
+            self._submit(fn)
+            return False, None
+        return self._result()
+
     def _result(self) -> tuple[bool, Any]:
         """(done, value); a worker's exception is raised here, in the tick."""
         if self._job is None or not self._job.done():
@@ -416,10 +423,7 @@ class Machine:
         self._go(State.CONNECT, f"{self.mode} run {self.run_id}" + (" (resume)" if self.resuming else ""))
 
     def _step_connect(self) -> None:
-        if self._job is None:
-            self._submit(lambda: self.arm.connect(self.cfg.robot.connect_timeout_s))
-            return
-        done, _ = self._result()
+        done, _ = self._job_result(lambda: self.arm.connect(self.cfg.robot.connect_timeout_s))
         if not done:
             return
         self._connected = True
@@ -468,10 +472,7 @@ class Machine:
             self._go(State.PERCEIVE, f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts})")
 
     def _step_perceive(self) -> None:
-        if self._job is None:
-            self._submit(lambda: self.hooks.perceive(self.work.frame))
-            return
-        done, res = self._result()
+        done, res = self._job_result(lambda: self.hooks.perceive(self.work.frame))
         if not done:
             return
         self.work.perception = res
@@ -486,10 +487,7 @@ class Machine:
             self._fault("no-target", f"{why} in {self.work.capture_attempts} captures")
 
     def _step_select(self) -> None:
-        if self._job is None:
-            self._submit(lambda: self.hooks.select(self.work.perception))
-            return
-        done, sel = self._result()
+        done, sel = self._job_result(lambda: self.hooks.select(self.work.perception))
         if not done:
             return
         w = self.work

@@ -422,10 +422,8 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
         if not touched:
             break
         traj = schedule()
-    idx = np.flatnonzero(traj.lamp)[::stride]
-    poses = arm.poses(traj.q[idx], "lamp") if len(idx) else np.zeros((0, 4, 4))
-    dose = dose_map(lamp, poses, dt, pts, nrm)
-    nt_dose = dose_map(lamp, poses, dt, nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1)), ) if len(nt) else np.zeros(0)
+    # every way out of the loop leaves ``poses`` and ``dose`` of the final trajectory
+    nt_dose = dose_map(lamp, poses, dt, nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1))) if len(nt) else np.zeros(0)
     area = dc.sample_spacing_m**2
     report = DoseReport(
         required=D, samples=pts, dose=dose, reachable=reach, sample_area_m2=area, nontarget_dose=nt_dose,
