@@ -113,8 +113,9 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             pass
         if kind in ("program-stopped", "disconnect"):
             # the interfaces see the controller on separate links: give the safety state a
-            # moment to arrive, then name the cause
-            deadline = time.monotonic() + 0.1
+            # moment to arrive, then name the cause (lamp and servo are already stopped; only
+            # the name waits: up to 0.5 s, as the simulator's state can pause 100 ms under load)
+            deadline = time.monotonic() + 0.5
             while time.monotonic() < deadline:
                 try:
                     if recv.isEmergencyStopped():
@@ -127,7 +128,7 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                     break
                 time.sleep(0.005)
             else:
-                if kind == "program-stopped" and recent_gap[0] > 0 and time.monotonic() - recent_gap[0] < 0.6:
+                if kind == "program-stopped" and recent_gap[0] > 0 and time.monotonic() - recent_gap[0] < 1.1:
                     kind, detail = "stale-state", "controller state stalled; the script's watchdog stopped the program"
         out.send(("fault", kind, float(t[k_reached]), detail))
 
