@@ -34,6 +34,10 @@ STALE_S = 0.05
 PERIOD_S = 0.002
 #: Time the driver may take to start a stream (control script upload) before its first report.
 STARTUP_S = 5.0
+#: Socket errors ur_rtde raises (boost.asio texts) when a call meets a link that just dropped.
+_LINK_ERRORS = ("already open", "broken pipe", "connection", "end of file", "reset by peer", "timed out")
+#: Time the driver may take, once it reported a fault, to stop servo and lamp and name the cause.
+STOPPING_S = 3.0
 #: Minimum command rate the control script accepts before it stops the program.
 WATCHDOG_HZ = 25.0
 
@@ -106,6 +110,9 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             pass
 
     def fault(kind: str, detail: str = "") -> None:
+        # tell the caller at once: lamp off, servo stop and naming the cause can each wait on
+        # a dead link, and the caller must not mistake that wait for a hung driver
+        out.send(("stopping", kind, float(t[k_reached]), detail))
         lamp_off()
         try:
             ctrl.servoStop(10.0)
@@ -194,7 +201,15 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         p = np.asarray(periods) * 1e3 if periods else np.zeros(1)
         out.send(("done", float(t[k_reached]), len(t), late, float(np.median(p)), float(np.percentile(p, 99)), float(p.max())))
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
-        fault("error", str(e).splitlines()[0] if str(e) else type(e).__name__)
+        what = str(e).splitlines()[0] if str(e) else type(e).__name__
+        try:  # a call on a link that just dropped raises from ur_rtde's reconnect ("open: Already open")
+            linked = ctrl.isConnected() and recv.isConnected() and io is not None
+        except Exception:  # noqa: BLE001
+            linked = False
+        if not linked or any(m in what.lower() for m in _LINK_ERRORS):
+            fault("disconnect", f"RTDE connection lost ({what})")
+        else:
+            fault("error", what)
     finally:
         gc.enable()
         # ur_rtde's disconnect waits about 0.5 s for the script to stop: in the background,
@@ -413,6 +428,12 @@ class UrRtdeArm:
                     self._stream = None
                     raise StreamFault("disconnect", st["t"], f"{self.host}: the stream ran past its deadline")
                 age = time.monotonic() - st["seen"]
+                if "stopping" in st:  # the driver is stopping on a fault it already named
+                    if age < STOPPING_S:
+                        return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
+                    kind, t_fault, detail = st["stopping"]
+                    self.abandon_stream()
+                    raise StreamFault(kind, t_fault, f"{detail} (the driver did not finish stopping)")
                 if not st["started"]:  # the driver is still setting up the control script
                     age = 0.0 if age < STARTUP_S else age
                 return StreamProgress(st["t"], st["q"], st["lamp"], age)
@@ -420,6 +441,10 @@ class UrRtdeArm:
                 st.update(t=float(msg[1]), q=tuple(msg[2]), lamp=bool(msg[3]), seen=time.monotonic(), started=True)
                 if not self._conn.poll(0):
                     return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
+                continue
+            if msg[0] == "stopping":
+                st.update(stopping=(msg[1], float(msg[2]), msg[3]), t=float(msg[2]),
+                          seen=time.monotonic(), started=True)
                 continue
             self._stream = None
             if msg[0] == "fault":
