@@ -21,7 +21,7 @@ from perception.clouds import Cloud, mask_to_cloud
 from perception.detection import Detection, Detector, dedupe, split_phrases
 from perception.geometric import GeometricDetector
 from perception.masks import MaskSet, combine_masks
-from perception.segmenter import SamSegmenter
+from perception.segmenter import ImageEmbedding, SamSegmenter
 from uvd import __version__
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
@@ -78,9 +78,13 @@ class PerceptionResult:
 
 
 def perceive(
-    frame: RgbdFrame, prompt: str, stack: PerceptionStack, cfg: UvdConfig, progress: Progress | None = None
+    frame: RgbdFrame, prompt: str, stack: PerceptionStack, cfg: UvdConfig, progress: Progress | None = None,
+    embedding: ImageEmbedding | None = None,
 ) -> PerceptionResult:
-    """Two detector + segmenter passes, the paper's mask algebra, and the two clouds."""
+    """Two detector + segmenter passes, the paper's mask algebra, and the two clouds.
+
+    ``embedding``: the segmenter's encoding of ``frame.color`` when the caller has it already
+    (``uvd eval`` runs several detectors on one frame), else it is computed here."""
     mc = cfg.perception.masks
     phrases = split_phrases(prompt)
     if not phrases:
@@ -104,7 +108,7 @@ def perceive(
     targets = timed("detect_target", lambda: detect(prompt, mc.target_box_threshold, "target"))
     fines = timed("detect_fine", lambda: detect(mc.fine_prompt, mc.fine_box_threshold, "fine"))
     objects = timed("detect_nontarget", lambda: detect(mc.nontarget_prompt, mc.nontarget_box_threshold, "nontarget"))
-    emb = timed("encode", lambda: stack.segmenter.encode(frame.color))
+    emb = embedding if embedding is not None else timed("encode", lambda: stack.segmenter.encode(frame.color))
     decoded: dict[tuple[float, ...], NDArray[np.bool_]] = {}
 
     def decode_all(ds: list[Detection]) -> list[NDArray[np.bool_]]:

@@ -14,7 +14,9 @@ like the real things, in front of the arm.
 from __future__ import annotations
 
 from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,13 +28,22 @@ BACKGROUND, TARGET = 0, 1
 
 @dataclass(frozen=True)
 class SceneObject:
-    """A mesh with a colour and a label (TARGET for surfaces to clean, >= 2 for objects)."""
+    """A mesh with a colour and a label (TARGET for surfaces to clean, >= 2 for objects).
+
+    ``transparency`` (0 to 1): the share of the colour and of the depth pixels that come from
+    what lies behind (clear plastic: a stereo camera's depth mostly sees through it);
+    ``texture``: '' (plain) or 'wood' (grain stripes); ``surface``: a name for a target's
+    part that is scored on its own (the geriatric chair's seat and armrests), else ''.
+    """
 
     name: str
     vertices: NDArray[np.float64]
     triangles: NDArray[np.int32]
     rgb: tuple[int, int, int]
     label: int
+    transparency: float = 0.0
+    texture: str = ""
+    surface: str = ""
 
 
 def _box(size: tuple[float, float, float], center: tuple[float, float, float], yaw: float = 0.0):  # type: ignore[no-untyped-def]
@@ -56,14 +67,14 @@ def _cylinder(r: float, h: float, center: tuple[float, float, float], axis: str 
     return m
 
 
-def _obj(name: str, meshes: list, rgb: tuple[int, int, int], label: int) -> SceneObject:  # type: ignore[type-arg]
+def _obj(name: str, meshes: list, rgb: tuple[int, int, int], label: int, **kw: Any) -> SceneObject:  # type: ignore[type-arg]
     v, t, off = [], [], 0
     for m in meshes:
         vv, tt = np.asarray(m.vertices), np.asarray(m.triangles)
         v.append(vv)
         t.append(tt + off)
         off += len(vv)
-    return SceneObject(name, np.vstack(v), np.vstack(t).astype(np.int32), rgb, label)
+    return SceneObject(name, np.vstack(v), np.vstack(t).astype(np.int32), rgb, label, **kw)
 
 
 def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_top_z: float = 0.0,
@@ -100,7 +111,7 @@ def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_t
 def _place(o: SceneObject, at: tuple[float, float, float], yaw: float) -> SceneObject:
     c, s = np.cos(yaw), np.sin(yaw)
     r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    return SceneObject(o.name, o.vertices @ r.T + np.asarray(at), o.triangles, o.rgb, o.label)
+    return dataclasses.replace(o, vertices=o.vertices @ r.T + np.asarray(at))
 
 
 def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
@@ -126,18 +137,50 @@ class SimulatedCamera:
     noise: bool = True
     seed: int = 0
     last_labels: NDArray[np.uint8] | None = None
+    #: (H, W) int32 of the last capture: 1 + the index into ``scene`` of what each pixel shows, 0 for none
+    last_instances: NDArray[np.int32] | None = None
 
     def __post_init__(self) -> None:
         import open3d as o3d
 
-        self._rs = o3d.t.geometry.RaycastingScene()
-        self._ids: dict[int, SceneObject] = {}
-        for o in self.scene:
-            gid = self._rs.add_triangles(
-                o3d.core.Tensor(o.vertices.astype(np.float32)), o3d.core.Tensor(o.triangles.astype(np.uint32))
-            )
-            self._ids[int(gid)] = o
+        def scene(objs: list[tuple[int, SceneObject]]) -> tuple[Any, dict[int, int]]:
+            rs, ids = o3d.t.geometry.RaycastingScene(), {}
+            for i, o in objs:
+                gid = rs.add_triangles(
+                    o3d.core.Tensor(o.vertices.astype(np.float32)), o3d.core.Tensor(o.triangles.astype(np.uint32))
+                )
+                ids[int(gid)] = i
+            return rs, ids
+
+        every = list(enumerate(self.scene))
+        self._rs, self._ids = scene(every)
+        # what lies behind the clear objects: the same scene without them
+        opaque = [(i, o) for i, o in every if o.transparency <= 0.0]
+        self._behind = scene(opaque) if len(opaque) < len(every) else None
         self._rng = np.random.default_rng(self.seed)
+
+    def _shade(self, hit: dict[str, Any], ids: dict[int, int], d_base: NDArray[np.float64], origin: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.int32], NDArray[np.float64], NDArray[np.float64]]:
+        """(depth, instance, colour, shade) of one ray cast."""
+        t = hit["t_hit"].numpy().astype(np.float64)  # along d, whose camera z is 1: t is depth
+        gid = hit["geometry_ids"].numpy().astype(np.int64)
+        nrm = hit["primitive_normals"].numpy().astype(np.float64)
+        valid = np.isfinite(t)
+        inst = np.zeros(t.shape, np.int32)
+        color = np.zeros((*t.shape, 3), np.float64)
+        color[:] = (70, 75, 80)  # the room behind
+        view = -d_base / np.linalg.norm(d_base, axis=2, keepdims=True)
+        shade = np.clip(np.abs((nrm * view).sum(axis=2)), 0.0, 1.0)
+        for g, i in ids.items():
+            o = self.scene[i]
+            m = valid & (gid == g)
+            inst[m] = i + 1
+            c = np.asarray(o.rgb, np.float64) * (0.55 + 0.45 * shade[m, None])
+            if o.texture == "wood":  # grain: stripes along the base x axis, a few mm apart
+                p = origin[m] + d_base[m] * t[m, None]
+                c = c * (0.85 + 0.15 * np.sin(p[:, 0] * 900.0 + 3.0 * np.sin(p[:, 1] * 40.0)))[:, None]
+            color[m] = c
+        return np.where(valid, t, np.nan), inst, color, shade
 
     def capture(self) -> RgbdFrame:
         import open3d as o3d
@@ -151,27 +194,28 @@ class SimulatedCamera:
         d_base = d_cam @ pose[:3, :3].T
         origin = np.broadcast_to(pose[:3, 3], d_base.shape)
         rays = o3d.core.Tensor(np.concatenate([origin, d_base], axis=2).astype(np.float32))
-        hit = self._rs.cast_rays(rays)
-        t = hit["t_hit"].numpy().astype(np.float64)  # along d, whose camera z is 1: t is depth
-        gid = hit["geometry_ids"].numpy().astype(np.int64)
-        nrm = hit["primitive_normals"].numpy().astype(np.float64)
-        valid = np.isfinite(t)
-        depth = np.where(valid, t, np.nan)
-        labels = np.zeros((h, w), np.uint8)
-        color = np.zeros((h, w, 3), np.float64)
-        color[:] = (70, 75, 80)  # the room behind
-        view = -d_base / np.linalg.norm(d_base, axis=2, keepdims=True)
-        shade = np.clip(np.abs((nrm * view).sum(axis=2)), 0.0, 1.0)
-        for g, o in self._ids.items():
-            m = valid & (gid == g)
-            labels[m] = o.label
-            color[m] = np.asarray(o.rgb, np.float64) * (0.55 + 0.45 * shade[m, None])
+        depth, inst, color, shade = self._shade(self._rs.cast_rays(rays), self._ids, d_base, origin)
+        if self._behind is not None:
+            clear = np.zeros(len(self.scene) + 1)
+            clear[1:] = [o.transparency for o in self.scene]
+            a = clear[inst]
+            if a.any():
+                d2, _, c2, _ = self._shade(self._behind[0].cast_rays(rays), self._behind[1], d_base, origin)
+                color = color * (1 - a[..., None]) + c2 * a[..., None]
+                # the stereo depth sees through a clear object where its own texture is too faint
+                through = (a > 0) & (self._rng.random(a.shape) < a)
+                depth = np.where(through, d2, depth)
+        valid = np.isfinite(depth)
+        lab = np.zeros(len(self.scene) + 1, np.uint8)
+        lab[1:] = [o.label for o in self.scene]
+        labels = lab[inst]
         if self.noise:
             z = np.nan_to_num(depth)
             depth = depth + self._rng.normal(0.0, 1.0, depth.shape) * (0.0005 + 0.0012 * z * z)
             grazing = valid & (shade < 0.15) & (self._rng.random(depth.shape) < 0.7)
             depth[grazing] = np.nan
             color += self._rng.normal(0.0, 3.0, color.shape)
+        self.last_instances = inst
         self.last_labels = labels
         return RgbdFrame(
             color=np.clip(color, 0, 255).astype(np.uint8),

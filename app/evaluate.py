@@ -1,0 +1,370 @@
+"""``uvd eval``: the paper's Table II on simulated hospital scenes with exact ground truth.
+
+Protocol (the paper's, seeded): for each of the five targets of :mod:`drivers.sim_scenes`,
+20 camera poses in the arm's workspace, four frames per pose with 0, 1, 2 and 3 of the
+paper's objects for that target placed at random: 400 frames, 600 object appearances.
+``--quick``: one pose per target (20 frames, 30 appearances), for the tests.
+
+Each frame is rendered by the simulated camera (D435-like optics and noise, 640 x 480),
+encoded once by the segmenter, then run through each detection backend:
+
+* ``geometric``: uvd's embedded detector (depth and colour, the prompt's words ignored);
+* ``gt-boxes``: boxes taken from ground truth (one per connected visible piece of a target
+  surface for the target pass; one per visible object for the fine and the non-target
+  passes), to isolate the segmenter and the mask algebra from detection.
+
+Scores, from the per-pixel instance image of the render, with the paper's definitions:
+
+* **T** = 1 when at least half of the visible target surface is in the target mask; the
+  geriatric chair's seat and armrests are two surfaces, 0.5 each (a surface out of view is
+  left out and the visible one weighs 1). Visible means seen by the camera, so what an
+  object hides is not counted: the unobstructed surface.
+* **NT** = 1 per object appearance when no visible part of it is in the target mask. The
+  pixel tolerance: the object's pixels within ``RIM_PX`` (2) of its silhouette are not
+  judged (a mask edge a pixel off is no visible mis-segmentation), and at most
+  ``NT_TOLERANCE_PX`` (5) of the others may be in the mask; a thin object whose core would
+  keep fewer than ``MIN_VISIBLE_PX`` pixels (eyeglasses' frames, tubing) is judged on all its
+  pixels. An object with fewer than ``MIN_VISIBLE_PX`` visible pixels (out of view, hidden)
+  is no appearance.
+* **with / without the non-target mask**: the target mask after removing the non-target mask
+  (what uvd cleans), and the eroded target mask alone (the paper's "without NTM"). T is
+  scored on the mask with it; ``T_without_ntm`` is in the JSON too.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from uvd.frame import RgbdFrame
+
+POSES_PER_TARGET = 20
+OBJECT_COUNTS = (0, 1, 2, 3)
+#: object pixels that may lie in the target mask before an object counts as lit
+NT_TOLERANCE_PX = 5
+#: an object's pixels this close to its silhouette (px) are not judged, unless it is thin
+RIM_PX = 2
+#: visible pixels an object needs to count as an appearance
+MIN_VISIBLE_PX = 20
+#: visible pixels a target surface needs to be scored in a frame
+MIN_SURFACE_PX = 200
+#: the paper's Table II (overall, with its per-target NT gains where it gives them)
+PAPER = {"T": 0.925, "NT_without_ntm": 0.915, "NT_with_ntm": 0.957}
+BACKENDS = ("geometric", "gt-boxes")
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    target: str
+    pose: int
+    objects: tuple[str, ...]
+    T_base_camera: NDArray[np.float64]
+    seed: int
+
+
+def camera_poses(look_at: tuple[float, float, float], n: int, rng: np.random.Generator,
+                 reach_m: float = 1.15) -> list[NDArray[np.float64]]:
+    """``n`` wrist-camera poses around the robot's side of the target: 0.45 to 0.8 m from
+    it, 35 to 70 degrees above it, within 50 degrees of the direction to the arm base, the
+    eye within ``reach_m`` of the base and at least 0.25 m from its axis."""
+    from planning.capture import look_at as look
+
+    c = np.asarray(look_at, np.float64)
+    home = np.arctan2(-c[1], -c[0])
+    out: list[NDArray[np.float64]] = []
+    while len(out) < n:
+        az = home + np.radians(rng.uniform(-50, 50))
+        el = np.radians(rng.uniform(35, 70))
+        r = rng.uniform(0.45, 0.8)
+        eye = c + r * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        if np.linalg.norm(eye) > reach_m or np.linalg.norm(eye[:2]) < 0.25:
+            continue
+        aim = c + np.r_[rng.uniform(-0.06, 0.06, 2), 0.0]
+        out.append(look(tuple(eye), tuple(aim)))
+    return out
+
+
+def protocol(seed: int = 0, quick: bool = False) -> list[FrameSpec]:
+    """The frames of the protocol, in a fixed order; the same seed gives the same frames."""
+    from drivers.sim_scenes import TARGETS
+
+    specs = []
+    for ti, (name, build) in enumerate(TARGETS.items()):
+        t = build()
+        rng = np.random.default_rng([seed, ti])
+        poses = camera_poses(t.look_at, 1 if quick else POSES_PER_TARGET, rng)
+        for pi, pose in enumerate(poses):
+            for n in OBJECT_COUNTS:
+                names = tuple(str(x) for x in rng.choice(t.objects, n, replace=False))
+                specs.append(FrameSpec(name, pi, names, pose, int(rng.integers(2**31))))
+    return specs
+
+
+@dataclass(frozen=True)
+class Rendered:
+    frame: RgbdFrame
+    instances: NDArray[np.int32]  # (H, W), 1 + index into parts, 0 background
+    parts: tuple[Any, ...]  # the SceneObjects rendered
+    surfaces: dict[str, NDArray[np.bool_]]  # target surface name -> visible pixels
+    objects: dict[str, NDArray[np.bool_]]  # object name -> visible pixels
+
+
+def render(spec: FrameSpec) -> Rendered:
+    from drivers.sim_camera import TARGET, SimulatedCamera
+    from drivers.sim_scenes import OBJECT0, TARGETS, place_objects
+
+    from drivers.sim_camera import d435_intrinsics
+
+    t = TARGETS[spec.target]()
+    rng = np.random.default_rng(spec.seed)
+    k = d435_intrinsics()
+    T_cam_base = np.linalg.inv(spec.T_base_camera)
+
+    def in_view(p: NDArray[np.float64]) -> bool:  # the paper put its objects in the picture
+        c = T_cam_base[:3, :3] @ p + T_cam_base[:3, 3]
+        if c[2] <= 0.1:
+            return False
+        u, v = k.fx * c[0] / c[2] + k.cx, k.fy * c[1] / c[2] + k.cy
+        return 0.12 * k.width < u < 0.88 * k.width and 0.12 * k.height < v < 0.88 * k.height
+
+    objs = place_objects(t, list(spec.objects), rng, in_view)
+    scene = [*t.parts, *objs]
+    cam = SimulatedCamera(scene=scene, T_base_camera=spec.T_base_camera, seed=spec.seed)
+    frame = cam.capture()
+    inst = cam.last_instances
+    if inst is None:  # capture() always sets it
+        raise RuntimeError('the simulated camera gave no instance image')
+    surfaces: dict[str, NDArray[np.bool_]] = {}
+    objects: dict[str, NDArray[np.bool_]] = {}
+    for i, o in enumerate(scene):
+        m = inst == i + 1
+        if o.label == TARGET:
+            surfaces[o.surface] = surfaces.get(o.surface, np.zeros_like(m)) | m
+        elif o.label >= OBJECT0:
+            objects[o.name] = m
+    return Rendered(frame, inst, tuple(scene), surfaces, objects)
+
+
+class GroundTruthBoxes:
+    """A detector answering from ground truth: target surfaces for the target pass, the
+    objects for the fine and non-target passes; score 1. The prompt's words are ignored."""
+
+    name = "gt-boxes"
+
+    def __init__(self, r: Rendered):
+        self._r = r
+
+    @staticmethod
+    def _boxes(mask: NDArray[np.bool_], phrase: str) -> list[Any]:
+        from perception.detection import Detection
+
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        out = []
+        for x, y, w, h, area in stats[1:]:
+            if area >= MIN_VISIBLE_PX:
+                out.append(Detection((float(x), float(y), float(x + w), float(y + h)), 1.0, phrase))
+        return out
+
+    def detect(self, frame: RgbdFrame, phrase: str, box_threshold: float,
+               role: Literal["target", "fine", "nontarget"] = "target") -> list[Any]:
+        if role == "target":
+            return [d for m in self._r.surfaces.values() for d in self._boxes(m, phrase)]
+        out = []
+        for m in self._r.objects.values():
+            ys, xs = np.nonzero(m)
+            if len(xs) >= MIN_VISIBLE_PX:  # one box per object, around all its visible pieces
+                from perception.detection import Detection
+
+                out.append(Detection((float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)), 1.0, phrase))
+        return out
+
+
+@dataclass
+class FrameScore:
+    target: str
+    pose: int
+    objects: tuple[str, ...]
+    backend: str
+    T: float
+    T_without_ntm: float
+    nt_with: dict[str, bool] = field(default_factory=dict)
+    nt_without: dict[str, bool] = field(default_factory=dict)
+    scored: bool = True  # False when no target surface was in view
+
+
+def judged_pixels(obj: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """The pixels of an object that NT judges: more than RIM_PX inside its silhouette, or all
+    of them for a thin object (see the module docstring)."""
+    d = cv2.distanceTransform(np.pad(obj, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    core = d > RIM_PX
+    return core if core.sum() >= MIN_VISIBLE_PX else obj
+
+
+def score(r: Rendered, target_with: NDArray[np.bool_], target_without: NDArray[np.bool_]
+          ) -> tuple[float | None, float | None, dict[str, bool], dict[str, bool]]:
+    """(T with NTM, T without, NT per object with, NT per object without) of one frame."""
+    def t_of(mask: NDArray[np.bool_]) -> float | None:
+        vals = [float((mask & s).sum() >= 0.5 * s.sum()) for s in r.surfaces.values() if s.sum() >= MIN_SURFACE_PX]
+        return float(np.mean(vals)) if vals else None
+
+    cores = {name: judged_pixels(m) for name, m in r.objects.items() if m.sum() >= MIN_VISIBLE_PX}
+
+    def nt_of(mask: NDArray[np.bool_]) -> dict[str, bool]:
+        return {name: int((mask & c).sum()) <= NT_TOLERANCE_PX for name, c in cores.items()}
+
+    return t_of(target_with), t_of(target_without), nt_of(target_with), nt_of(target_without)
+
+
+def _tile(r: Rendered, mask: NDArray[np.bool_], caption: str, failed: set[str]) -> NDArray[np.uint8]:
+    img = cv2.cvtColor(r.frame.color, cv2.COLOR_RGB2BGR).astype(np.float64)
+    img[mask] = img[mask] * 0.5 + np.array([60, 200, 60]) * 0.5
+    for name, m in r.objects.items():  # the judged pixels of an object the mask covers, in red
+        if name in failed:
+            lit = mask & judged_pixels(m)
+            img[lit] = (0, 0, 255)
+    img = img.astype(np.uint8)
+    for name, m in r.objects.items():
+        cs, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(img, cs, -1, (0, 0, 255) if name in failed else (255, 200, 0), 2)
+    for s in r.surfaces.values():
+        cs, _ = cv2.findContours(s.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(img, cs, -1, (255, 255, 255), 1)
+    img = cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA)
+    cv2.rectangle(img, (0, 0), (320, 18), (0, 0, 0), -1)
+    cv2.putText(img, caption[:52], (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def _montage(tiles: list[NDArray[np.uint8]], cols: int = 4) -> NDArray[np.uint8]:
+    if not tiles:
+        return np.zeros((240, 320, 3), np.uint8)
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    return np.vstack([np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
+
+
+def evaluate(cfg: Any, quick: bool = False, seed: int = 0, backends: tuple[str, ...] = BACKENDS,
+             progress: Callable[[str], None] | None = None) -> tuple[dict[str, Any], dict[str, NDArray[np.uint8]]]:
+    """Run the protocol; the result (rows, overall, per-frame records) and sample figures."""
+    from app.perceive import PerceptionStack, build_stack, perceive
+    from drivers.sim_scenes import TARGETS
+    from perception.geometric import GeometricDetector
+
+    say = progress or (lambda _s: None)
+    stack = build_stack(cfg)
+    geometric = GeometricDetector(cfg.perception.detector.geometric)
+    specs = protocol(seed, quick)
+    prompts = {name: build().prompt for name, build in TARGETS.items()}
+    records: list[FrameScore] = []
+    samples: dict[str, dict[str, list[NDArray[np.uint8]]]] = {b: {"ok": [], "fail": []} for b in backends}
+    t0 = time.monotonic()
+    for k, spec in enumerate(specs):
+        r = render(spec)
+        emb = stack.segmenter.encode(r.frame.color)
+        for b in backends:
+            det = geometric if b == "geometric" else GroundTruthBoxes(r)
+            res = perceive(r.frame, prompts[spec.target], PerceptionStack(det, stack.segmenter), cfg, embedding=emb)
+            t_w, t_wo, nt_w, nt_wo = score(r, res.masks.target, res.masks.target_eroded)
+            rec = FrameScore(spec.target, spec.pose, spec.objects, b, t_w or 0.0, t_wo or 0.0, nt_w, nt_wo, t_w is not None)
+            records.append(rec)
+            failed = {n for n, ok in nt_w.items() if not ok}
+            good = rec.scored and rec.T == 1.0 and not failed
+            bucket = samples[b]["ok" if good else "fail"]
+            if len(bucket) < 4 and (not good or spec.objects):
+                why = "ok" if good else ("T=%.1f" % rec.T) + (f" lit: {', '.join(sorted(failed))}" if failed else "")
+                bucket.append(_tile(r, res.masks.target, f"{spec.target} p{spec.pose} {why}", failed))
+        if (k + 1) % 20 == 0 or k + 1 == len(specs):
+            say(f"{k + 1}/{len(specs)} frames, {time.monotonic() - t0:.0f} s")
+    result = tabulate(records, prompts, backends)
+    result["protocol"] = {"seed": seed, "quick": quick, "frames": len(specs), "poses_per_target": 1 if quick else POSES_PER_TARGET,
+                          "object_counts": list(OBJECT_COUNTS), "nt_tolerance_px": NT_TOLERANCE_PX,
+                          "min_visible_px": MIN_VISIBLE_PX, "seconds": round(time.monotonic() - t0, 1)}
+    result["frames"] = [{"target": x.target, "pose": x.pose, "objects": list(x.objects), "backend": x.backend,
+                         "T": x.T if x.scored else None, "T_without_ntm": x.T_without_ntm if x.scored else None,
+                         "NT_with_ntm": x.nt_with, "NT_without_ntm": x.nt_without} for x in records]
+    figs = {b: _montage(samples[b]["ok"] + samples[b]["fail"]) for b in backends}
+    return result, figs
+
+
+def tabulate(records: list[FrameScore], prompts: dict[str, str], backends: tuple[str, ...]) -> dict[str, Any]:
+    def agg(rs: list[FrameScore]) -> dict[str, Any]:
+        scored = [x for x in rs if x.scored]
+        with_ = [v for x in rs for v in x.nt_with.values()]
+        without = [v for x in rs for v in x.nt_without.values()]
+        return {
+            "frames": len(rs),
+            "frames_scored": len(scored),
+            "appearances": len(with_),
+            "T": round(float(np.mean([x.T for x in scored])), 4) if scored else None,
+            "T_without_ntm": round(float(np.mean([x.T_without_ntm for x in scored])), 4) if scored else None,
+            "NT_without_ntm": round(float(np.mean(without)), 4) if without else None,
+            "NT_with_ntm": round(float(np.mean(with_)), 4) if with_ else None,
+        }
+
+    rows = []
+    for target, prompt in prompts.items():
+        for b in backends:
+            rs = [x for x in records if x.target == target and x.backend == b]
+            if rs:
+                rows.append({"target": target, "prompt": prompt, "backend": b, **agg(rs)})
+    overall = {b: agg([x for x in records if x.backend == b]) for b in backends}
+    return {"rows": rows, "overall": overall, "paper": PAPER}
+
+
+def markdown(result: dict[str, Any]) -> str:
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{100 * v:.1f}%"
+
+    p = result["protocol"]
+    lines = [
+        "# uvd on the simulated hospital scenes (the paper's Table II protocol)",
+        "",
+        f"{p['frames']} frames ({p['poses_per_target']} poses per target, {', '.join(map(str, p['object_counts']))} objects per pose), "
+        f"seed {p['seed']}; NT tolerance {p['nt_tolerance_px']} px; {p['seconds']} s.",
+        "",
+        "| target | prompt | backend | frames | objects | T | NT without NTM | NT with NTM |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in result["rows"]:
+        lines.append(f"| {r['target']} | '{r['prompt']}' | {r['backend']} | {r['frames']} | {r['appearances']} | "
+                     f"{pct(r['T'])} | {pct(r['NT_without_ntm'])} | {pct(r['NT_with_ntm'])} |")
+    for b, o in result["overall"].items():
+        lines.append(f"| **overall** | | {b} | {o['frames']} | {o['appearances']} | {pct(o['T'])} | "
+                     f"{pct(o['NT_without_ntm'])} | {pct(o['NT_with_ntm'])} |")
+    pp = result["paper"]
+    lines.append(f"| *paper (real images, Grounding DINO + SAM)* | | | 400 | 600 | {pct(pp['T'])} | "
+                 f"{pct(pp['NT_without_ntm'])} | {pct(pp['NT_with_ntm'])} |")
+    lines += ["", "Samples: `samples_<backend>.png` (top: successes; bottom: failures; red outline: an object "
+              "the target mask covers; green tint: the target mask)."]
+    return "\n".join(lines) + "\n"
+
+
+def run(cfg: Any, out: Path, quick: bool, as_json: bool, seed: int, backends: tuple[str, ...],
+        say: Callable[[str], None]) -> int:
+    from app.perceive import OutputDir
+
+    od = OutputDir(out)
+    try:
+        result, figs = evaluate(cfg, quick, seed, backends, say)
+        od.write_json("results.json", result)
+        od.path("table.md").write_text(markdown(result))
+        for b, img in figs.items():
+            od.write_png(f"samples_{b}.png", img)
+        od.commit()
+    except BaseException:
+        od.abort()
+        raise
+    if as_json:
+        print(json.dumps({k: result[k] for k in ("rows", "overall", "paper")}))
+    else:
+        print(markdown(result))
+        print(out)
+    return 0

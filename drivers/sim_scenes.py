@@ -1,0 +1,283 @@
+"""The hospital scene library of the simulated camera: the paper's five targets and its objects.
+
+Every builder works in the arm's base frame (metres, z up; the arm base at the origin, the
+target in front of it along +x, its nearest point 0.45 to 0.6 m away, as the paper's 40 to
+70 cm). A :class:`Target` is the furniture: its parts to be cleaned (label ``TARGET``; the
+geriatric chair's seat and armrests as two scored ``surface`` names), the parts that are not
+(legs, mattress, floor: label ``CONTEXT``), and the places objects are put on
+(:class:`Support`). Objects are built at the origin, resting on z = 0, and are placed by
+:func:`place_objects`. Sizes and colours follow the real things (a phone 150 x 72 x 8 mm, a
+pulse oximeter 60 x 35 x 30 mm, 7 mm oxygen tubing, ...); the water bottle and the clear
+oxygen tube are transparent (see ``SceneObject.transparency``): the hard cases, with the
+eyeglasses' 3 mm frames and the thin tubes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.sim_camera import TARGET, SceneObject, _box, _cylinder, _obj, _place
+
+#: label of furniture parts that are neither target nor object (legs, mattress, floor)
+CONTEXT = 9
+#: first label of placed objects (each object in a scene gets its own, in order)
+OBJECT0 = 10
+
+
+@dataclass(frozen=True)
+class Support:
+    """A rectangle objects rest on: centre (x, y, z top), size (along x, along y), in the base
+    frame; ``drape``: the support is a bar (a rail) that long objects hang over."""
+
+    center: tuple[float, float, float]
+    size: tuple[float, float]
+    drape: bool = False
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str
+    prompt: str
+    parts: tuple[SceneObject, ...]
+    supports: tuple[Support, ...]
+    objects: tuple[str, ...]  # names in OBJECTS that the paper put on this target
+    look_at: tuple[float, float, float]
+
+    @property
+    def surfaces(self) -> tuple[str, ...]:
+        """The names of the separately scored target surfaces ('' when there is one)."""
+        return tuple(dict.fromkeys(p.surface for p in self.parts if p.label == TARGET))
+
+
+def _tube(points: list[tuple[float, float, float]], r: float):  # type: ignore[no-untyped-def]
+    """Cylinders along a polyline (tubing, cables), with a sphere at each joint."""
+    import open3d as o3d
+
+    out = []
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        a_, b_ = np.asarray(a, float), np.asarray(b, float)
+        d = b_ - a_
+        length = float(np.linalg.norm(d))
+        m = o3d.geometry.TriangleMesh.create_cylinder(r, length, resolution=12)
+        z = np.array([0.0, 0.0, 1.0])
+        axis = np.cross(z, d / length)
+        s = float(np.linalg.norm(axis))
+        if s > 1e-9:
+            ang = float(np.arctan2(s, np.dot(z, d / length)))
+            m.rotate(o3d.geometry.get_rotation_matrix_from_axis_angle(axis / s * ang), center=(0, 0, 0))
+        m.translate((a_ + b_) / 2)
+        out.append(m)
+    for p in points[1:-1]:
+        out.append(o3d.geometry.TriangleMesh.create_sphere(r, resolution=8).translate(p))
+    return out
+
+
+def _floor(z: float) -> SceneObject:
+    return _obj("floor", [_box((4.0, 4.0, 0.02), (0.8, 0.0, z - 0.01))], (120, 118, 112), CONTEXT)
+
+
+# ----------------------------------------------------------------------------- targets
+def white_table() -> Target:
+    top = _obj("white tabletop", [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (236, 236, 230), TARGET)
+    legs = _obj("table legs", [_box((0.04, 0.04, 0.72), (0.85 + sx * 0.26, sy * 0.41, -0.39))
+                               for sx in (-1, 1) for sy in (-1, 1)], (160, 160, 165), CONTEXT)
+    return Target("white tabletop", "white table", (top, legs, _floor(-0.75)),
+                  (Support((0.85, 0.0, 0.0), (0.5, 0.8)),), TABLE_OBJECTS, (0.85, 0.0, 0.0))
+
+
+def wooden_table() -> Target:
+    top = _obj("wooden tabletop", [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (150, 104, 62), TARGET,
+               texture="wood")
+    legs = _obj("table legs", [_box((0.05, 0.05, 0.72), (0.85 + sx * 0.25, sy * 0.4, -0.39))
+                               for sx in (-1, 1) for sy in (-1, 1)], (90, 62, 40), CONTEXT)
+    return Target("wooden tabletop", "wooden table", (top, legs, _floor(-0.75)),
+                  (Support((0.85, 0.0, 0.0), (0.5, 0.8)),), TABLE_OBJECTS, (0.85, 0.0, 0.0))
+
+
+def bed_railing() -> Target:
+    # a hospital bed's side rail along the near side (two 30 x 40 mm bars on posts) and its
+    # tailboard at the foot; the mattress behind them
+    x0, z_top = 0.62, 0.05
+    bars = [_box((0.03, 1.1, 0.04), (x0, 0.05, z_top - 0.02)), _box((0.03, 1.1, 0.03), (x0, 0.05, z_top - 0.2))]
+    posts = [_box((0.03, 0.03, 0.25), (x0, y, z_top - 0.14)) for y in (-0.45, 0.05, 0.55)]
+    tail = [_box((0.5, 0.04, 0.35), (x0 + 0.28, -0.62, z_top - 0.12))]
+    rail = _obj("bed railing", bars + posts + tail, (225, 228, 232), TARGET)
+    mattress = _obj("mattress", [_box((0.9, 2.0, 0.18), (x0 + 0.47, 0.4, z_top - 0.3))], (150, 185, 215), CONTEXT)
+    frame = _obj("bed frame", [_box((0.95, 2.05, 0.1), (x0 + 0.47, 0.4, z_top - 0.44))], (110, 110, 115), CONTEXT)
+    return Target("bed railing with tailboard", "railing", (rail, mattress, frame, _floor(-0.55)),
+                  (Support((x0, 0.05, z_top), (0.03, 0.9), drape=True),
+                   Support((x0 + 0.28, -0.62, z_top + 0.055), (0.42, 0.04), drape=True)),
+                  BED_OBJECTS, (x0 + 0.05, 0.0, z_top - 0.1))
+
+
+def black_chair() -> Target:
+    cx, z_seat = 0.85, -0.25
+    seat = [_box((0.45, 0.45, 0.05), (cx, 0.0, z_seat - 0.025)), _box((0.05, 0.45, 0.5), (cx + 0.22, 0.0, z_seat + 0.25))]
+    chair = _obj("black high chair", seat, (32, 32, 35), TARGET)
+    legs = _obj("chair legs", [_box((0.03, 0.03, 0.45), (cx + sx * 0.2, sy * 0.2, z_seat - 0.27))
+                               for sx in (-1, 1) for sy in (-1, 1)], (60, 60, 62), CONTEXT)
+    return Target("black high chair", "black chair", (chair, legs, _floor(-0.5)),
+                  (Support((cx - 0.03, 0.0, z_seat), (0.36, 0.38)),), CHAIR_OBJECTS, (cx, 0.0, z_seat + 0.1))
+
+
+def geriatric_chair() -> Target:
+    cx, z_seat = 0.85, -0.2
+    seat = _obj("geriatric chair seat", [_box((0.5, 0.5, 0.1), (cx, 0.0, z_seat - 0.05))], (85, 110, 140), TARGET,
+                surface="seat")
+    arms = _obj("geriatric chair armrests", [_box((0.5, 0.1, 0.06), (cx, sy * 0.31, z_seat + 0.2)) for sy in (-1, 1)],
+                (85, 110, 140), TARGET, surface="armrests")
+    rest = [_box((0.1, 0.72, 0.7), (cx + 0.3, 0.0, z_seat + 0.25))]
+    rest += [_box((0.45, 0.06, 0.2), (cx, sy * 0.31, z_seat + 0.07)) for sy in (-1, 1)]  # arm panels
+    rest += [_box((0.6, 0.7, 0.15), (cx + 0.02, 0.0, z_seat - 0.25))]  # base
+    body = _obj("geriatric chair back and base", rest, (70, 72, 78), CONTEXT)
+    return Target("geriatric chair", "geriatric chair", (seat, arms, body, _floor(-0.45)),
+                  (Support((cx - 0.04, 0.0, z_seat), (0.38, 0.4)),
+                   Support((cx - 0.04, 0.31, z_seat + 0.23), (0.38, 0.06)),
+                   Support((cx - 0.04, -0.31, z_seat + 0.23), (0.38, 0.06))),
+                  CHAIR_OBJECTS, (cx, 0.0, z_seat + 0.05))
+
+
+# ----------------------------------------------------------------------------- objects
+def ear_thermometer() -> SceneObject:
+    return _obj("ear thermometer", [_cylinder(0.018, 0.13, (0.0, 0.0, 0.018), axis="x"),
+                                    _cylinder(0.008, 0.025, (0.075, 0.0, 0.018), axis="x")], (245, 245, 250), 0)
+
+
+def oximeter() -> SceneObject:
+    return _obj("oximeter", [_box((0.06, 0.035, 0.03), (0.0, 0.0, 0.015)), _box((0.025, 0.02, 0.003), (0.0, 0.0, 0.0315))],
+                (40, 90, 170), 0)
+
+
+def eyeglasses() -> SceneObject:
+    rims = []
+    for sx in (-0.032, 0.032):
+        for (w, h, dx, dy) in ((0.05, 0.003, 0, 0.02), (0.05, 0.003, 0, -0.02), (0.003, 0.04, 0.025, 0), (0.003, 0.04, -0.025, 0)):
+            rims.append(_box((w, h, 0.004), (sx + dx, dy, 0.002)))
+    rims.append(_box((0.014, 0.003, 0.004), (0.0, 0.01, 0.002)))
+    rims.append(_box((0.13, 0.003, 0.004), (0.0, -0.03, 0.008)))
+    return _obj("eyeglasses", rims, (40, 30, 25), 0)
+
+
+def mobile_phone() -> SceneObject:
+    return _obj("mobile phone", [_box((0.150, 0.072, 0.008), (0.0, 0.0, 0.004))], (25, 25, 30), 0)
+
+
+def water_bottle() -> SceneObject:
+    # a 0.5 l bottle lying on its side: clear plastic, a blue cap
+    body = _cylinder(0.033, 0.2, (0.0, 0.0, 0.033), axis="x")
+    cap = _cylinder(0.015, 0.02, (0.11, 0.0, 0.033), axis="x")
+    return _obj("water bottle", [body, cap], (200, 215, 230), 0, transparency=0.7)
+
+
+def thin_orange_book() -> SceneObject:
+    return _obj("thin orange book", [_box((0.23, 0.16, 0.01), (0.0, 0.0, 0.005))], (235, 120, 30), 0)
+
+
+def thick_black_book() -> SceneObject:
+    return _obj("thick black book", [_box((0.24, 0.17, 0.05), (0.0, 0.0, 0.025))], (28, 28, 30), 0)
+
+
+def tissue_pack() -> SceneObject:
+    return _obj("tissue pack", [_box((0.11, 0.055, 0.03), (0.0, 0.0, 0.015))], (250, 250, 248), 0)
+
+
+def disinfectant() -> SceneObject:
+    # a 0.5 l bottle in a wire holder hooked over the rail: hangs on the far... near side
+    bottle = _cylinder(0.035, 0.2, (-0.06, 0.0, -0.14), axis="z")
+    pump = _cylinder(0.01, 0.04, (-0.06, 0.0, -0.02), axis="z")
+    holder = _tube([(-0.02, 0.0, 0.01), (0.02, 0.0, 0.01), (0.02, 0.0, -0.03)], 0.003)
+    holder += _tube([(-0.02, 0.0, 0.01), (-0.02, 0.0, -0.06), (-0.1, 0.0, -0.06)], 0.003)
+    return _obj("disinfectant with holder", [bottle, pump, *holder], (230, 235, 240), 0)
+
+
+def _draped(name: str, r: float, rgb: tuple[int, int, int], drop: float, **kw: float) -> SceneObject:
+    # over a 30 mm bar: down both sides by ``drop``, a loop on the near side
+    pts = [(-0.02 - 0.04, 0.03, -drop), (-0.02, 0.0, -drop / 3), (-0.02, 0.0, r), (0.02, 0.0, r),
+           (0.02, 0.0, -drop / 2), (0.05, -0.02, -drop)]
+    return _obj(name, _tube(pts, r), rgb, 0, **kw)
+
+
+def oxygen_tube_thick() -> SceneObject:
+    return _draped("thick oxygen tube", 0.011, (200, 220, 235), 0.2, transparency=0.3)
+
+
+def oxygen_tube_clear() -> SceneObject:
+    return _draped("clear oxygen tube", 0.0035, (215, 230, 235), 0.22, transparency=0.7)
+
+
+def oxygen_tube_green() -> SceneObject:
+    return _draped("green oxygen tube", 0.0035, (80, 190, 110), 0.18)
+
+
+def drainage_tube() -> SceneObject:
+    return _draped("orange drainage tube", 0.006, (240, 130, 40), 0.25)
+
+
+def jacket() -> SceneObject:
+    # a folded jacket: a body with a collar roll and a sleeve lying across it
+    parts = [_box((0.32, 0.28, 0.04), (0.0, 0.0, 0.02)), _cylinder(0.025, 0.28, (-0.15, 0.0, 0.045), axis="x", yaw=np.pi / 2),
+             _cylinder(0.03, 0.3, (0.03, 0.02, 0.05), axis="x", yaw=0.5)]
+    return _obj("jacket", parts, (60, 80, 120), 0)
+
+
+OBJECTS: dict[str, Callable[[], SceneObject]] = {
+    "ear thermometer": ear_thermometer, "oximeter": oximeter, "eyeglasses": eyeglasses,
+    "mobile phone": mobile_phone, "water bottle": water_bottle, "thin orange book": thin_orange_book,
+    "thick black book": thick_black_book, "tissue pack": tissue_pack,
+    "disinfectant with holder": disinfectant, "thick oxygen tube": oxygen_tube_thick,
+    "clear oxygen tube": oxygen_tube_clear, "green oxygen tube": oxygen_tube_green,
+    "orange drainage tube": drainage_tube, "jacket": jacket,
+}
+TABLE_OBJECTS = ("ear thermometer", "oximeter", "eyeglasses", "mobile phone", "water bottle",
+                 "thin orange book", "thick black book", "tissue pack")
+BED_OBJECTS = ("disinfectant with holder", "thick oxygen tube", "clear oxygen tube", "green oxygen tube",
+               "orange drainage tube")
+CHAIR_OBJECTS = ("jacket", "eyeglasses", "mobile phone", "water bottle", "thin orange book", "thick black book")
+DRAPED = {"disinfectant with holder", "thick oxygen tube", "clear oxygen tube", "green oxygen tube", "orange drainage tube"}
+
+TARGETS: dict[str, Callable[[], Target]] = {
+    "white tabletop": white_table, "wooden tabletop": wooden_table, "bed railing": bed_railing,
+    "black high chair": black_chair, "geriatric chair": geriatric_chair,
+}
+
+
+def _footprint(o: SceneObject) -> float:
+    xy = o.vertices[:, :2]
+    return float(np.linalg.norm(xy - xy.mean(axis=0), axis=1).max())
+
+
+def place_objects(target: Target, names: list[str], rng: np.random.Generator,
+                  accept: Callable[[NDArray[np.float64]], bool] | None = None) -> list[SceneObject]:
+    """``names`` placed at random on the target's supports without overlapping (rejection
+    sampling of position and yaw, footprints as circles; draped ones across a rail), each with
+    its own label from ``OBJECT0`` on; ``accept(centre)`` may narrow where (e.g. in view)."""
+    placed: list[tuple[NDArray[np.float64], float]] = []
+    out = []
+    for i, name in enumerate(names):
+        o = OBJECTS[name]()
+        r = _footprint(o)
+        for attempt in range(200):
+            s = target.supports[int(rng.integers(len(target.supports)))]
+            c, size = np.asarray(s.center), np.asarray(s.size)
+            if s.drape:
+                # across the bar: the object's x axis across it, any place along it
+                along = 0 if size[0] > size[1] else 1
+                at = c.copy()
+                at[along] += rng.uniform(-size[along] / 2, size[along] / 2)
+                yaw = 0.0 if along == 1 else np.pi / 2
+                yaw += rng.uniform(-0.15, 0.15)
+                r_eff = 0.06
+            else:
+                at = c + np.r_[rng.uniform(-1, 1, 2) * np.maximum(size / 2 - r * 0.6, 0.0), 0.0]
+                yaw, r_eff = rng.uniform(-np.pi, np.pi), r
+            free = all(np.linalg.norm(at[:2] - p[:2]) > r_eff + q for p, q in placed)
+            if (free and (accept is None or accept(at))) or attempt == 199:
+                break
+        placed.append((at, r_eff))
+        out.append(dataclasses.replace(_place(o, tuple(at), yaw), label=OBJECT0 + i))
+    return out
