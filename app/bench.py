@@ -285,7 +285,59 @@ def _print_json(res: dict[str, Any]) -> int:
     return 0
 
 
-def run(what: str, as_json: bool, runs: int | None, config: str | None, load: str = "perception") -> int:
+def bench_summary(runs: int | None, config: str | None, load: str = "perception") -> dict[str, Any]:
+    """Every benchmark, each with its own default runs (or ``runs``), as one list of rows:
+    what is measured, ours, the alternative a user would otherwise pick, their ratio."""
+    rows: list[dict[str, Any]] = []
+
+    def row(bench: str, measure: str, ours: Any, alt: Any = None, ratio: Any = None, goal: str = "") -> None:
+        rows.append({"bench": bench, "measure": measure, "ours": ours, "alternative": alt, "ratio": ratio, "goal": goal})
+
+    t0 = time.monotonic()
+    per = bench_perception(runs or 10, config)
+    for c in per["cases"]:
+        row("perception", f"{c['name']}: whole pass (ms)", c["total_ms"], goal="")
+    sel = bench_selection(runs or 20, config)
+    for c in sel["cases"]:
+        row("selection", f"{c['name']}: Algorithm 1 (ms) vs Open3D", c["ours_ms"], c["open3d_ms"], c["speedup"],
+            ">= 10x; <= 30 ms at 640x480")
+    pl = bench_planning(runs or 5, config)
+    row("planning", f"{pl['points']}-point table: whole plan (ms)", pl["plan_ms"], goal="<= 1000 ms")
+    row("planning", "IK per waypoint (us)", pl["ik_us_per_waypoint"], goal="<= 100 us")
+    ts = pl["tsp_200"]
+    row("planning", "TSP 200 points (ms) / gap to OR-Tools", ts["ms_median"], f"{100 * ts['gap_to_reference_max']:.2f}% max",
+        goal="<= 50 ms, <= 3%")
+    for sp in pl["lamp_speeds"]:
+        row("planning", f"duration at {sp['max_lamp_speed_m_s']} m/s (s) vs stop-and-go", sp["duration_s"],
+            sp["stop_and_go_s"], sp["ratio"], ">= 2x")
+    if pl.get("dose"):
+        dz = pl["dose"]
+        row("planning", "dose: lamp on (s) vs lower bound D A / P", dz["lamp_on_s"], dz["lower_bound_s"],
+            dz["lamp_on_over_lower_bound"], f"covered {100 * dz['covered_fraction']:.2f}%")
+    st = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception")
+    row("streaming", f"500 Hz, {st['cycles']} cycles: missed / p99 period (ms)", st["missed"], st["period_ms"]["p99"],
+        goal="0 missed, p99 <= 3 ms")
+    return {"rows": rows, "seconds": round(time.monotonic() - t0, 1)}
+
+
+def run(what: str | None, as_json: bool, runs: int | None, config: str | None, load: str = "perception") -> int:
+    if runs is not None and runs < 1:
+        raise ConfigError(f"--runs: {runs} is out of range (allowed: >= 1)")
+    if what is None:
+        res = bench_summary(runs, config, load)
+        if as_json:
+            return _print_json(res)
+        from rich.console import Console
+        from rich.table import Table
+
+        t = Table(title=f"uvd bench: every benchmark ({res['seconds']:.0f} s)")
+        for col in ("bench", "measure", "ours", "alternative", "ratio", "goal"):
+            t.add_column(col, justify="left" if col in ("bench", "measure", "goal") else "right")
+        for r in res["rows"]:
+            t.add_row(*(("" if r[k] is None else (f"{r[k]}x" if k == "ratio" else str(r[k])))
+                        for k in ("bench", "measure", "ours", "alternative", "ratio", "goal")))
+        Console(width=140).print(t)
+        return 0
     if runs is None:
         runs = {"selection": 20, "planning": 5}.get(what, 10)
     if runs < 1:

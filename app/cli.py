@@ -158,12 +158,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if bad or not backends:
         raise ConfigError(f"--backends {args.backends!r}: allowed {', '.join(BACKENDS)} (comma-separated)")
     quiet = args.json
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
 
     def say(msg: str) -> None:
         if not quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    return run(cfg, Path(args.out), args.quick, args.json, args.seed, backends, say)
+    return run(cfg, out, args.quick, args.json, args.seed, backends, say)
 
 
 def cmd_fetch_models(args: argparse.Namespace) -> int:
@@ -232,7 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(fn=cmd_monitor)
 
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
-    b.add_argument("what", choices=["perception", "selection", "planning", "streaming"], help="which benchmark")
+    b.add_argument("what", nargs="?", choices=["perception", "selection", "planning", "streaming"],
+                   help="which benchmark (default: every one, one summary table)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--runs", type=int, help="runs per case (default: 10 perception, 20 selection, 5 planning)")
     b.add_argument("--config", help="YAML file laid over config/default.yaml")

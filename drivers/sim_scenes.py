@@ -260,6 +260,8 @@ def place_objects(target: Target, names: list[str], rng: np.random.Generator,
     out = []
     for i, name in enumerate(names):
         o = OBJECTS[name]()
+        mid = o.vertices[:, :2].mean(axis=0)  # placed by its footprint's centre
+        o = dataclasses.replace(o, vertices=o.vertices - np.r_[mid, 0.0])
         r = _footprint(o)
         for attempt in range(200):
             s = target.supports[int(rng.integers(len(target.supports)))]

@@ -1,0 +1,129 @@
+"""`uvd eval`: the paper's protocol, its scores from ground truth, the command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from app.evaluate import GroundTruthBoxes, Rendered, judged_pixels, protocol, score
+
+
+def uvd(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_the_full_protocol_is_the_papers_and_reproducible() -> None:
+    specs = protocol(seed=0)
+    assert len(specs) == 400
+    assert sum(len(s.objects) for s in specs) == 600
+    by_target: dict[str, set[int]] = {}
+    for s in specs:
+        by_target.setdefault(s.target, set()).add(s.pose)
+        assert len(set(s.objects)) == len(s.objects)
+        assert np.linalg.norm(s.T_base_camera[:3, 3]) <= 1.15  # the wrist camera within the arm's reach
+    assert len(by_target) == 5 and all(len(p) == 20 for p in by_target.values())
+    again = protocol(seed=0)
+    assert all(np.array_equal(a.T_base_camera, b.T_base_camera) and a.objects == b.objects for a, b in zip(specs, again))
+    other = protocol(seed=1)
+    assert any(not np.array_equal(a.T_base_camera, b.T_base_camera) for a, b in zip(specs, other))
+    quick = protocol(seed=0, quick=True)
+    assert len(quick) == 20 and sum(len(s.objects) for s in quick) == 30
+
+
+def _rendered(surfaces: dict[str, np.ndarray], objects: dict[str, np.ndarray]) -> Rendered:
+    return Rendered(None, np.zeros((60, 80), np.int32), (), surfaces, objects)  # type: ignore[arg-type]
+
+
+def _rect(y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
+    m = np.zeros((60, 80), bool)
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def test_T_counts_half_the_visible_surface_and_half_per_chair_surface() -> None:
+    seat, arms = _rect(0, 30, 0, 80), _rect(40, 60, 0, 80)
+    r = _rendered({"seat": seat, "armrests": arms}, {})
+    covers_seat = _rect(0, 30, 0, 41)  # 51% of the seat, nothing of the armrests
+    t_w, t_wo, _, _ = score(r, covers_seat, covers_seat)
+    assert t_w == 0.5 and t_wo == 0.5
+    t_w, _, _, _ = score(r, _rect(0, 30, 0, 39), covers_seat)  # 49%: not segmented
+    assert t_w == 0.0
+    t_w, _, _, _ = score(r, seat | arms, seat)
+    assert t_w == 1.0
+
+
+def test_NT_ignores_a_rim_pixel_but_not_a_lit_object() -> None:
+    phone = _rect(20, 40, 20, 50)
+    glasses = _rect(10, 12, 5, 60)  # 2 px wide: judged on every pixel
+    r = _rendered({"": _rect(0, 60, 0, 80)}, {"phone": phone, "glasses": glasses})
+    assert judged_pixels(glasses).sum() == glasses.sum()
+    assert judged_pixels(phone).sum() < phone.sum()
+    target = _rect(0, 60, 0, 80) & ~phone & ~glasses
+    rim = target | _rect(20, 21, 20, 50)  # the mask one pixel into the phone's edge
+    _, _, nt, _ = score(r, rim, rim)
+    assert nt == {"phone": True, "glasses": True}
+    lit = target | _rect(28, 32, 30, 34) | _rect(10, 11, 30, 40)  # 16 core pixels of the phone, 10 of the glasses
+    _, _, nt_with, nt_without = score(r, target, lit)
+    assert nt_with == {"phone": True, "glasses": True}
+    assert nt_without == {"phone": False, "glasses": False}
+
+
+def test_ground_truth_boxes_answer_each_pass() -> None:
+    r = _rendered({"seat": _rect(0, 30, 0, 80), "armrests": _rect(40, 45, 0, 10) | _rect(40, 45, 70, 80)},
+                  {"phone": _rect(20, 40, 20, 50), "speck": _rect(0, 2, 0, 2)})
+    gt = GroundTruthBoxes(r)
+    boxes = sorted(d.box_xyxy for d in gt.detect(None, "x", 0.35, role="target"))  # type: ignore[arg-type]
+    assert boxes == [(0.0, 0.0, 80.0, 30.0), (0.0, 40.0, 10.0, 45.0), (70.0, 40.0, 80.0, 45.0)]
+    objs = [d.box_xyxy for d in gt.detect(None, "x", 0.2, role="fine")]  # type: ignore[arg-type]
+    assert objs == [(20.0, 20.0, 50.0, 40.0)]  # the 4-pixel speck is no appearance
+
+
+def test_uvd_eval_quick_writes_the_table_and_prints_json(tmp_path: Path, stack) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "ev"
+    r = uvd("eval", "--quick", "--json", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert len(res["rows"]) == 10  # 5 targets x 2 backends
+    for row in res["rows"]:
+        assert row["frames"] == 4
+        for k in ("T", "NT_without_ntm", "NT_with_ntm"):
+            assert row[k] is None or 0.0 <= row[k] <= 1.0
+    for b in ("geometric", "gt-boxes"):
+        o = res["overall"][b]
+        assert o["frames"] == 20 and 24 <= o["appearances"] <= 30
+        # the non-target mask can only take pixels out of the target mask
+        assert o["NT_with_ntm"] >= o["NT_without_ntm"]
+    # with boxes from ground truth, segmenter and mask algebra find the tables
+    rows = {(x["target"], x["backend"]): x for x in res["rows"]}
+    assert rows[("white tabletop", "gt-boxes")]["T"] == 1.0
+    assert {p.name for p in out.iterdir()} == {"table.md", "results.json", "samples_geometric.png", "samples_gt-boxes.png"}
+    md = (out / "table.md").read_text()
+    assert "| **overall** |" in md and "paper" in md
+    full = json.loads((out / "results.json").read_text())
+    assert len(full["frames"]) == 40 and full["protocol"]["nt_tolerance_px"] == 5
+
+
+def test_uvd_eval_bad_input_is_one_line(tmp_path: Path) -> None:
+    r = uvd("eval", "--quick", "--backends", "grounding-dino", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "allowed geometric, gt-boxes" in r.stderr
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = uvd("eval", "--quick", "--out", str(f))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and str(f) in r.stderr
+    assert f.read_text() == "x"
+
+
+def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, stack) -> None:  # type: ignore[no-untyped-def]
+    r = uvd("bench", "--runs", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    benches = [x["bench"] for x in res["rows"]]
+    assert {"perception", "selection", "planning", "streaming"} == set(benches)
+    sel = [x for x in res["rows"] if x["bench"] == "selection"]
+    assert len(sel) == 3
+    for x in sel:  # ours and the Open3D reference, side by side, and their ratio
+        assert x["ours"] > 0 and x["alternative"] > 0 and abs(x["ratio"] - x["alternative"] / x["ours"]) < 0.1 * x["ratio"]
