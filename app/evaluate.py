@@ -264,7 +264,8 @@ def evaluate(cfg: Any, quick: bool = False, seed: int = 0, backends: tuple[str, 
     specs = protocol(seed, quick)
     prompts = {name: build().prompt for name, build in TARGETS.items()}
     records: list[FrameScore] = []
-    samples: dict[str, dict[str, list[NDArray[np.uint8]]]] = {b: {"ok": [], "fail": []} for b in backends}
+    # one success (with objects) and one failure per target and backend
+    samples: dict[str, dict[str, dict[str, NDArray[np.uint8]]]] = {b: {"ok": {}, "fail": {}} for b in backends}
     t0 = time.monotonic()
     for k, spec in enumerate(specs):
         r = render(spec)
@@ -278,9 +279,9 @@ def evaluate(cfg: Any, quick: bool = False, seed: int = 0, backends: tuple[str, 
             failed = {n for n, ok in nt_w.items() if not ok}
             good = rec.scored and rec.T == 1.0 and not failed
             bucket = samples[b]["ok" if good else "fail"]
-            if len(bucket) < 4 and (not good or spec.objects):
+            if spec.target not in bucket and (not good or spec.objects):
                 why = "ok" if good else ("T=%.1f" % rec.T) + (f" lit: {', '.join(sorted(failed))}" if failed else "")
-                bucket.append(_tile(r, res.masks.target, f"{spec.target} p{spec.pose} {why}", failed))
+                bucket[spec.target] = _tile(r, res.masks.target, f"{spec.target} p{spec.pose} {why}", failed)
         if (k + 1) % 20 == 0 or k + 1 == len(specs):
             say(f"{k + 1}/{len(specs)} frames, {time.monotonic() - t0:.0f} s")
     result = tabulate(records, prompts, backends)
@@ -290,7 +291,9 @@ def evaluate(cfg: Any, quick: bool = False, seed: int = 0, backends: tuple[str, 
     result["frames"] = [{"target": x.target, "pose": x.pose, "objects": list(x.objects), "backend": x.backend,
                          "T": x.T if x.scored else None, "T_without_ntm": x.T_without_ntm if x.scored else None,
                          "NT_with_ntm": x.nt_with, "NT_without_ntm": x.nt_without} for x in records]
-    figs = {b: _montage(samples[b]["ok"] + samples[b]["fail"]) for b in backends}
+    blank = np.zeros((240, 320, 3), np.uint8)
+    figs = {b: _montage([samples[b][k].get(t, blank) for k in ("ok", "fail") for t in prompts], cols=len(prompts))
+            for b in backends}
     return result, figs
 
 
@@ -342,8 +345,8 @@ def markdown(result: dict[str, Any]) -> str:
     pp = result["paper"]
     lines.append(f"| *paper (real images, Grounding DINO + SAM)* | | | 400 | 600 | {pct(pp['T'])} | "
                  f"{pct(pp['NT_without_ntm'])} | {pct(pp['NT_with_ntm'])} |")
-    lines += ["", "Samples: `samples_<backend>.png` (top: successes; bottom: failures; red outline: an object "
-              "the target mask covers; green tint: the target mask)."]
+    lines += ["", "Samples: `samples_<backend>.png`, one column per target (top: a success; bottom: a failure; "
+              "green tint: the target mask; red outline and fill: an object and its pixels the target mask covers)."]
     return "\n".join(lines) + "\n"
 
 
