@@ -19,7 +19,7 @@ class SelectionConfig(Frozen):
     sor_std_ratio: float = Field(2.0, gt=0.0, le=10.0)
     sor_window_px: int = Field(6, ge=1, le=50)
     sor_refine_band: float = Field(0.05, ge=0.0, le=1.0)
-    sor_calib_samples: int = Field(800, ge=0, le=100_000)
+    sor_calib_samples: int = Field(400, ge=0, le=100_000)
     voxel_target_m: float = Field(0.07, gt=0.0, le=1.0)
     voxel_nontarget_m: float = Field(0.01, gt=0.0, le=1.0)
     buffer_m: float | None = Field(None, gt=0.0, le=1.0)

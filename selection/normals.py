@@ -35,27 +35,11 @@ def normals_at(
     view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
     rng = np.linalg.norm(p - camera_origin, axis=1)
     r_px = np.clip(np.ceil(radius_m * focal_px / np.maximum(rng, 1e-3)).astype(int), 1, max_window_px)
-    v0, u0 = np.divmod(pixel_index[at], w)
-    for r in np.unique(r_px):  # one vectorised pass per window size
-        sel = np.flatnonzero(r_px == r)
-        # at most about 21 x 21 samples per window: PCA needs no more
-        off = np.arange(-r, r + 1, max(1, int(r) // 10))
-        dv, du = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
-        vv, uu = v0[sel, None] + dv[None], u0[sel, None] + du[None]
-        inside = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
-        j = lut[np.where(inside, vv * w + uu, 0)]
-        ok = inside & (j >= 0)
-        q = points[np.maximum(j, 0)]
-        ok &= ((q - p[sel, None]) ** 2).sum(axis=2) <= radius_m * radius_m
-        cnt = ok.sum(axis=1)
-        wts = ok[..., None].astype(np.float64)
-        mean = (q * wts).sum(axis=1) / np.maximum(cnt, 1)[:, None]
-        dq = (q - mean[:, None]) * wts
-        cov = np.einsum("nki,nkj->nij", dq, dq)
-        _, vecs = np.linalg.eigh(cov)
-        nrm = vecs[:, :, 0]
-        nrm[cnt < 3] = view[sel][cnt < 3]
-        out[sel] = nrm
+    from selection.kernels import window_normals
+
+    out = window_normals(np.ascontiguousarray(points, np.float64), lut, h, w, np.asarray(at, np.int64),
+                         np.asarray(pixel_index[at], np.int64), r_px.astype(np.int64), float(radius_m),
+                         np.ascontiguousarray(view))
     flip = (out * view).sum(axis=1) < 0
     out[flip] *= -1.0
     return out / np.linalg.norm(out, axis=1, keepdims=True)

@@ -15,8 +15,12 @@ fast path uses that the cloud comes from an image, and **approximates the exact 
    calibrated against exact values on a seeded random sample of ``calib_samples`` points,
    per range bin;
 3. the points whose calibrated estimate lies within ``refine_band`` of the threshold, the only
-   ones whose decision a small estimation error can flip, get their exact value (KD-tree);
-   the threshold is then taken over the mixed values.
+   ones whose decision a small estimation error can flip, get their exact value; the
+   threshold is then taken over the mixed values.
+
+The exact values (steps 2 and 3) come from :func:`selection.kernels.knn_mean`: a cell grid
+with cells about the k-th neighbour's distance, searched ring by ring until the k-th
+distance is provably inside the searched cube: exact, a few microseconds per point.
 
 Agreement with the exact rule is measured on the shared frames by the tests and by
 ``uvd bench selection``.
@@ -24,7 +28,6 @@ Agreement with the exact rule is measured on the shared frames by the tests and 
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -49,22 +52,11 @@ def sor_decide(means: NDArray[np.float64], std_ratio: float) -> NDArray[np.bool_
 def _window_estimate(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], shape: tuple[int, int], k: int, radius_px: int
 ) -> NDArray[np.float64]:
+    from selection.kernels import window_sums
+
     h, w = shape
-    acc = np.zeros((h * w, 4), np.float64)
-    acc[pixel_index, :3] = points
-    acc[pixel_index, 3] = (points * points).sum(axis=1)
-    cnt = np.zeros(h * w, np.float64)
-    cnt[pixel_index] = 1.0
-    # integral images (one C pass each), then every window sum from four corners
-    s_acc = cv2.integral(acc.reshape(h, w, 4), sdepth=cv2.CV_64F).reshape(-1, 4)
-    s_cnt = cv2.integral(cnt.reshape(h, w), sdepth=cv2.CV_64F).reshape(-1)
-    v, u = np.divmod(pixel_index, w)
-    v0, v1 = np.maximum(v - radius_px, 0), np.minimum(v + radius_px + 1, h)
-    u0, u1 = np.maximum(u - radius_px, 0), np.minimum(u + radius_px + 1, w)
-    ws = w + 1
-    a, b, c, d = v1 * ws + u1, v0 * ws + u1, v1 * ws + u0, v0 * ws + u0
-    s = s_acc[a] - s_acc[b] - s_acc[c] + s_acc[d]
-    n = np.maximum(s_cnt[a] - s_cnt[b] - s_cnt[c] + s_cnt[d], 1.0)
+    s, n = window_sums(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(pixel_index, np.int64), h, w, radius_px)
+    n = np.maximum(n, 1.0)
     p = points
     msd = (s[:, 3] - 2.0 * (p * s[:, :3]).sum(axis=1) + n * (p * p).sum(axis=1)) / n
     return np.sqrt(np.maximum(msd, 0.0) * (k / n))
@@ -79,7 +71,7 @@ def sor_image(
     camera_origin: NDArray[np.float64] | None = None,
     radius_px: int = 6,
     refine_band: float = 0.05,
-    calib_samples: int = 800,
+    calib_samples: int = 400,
     seed: int = 0,
     workers: int = -1,
 ) -> NDArray[np.bool_]:
@@ -87,8 +79,6 @@ def sor_image(
 
     ``camera_origin`` is the camera centre in the points' frame (ranges are measured from it).
     """
-    from scipy.spatial import cKDTree
-
     n = len(points)
     if n < 2:
         return np.ones(n, bool)
@@ -98,11 +88,14 @@ def sor_image(
         return sor_decide(est, std_ratio)
     origin = np.zeros(3) if camera_origin is None else np.asarray(camera_origin, np.float64)
     rng_m = np.linalg.norm(points - origin, axis=1)
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    from selection.kernels import CellGrid, knn_mean
+
+    # exact k-NN by a cell grid whose cells are about the k-th neighbour's distance (1.5x
+    # the mean distance for points spread over a surface): one ring of cells mostly suffices
+    grid = CellGrid(points, max(2.0 * float(np.median(est)), 1e-4))
 
     def exact(which: NDArray[np.int64]) -> NDArray[np.float64]:
-        d, _ = tree.query(points[which], k=k, workers=workers)
-        return np.asarray(d).reshape(len(which), -1).mean(axis=1)
+        return knn_mean(grid, points[which], k)
 
     known = np.full(n, np.nan)
     sample = np.random.default_rng(seed).choice(n, min(calib_samples, n), replace=False)

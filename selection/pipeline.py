@@ -70,10 +70,6 @@ def _empty(nt_down: NDArray[np.float64], counts: dict[str, int]) -> Selection:
     return Selection(z3, z3.copy(), zi, zi.copy(), nt_down, z3.copy(), zi.copy(), counts)
 
 
-def _finite(c: CloudIn) -> NDArray[np.int64]:
-    return np.flatnonzero(np.isfinite(c.points).all(axis=1)).astype(np.int64)
-
-
 def select_cleaning_points(
     target: CloudIn,
     nontarget: CloudIn,
@@ -84,12 +80,10 @@ def select_cleaning_points(
 ) -> Selection:
     """Algorithm 1 by the fast path (``cfg.sor_method``: 'image' or 'exact')."""
     origin = np.asarray(cfg.reach_origin_m, np.float64)
-    t_idx = _finite(target)
-    t_idx = t_idx[within_reach(target.points[t_idx], cfg.max_reach_m, origin)]
-    nt_idx = _finite(nontarget)
+    t_idx = within_reach(target.points, cfg.max_reach_m, origin)  # finite and within reach
     # non-target points count up to reach + buffer: an object just out of reach still keeps
     # cleaning points a buffer away (the paper's reach filter on both clouds would drop it)
-    nt_idx = nt_idx[within_reach(nontarget.points[nt_idx], cfg.max_reach_m + cfg.buffer, origin)]
+    nt_idx = within_reach(nontarget.points, cfg.max_reach_m + cfg.buffer, origin)
     counts = {"target_in": len(target.points), "nontarget_in": len(nontarget.points),
               "target_in_reach": len(t_idx), "nontarget_in_reach": len(nt_idx)}
     nt_pts = nontarget.points[nt_idx]

@@ -14,20 +14,27 @@ def within_reach(
     points: NDArray[np.float64], max_reach_m: float, origin: NDArray[np.float64] | None = None
 ) -> NDArray[np.int64]:
     """Indices of the finite points at most ``max_reach_m`` from ``origin`` (default 0)."""
+    from selection.kernels import finite_within
+
     o = np.zeros(3) if origin is None else np.asarray(origin, np.float64)
-    finite = np.isfinite(points).all(axis=1)
-    d2 = np.where(finite, ((points - o) ** 2).sum(axis=1), np.inf)
-    return np.flatnonzero(d2 <= max_reach_m * max_reach_m).astype(np.int64)
+    return finite_within(np.ascontiguousarray(points, np.float64), o, float(max_reach_m))
 
 
 #: the percentile of the points that anchors the grid (robust to a few outliers below)
 ANCHOR_PERCENTILE = 0.5
 
 
+#: the anchor's percentile is taken over every n-th point, at most this many (a robust
+#: statistic needs no more; a full-frame percentile costs several ms)
+ANCHOR_SAMPLES = 50_000
+
+
 def voxel_anchor(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.float64]:
     """The grid's corner for a cloud: half a voxel below its low (0.5th) percentile on
-    each axis (see :func:`voxel_cells`)."""
-    return np.percentile(points, ANCHOR_PERCENTILE, axis=0) - voxel_m / 2
+    each axis (see :func:`voxel_cells`), over every n-th point (at most ``ANCHOR_SAMPLES``)."""
+    step = max(1, -(-len(points) // ANCHOR_SAMPLES))
+    sub = np.ascontiguousarray(np.asarray(points)[::step].T)
+    return np.percentile(sub, ANCHOR_PERCENTILE, axis=1) - voxel_m / 2
 
 
 def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
@@ -48,35 +55,16 @@ def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.floa
 def voxel_nearest_to_centroid(points: NDArray[np.float64], voxel_m: float,
                               lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
     """For each occupied voxel (grid corner ``lo``, see :func:`voxel_cells`), the index of
-    the real point nearest the voxel's centroid (ties: the lowest index), ordered by voxel."""
+    the real point nearest the voxel's centroid (ties: the lowest index), in ascending
+    order. Two O(N) compiled passes (:func:`selection.kernels.voxel_winners`)."""
+    from selection.kernels import voxel_winners
+
     if voxel_m <= 0:
         raise ValueError(f"voxel size must be > 0, got {voxel_m}")
-    n = len(points)
-    if n == 0:
+    if len(points) == 0:
         return np.zeros(0, np.int64)
-    cell = voxel_cells(points, voxel_m, lo)
-    cell -= cell.min(axis=0)
-    dims = cell.max(axis=0) + 1
-    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    if int(np.prod(dims)) <= 4 * n + 1024:
-        # a small dense grid: label voxels by bincount, no sort
-        occupied = np.bincount(key, minlength=int(np.prod(dims))) > 0
-        label = np.cumsum(occupied) - 1
-        inv = label[key]
-        m = int(occupied.sum())
-    else:
-        _, inv = np.unique(key, return_inverse=True)
-        m = int(inv.max()) + 1
-    counts = np.bincount(inv, minlength=m).astype(np.float64)
-    centroid = np.stack([np.bincount(inv, points[:, c], minlength=m) for c in range(3)], axis=1)
-    centroid /= counts[:, None]
-    d2 = ((points - centroid[inv]) ** 2).sum(axis=1)
-    best = np.full(m, np.inf)
-    np.minimum.at(best, inv, d2)
-    winner = np.full(m, n, np.int64)
-    hit = np.flatnonzero(d2 == best[inv])
-    np.minimum.at(winner, inv[hit], hit)
-    return winner
+    lo = voxel_anchor(points, voxel_m) if lo is None else np.asarray(lo, np.float64)
+    return voxel_winners(np.ascontiguousarray(points, np.float64), lo, float(voxel_m))
 
 
 def outside_buffer(
@@ -88,7 +76,9 @@ def outside_buffer(
         return np.zeros(0, np.int64)
     if len(obstacles) == 0:
         return np.arange(len(candidates), dtype=np.int64)
-    from scipy.spatial import cKDTree
+    from selection.kernels import CellGrid, any_within
 
-    d, _ = cKDTree(obstacles).query(candidates, k=1, distance_upper_bound=buffer_m)
-    return np.flatnonzero(~(d < buffer_m)).astype(np.int64)
+    # cells of a third of the buffer: the search covers a cube of 7^3 cells, tight around
+    # the buffer's sphere; every cell that can hold a closer point is searched (exact)
+    near = any_within(CellGrid(obstacles, buffer_m / 3), candidates, buffer_m)
+    return np.flatnonzero(~near).astype(np.int64)
