@@ -55,6 +55,8 @@ def _window_estimate(
     from selection.kernels import window_sums
 
     h, w = shape
+    if len(pixel_index) and (pixel_index.min() < 0 or pixel_index.max() >= h * w):
+        raise ValueError(f"pixel_index out of the {w}x{h} frame")  # the compiled loop does not check
     s, n = window_sums(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(pixel_index, np.int64), h, w, radius_px)
     n = np.maximum(n, 1.0)
     p = points

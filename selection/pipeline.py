@@ -79,6 +79,10 @@ def select_cleaning_points(
     cfg: SelectionConfig,
 ) -> Selection:
     """Algorithm 1 by the fast path (``cfg.sor_method``: 'image' or 'exact')."""
+    h, w = shape
+    for name, c in (("target", target), ("nontarget", nontarget)):
+        if len(c.pixel_index) and (c.pixel_index.min() < 0 or c.pixel_index.max() >= h * w):
+            raise SelectionError(f"{name} pixel_index out of the {w}x{h} frame (allowed 0 to {h * w - 1})")
     origin = np.asarray(cfg.reach_origin_m, np.float64)
     t_idx = within_reach(target.points, cfg.max_reach_m, origin)  # finite and within reach
     # non-target points count up to reach + buffer: an object just out of reach still keeps

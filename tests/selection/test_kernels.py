@@ -77,3 +77,16 @@ def test_finite_within_and_bounds() -> None:
     assert finite_within(p, np.zeros(3), 1.0).tolist() == [0, 3]
     lo, hi = bounds(p[[0, 2, 3]])
     assert lo.tolist() == [0, 0, 0] and hi.tolist() == [2, 0.5, 1]
+
+
+def test_pixel_indices_outside_the_frame_are_an_error_not_a_crash() -> None:
+    import pytest
+
+    from selection.config import SelectionConfig
+    from selection.pipeline import CloudIn, select_cleaning_points
+    from uvd.errors import SelectionError
+
+    p = np.random.default_rng(0).uniform(0.5, 0.6, (50, 3))
+    bad = CloudIn(p, np.arange(50) + 10_000)
+    with pytest.raises(SelectionError, match="pixel_index out of the 100x100 frame"):
+        select_cleaning_points(bad, CloudIn(p[:0], np.zeros(0, np.int64)), (100, 100), np.zeros(3), 100.0, SelectionConfig())
