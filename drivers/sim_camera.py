@@ -86,25 +86,13 @@ def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_t
     table = _obj("white table", [_box((table_size[0], table_size[1], 0.03), (cx, cy, z - 0.015))], (236, 236, 230), TARGET)
     if not objects:
         return [table]
+    from drivers.sim_scenes import ear_thermometer, eyeglasses, mobile_phone  # the scene library's objects
+
     sx, sy = min(1.0, table_size[0] / 0.6), min(1.0, table_size[1] / 1.2)
-    # ear thermometer: a 150 mm body (about 35 mm across) with a probe cone, lying down
-    thermo = _obj(
-        "ear thermometer",
-        [_cylinder(0.018, 0.13, (0.0, 0.0, 0.0), axis="x"), _cylinder(0.008, 0.025, (0.075, 0.0, 0.0), axis="x")],
-        (245, 245, 250), 2,
-    )
-    thermo = _place(thermo, (cx - 0.12 * sx, cy + 0.25 * sy, z + 0.018), yaw=0.4)
-    phone = _obj("mobile phone", [_box((0.150, 0.072, 0.008), (0.0, 0.0, 0.0))], (25, 25, 30), 3)
-    phone = _place(phone, (cx + 0.1 * sx, cy - 0.2 * sy, z + 0.004), yaw=-0.3)
-    # eyeglasses: two rims (thin boxes around 50 x 40 mm lenses), a bridge and folded temples
-    rims = []
-    for sx in (-0.032, 0.032):
-        for (w, h, dx, dy) in ((0.05, 0.003, 0, 0.02), (0.05, 0.003, 0, -0.02), (0.003, 0.04, 0.025, 0), (0.003, 0.04, -0.025, 0)):
-            rims.append(_box((w, h, 0.004), (sx + dx, dy, 0.0)))
-    rims.append(_box((0.014, 0.003, 0.004), (0.0, 0.01, 0.0)))
-    rims.append(_box((0.13, 0.003, 0.004), (0.0, -0.03, 0.006)))
-    glasses = _obj("eyeglasses", rims, (40, 30, 25), 4)
-    glasses = _place(glasses, (cx - 0.05 * sx, cy - 0.05 * sy, z + 0.002), yaw=0.9)
+    thermo = _place(dataclasses.replace(ear_thermometer(), label=2), (cx - 0.12 * sx, cy + 0.25 * sy, z), yaw=0.4)
+    phone = _place(dataclasses.replace(mobile_phone(), label=3), (cx + 0.1 * sx, cy - 0.2 * sy, z), yaw=-0.3)
+    # (x as the scenes and tests have always had it: 1.6 mm off the centre, whatever the table's size)
+    glasses = _place(dataclasses.replace(eyeglasses(), label=4), (cx - 0.0016, cy - 0.05 * sy, z), yaw=0.9)
     return [table, thermo, phone, glasses]
 
 
