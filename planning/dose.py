@@ -219,3 +219,21 @@ class DoseReport:
             "lamp_on_over_lower_bound": round(self.lamp_on_s / self.lower_bound_s, 3) if self.lower_bound_s > 0 else 0.0,
             "iterations": self.iterations,
         }
+
+
+def dose_map_compiled(lamp: LampModel, poses: NDArray[np.float64], dt: NDArray[np.float64] | float,
+                      points: NDArray[np.float64], normals: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`dose_map` by a compiled loop: each point sums the closed-form irradiance of the
+    poses within ``CUTOFF_M`` of it (found through a cell grid of the poses), in float64.
+    The same model as :meth:`LampModel.irradiance_fast`; tested against :func:`dose_map`."""
+    from planning.dose_kernel import dose_from_poses
+
+    pts = np.ascontiguousarray(points, np.float64)
+    out = np.zeros(len(pts))
+    if len(pts) == 0 or len(poses) == 0:
+        return out
+    dts = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, np.float64), (len(poses),)))
+    c = np.ascontiguousarray(poses[:, :3, 3], np.float64)
+    ez = np.ascontiguousarray(poses[:, :3, 2], np.float64)
+    return dose_from_poses(pts, np.ascontiguousarray(normals, np.float64), c, ez, dts, float(lamp.radius_m),
+                           float(np.pi * lamp.radiance), CUTOFF_M)

@@ -349,7 +349,8 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
     speed), or lengthens the dwell of a lone point, until every reachable sample has it."""
     from scipy.spatial import cKDTree
 
-    from planning.dose import DoseReport, dose_map
+    from planning.dose import DoseReport
+    from planning.dose import dose_map_compiled as dose_map
 
     dc = cfg.dose
     D = dc.required_mJ_cm2

@@ -113,3 +113,34 @@ def test_plan_delivers_the_dose_on_a_small_table() -> None:
     off = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
                cfg.model_copy(update={"dose": DoseConfig(enabled=False)}))
     assert off.dose is None
+
+
+def test_the_compiled_dose_map_equals_the_numpy_one() -> None:
+    from planning.dose import dose_map_compiled
+
+    lamp = LampModel.from_reference(0.125, 4.0, 0.038)
+    rng = np.random.default_rng(0)
+    # samples on a tilted, wavy patch; lamp poses along a meandering pass above it, some
+    # tilted, some facing away (no dose), some beyond the cut-off
+    xy = rng.uniform(-0.4, 0.4, (3000, 2))
+    pts = np.c_[xy, 0.02 * np.sin(6 * xy[:, 0])]
+    nrm = np.c_[-0.12 * np.cos(6 * xy[:, 0]), np.zeros(len(xy)), np.ones(len(xy))]
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    poses = []
+    for k in range(400):
+        t = k / 400
+        pose = np.eye(4)
+        tilt = np.radians(rng.uniform(-20, 20)) if k % 50 else np.pi  # every 50th faces up, away
+        pose[:3, :3] = [[1, 0, 0], [0, np.cos(tilt + np.pi), -np.sin(tilt + np.pi)], [0, np.sin(tilt + np.pi), np.cos(tilt + np.pi)]]
+        pose[:3, 3] = [0.6 * np.sin(2 * np.pi * t), -0.45 + 0.9 * t, 0.038 + 0.02 * rng.random()]
+        poses.append(pose)
+    poses = np.array(poses)
+    assert (poses[:, 2, 2] < 0).sum() > 300  # most emit downward, toward the patch
+    dt = rng.uniform(0.02, 0.06, len(poses))
+    ref = dose_map(lamp, poses, dt, pts, nrm)
+    got = dose_map_compiled(lamp, poses, dt, pts, nrm)
+    assert (ref > 0).sum() > 1000
+    # the numpy map computes in float32: a pose right at the cut-off may fall either side
+    err = np.abs(got - ref) / np.maximum(ref, 1e-3 * ref.max())
+    assert err.max() < 1e-3 and (err < 2e-4).mean() > 0.995
+    assert dose_map_compiled(lamp, poses[:0], dt[:0], pts, nrm).tolist() == [0.0] * len(pts)

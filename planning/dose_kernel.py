@@ -1,0 +1,92 @@
+"""The compiled loop of the dose map (numba): the closed-form disc irradiance of
+:meth:`planning.dose.LampModel.irradiance_fast`, summed over the poses near each point.
+
+The poses are counting-sorted into cubic cells of the cut-off distance, so each point visits
+the 27 cells around it; points run in parallel (each writes only its own sum). Compiled on
+first use and cached on disk beside this file.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+nb.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
+                    ez: NDArray[np.float64], dt: NDArray[np.float64], radius: float, pi_l: float,
+                    cutoff: float) -> NDArray[np.float64]:
+    """mJ/cm^2 at each point: sum over poses k of dt[k] * E_k(point), E_k the irradiance of
+    the disc centred at c[k] emitting along ez[k], where the point is in front of the disc
+    (h > 1e-6) and within ``cutoff`` of its centre."""
+    # the poses' cell grid
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = c[:, a].min()
+        hi[a] = c[:, a].max()
+    dims = np.empty(3, np.int64)
+    for a in range(3):
+        dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
+    n_cells = dims[0] * dims[1] * dims[2]
+    key = np.empty(len(c), np.int64)
+    start = np.zeros(n_cells + 1, np.int64)
+    for k in range(len(c)):
+        ia = int((c[k, 0] - lo[0]) / cutoff)
+        ib = int((c[k, 1] - lo[1]) / cutoff)
+        ic = int((c[k, 2] - lo[2]) / cutoff)
+        key[k] = (ia * dims[1] + ib) * dims[2] + ic
+        start[key[k] + 1] += 1
+    for j in range(n_cells):
+        start[j + 1] += start[j]
+    fill = start[:-1].copy()
+    order = np.empty(len(c), np.int64)
+    for k in range(len(c)):
+        order[fill[key[k]]] = k
+        fill[key[k]] += 1
+
+    r2 = radius * radius
+    cut2 = cutoff * cutoff
+    out = np.zeros(len(points))
+    for i in nb.prange(len(points)):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        ia = int(np.floor((px - lo[0]) / cutoff))
+        ib = int(np.floor((py - lo[1]) / cutoff))
+        ic = int(np.floor((pz - lo[2]) / cutoff))
+        acc = 0.0
+        for a in range(max(ia - 1, 0), min(ia + 2, dims[0])):
+            for b in range(max(ib - 1, 0), min(ib + 2, dims[1])):
+                base = (a * dims[1] + b) * dims[2]
+                c0, c1 = max(ic - 1, 0), min(ic + 2, dims[2])
+                if c1 <= c0:
+                    continue
+                for j in range(start[base + c0], start[base + c1]):
+                    k = order[j]
+                    rx, ry, rz = px - c[k, 0], py - c[k, 1], pz - c[k, 2]
+                    d2 = rx * rx + ry * ry + rz * rz
+                    if d2 > cut2:
+                        continue
+                    ex, ey, ez_ = ez[k, 0], ez[k, 1], ez[k, 2]
+                    h = rx * ex + ry * ey + rz * ez_
+                    if h <= 1e-6:
+                        continue
+                    rho2 = max(d2 - h * h, 0.0)
+                    rho = np.sqrt(rho2)
+                    aa = h * h + rho2
+                    root = np.sqrt(max((aa + r2) ** 2 - 4.0 * r2 * rho2, 1e-30))
+                    f_par = 0.5 * (1.0 - (aa - r2) / root)
+                    n_ax = -(nx * ex + ny * ey + nz * ez_)
+                    e = f_par * n_ax
+                    if rho > 1e-6:
+                        f_perp = h / (2.0 * max(rho, 1e-9)) * ((aa + r2) / root - 1.0)
+                        n_dot_rel = nx * rx + ny * ry + nz * rz
+                        n_in = -(n_dot_rel + n_ax * h) / max(rho, 1e-9)
+                        e += f_perp * n_in
+                    if e > 0.0:
+                        acc += dt[k] * pi_l * e
+        out[i] = acc
+    return out
