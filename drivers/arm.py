@@ -36,6 +36,13 @@ PERIOD_S = 0.002
 STARTUP_S = 5.0
 #: Socket errors ur_rtde raises (boost.asio texts) when a call meets a link that just dropped.
 _LINK_ERRORS = ("already open", "broken pipe", "connection", "end of file", "reset by peer", "timed out")
+#: After the last sample the driver holds it until the arm is within SETTLE_TOL_RAD of it on
+#: every joint, at most this long (s): servoJ's tracking lags, and a controller may stall.
+SETTLE_S = 1.0
+SETTLE_TOL_RAD = 0.005
+#: How long a stopped program's cause may take to show on the receive link before it is
+#: reported as program-stopped (the lamp is already off).
+NAMING_S = 1.5
 #: Time the driver may take, once it reported a fault, to stop servo and lamp and name the cause.
 STOPPING_S = 3.0
 #: Minimum command rate the control script accepts before it stops the program.
@@ -112,6 +119,7 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
     def fault(kind: str, detail: str = "") -> None:
         # tell the caller at once: lamp off, servo stop and naming the cause can each wait on
         # a dead link, and the caller must not mistake that wait for a hung driver
+        t_fault = time.monotonic()
         out.send(("stopping", kind, float(t[k_reached]), detail))
         lamp_off()
         try:
@@ -120,9 +128,10 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             pass
         if kind in ("program-stopped", "disconnect"):
             # the interfaces see the controller on separate links: give the safety state a
-            # moment to arrive, then name the cause (lamp and servo are already stopped; only
-            # the name waits: up to 0.5 s, as the simulator's state can pause 100 ms under load)
-            deadline = time.monotonic() + 0.5
+            # moment to arrive, then name the cause (lamp and servo are already stopped and the
+            # caller was told; only the name waits: up to NAMING_S, as the simulator's state
+            # can pause 100 ms and more under load)
+            deadline = time.monotonic() + NAMING_S
             while time.monotonic() < deadline:
                 try:
                     if recv.isEmergencyStopped():
@@ -131,11 +140,11 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                     if recv.isProtectiveStopped():
                         kind, detail = "protective-stop", "protective stop"
                         break
-                except Exception:  # noqa: BLE001
-                    break
+                except Exception:  # noqa: BLE001 - the link may come back within the wait
+                    pass
                 time.sleep(0.005)
             else:
-                if kind == "program-stopped" and recent_gap[0] > 0 and time.monotonic() - recent_gap[0] < 1.1:
+                if kind == "program-stopped" and recent_gap[0] > 0 and t_fault - recent_gap[0] < 1.1:
                     kind, detail = "stale-state", "controller state stalled; the script's watchdog stopped the program"
         out.send(("fault", kind, float(t[k_reached]), detail))
 
@@ -154,7 +163,14 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         last = None
         stamp, stamp_seen = -1.0, time.monotonic()
         recent_gap[0] = -1.0
-        for k in range(len(t)):
+        n_traj = len(t)
+        for k in range(n_traj + int(SETTLE_S / PERIOD_S)):
+            if k >= n_traj:
+                # past the last sample: hold it until the arm is there (a controller that lagged
+                # behind, e.g. a stalled simulator, would otherwise stop short of the end)
+                if np.abs(np.asarray(recv.getActualQ()) - q[-1]).max() <= SETTLE_TOL_RAD:
+                    break
+            kq = min(k, n_traj - 1)
             now = time.monotonic()
             if last is None:
                 cycle_end = now
@@ -185,16 +201,17 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                 return fault("program-stopped", "the control script is not running")
             if stop is not None and stop.is_set():
                 return fault("stopped", "stop requested by uvd")
-            ok = ctrl.servoJ(q[k].tolist(), 0.0, 0.0, 0.002, lookahead, gain)
+            ok = ctrl.servoJ(q[kq].tolist(), 0.0, 0.0, 0.002, lookahead, gain)
             if not ok:
                 return fault("servo-refused", "servoJ was refused")
-            if bool(lamp[k]) != lamp_on:
-                io.setStandardDigitalOut(lamp_output, bool(lamp[k]))
-                lamp_on = bool(lamp[k])
-            k_reached = k
+            want = bool(lamp[kq]) and k < n_traj  # the lamp is off while settling
+            if want != lamp_on:
+                io.setStandardDigitalOut(lamp_output, want)
+                lamp_on = want
+            k_reached = kq
             if k % PROGRESS_EVERY == 0:
                 # the caller keeps t_reached even if this process dies; q for status and resume
-                out.send(("progress", float(t[k]), tuple(recv.getActualQ()), lamp_on))
+                out.send(("progress", float(t[kq]), tuple(recv.getActualQ()), lamp_on))
             wait_until(cycle_end)
         lamp_off()
         ctrl.servoStop(10.0)

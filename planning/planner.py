@@ -100,25 +100,25 @@ def lamp_on_mask(
     pass over an object lying between them, and the lamp is then off."""
     from scipy.spatial import cKDTree
 
-    if not targets:
+    if not targets or len(q) == 0:
         return np.zeros(len(q), bool)
-    if keep_out is not None and len(keep_out) and keep_out_m > 0 and len(q):
-        poses = arm.poses(q, "lamp")
-        foot = poses[:, :3, 3] + cfg.standoff_m * poses[:, :3, 2]
+    poses = arm.poses(q, "lamp")  # once, for both tests
+    p, z = poses[:, :3, 3], poses[:, :3, 2]
+    clear = np.ones(len(q), bool)
+    if keep_out is not None and len(keep_out) and keep_out_m > 0:
+        foot = p + cfg.standoff_m * z
         d, _ = cKDTree(keep_out).query(foot, distance_upper_bound=keep_out_m)
         clear = ~(d < keep_out_m)
-        return clear & lamp_on_mask(arm, q, targets, cfg, lateral_m)
     pts = np.array([t.point for t in targets])
     nrm = np.array([t.normal for t in targets])
-    poses = arm.poses(q, "lamp")
-    p, z = poses[:, :3, 3], poses[:, :3, 2]
     _, j = cKDTree(pts).query(p)
     rel = p - pts[j]
     height = (rel * nrm[j]).sum(axis=1)
     lateral = np.linalg.norm(rel - height[:, None] * nrm[j], axis=1)
     facing = -(z * nrm[j]).sum(axis=1)
     return (
-        (np.abs(height - cfg.standoff_m) <= cfg.lamp_on_tolerance_m)
+        clear
+        & (np.abs(height - cfg.standoff_m) <= cfg.lamp_on_tolerance_m)
         & (facing >= np.cos(np.radians(cfg.lamp_on_angle_deg)))
         & (lateral <= lateral_m)
     )

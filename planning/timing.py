@@ -63,12 +63,14 @@ def stroke_piece(
     dq_grid = np.abs(path(grid, 1))
     cap = np.interp(grid, ss, np.broadcast_to(np.asarray(max_lamp_speed, np.float64), (len(qs),)))
 
+    # the joint speed limits at every grid point, once (TOPPRA asks for them point by point)
+    lim = np.repeat(vmax[None, :], len(grid), axis=0)
+    moving = lamp_per_sd > 1e-9
+    lim[moving] = np.minimum(lim[moving], dq_grid[moving] * (cap[moving] * MARGIN / lamp_per_sd[moving])[:, None] + 1e-9)
+    table = np.stack([-lim, lim], axis=2)  # (grid, 6, 2)
+
     def vlim(s: float) -> NDArray[np.float64]:
-        k = min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)
-        lim = vmax.copy()
-        if lamp_per_sd[k] > 1e-9:
-            lim = np.minimum(lim, dq_grid[k] * (cap[k] * MARGIN / lamp_per_sd[k]) + 1e-9)
-        return np.stack([-lim, lim], axis=1)
+        return table[min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)].copy()
 
     scale = 1.0
     for _attempt in range(6):
