@@ -139,6 +139,7 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     pts = bench_table_points()
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     arm = build_arm(cfg)
+    plan(pts, nrm, cfg, arm=arm)  # warm-up: the compiled kernels load (or compile, once per install)
     plans, totals = [], []
     for _ in range(runs):
         t0 = time.perf_counter()

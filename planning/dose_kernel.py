@@ -1,7 +1,8 @@
 """The compiled loop of the dose map (numba): the closed-form disc irradiance of
 :meth:`planning.dose.LampModel.irradiance_fast`, summed over the poses near each point.
 
-The poses are counting-sorted into cubic cells of the cut-off distance, so each point visits
+The poses are counting-sorted into cubic cells of the cut-off distance (selection's cell
+grid builder), so each point visits
 the 27 cells around it; points run in parallel (each writes only its own sum). Compiled on
 first use and cached on disk beside this file.
 """
@@ -12,8 +13,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-nb.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
+from selection.kernels import _grid_build, bounds  # (this import also sets numba's threading layer)
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
@@ -22,31 +22,11 @@ def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c
     """mJ/cm^2 at each point: sum over poses k of dt[k] * E_k(point), E_k the irradiance of
     the disc centred at c[k] emitting along ez[k], where the point is in front of the disc
     (h > 1e-6) and within ``cutoff`` of its centre."""
-    # the poses' cell grid
-    lo = np.empty(3)
-    hi = np.empty(3)
-    for a in range(3):
-        lo[a] = c[:, a].min()
-        hi[a] = c[:, a].max()
+    lo, hi = bounds(c)  # the poses' cell grid
     dims = np.empty(3, np.int64)
     for a in range(3):
         dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
-    n_cells = dims[0] * dims[1] * dims[2]
-    key = np.empty(len(c), np.int64)
-    start = np.zeros(n_cells + 1, np.int64)
-    for k in range(len(c)):
-        ia = int((c[k, 0] - lo[0]) / cutoff)
-        ib = int((c[k, 1] - lo[1]) / cutoff)
-        ic = int((c[k, 2] - lo[2]) / cutoff)
-        key[k] = (ia * dims[1] + ib) * dims[2] + ic
-        start[key[k] + 1] += 1
-    for j in range(n_cells):
-        start[j + 1] += start[j]
-    fill = start[:-1].copy()
-    order = np.empty(len(c), np.int64)
-    for k in range(len(c)):
-        order[fill[key[k]]] = k
-        fill[key[k]] += 1
+    start, order = _grid_build(c, lo, cutoff, dims)  # the poses counting-sorted by cell
 
     r2 = radius * radius
     cut2 = cutoff * cutoff
