@@ -348,9 +348,15 @@ class Sim:
             nxt += PERIOD_S
             now = time.monotonic()
             dt = min(max(now - last, 1e-4), 0.02)  # motion follows the wall clock, even when late
+            stalled = now - last - PERIOD_S
             last = now
             with self.lock:
                 s = self.s
+                if stalled > 0.01:
+                    # this process did not run (a Python simulator under load; a controller does
+                    # not stall): the client's commands may be waiting in the socket, so that time
+                    # is not the client's silence and does not count toward the RTDE watchdog
+                    s.last_input = min(s.last_input + stalled, self.now())
                 if s.watchdog_hz > 0 and s.runtime_state == RUNTIME_PLAYING and self.now() - s.last_input > 1.0 / s.watchdog_hz:
                     self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
                 self._script()
