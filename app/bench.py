@@ -246,23 +246,47 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
         try:
             res = arm.execute(t, q, lamp)
             st = sim.state()
+            floor = _timer_floor(seconds)  # the same machine and load, no stream
         finally:
             stop.set()
             if worker.is_alive():
                 worker.join(30.0)
             arm.disconnect()
-    arrivals = np.asarray(st["servo_log"])
+    served = np.asarray(st["servo_log"])  # controller cycles that served a new command
+    arrivals = np.asarray(st["arrival_log"])  # when each command was read off the socket
     periods = np.diff(arrivals) * 1e3
+    span = int(round((served[-1] - served[0]) / 0.002)) + 1 if len(served) else 0
     return {
-        "cycles": int(len(arrivals)),
+        "cycles": int(len(served)),
         "commanded": int(res.cycles),
-        # a command that never arrived, or a gap of two periods or more at the simulator
-        "missed": int(max(0, res.cycles - len(arrivals)) + int((periods > 4.0).sum())),
+        # controller cycles, from the first command served to the last (the settle after
+        # the trajectory included), that found no new command
+        "missed": int(max(0, span - len(served))),
         "period_ms": {"p50": round(float(np.median(periods)), 3), "p99": round(float(np.percentile(periods, 99)), 3),
                       "max": round(float(periods.max()), 3)},
         "tracking_error_rad_max": round(float(st["servo_err_max"]), 5),
         "perception_runs_meanwhile": loops[0],
+        # the driver's own loop, as it timed itself
+        "driver": {"late_cycles": res.late_cycles, "period_ms_p99": round(res.period_ms_p99, 3),
+                   "period_ms_max": round(res.period_ms_max, 3)},
+        # the same wait with no work, same priority and load: what the machine itself takes
+        "timer_floor": floor,
     }
+
+
+def _timer_floor(seconds: float) -> dict[str, Any]:
+    import multiprocessing as mp
+
+    from drivers.arm import PERIOD_S, RT_PRIORITY
+    from drivers.rt import timer_floor
+
+    ctx = mp.get_context("spawn")
+    a, b = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=timer_floor, args=(seconds, PERIOD_S, RT_PRIORITY, b), daemon=True)
+    p.start()
+    late, n, worst = a.recv() if a.poll(seconds + 30.0) else (-1, 0, float("nan"))
+    p.join(5.0)
+    return {"cycles": n, "late_cycles": late, "lateness_ms_max": round(worst, 3), "seconds": seconds}
 
 
 def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
@@ -318,6 +342,8 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
     st = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception")
     row("streaming", f"500 Hz, {st['cycles']} cycles: missed / p99 period (ms)", st["missed"], st["period_ms"]["p99"],
         goal="0 missed, p99 <= 3 ms")
+    row("streaming", "late cycles: the driver's loop / a bare timer loop, same load", st["driver"]["late_cycles"],
+        st["timer_floor"]["late_cycles"], goal="")
     return {"rows": rows, "seconds": round(time.monotonic() - t0, 1)}
 
 
@@ -374,7 +400,10 @@ def run(what: str | None, as_json: bool, runs: int | None, config: str | None, l
             f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
             f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "
             f"max {res['period_ms']['max']} ms; tracking error max {res['tracking_error_rad_max']} rad; "
-            f"{res['perception_runs_meanwhile']} perception runs meanwhile"))
+            f"{res['perception_runs_meanwhile']} perception runs meanwhile; the driver's loop: "
+            f"{res['driver']['late_cycles']} late, max {res['driver']['period_ms_max']} ms; a bare timer loop, same "
+            f"load and time: {res['timer_floor']['late_cycles']} late of {res['timer_floor']['cycles']}, "
+            f"max {res['timer_floor']['lateness_ms_max']} ms"))
         return 0
     if what == "planning":
         res = bench_planning(runs, config)

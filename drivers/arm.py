@@ -164,6 +164,13 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         stamp, stamp_seen = -1.0, time.monotonic()
         recent_gap[0] = -1.0
         n_traj = len(t)
+        # start the cycle just after a controller cycle: a fresh state package means one has
+        # just run, so each command arrives early in the next cycle and a late wake-up of up
+        # to most of a period still reaches that cycle (a phase near the controller's cycle
+        # boundary would turn small jitter into skipped and doubled commands)
+        ts0, deadline = recv.getTimestamp(), time.monotonic() + 4 * PERIOD_S
+        while recv.getTimestamp() == ts0 and time.monotonic() < deadline:
+            time.sleep(0.0001)
         for k in range(n_traj + int(SETTLE_S / PERIOD_S)):
             if k >= n_traj:
                 # past the last sample: hold it until the arm is there (a controller that lagged

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 
 def realtime_priority(priority: int) -> bool:
@@ -12,3 +13,26 @@ def realtime_priority(priority: int) -> bool:
         return True
     except (PermissionError, AttributeError, OSError):
         return False
+
+
+def timer_floor(seconds: float, period_s: float, priority: int, out: Any) -> None:
+    """The platform's floor for a periodic loop: the driver's own wait (``drivers.arm.wait_until``)
+    on absolute deadlines with no work at all, at the driver's priority. What it misses is
+    what the machine (scheduler, hypervisor, the rest of the load) takes, whatever the code.
+    Sends (late cycles over two periods, the largest lateness in ms) on ``out``."""
+    import time
+
+    from drivers.arm import wait_until
+
+    realtime_priority(priority)
+    n = int(seconds / period_s)
+    nxt = time.monotonic()
+    late, worst = 0, 0.0
+    for _ in range(n):
+        nxt += period_s
+        wait_until(nxt)
+        lag = time.monotonic() - nxt
+        worst = max(worst, lag)
+        if lag > period_s:  # the next deadline passed: a cycle's command would be missing
+            late += 1
+    out.send((late, n, worst * 1e3))

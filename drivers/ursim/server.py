@@ -15,20 +15,27 @@ Fault injection: a text port (default 30099) takes one command per line and answ
 ``protective_stop``, ``estop``, ``release`` (clears both), ``drop`` (closes every client
 connection), ``freeze MS`` (RTDE output stops for MS milliseconds), ``di N 0|1`` (a standard
 digital input, e.g. the door interlock), ``state`` (one JSON line: the controller's state,
-the time on its clock of every change of the digital outputs, of every fault and of every
-servoJ command, the largest servo tracking error, and RTDE output gaps over 20 ms;
-``state brief`` leaves out the servoJ times), ``reset_stats``, ``quit``.
+the time on its clock of every change of the digital outputs, of every fault, of every
+cycle that served a new servoJ command and of every servoJ command's arrival, the largest
+servo tracking error, and RTDE output gaps over 20 ms; ``state brief`` leaves out the servoJ
+times), ``reset_stats``, ``quit``.
+
+One real-time thread (SCHED_FIFO when allowed) runs the 500 Hz cycle and serves every RTDE
+connection as an event loop; the dashboard, script and fault ports have threads of their own.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import select
 import socket
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -87,9 +94,67 @@ class State:
     watchdog_hz: float = 0.0
     executing: bool = False
     last_input: float = 0.0
-    servo_log: list[float] = field(default_factory=list)  # sim time of every servoJ command (last 10 min)
+    servo_log: list[float] = field(default_factory=list)  # sim time of every cycle that served a new servoJ command
+    arrival_log: list[float] = field(default_factory=list)  # sim time each servoJ command was read off the socket
     servo_err_max: float = 0.0  # largest |target - q| while servoing, rad
     output_gaps: list[tuple[float, float]] = field(default_factory=list)  # (sim time, ms) of RTDE output gaps > 20 ms
+
+
+class _RtdeClient:
+    """One RTDE connection of the real-time loop: buffers, recipes, output schedule.
+    Writes never block the loop: what the socket does not take waits in ``wbuf``; a client
+    that stops reading for longer than its buffers hold is dropped, as a controller would."""
+
+    MAX_PENDING = 4 << 20
+
+    def __init__(self, sock: socket.socket):
+        sock.setblocking(False)
+        self.sock = sock
+        self.rbuf, self.wbuf = bytearray(), bytearray()
+        self.outputs: dict[int, tuple[list[str], struct.Struct, float]] = {}
+        self.inputs: dict[int, tuple[list[str], list[str]]] = {}
+        self.started, self.closed = False, False
+        self.next_send = 0.0
+        self.last_sent: float | None = None
+
+    def reply(self, kind: bytes, payload: bytes) -> None:
+        self.write(struct.pack(">HB", 3 + len(payload), kind[0]) + payload)
+
+    def write(self, data: bytes) -> None:
+        if self.closed:
+            return
+        if self.wbuf:
+            self.wbuf += data
+        else:
+            try:
+                n = self.sock.send(data)
+            except BlockingIOError:
+                n = 0
+            except OSError:
+                self.close()
+                return
+            if n < len(data):
+                self.wbuf += data[n:]
+        if len(self.wbuf) > self.MAX_PENDING:
+            self.close()
+
+    def flush(self) -> None:
+        try:
+            n = self.sock.send(self.wbuf)
+        except BlockingIOError:
+            return
+        except OSError:
+            self.close()
+            return
+        del self.wbuf[:n]
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            try:
+                self.sock.close()
+            except OSError:
+                pass
 
 
 class Sim:
@@ -114,6 +179,7 @@ class Sim:
         self.input_owner: dict[str, int] = {}
         self._tcp_cache: tuple[object, list[float]] = (None, [])  # input field -> id of the connection that set it up
         self.threads: list[threading.Thread] = []
+        self._new_rtde: list[socket.socket] = []  # accepted RTDE connections, for the real-time loop
 
     # ------------------------------------------------------------------ clock and state
     def now(self) -> float:
@@ -341,32 +407,64 @@ class Sim:
         else:
             s.out_int[0] = 2  # commands uvd does not use: acknowledged, no motion
 
-    def _loop(self) -> None:
+    def _tick(self, dt: float, stalled: float) -> None:
+        """One controller cycle: the RTDE watchdog, the control script, the motion."""
+        with self.lock:
+            s = self.s
+            if stalled > 0.01:
+                # this process did not run (a Python simulator under load; a controller does
+                # not stall): the client's commands may be waiting in the socket, so that time
+                # is not the client's silence and does not count toward the RTDE watchdog
+                s.last_input = min(s.last_input + stalled, self.now())
+            if s.watchdog_hz > 0 and s.runtime_state == RUNTIME_PLAYING and self.now() - s.last_input > 1.0 / s.watchdog_hz:
+                self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
+            self._script()
+            self._step(dt)
+            s.out_int[2] = 1 if s.mode in ("movej", "movel") else 0
+
+    def _rt_loop(self) -> None:
+        """The controller's real-time thread: the 500 Hz cycle and every RTDE connection.
+
+        One thread does it all, as one event loop: it waits in ``select`` for the next cycle
+        or for RTDE input, so a command is read the moment it arrives and each cycle runs on
+        its deadline. (With a thread per connection and one per output stream, the threads
+        queued for Python's interpreter lock and commands were read up to 5 ms late.) Inputs
+        read before a cycle are applied in it; outputs are sent right after it."""
         nxt = time.monotonic()
         last = nxt
+        clients: list[_RtdeClient] = []
         while not self.stopping.is_set():
-            nxt += PERIOD_S
-            now = time.monotonic()
-            dt = min(max(now - last, 1e-4), 0.02)  # motion follows the wall clock, even when late
-            stalled = now - last - PERIOD_S
-            last = now
             with self.lock:
-                s = self.s
-                if stalled > 0.01:
-                    # this process did not run (a Python simulator under load; a controller does
-                    # not stall): the client's commands may be waiting in the socket, so that time
-                    # is not the client's silence and does not count toward the RTDE watchdog
-                    s.last_input = min(s.last_input + stalled, self.now())
-                if s.watchdog_hz > 0 and s.runtime_state == RUNTIME_PLAYING and self.now() - s.last_input > 1.0 / s.watchdog_hz:
-                    self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
-                self._script()
-                self._step(dt)
-                self.s.out_int[2] = 1 if self.s.mode in ("movej", "movel") else 0
+                while self._new_rtde:
+                    clients.append(_RtdeClient(self._new_rtde.pop()))
             delay = nxt - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                try:
+                    rd, wr, _ = select.select([c.sock for c in clients], [c.sock for c in clients if c.wbuf],
+                                              [], delay)
+                except (OSError, ValueError):  # a socket closed meanwhile: find it below
+                    rd, wr = [c.sock for c in clients], []
+                for c in [c for c in clients if c.sock in rd]:
+                    self._rtde_read(c)
+                for c in [c for c in clients if c.sock in wr and not c.closed]:
+                    c.flush()
             else:
-                nxt = time.monotonic()
+                now = time.monotonic()
+                dt = min(max(now - last, 1e-4), 0.02)  # motion follows the wall clock, even when late
+                stalled = now - last - PERIOD_S
+                last = now
+                self._tick(dt, stalled)
+                for c in clients:
+                    if not c.closed:
+                        self._rtde_send_outputs(c, now)
+                nxt += PERIOD_S
+                if nxt < time.monotonic() - PERIOD_S:
+                    nxt = time.monotonic()  # far behind (a stall): resume the cycle from now
+            for c in [c for c in clients if c.closed]:
+                clients.remove(c)
+                self._rtde_closed(c)
+        for c in clients:
+            self._rtde_closed(c)
 
     # ------------------------------------------------------------------ servers
     def _listen(self, port: int, handler) -> None:  # type: ignore[no-untyped-def]
@@ -387,6 +485,9 @@ class Sim:
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 with self.lock:
                     self.clients.append(conn)
+                    if handler is None:  # RTDE: served by the real-time loop
+                        self._new_rtde.append(conn)
+                        continue
                 threading.Thread(target=self._guard, args=(handler, conn), daemon=True).start()
             srv.close()
 
@@ -488,122 +589,119 @@ class Sim:
                         self.s.mode = "idle"
                 buf = b""
 
-    def _recv_exact(self, conn: socket.socket, n: int) -> bytes:
-        data = b""
-        while len(data) < n:
-            chunk = conn.recv(n - len(data))
-            if not chunk:
-                raise ConnectionError("closed")
-            data += chunk
-        return data
-
-    def _send(self, conn: socket.socket, kind: bytes, payload: bytes) -> None:
-        conn.sendall(struct.pack(">HB", 3 + len(payload), kind[0]) + payload)
-
-    def _rtde(self, conn: socket.socket) -> None:
-        outputs: dict[int, tuple[list[str], list[str], float]] = {}
-        inputs: dict[int, tuple[list[str], list[str]]] = {}
-        started = threading.Event()
-        stop_sender = threading.Event()
-        compiled: dict[int, struct.Struct] = {}
-
-        def sender() -> None:
-            nxt = time.monotonic()
-            last_sent = None
-            while not stop_sender.is_set() and not self.stopping.is_set():
-                freq = max((r[2] for r in outputs.values()), default=500.0)
-                nxt += 1.0 / min(max(freq, 1.0), 500.0)
-                if started.is_set() and time.monotonic() >= self.s.freeze_until:
-                    for rid, (names, types, _) in list(outputs.items()):
-                        fmt = compiled.get(rid)
-                        if fmt is None:
-                            fmt = compiled[rid] = struct.Struct(">HBB" + "".join(FORMATS[t] for t in types))
-                        with self.lock:
-                            flat: list[object] = []
-                            for n in names:
-                                v = self._output_value(n)
-                                if isinstance(v, list):
-                                    flat.extend(v)
-                                else:
-                                    flat.append(v)
-                        try:
-                            conn.sendall(fmt.pack(fmt.size, ord("U"), rid, *flat))
-                        except OSError:
-                            return
-                    now = time.monotonic()
-                    if last_sent is not None and now - last_sent > 0.02 and now - last_sent < 1.0 and now > self.s.freeze_until + 0.01:
-                        with self.lock:
-                            self.s.output_gaps.append((self.now(), round((now - last_sent) * 1e3, 1)))
-                            del self.s.output_gaps[:-50]
-                    last_sent = now
-                delay = nxt - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                else:
-                    nxt = time.monotonic()
-
-        threading.Thread(target=sender, daemon=True).start()
+    def _rtde_read(self, c: _RtdeClient) -> None:
+        """Read what the connection has and handle every complete package."""
         try:
-            while True:
-                size, kind = struct.unpack(">HB", self._recv_exact(conn, 3))
-                body = self._recv_exact(conn, size - 3)
-                k = chr(kind)
-                if k == "V":
-                    self._send(conn, b"V", b"\x01")
-                elif k == "v":
-                    self._send(conn, b"v", struct.pack(">IIII", *CONTROLLER_VERSION))
-                elif k == "O":
-                    freq = struct.unpack(">d", body[:8])[0]
-                    names = [n for n in body[8:].decode().split(",") if n]
-                    types = [output_type(n) or "NOT_FOUND" for n in names]
-                    rid = 1 + len(outputs)
-                    if "NOT_FOUND" in types:
-                        log.warning("unknown RTDE outputs: %s", [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"])
-                        self._send(conn, b"O", b"\x00" + ",".join(types).encode())
-                    else:
-                        outputs[rid] = (names, types, freq)
-                        self._send(conn, b"O", bytes([rid]) + ",".join(types).encode())
-                elif k == "I":
-                    names = [n for n in body.decode().split(",") if n]
-                    types = [input_type(n) or "NOT_FOUND" for n in names]
-                    with self.lock:
-                        busy = [n for n in names if self.input_owner.get(n, id(conn)) != id(conn)]
-                        if busy and "NOT_FOUND" not in types:
-                            types = ["IN_USE" if n in busy else tp for n, tp in zip(names, types, strict=True)]
-                            self._send(conn, b"I", b"\x00" + ",".join(types).encode())
-                            continue
-                        for n in names:
-                            self.input_owner[n] = id(conn)
-                    rid = 1 + len(inputs)
-                    if "NOT_FOUND" in types:
-                        log.warning("unknown RTDE inputs: %s", names)
-                        self._send(conn, b"I", b"\x00" + ",".join(types).encode())
-                    else:
-                        inputs[rid] = (names, types)
-                        self._send(conn, b"I", bytes([rid]) + ",".join(types).encode())
-                elif k == "S":
-                    started.set()
-                    self._send(conn, b"S", b"\x01")
-                elif k == "P":
-                    started.clear()
-                    self._send(conn, b"P", b"\x01")
-                elif k == "U":
-                    rid = body[0]
-                    if rid in inputs:
-                        names, types = inputs[rid]
-                        vals = unpack(types, body[1:])
-                        with self.lock:
-                            for n, v in zip(names, vals, strict=True):
-                                self._write_input(n, v)
-                            if "input_int_register_0" in names:
-                                self.s.last_input = self.now()
-                elif k == "M":
-                    pass
-        finally:
-            stop_sender.set()
+            chunk = c.sock.recv(65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            c.close()
+            return
+        if not chunk:
+            c.close()
+            return
+        arrived = self.now()
+        c.rbuf += chunk
+        while len(c.rbuf) >= 3:
+            size, kind = struct.unpack_from(">HB", c.rbuf)
+            if size < 3:
+                c.close()
+                return
+            if len(c.rbuf) < size:
+                break
+            body = bytes(c.rbuf[3:size])
+            del c.rbuf[:size]
+            self._rtde_package(c, chr(kind), body, arrived)
+
+    def _rtde_package(self, c: _RtdeClient, k: str, body: bytes, arrived: float) -> None:
+        if k == "V":
+            c.reply(b"V", b"\x01")
+        elif k == "v":
+            c.reply(b"v", struct.pack(">IIII", *CONTROLLER_VERSION))
+        elif k == "O":
+            freq = struct.unpack(">d", body[:8])[0]
+            names = [n for n in body[8:].decode().split(",") if n]
+            types = [output_type(n) or "NOT_FOUND" for n in names]
+            rid = 1 + len(c.outputs)
+            if "NOT_FOUND" in types:
+                log.warning("unknown RTDE outputs: %s", [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"])
+                c.reply(b"O", b"\x00" + ",".join(types).encode())
+            else:
+                getters = [self._output_getter(n) for n in names]
+                c.outputs[rid] = (getters, struct.Struct(">HBB" + "".join(FORMATS[t] for t in types)), freq)
+                c.reply(b"O", bytes([rid]) + ",".join(types).encode())
+        elif k == "I":
+            names = [n for n in body.decode().split(",") if n]
+            types = [input_type(n) or "NOT_FOUND" for n in names]
             with self.lock:
-                for n in [n for n, o in self.input_owner.items() if o == id(conn)]:
-                    del self.input_owner[n]
+                busy = [n for n in names if self.input_owner.get(n, id(c)) != id(c)]
+                if busy and "NOT_FOUND" not in types:
+                    types = ["IN_USE" if n in busy else tp for n, tp in zip(names, types, strict=True)]
+                    c.reply(b"I", b"\x00" + ",".join(types).encode())
+                    return
+                for n in names:
+                    self.input_owner[n] = id(c)
+            rid = 1 + len(c.inputs)
+            if "NOT_FOUND" in types:
+                log.warning("unknown RTDE inputs: %s", names)
+                c.reply(b"I", b"\x00" + ",".join(types).encode())
+            else:
+                c.inputs[rid] = (names, types)
+                c.reply(b"I", bytes([rid]) + ",".join(types).encode())
+        elif k == "S":
+            c.started = True
+            c.next_send = time.monotonic()
+            c.reply(b"S", b"\x01")
+        elif k == "P":
+            c.started = False
+            c.reply(b"P", b"\x01")
+        elif k == "U":
+            rid = body[0]
+            if rid in c.inputs:
+                names, types = c.inputs[rid]
+                vals = unpack(types, body[1:])
+                with self.lock:
+                    for n, v in zip(names, vals, strict=True):
+                        self._write_input(n, v)
+                    if "input_int_register_0" in names:
+                        self.s.last_input = arrived
+                        if self.s.in_int[0] == CMD_SERVOJ:
+                            self.s.arrival_log.append(arrived)
+                            if len(self.s.arrival_log) > 300_000:
+                                del self.s.arrival_log[:100_000]
+        # "M" (text messages) and anything else: nothing to do
+
+    def _rtde_send_outputs(self, c: _RtdeClient, now: float) -> None:
+        """Send the connection's output recipes when their period is due (after a cycle)."""
+        if not c.started or not c.outputs or now < c.next_send or now < self.s.freeze_until:
+            return
+        freq = min(max(max(r[2] for r in c.outputs.values()), 1.0), 500.0)
+        c.next_send += 1.0 / freq - 1e-4  # due on the cycle that reaches it (cycles jitter)
+        if c.next_send < now:
+            c.next_send = now + 1.0 / freq - 1e-4
+        with self.lock:
+            for rid, (getters, fmt, _) in c.outputs.items():
+                flat: list[object] = []
+                for is_list, get in getters:
+                    if is_list:
+                        flat.extend(get())
+                    else:
+                        flat.append(get())
+                c.write(fmt.pack(fmt.size, ord("U"), rid, *flat))
+        if c.last_sent is not None and 0.02 < now - c.last_sent < 1.0 and now > self.s.freeze_until + 0.01:
+            with self.lock:
+                self.s.output_gaps.append((self.now(), round((now - c.last_sent) * 1e3, 1)))
+                del self.s.output_gaps[:-50]
+        c.last_sent = now
+
+    def _rtde_closed(self, c: _RtdeClient) -> None:
+        c.close()
+        with self.lock:
+            for n in [n for n, o in self.input_owner.items() if o == id(c)]:
+                del self.input_owner[n]
+            if c.sock in self.clients:
+                self.clients.remove(c.sock)
 
     def _write_input(self, name: str, v: object) -> None:
         s = self.s
@@ -623,6 +721,33 @@ class Sim:
         if s.safety_mode != SAFETY_NORMAL and value & mask:
             return  # outputs stay low while stopped
         self._set_dout((s.dout & ~mask) | (value & mask))
+
+    def _output_getter(self, name: str) -> tuple[bool, Callable[[], Any]]:
+        """A recipe field's value as a function, looked up once when the recipe is set up
+        (output packages are built at 500 Hz per connection: no name dispatch per cycle)."""
+        s = self.s
+        if name in ("actual_q", "target_q"):
+            return True, lambda: s.q.tolist()
+        if name in ("actual_qd", "target_qd"):
+            return True, lambda: s.qd.tolist()
+        if name == "target_qdd":
+            return True, lambda: s.qdd.tolist()
+        if name in ("actual_TCP_pose", "target_TCP_pose"):
+            return True, lambda: self._output_value(name)
+        if name.startswith("output_int_register_"):
+            i = int(name.rsplit("_", 1)[1]) % 48
+            return False, lambda: s.out_int[i]
+        if name.startswith("output_double_register_"):
+            i = int(name.rsplit("_", 1)[1]) % 48
+            return False, lambda: s.out_double[i]
+        if name in ("timestamp", "robot_mode", "safety_mode", "safety_status", "runtime_state", "robot_status_bits",
+                    "safety_status_bits", "actual_digital_input_bits", "actual_digital_output_bits") \
+                or name.startswith(("input_int_register_", "input_double_register_")):
+            return False, lambda: self._output_value(name)
+        const = self._output_value(name)  # the fields the simulator holds constant
+        if isinstance(const, list):
+            return True, lambda: const
+        return False, lambda: const
 
     def _output_value(self, name: str) -> object:
         s = self.s
@@ -725,9 +850,11 @@ class Sim:
                     }
                     if words[1:] != ["brief"]:
                         st["servo_log"] = s.servo_log[-100000:]
+                        st["arrival_log"] = s.arrival_log[-100000:]
                     reply = json.dumps(st)
                 elif w == "reset_stats":
                     self.s.servo_log.clear()
+                    self.s.arrival_log.clear()
                     self.s.servo_err_max = 0.0
                 elif w == "quit":
                     conn.sendall(b"ok\n")
@@ -740,9 +867,9 @@ class Sim:
     def start(self) -> None:
         self._listen(DASHBOARD_PORT, self._dashboard)
         self._listen(SCRIPT_PORT, self._script_port)
-        self._listen(RTDE_PORT, self._rtde)
+        self._listen(RTDE_PORT, None)
         self._listen(self.fault_port, self._faults)
-        t = threading.Thread(target=self._loop, daemon=True)
+        t = threading.Thread(target=self._rt_loop, daemon=True)
         t.start()
         self.threads.append(t)
 
@@ -754,7 +881,9 @@ class Sim:
 
 def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT, initial_q: list[float] | None = None,
          din: int = 0) -> int:
-    if not realtime_priority(60):
+    # above the driver's 80: the simulator stands in for a controller on its own machine,
+    # which the client's threads (ur_rtde's receive threads wake on each package) cannot delay
+    if not realtime_priority(90):
         log.warning("no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load")
     import gc
     import sys

@@ -114,7 +114,39 @@ def test_bench_streaming_json() -> None:
     # servoJ commands as the simulator's 500 Hz loop saw them (one per loop tick while servoing)
     assert res["commanded"] == 3000 and 2850 <= res["cycles"] <= 3150
     assert set(res["period_ms"]) == {"p50", "p99", "max"} and res["period_ms"]["p50"] > 0
-    assert res["tracking_error_rad_max"] >= 0 and "missed" in res
+    assert res["tracking_error_rad_max"] >= 0 and res["missed"] >= 0
+    # the driver's own loop and the bare timer loop it is compared with, the same length
+    assert res["driver"]["late_cycles"] >= 0 and res["driver"]["period_ms_p99"] > 0
+    assert res["timer_floor"]["cycles"] == 3000 and res["timer_floor"]["late_cycles"] >= 0
+
+
+def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:  # type: ignore[no-untyped-def]
+    import socket
+    import struct
+
+    # a raw RTDE client asks for 500 Hz state, starts it and never reads again
+    raw = socket.create_connection((HOST, 30004))
+    raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+
+    def package(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">HB", 3 + len(body), kind[0]) + body
+
+    raw.sendall(package(b"O", struct.pack(">d", 500.0) + b"timestamp,actual_q,actual_qd,actual_TCP_pose"))
+    raw.sendall(package(b"S", b""))
+    try:
+        arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
+        arm.connect()
+        q0 = np.array(arm.state().q)
+        t = np.arange(0, 3.0, 0.002)
+        q = q0 + np.outer(0.1 * np.sin(2 * t), [1, 0, 0, 0, 0, 0])
+        res = arm.execute(t, q, np.zeros(len(t), bool))  # stale state would stop it
+        st = sim.state()
+        arm.disconnect()
+    finally:
+        raw.close()
+    assert res.cycles == len(t)
+    # every command was read off the socket once, and served by one controller cycle
+    assert len(st["arrival_log"]) >= len(t) and abs(len(st["servo_log"]) - len(st["arrival_log"])) < 50
 
 
 def test_reconnect_after_a_controller_restart() -> None:
