@@ -244,7 +244,9 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
             time.sleep(3.0)  # models loaded, perception at full load before the stream starts
         sim.fault("reset_stats")
         try:
+            steal0 = _steal_ms()
             res = arm.execute(t, q, lamp)
+            steal = _steal_ms() - steal0
             st = sim.state()
             floor = _timer_floor(seconds)  # the same machine and load, no stream
         finally:
@@ -271,7 +273,21 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
                    "period_ms_max": round(res.period_ms_max, 3)},
         # the same wait with no work, same priority and load: what the machine itself takes
         "timer_floor": floor,
+        # CPU time the hypervisor took from this virtual machine during the stream (/proc/stat)
+        "steal_ms_during_stream": round(steal, 1),
     }
+
+
+def _steal_ms() -> float:
+    """Steal time of all CPUs so far (ms; 0 where /proc/stat has none)."""
+    import os
+
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return float(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+    except (OSError, ValueError):
+        return 0.0
 
 
 def _timer_floor(seconds: float) -> dict[str, Any]:
@@ -403,7 +419,8 @@ def run(what: str | None, as_json: bool, runs: int | None, config: str | None, l
             f"{res['perception_runs_meanwhile']} perception runs meanwhile; the driver's loop: "
             f"{res['driver']['late_cycles']} late, max {res['driver']['period_ms_max']} ms; a bare timer loop, same "
             f"load and time: {res['timer_floor']['late_cycles']} late of {res['timer_floor']['cycles']}, "
-            f"max {res['timer_floor']['lateness_ms_max']} ms"))
+            f"max {res['timer_floor']['lateness_ms_max']} ms; CPU time taken by the hypervisor during the "
+            f"stream: {res['steal_ms_during_stream']} ms"))
         return 0
     if what == "planning":
         res = bench_planning(runs, config)
