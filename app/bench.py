@@ -131,7 +131,7 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     from planning.config import BoxObstacle
     from planning.ik import LampIk
     from planning.ordering import path_length, tsp
-    from planning.planner import build_arm, plan, stop_and_go_duration
+    from planning.planner import build_arm, plan, stop_and_go_dose_duration, stop_and_go_duration
 
     base = load_config(config).planning
     table = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
@@ -157,6 +157,14 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
             r = ik.solve(w.target.position, w.target.axis, seed)
             ik_us.append((time.perf_counter() - t0) * 1e6)
             seed = r.q
+    # the user's alternative with the same dose goal: rest at every waypoint for one dwell
+    # that doses the same share of the table, hop to the next (same order, limits, transitions)
+    stop_and_go_dose = None
+    if p.dose is not None:
+        sg = stop_and_go_dose_duration(p, cfg)
+        stop_and_go_dose = {"duration_s": round(sg["duration_s"], 1), "dwell_s_per_point": round(sg["dwell_s"], 3),
+                            "hops_s": round(sg["hops_s"], 1), "lamp_on_s": round(sg["lamp_on_s"], 1),
+                            "ratio": round(sg["duration_s"] / p.trajectory.duration_s, 2)}
     speeds = []
     from planning.config import DoseConfig
 
@@ -188,6 +196,7 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
         "ik_us_per_waypoint": round(statistics.median(ik_us), 1),
         "duration_s": round(p.trajectory.duration_s, 1),
         "dose": p.dose.summary() if p.dose is not None else None,
+        "stop_and_go_dose": stop_and_go_dose,
         "lamp_speeds": speeds,
         "tsp_200": {
             "ms_median": round(statistics.median(c["ms"] for c in tsp_cases), 1),
@@ -348,9 +357,13 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
     ts = pl["tsp_200"]
     row("planning", "TSP 200 points (ms) / gap to OR-Tools", ts["ms_median"], f"{100 * ts['gap_to_reference_max']:.2f}% max",
         goal="<= 50 ms, <= 3%")
+    if pl.get("stop_and_go_dose"):
+        sd = pl["stop_and_go_dose"]
+        row("planning", "duration, same dose (s) vs stop-and-go with one dwell per point", pl["duration_s"],
+            sd["duration_s"], sd["ratio"], ">= 2x")
     for sp in pl["lamp_speeds"]:
-        row("planning", f"duration at {sp['max_lamp_speed_m_s']} m/s (s) vs stop-and-go", sp["duration_s"],
-            sp["stop_and_go_s"], sp["ratio"], ">= 2x")
+        row("planning", f"no dose model, {sp['max_lamp_speed_m_s']} m/s (s) vs stop-and-go, equal rest", sp["duration_s"],
+            sp["stop_and_go_s"], sp["ratio"], "")
     if pl.get("dose"):
         dz = pl["dose"]
         row("planning", "dose: lamp on (s) vs lower bound D A / P", dz["lamp_on_s"], dz["lower_bound_s"],
@@ -445,6 +458,9 @@ def run(what: str | None, as_json: bool, runs: int | None, config: str | None, l
                 t.add_row("dose: lamp on / lower bound D A / P (s)",
                           f"{dz['lamp_on_s']} / {dz['lower_bound_s']} ({dz['lamp_on_over_lower_bound']}x)")
                 t.add_row("duration with the dose model (s)", f"{res['duration_s']}")
+                sd = res["stop_and_go_dose"]
+                t.add_row("stop-and-go, same dose: dwell per point (s) / duration (s)",
+                          f"{sd['dwell_s_per_point']} / {sd['duration_s']} ({sd['ratio']}x ours)")
             for sp in res["lamp_speeds"]:
                 t.add_row(f"no dose model, cap {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
                           f"{sp['duration_s']} / {sp['stop_and_go_s']} ({sp['ratio']}x)")

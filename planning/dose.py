@@ -187,6 +187,7 @@ class DoseReport:
 
     required: float
     samples: NDArray[np.float64]  # (N, 3) target surface samples
+    normals: NDArray[np.float64]  # (N, 3) their unit normals
     dose: NDArray[np.float64]  # (N,) at each
     reachable: NDArray[np.bool_]  # (N,) the samples the cleaning points stand for (buffer zone excluded)
     sample_area_m2: float  # area per sample

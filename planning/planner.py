@@ -427,7 +427,7 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
     nt_dose = dose_map(lamp, poses, dt, nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1))) if len(nt) else np.zeros(0)
     area = dc.sample_spacing_m**2
     report = DoseReport(
-        required=D, samples=pts, dose=dose, reachable=reach, sample_area_m2=area, nontarget_dose=nt_dose,
+        required=D, samples=pts, normals=nrm, dose=dose, reachable=reach, sample_area_m2=area, nontarget_dose=nt_dose,
         lower_bound_s=D * float(reach.sum()) * area / lamp.power_on_plane,
         lamp_on_s=float(traj.lamp.sum()) / cfg.sample_hz, iterations=it,
     )
@@ -534,6 +534,37 @@ def stop_and_go_duration(p: Plan, cfg: PlanningConfig) -> float:
             total += hop.duration + dwell
     # the transitions (approach, retreat, travel, home) are the same pieces in both
     return total + p.transition_s
+
+
+def stop_and_go_dose_duration(p: Plan, cfg: PlanningConfig) -> dict[str, float]:
+    """The stop-and-go baseline with the dose model: the same hops (rest-to-rest, lamp off)
+    and transitions as :func:`stop_and_go_duration`, and at each waypoint the lamp at rest for
+    one dwell time, the same everywhere (what a user sets), the shortest that doses at least
+    the share of the surface that ``p`` doses (its dose map, the same samples and model)."""
+    from planning.dose import LampModel, dose_map_compiled
+
+    if p.dose is None or not p.waypoints:
+        raise PlanningError("the dose baseline needs a plan made with the dose model (dose.enabled)")
+    dc = cfg.dose
+    arm = p.arm
+    lamp = LampModel.from_reference(cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m)
+    poses = arm.poses(np.array([w.q for w in p.waypoints]), "lamp")
+    reach = p.dose.reachable
+    unit = dose_map_compiled(lamp, poses, 1.0, p.dose.samples[reach], p.dose.normals[reach])  # per second of dwell
+    if len(unit) == 0 or unit.max() <= 0:
+        raise PlanningError("the dose baseline: no surface sample is under any waypoint's lamp")
+    covered = p.dose.covered_fraction
+    # the dwell at which the same share of the samples gets the dose: their (1 - covered) quantile
+    dwell = dc.required_mJ_cm2 / max(float(np.quantile(unit, max(0.0, 1.0 - covered))), 1e-12)
+    vel, acc = arm.max_vel * cfg.velocity_scale, arm.max_acc * cfg.acceleration_scale
+    hops = 0.0
+    for stroke in p.strokes:
+        ws = [p.waypoints[k] for k in stroke]
+        for a, b in zip(ws[:-1], ws[1:], strict=True):
+            hops += move_piece(a.q, b.q, vel, acc, cfg.max_jerk_rad_s3, "baseline").duration
+    n = len(p.waypoints)
+    return {"duration_s": hops + n * dwell + p.transition_s, "dwell_s": dwell, "hops_s": hops,
+            "lamp_on_s": n * dwell, "covered_fraction": covered}
 
 
 def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> Trajectory:
