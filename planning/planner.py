@@ -297,9 +297,15 @@ def plan(
     travel(where_q, home, "return home")
     lap("paths_and_timing")
 
+    checked = [False]
+
     def schedule() -> Trajectory:
         tr = sample_pieces(pieces, cfg.sample_hz, home)
-        check_stroke_samples(world, tr, pieces, cfg)
+        if not checked[0]:
+            # once: the dose timing re-times strokes along the same splines (the same
+            # geometry, other times), so later schedules pass through the checked paths
+            check_stroke_samples(world, tr, pieces, cfg)
+            checked[0] = True
         on = lamp_on_mask(arm, tr.q[tr.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m)
         lamp = tr.lamp.copy()
         lamp[np.flatnonzero(tr.lamp)[~on]] = False
@@ -419,7 +425,7 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
             if qs is None:
                 pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
             else:
-                pieces[k] = stroke_piece(qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}")
+                pieces[k] = stroke_piece(qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale)
         if not touched:
             break
         traj = schedule()
@@ -438,6 +444,8 @@ def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: 
                         strokes: list[list[int]], waypoints: list[Waypoint]) -> NDArray[np.float64]:
     """When each waypoint's dose is complete: half-way (in time) from its arrival to the next
     waypoint of the stroke; the end of the stroke's lamp piece for the last (and lone) one."""
+    from scipy.spatial import cKDTree
+
     starts = np.concatenate([[0.0], np.cumsum([p.duration for p in pieces])])
     out = np.zeros(len(waypoints))
     for si, stroke in enumerate(strokes):
@@ -446,9 +454,20 @@ def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: 
         sel = np.flatnonzero((traj.t >= t0 - 1e-9) & (traj.t <= t1 + 1e-9))
         arrive = []
         lo = 0
+        qs = traj.q[sel]
+        tree = cKDTree(qs) if len(stroke) > 4 else None
         for wi in stroke:  # the stroke passes its waypoints in order: search forward only
-            d = np.abs(traj.q[sel[lo:]] - waypoints[wi].q).max(axis=1)
-            j = lo + int(np.argmin(d))
+            j = -1
+            if tree is not None:
+                # the nearest samples at or after the last arrival (the 16 nearest hold it
+                # unless the path comes back near this configuration later)
+                _, cand = tree.query(waypoints[wi].q, k=min(16, len(qs)))
+                fwd = np.atleast_1d(cand)[np.atleast_1d(cand) >= lo]
+                if len(fwd):
+                    j = int(fwd[0])
+            if j < 0:
+                d = np.abs(qs[lo:] - waypoints[wi].q).max(axis=1)
+                j = lo + int(np.argmin(d))
             arrive.append(float(traj.t[sel[j]]))
             lo = j
         for n, wi in enumerate(stroke):

@@ -244,13 +244,15 @@ class ArmModel:
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, np.float64))
 
     def poses(self, q: NDArray[np.float64], frame: str = "lamp") -> NDArray[np.float64]:
-        """(N, 4, 4) poses of ``frame`` for (N, 6) configurations, vectorised (DH chain)."""
-        t = dh_forward_batch(q, self.spec.dh)
-        if frame == "lamp":
-            return t @ self.T_flange_lamp
-        if frame == "camera":
-            return t @ self.T_flange_camera
-        return t
+        """(N, 4, 4) poses of ``frame`` for (N, 6) configurations: the DH chain, compiled
+        (``planning.fk_kernel``; :func:`dh_forward_batch` is its numpy reference)."""
+        from planning.fk_kernel import dh_chain
+
+        tail = {"lamp": self.T_flange_lamp, "camera": self.T_flange_camera}.get(frame, np.eye(4))
+        dh = self.spec.dh
+        qq = np.ascontiguousarray(np.atleast_2d(np.asarray(q, np.float64)))
+        return dh_chain(qq, np.asarray(dh["a"], np.float64), np.asarray(dh["d"], np.float64),
+                        np.asarray(dh["alpha"], np.float64), np.ascontiguousarray(tail, np.float64))
 
     def pose(self, q: NDArray[np.float64], frame: str = "lamp") -> NDArray[np.float64]:
         """4x4 pose of ``frame`` ('flange', 'lamp' or 'camera') in the base frame."""

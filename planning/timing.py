@@ -31,15 +31,18 @@ class Piece:
     duration: float
     sample: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
     kind: str  # 'stroke' (lamp may be on) or 'move'
+    accel_scale: float = 1.0  # a stroke's acceleration bound as TOPPRA got it, over the margin (tightened < 1)
 
 
 def stroke_piece(
     qs: NDArray[np.float64], arm: ArmModel, max_lamp_speed: float | NDArray[np.float64], vel: NDArray[np.float64],
-    acc: NDArray[np.float64], where: str,
+    acc: NDArray[np.float64], where: str, accel_scale: float = 1.0,
 ) -> Piece:
     """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline), the
     lamp no faster than ``max_lamp_speed``: one number, or one per knot of ``qs`` (m/s,
-    linear in the path parameter between knots: the dose's speed limits)."""
+    linear in the path parameter between knots: the dose's speed limits). ``accel_scale``
+    starts the tightening where an earlier timing of the same path ended it (a re-timing
+    with slower caps then skips the attempt that would overshoot again)."""
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
@@ -72,7 +75,7 @@ def stroke_piece(
     def vlim(s: float) -> NDArray[np.float64]:
         return table[min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)].copy()
 
-    scale = 1.0
+    scale = float(accel_scale)
     for _attempt in range(6):
         cons = [
             constraint.JointVelocityConstraintVarying(vlim),
@@ -98,7 +101,7 @@ def stroke_piece(
         tt = np.clip(t, 0.0, dur)
         return np.atleast_2d(traj(tt)), np.atleast_2d(traj(tt, 1)), np.atleast_2d(traj(tt, 2))
 
-    return Piece(dur, sample, "stroke")
+    return Piece(dur, sample, "stroke", scale)
 
 
 def dwell_piece(q: NDArray[np.float64], duration: float) -> Piece:

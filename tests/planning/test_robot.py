@@ -23,6 +23,19 @@ def test_forward_kinematics_matches_independent_dh() -> None:
         assert np.abs(a.pose(q, "camera") - dh_forward(q) @ a.T_flange_camera).max() < 1e-9
 
 
+def test_batched_poses_equal_the_numpy_chain_and_pinocchio() -> None:
+    from planning.robot import dh_forward_batch
+
+    a = arm()
+    q = np.random.default_rng(3).uniform(-2 * np.pi, 2 * np.pi, (500, 6))
+    ref = dh_forward_batch(q)
+    for frame, tail in (("flange", np.eye(4)), ("lamp", a.T_flange_lamp), ("camera", a.T_flange_camera)):
+        got = a.poses(q, frame)
+        assert got.shape == (500, 4, 4) and np.abs(got - ref @ tail).max() < 1e-12
+        assert np.abs(got[17] - a.pose(q[17], frame)).max() < 1e-9
+    assert a.poses(q[0]).shape == (1, 4, 4) and a.poses(np.zeros((0, 6))).shape == (0, 4, 4)
+
+
 def test_known_pose_at_zero() -> None:
     # at q = 0 the UR10e's flange sits at x = -(0.6127 + 0.57155), y = -(0.17415 + 0.11655)
     t = dh_forward(np.zeros(6))
