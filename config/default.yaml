@@ -109,6 +109,8 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
     time_step_s: 0.04           # trajectory samples of the dose map (4 mm of lamp travel at 0.1 m/s)
     margin: 1.01                # aim this much over D (the map is already conservative by <= 1.6%)
     max_iterations: 6           # speed corrections after the first dose map
+    speed_solver: lp            # lp: every knot's speed at once, least lamp time (then corrections);
+                                # iterative: slow the knots near under-dosed samples, map after map
   sample_hz: 500.0              # trajectory.csv rate (the e-series servo rate)
   lamp_on_tolerance_m: 0.005    # lamp on only within this of the standoff...
   lamp_on_angle_deg: 5.0        # ...and facing the surface within this

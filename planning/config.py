@@ -56,6 +56,10 @@ class DoseConfig(Frozen):
     time_step_s: float = Field(0.04, ge=0.002, le=0.2)  # trajectory samples of the dose map
     margin: float = Field(1.01, ge=1.0, le=2.0)  # aim this much over the required dose
     max_iterations: int = Field(6, ge=0, le=20)  # speed corrections after the first dose map
+    # how the strokes' speeds are set: 'lp' solves for every knot's speed at once (least lamp
+    # time that doses every sample, a linear programme), then corrects; 'iterative' only
+    # slows knots near samples under the dose, map after map
+    speed_solver: Literal["lp", "iterative"] = "lp"
 
 
 class PlanningConfig(Frozen):

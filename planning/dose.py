@@ -195,6 +195,8 @@ class DoseReport:
     lower_bound_s: float
     lamp_on_s: float
     iterations: int
+    solver: str = "iterative"  # how the speeds were set: 'lp' (then corrected) or 'iterative'
+    lp_ms: float = 0.0  # the linear programme: matrix and solve
 
     @property
     def target_area_m2(self) -> float:
@@ -219,6 +221,7 @@ class DoseReport:
             "lamp_on_s": round(self.lamp_on_s, 2),
             "lamp_on_over_lower_bound": round(self.lamp_on_s / self.lower_bound_s, 3) if self.lower_bound_s > 0 else 0.0,
             "iterations": self.iterations,
+            "solver": self.solver,
         }
 
 

@@ -15,6 +15,34 @@ from numpy.typing import NDArray
 
 from selection.kernels import _grid_build, bounds  # (this import also sets numba's threading layer)
 
+
+@nb.njit(cache=True, inline="always")
+def _disc(rx: float, ry: float, rz: float, ex: float, ey: float, ez: float, nx: float, ny: float, nz: float,
+          r2: float, cut2: float) -> float:
+    """The disc's irradiance factor (times pi L: mW/cm^2) at offset r from its centre, the
+    disc emitting along e, the surface normal n; 0 beyond the cut-off or behind the disc
+    (negative where the surface faces away: the callers keep only e > 0)."""
+    d2 = rx * rx + ry * ry + rz * rz
+    if d2 > cut2:
+        return 0.0
+    h = rx * ex + ry * ey + rz * ez
+    if h <= 1e-6:
+        return 0.0
+    rho2 = max(d2 - h * h, 0.0)
+    rho = np.sqrt(rho2)
+    aa = h * h + rho2
+    root = np.sqrt(max((aa + r2) ** 2 - 4.0 * r2 * rho2, 1e-30))
+    f_par = 0.5 * (1.0 - (aa - r2) / root)
+    n_ax = -(nx * ex + ny * ey + nz * ez)
+    e = f_par * n_ax
+    if rho > 1e-6:
+        f_perp = h / (2.0 * max(rho, 1e-9)) * ((aa + r2) / root - 1.0)
+        n_dot_rel = nx * rx + ny * ry + nz * rz
+        n_in = -(n_dot_rel + n_ax * h) / max(rho, 1e-9)
+        e += f_perp * n_in
+    return e
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
                     ez: NDArray[np.float64], dt: NDArray[np.float64], radius: float, pi_l: float,
@@ -46,27 +74,78 @@ def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c
                     continue
                 for j in range(start[base + c0], start[base + c1]):
                     k = order[j]
-                    rx, ry, rz = px - c[k, 0], py - c[k, 1], pz - c[k, 2]
-                    d2 = rx * rx + ry * ry + rz * rz
-                    if d2 > cut2:
-                        continue
-                    ex, ey, ez_ = ez[k, 0], ez[k, 1], ez[k, 2]
-                    h = rx * ex + ry * ey + rz * ez_
-                    if h <= 1e-6:
-                        continue
-                    rho2 = max(d2 - h * h, 0.0)
-                    rho = np.sqrt(rho2)
-                    aa = h * h + rho2
-                    root = np.sqrt(max((aa + r2) ** 2 - 4.0 * r2 * rho2, 1e-30))
-                    f_par = 0.5 * (1.0 - (aa - r2) / root)
-                    n_ax = -(nx * ex + ny * ey + nz * ez_)
-                    e = f_par * n_ax
-                    if rho > 1e-6:
-                        f_perp = h / (2.0 * max(rho, 1e-9)) * ((aa + r2) / root - 1.0)
-                        n_dot_rel = nx * rx + ny * ry + nz * rz
-                        n_in = -(n_dot_rel + n_ax * h) / max(rho, 1e-9)
-                        e += f_perp * n_in
+                    e = _disc(px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz,
+                              r2, cut2)
                     if e > 0.0:
                         acc += dt[k] * pi_l * e
         out[i] = acc
     return out
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def dose_matrix(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
+                ez: NDArray[np.float64], dt: NDArray[np.float64], group: NDArray[np.int64],
+                group_b: NDArray[np.int64], frac_b: NDArray[np.float64], radius: float,
+                pi_l: float, cutoff: float, width: int) -> tuple[NDArray[np.int64], NDArray[np.float64], int]:
+    """The dose map split by group: each pose k shares its dose between two groups,
+    ``1 - frac_b[k]`` of it to ``group[k]`` and ``frac_b[k]`` to ``group_b[k]``; for each
+    point, up to ``width`` (group, mJ/cm^2) pairs, summed over the poses within ``cutoff``
+    (the same irradiance as :func:`dose_from_poses`). Columns unused are -1. A point with
+    more groups than ``width`` keeps the first ones and the rest is counted in the returned
+    overflow (its dose is then under-estimated, never over)."""
+    lo, hi = bounds(c)
+    dims = np.empty(3, np.int64)
+    for a in range(3):
+        dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
+    start, order = _grid_build(c, lo, cutoff, dims)
+    r2 = radius * radius
+    cut2 = cutoff * cutoff
+    n = len(points)
+    cols = np.full((n, width), -1, np.int64)
+    vals = np.zeros((n, width))
+    lost = np.zeros(n, np.int64)
+    for i in nb.prange(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        ia = int(np.floor((px - lo[0]) / cutoff))
+        ib = int(np.floor((py - lo[1]) / cutoff))
+        ic = int(np.floor((pz - lo[2]) / cutoff))
+        used = 0
+        last = 0  # the slot of the last group seen: poses of a cell come in time order
+        for a in range(max(ia - 1, 0), min(ia + 2, dims[0])):
+            for b in range(max(ib - 1, 0), min(ib + 2, dims[1])):
+                base = (a * dims[1] + b) * dims[2]
+                c0, c1 = max(ic - 1, 0), min(ic + 2, dims[2])
+                if c1 <= c0:
+                    continue
+                for j in range(start[base + c0], start[base + c1]):
+                    k = order[j]
+                    e = _disc(px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz,
+                              r2, cut2)
+                    if e <= 0.0:
+                        continue
+                    for side in range(2):
+                        if side == 0:
+                            g, share = group[k], 1.0 - frac_b[k]
+                        else:
+                            g, share = group_b[k], frac_b[k]
+                        if share <= 0.0:
+                            continue
+                        if used > 0 and cols[i, last] == g:
+                            slot = last
+                        else:
+                            slot = -1
+                            for u in range(used):
+                                if cols[i, u] == g:
+                                    slot = u
+                                    break
+                            if slot < 0:
+                                if used == width:
+                                    lost[i] += 1
+                                    continue
+                                slot = used
+                                cols[i, slot] = g
+                                used += 1
+                        vals[i, slot] += share * dt[k] * pi_l * e
+                        last = slot
+    return cols, vals, int(lost.sum())

@@ -28,7 +28,7 @@ from planning.ik import LampIk, canonical_seeds
 from planning.ordering import path_length, tsp, zigzag
 from planning.paths import joint_path
 from planning.robot import ArmModel, arm_spec
-from planning.timing import Piece, dwell_piece, move_piece, stroke_piece
+from planning.timing import MARGIN, Piece, dwell_piece, move_piece, stroke_piece
 from planning.waypoints import LampTarget, lamp_targets
 from uvd.errors import PlanningError
 
@@ -380,6 +380,18 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
     # per stroke sample: which stroke it belongs to (its time within the pieces)
     v_start = float(max((sp.max() for q_, sp in zip(stroke_qs, stroke_speed, strict=True) if q_ is not None),
                         default=spacing / max(float(stroke_speed[0][0]), 1e-9)))
+    lp = None
+    if dc.speed_solver == "lp":
+        lp = lp_speeds(traj, pieces, stroke_piece_at, stroke_qs, stroke_speed, strokes, waypoints, arm, lamp,
+                       pts[reach], nrm[reach], stride, dt, spacing, v_start, cfg, vel, acc)
+        if lp is not None:
+            traj = schedule()
+    # a correction slows the knots near a short sample by the shortfall to this power. After
+    # the programme the shortfalls are small (under 3%, where acceleration rounds the speed
+    # changes) and one strong correction ends them (measured on the benchmark table: gain 5,
+    # one correction, lamp time +0.2%; gain 1 needs six). Alone, the iterative loop's first
+    # maps are far off and a strong gain over-slows (gain 3 there: 23% more lamp time).
+    gain = 5.0 if lp is not None else 1.0
     it = 0
     for it in range(dc.max_iterations + 1):
         idx = np.flatnonzero(traj.lamp)[::stride]
@@ -399,7 +411,7 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
             si = stroke_piece_at.index(int(pc))
             qs = stroke_qs[si]
             knot = 0 if qs is None else int(np.argmin(np.abs(qs - traj.q[idx[jj]]).max(axis=1)))
-            f = min(3.0, D * dc.margin / max(dose[short[sample_k]], 1e-3 * D))
+            f = min(3.0, (D * dc.margin / max(dose[short[sample_k]], 1e-3 * D)) ** gain)
             # the lamp doses a point over the stretch of pass within its radius of it: slow the
             # nearest knot and its neighbours (knots are a quarter spacing apart)
             n_k = 1 if qs is None else len(qs)
@@ -436,8 +448,99 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
         required=D, samples=pts, normals=nrm, dose=dose, reachable=reach, sample_area_m2=area, nontarget_dose=nt_dose,
         lower_bound_s=D * float(reach.sum()) * area / lamp.power_on_plane,
         lamp_on_s=float(traj.lamp.sum()) / cfg.sample_hz, iterations=it,
+        solver="lp" if lp is not None else "iterative", lp_ms=lp.solve_ms if lp is not None else 0.0,
     )
     return traj, report
+
+
+def knot_share(qs: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                                                                         NDArray[np.float64]]:
+    """For configurations ``q`` on the joint path through the knots ``qs``: the knots before
+    and after each (k0, k1 = k0 + 1, or both the end knot) and the fraction f of the way
+    from k0 to k1, by projection on the nearer of the two segments at the nearest knot."""
+    from scipy.spatial import cKDTree
+
+    n = len(qs)
+    k = cKDTree(qs).query(q)[1]
+
+    def on(seg0: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        a, b = qs[seg0], qs[np.minimum(seg0 + 1, n - 1)]
+        d = b - a
+        f = np.clip(((q - a) * d).sum(axis=1) / np.maximum((d * d).sum(axis=1), 1e-18), 0.0, 1.0)
+        return f, np.linalg.norm(a + f[:, None] * d - q, axis=1)
+
+    fwd0 = np.minimum(k, n - 2)
+    bwd0 = np.maximum(k - 1, 0)
+    ff, df = on(fwd0)
+    fb, db = on(bwd0)
+    use_f = df <= db
+    k0 = np.where(use_f, fwd0, bwd0)
+    f = np.where(use_f, ff, fb)
+    return k0, np.minimum(k0 + 1, n - 1), f
+
+
+def lp_speeds(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
+              stroke_qs: list[NDArray[np.float64] | None], stroke_speed: list[NDArray[np.float64]],
+              strokes: list[list[int]], waypoints: list[Waypoint], arm: ArmModel, lamp: Any,
+              pts: NDArray[np.float64], nrm: NDArray[np.float64], stride: int, dt: float, spacing: float,
+              v_start: float, cfg: PlanningConfig, vel: NDArray[np.float64], acc: NDArray[np.float64]) -> Any:
+    """Every knot's lamp speed (and every lone point's dwell) at once from the linear
+    programme of ``planning.dose_lp``, then the strokes re-timed with them (in place: the
+    pieces and ``stroke_speed``). The same bounds as the correction loop: no faster than
+    the speed cap, no slower than a tenth of the sweep speed, no dwell over ten sweeps'."""
+    from planning.dose_lp import lp_time_scales
+
+    idx = np.flatnonzero(traj.lamp)[::stride]
+    if len(idx) == 0 or len(pts) == 0:
+        return None
+    poses = arm.poses(traj.q[idx], "lamp")
+    starts = np.concatenate([[0.0], np.cumsum([p.duration for p in pieces])])
+    piece_of = np.searchsorted(starts, traj.t[idx], side="right") - 1
+    group = np.full(len(idx), -1, np.int64)
+    group_b = np.zeros(len(idx), np.int64)
+    frac_b = np.zeros(len(idx))
+    # each sample's time at the reference pace: where the reference is slower than its cap
+    # (speeding up and slowing down at a stroke's ends) the model takes the cap's time, so it
+    # never counts on time that a faster cap would not keep
+    nxt = np.minimum(idx + 1, len(traj.q) - 1)
+    speed = np.linalg.norm(arm.poses(traj.q[nxt], "lamp")[:, :3, 3] - poses[:, :3, 3], axis=1) * cfg.sample_hz
+    dts = np.full(len(idx), dt)
+    first, lo, hi = [], [], []
+    n = 0
+    for si, qs in enumerate(stroke_qs):
+        sel = np.flatnonzero(piece_of == stroke_piece_at[si])
+        first.append(n)
+        if qs is None:  # a dwell: its group's w stretches the dwell time
+            group[sel] = group_b[sel] = n
+            lo.append([0.05])
+            hi.append([10.0 * spacing / v_start / float(stroke_speed[si][0])])
+            n += 1
+            continue
+        v_ref = stroke_speed[si]
+        if len(sel):
+            k0, k1, f = knot_share(qs, traj.q[idx[sel]])
+            group[sel], group_b[sel], frac_b[sel] = n + k0, n + k1, f
+            cap = MARGIN / ((1.0 - f) / v_ref[k0] + f / v_ref[k1])  # TOPPRA's cap there (pace linear)
+            dts[sel] = dt * np.minimum(1.0, speed[sel] / cap)
+        lo.append(v_ref / cfg.max_lamp_speed_m_s)
+        hi.append(v_ref / (v_start / 10.0))
+        n += len(qs)
+    keep = group >= 0
+    w_lo, w_hi = np.concatenate(lo), np.concatenate(hi)
+    res = lp_time_scales(pts, nrm, poses[keep], dts[keep], group[keep], group_b[keep], frac_b[keep], n,
+                         np.minimum(w_lo, w_hi), w_hi, lamp.radius_m,
+                         lamp.radiance, cfg.dose.required_mJ_cm2 * cfg.dose.margin)
+    if res is None:
+        return None
+    for si, qs in enumerate(stroke_qs):
+        k, g = stroke_piece_at[si], first[si]
+        if qs is None:
+            stroke_speed[si][0] = float(stroke_speed[si][0]) * res.scale[g]
+            pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
+        else:
+            stroke_speed[si][:] = stroke_speed[si] / res.scale[g:g + len(qs)]
+            pieces[k] = stroke_piece(qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale)
+    return res
 
 
 def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
@@ -614,3 +717,10 @@ def check_stroke_samples(world: CollisionWorld, traj: Trajectory, pieces: list[P
         if world.in_collision(traj.q[k]):
             pair = world.colliding_pair(traj.q[k])
             raise PlanningError(f"stroke spline at t={traj.t[k]:.2f} s collides ({pair[0]} with {pair[1]})" if pair else "stroke collides")
+
+
+
+
+
+
+

@@ -40,7 +40,7 @@ def stroke_piece(
 ) -> Piece:
     """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline), the
     lamp no faster than ``max_lamp_speed``: one number, or one per knot of ``qs`` (m/s,
-    linear in the path parameter between knots: the dose's speed limits). ``accel_scale``
+    its inverse linear in the path parameter between knots: the dose's speed limits). ``accel_scale``
     starts the tightening where an earlier timing of the same path ended it (a re-timing
     with slower caps then skips the attempt that would overshoot again)."""
     import toppra as ta
@@ -64,7 +64,10 @@ def stroke_piece(
     p_hi = (arm.poses(path(hi)))[:, :3, 3]
     lamp_per_sd = np.linalg.norm(p_hi - p_lo, axis=1) / np.maximum(hi - lo, 1e-12)
     dq_grid = np.abs(path(grid, 1))
-    cap = np.interp(grid, ss, np.broadcast_to(np.asarray(max_lamp_speed, np.float64), (len(qs),)))
+    # between knots the pace (s/m, the inverse of the speed) is linear: the time the lamp
+    # spends on a knot interval is then the mean of its ends' paces times its length, and the
+    # dose it gives grows with each knot's pace alone (what planning.dose_lp models)
+    cap = 1.0 / np.interp(grid, ss, 1.0 / np.broadcast_to(np.asarray(max_lamp_speed, np.float64), (len(qs),)))
 
     # the joint speed limits at every grid point, once (TOPPRA asks for them point by point)
     lim = np.repeat(vmax[None, :], len(grid), axis=0)

@@ -164,3 +164,65 @@ def test_the_compiled_dose_map_equals_the_numpy_one() -> None:
     err = np.abs(got - ref) / np.maximum(ref, 1e-3 * ref.max())
     assert err.max() < 1e-3 and (err < 2e-4).mean() > 0.995
     assert dose_map_compiled(lamp, poses[:0], dt[:0], pts, nrm).tolist() == [0.0] * len(pts)
+
+
+def test_the_dose_matrix_splits_the_dose_map_by_group() -> None:
+    from planning.dose_kernel import dose_from_poses, dose_matrix
+
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.3, 0.3, (800, 2))
+    pts = np.c_[xy, np.zeros(len(xy))]
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    n = 300
+    c = np.c_[np.linspace(-0.3, 0.3, n), 0.1 * np.sin(np.linspace(0, 6, n)), np.full(n, 0.038)]
+    ez = np.tile([0.0, 0.0, -1.0], (n, 1))
+    ez[::37] = [0.0, 0.0, 1.0]  # some face away
+    dt = rng.uniform(0.02, 0.05, n)
+    g0 = np.sort(rng.integers(0, 40, n))
+    g1 = np.minimum(g0 + 1, 39)
+    f = rng.uniform(0, 1, n)
+    args = (0.0625, np.pi * LAMP.radiance, 0.15)
+    cols, vals, lost = dose_matrix(pts, nrm, c, ez, dt, g0, g1, f, *args, 64)
+    assert lost == 0 and (cols >= -1).all()
+    # every row sums to the dose map; each group's column is the map of its share of the poses
+    assert np.allclose(vals.sum(axis=1), dose_from_poses(pts, nrm, c, ez, dt, *args), rtol=1e-12, atol=1e-12)
+    for g in (0, 7, 39):
+        share = dt * ((1 - f) * (g0 == g) + f * (g1 == g))
+        col = np.where(cols == g, vals, 0.0).sum(axis=1)
+        assert np.allclose(col, dose_from_poses(pts, nrm, c, ez, share, *args), rtol=1e-12, atol=1e-12)
+    # too few columns: the dose is under-stated, never over
+    cols2, vals2, lost2 = dose_matrix(pts, nrm, c, ez, dt, g0, g1, f, *args, 3)
+    assert lost2 > 0 and (vals2.sum(axis=1) <= vals.sum(axis=1) + 1e-12).all()
+
+
+def test_knot_share_places_configurations_between_their_knots() -> None:
+    from planning.planner import knot_share
+
+    qs = np.cumsum(np.r_[np.zeros((1, 6)), np.random.default_rng(2).uniform(0.01, 0.05, (9, 6))], axis=0)
+    k = np.array([0, 3, 3, 8, 8])
+    f = np.array([0.0, 0.25, 0.9, 0.5, 1.0])
+    q = qs[k] + f[:, None] * (qs[k + 1] - qs[k])
+    k0, k1, got = knot_share(qs, q)
+    # each point is found on its segment (an end of one is the start of the next: the same place)
+    at = qs[k0] + got[:, None] * (qs[k1] - qs[k0])
+    assert np.allclose(at, q, atol=1e-12) and (k1 == k0 + 1).all()
+    k0, k1, got = knot_share(qs, qs[[-1]] + 0.001)  # past the end: the last segment's end
+    assert k1[0] == len(qs) - 1 and got[0] == pytest.approx(1.0)
+
+
+def test_the_linear_programme_doses_with_less_lamp_time_than_the_iterative_loop() -> None:
+    xs = np.arange(0.665, 0.95, 0.07)
+    ys = np.arange(-0.105, 0.11, 0.07)
+    x, y = np.meshgrid(xs, ys)
+    pts = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    table = BoxObstacle(name="table", size_m=(0.4, 0.4, 0.05), center_m=(0.8, 0.0, -0.026))
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    runs = {}
+    for solver in ("lp", "iterative"):
+        cfg = PlanningConfig(obstacles=(table,), ordering="zigzag", dose=DoseConfig(speed_solver=solver))
+        runs[solver] = plan(pts, nrm, cfg).dose
+    lp, it = runs["lp"], runs["iterative"]
+    assert lp.solver == "lp" and it.solver == "iterative" and lp.lp_ms > 0
+    assert lp.covered_fraction >= max(0.99, it.covered_fraction - 0.005)
+    assert lp.lamp_on_s <= 1.01 * it.lamp_on_s
+    assert lp.lamp_on_s >= lp.lower_bound_s
