@@ -8,8 +8,9 @@ first run of a fresh install takes a few seconds more.
 
 * :func:`voxel_winners`: for each occupied voxel, the real point nearest its centroid
   (lowest index on ties), two O(N) passes with a hash of the occupied voxels.
-* :func:`window_sums`: integral images of (x, y, z, |p|^2, count) over the pixel grid and the
-  (2R+1)^2 window sums at each point: the SOR estimate's inputs, O(H W + N).
+* :func:`window_sums` / :func:`window_estimate`: integral images of (x, y, z, |p|^2, count)
+  over the pixel grid and the (2R+1)^2 window sums at each point, or straight the SOR
+  estimate from them, O(H W + N).
 * :class:`CellGrid` / :func:`knn_mean`: a counting-sorted 3-D cell grid and the exact mean
   distance to the k nearest neighbours of chosen points, by rings of cells grown until the
   k-th distance is provably inside the searched cube.
@@ -131,26 +132,50 @@ def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m:
     return np.sort(win)
 
 
+@nb.njit(parallel=True, **_JIT)
+def _integral(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int) -> NDArray[np.float64]:
+    """Integral images of (x, y, z, |p|^2, count), channel last: (h + 1, w + 1, 5). Rows are
+    summed in parallel, then columns in parallel blocks; every element is written once by
+    the row pass (no separate zeroing of the 12 MB a 640x480 frame takes)."""
+    lut = np.full(h * w, -1, np.int64)
+    for i in range(len(pixel_index)):
+        lut[pixel_index[i]] = i
+    s = np.empty((h + 1, w + 1, 5))
+    s[0, :, :] = 0.0
+    for v in nb.prange(h):
+        acc0 = acc1 = acc2 = acc3 = acc4 = 0.0
+        s[v + 1, 0, :] = 0.0
+        for u in range(w):
+            j = lut[v * w + u]
+            if j >= 0:
+                x, y, z = points[j, 0], points[j, 1], points[j, 2]
+                acc0 += x
+                acc1 += y
+                acc2 += z
+                acc3 += x * x + y * y + z * z
+                acc4 += 1.0
+            s[v + 1, u + 1, 0] = acc0
+            s[v + 1, u + 1, 1] = acc1
+            s[v + 1, u + 1, 2] = acc2
+            s[v + 1, u + 1, 3] = acc3
+            s[v + 1, u + 1, 4] = acc4
+    blocks = 16
+    per = (w + 1 + blocks - 1) // blocks
+    for bl in nb.prange(blocks):
+        u0, u1 = bl * per, min((bl + 1) * per, w + 1)
+        for v in range(1, h + 1):
+            for u in range(u0, u1):
+                for c in range(5):
+                    s[v, u, c] += s[v - 1, u, c]
+    return s
+
+
 @nb.njit(**_JIT)
 def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int,
                 r: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per point, the sums of (x, y, z, |p|^2) (N, 4) and the count (N,) of the points whose
     pixels lie in the (2r+1)^2 window around its pixel (clipped at the image border)."""
-    s = np.zeros((5, h + 1, w + 1))
-    for i in range(len(points)):
-        v, u = pixel_index[i] // w + 1, pixel_index[i] % w + 1
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        s[0, v, u] = x
-        s[1, v, u] = y
-        s[2, v, u] = z
-        s[3, v, u] = x * x + y * y + z * z
-        s[4, v, u] = 1.0
-    for c in range(5):  # integral images, in place
-        for v in range(1, h + 1):
-            row = 0.0
-            for u in range(1, w + 1):
-                row += s[c, v, u]
-                s[c, v, u] = s[c, v - 1, u] + row
+    s = _integral(points, pixel_index, h, w)
     sums = np.empty((len(points), 4))
     cnt = np.empty(len(points))
     for i in range(len(points)):
@@ -158,9 +183,32 @@ def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: 
         v0, v1 = max(v - r, 0), min(v + r + 1, h)
         u0, u1 = max(u - r, 0), min(u + r + 1, w)
         for c in range(4):
-            sums[i, c] = s[c, v1, u1] - s[c, v0, u1] - s[c, v1, u0] + s[c, v0, u0]
-        cnt[i] = s[4, v1, u1] - s[4, v0, u1] - s[4, v1, u0] + s[4, v0, u0]
+            sums[i, c] = s[v1, u1, c] - s[v0, u1, c] - s[v1, u0, c] + s[v0, u0, c]
+        cnt[i] = s[v1, u1, 4] - s[v0, u1, 4] - s[v1, u0, 4] + s[v0, u0, 4]
     return sums, cnt
+
+
+@nb.njit(parallel=True, **_JIT)
+def window_estimate(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int,
+                    k: int) -> NDArray[np.float64]:
+    """The SOR estimate of every point in one pass over the window sums: the RMS distance
+    to the n target points of its (2r+1)^2 window, times sqrt(k / n) (the radius that would
+    hold k points at that density; ``selection.outliers``)."""
+    s = _integral(points, pixel_index, h, w)
+    out = np.empty(len(points))
+    for i in nb.prange(len(points)):
+        v, u = pixel_index[i] // w, pixel_index[i] % w
+        v0, v1 = max(v - r, 0), min(v + r + 1, h)
+        u0, u1 = max(u - r, 0), min(u + r + 1, w)
+        sx = s[v1, u1, 0] - s[v0, u1, 0] - s[v1, u0, 0] + s[v0, u0, 0]
+        sy = s[v1, u1, 1] - s[v0, u1, 1] - s[v1, u0, 1] + s[v0, u0, 1]
+        sz = s[v1, u1, 2] - s[v0, u1, 2] - s[v1, u0, 2] + s[v0, u0, 2]
+        sq = s[v1, u1, 3] - s[v0, u1, 3] - s[v1, u0, 3] + s[v0, u0, 3]
+        n = max(s[v1, u1, 4] - s[v0, u1, 4] - s[v1, u0, 4] + s[v0, u0, 4], 1.0)
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        msd = (sq - 2.0 * (x * sx + y * sy + z * sz) + n * (x * x + y * y + z * z)) / n
+        out[i] = np.sqrt(max(msd, 0.0) * (k / n))
+    return out
 
 
 @nb.njit(**_JIT)
@@ -234,6 +282,20 @@ def _sum_smallest(buf: NDArray[np.float64], n: int, k: int) -> tuple[float, floa
     return acc, kth
 
 
+@nb.njit(**_JIT)
+def _add_cells(pts: NDArray[np.float64], start: NDArray[np.int64], dims: NDArray[np.int64], a: int, b: int,
+               c0: int, c1: int, px: float, py: float, pz: float, buf: NDArray[np.float64], n: int) -> int:
+    """Append the squared distances of the points of cells (a, b, c0..c1-1) to buf[n:]."""
+    base = (a * dims[1] + b) * dims[2]
+    for j in range(start[base + c0], start[base + c1]):
+        dx = pts[j, 0] - px
+        dy = pts[j, 1] - py
+        dz = pts[j, 2] - pz
+        buf[n] = dx * dx + dy * dy + dz * dz
+        n += 1
+    return n
+
+
 @nb.njit(parallel=True, **_JIT)
 def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np.float64], cell_m: float,
               dims: NDArray[np.int64], queries: NDArray[np.float64], k: int, max_ring: int,
@@ -247,18 +309,21 @@ def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np
             ca = min(max(int((px - lo[0]) / cell_m), 0), dims[0] - 1)
             cb = min(max(int((py - lo[1]) / cell_m), 0), dims[1] - 1)
             cc = min(max(int((pz - lo[2]) / cell_m), 0), dims[2] - 1)
+            n = _add_cells(pts, start, dims, ca, cb, cc, cc + 1, px, py, pz, buf, 0)
             for ring in range(1, max_ring + 1):
-                n = 0
+                # the shell of cells at Chebyshev distance ``ring`` from the query's cell: the
+                # distances gathered so far stay in buf (a quickselect only reorders them)
+                c_lo, c_hi = max(cc - ring, 0), min(cc + ring + 1, dims[2])
                 for a in range(max(ca - ring, 0), min(ca + ring + 1, dims[0])):
                     for b in range(max(cb - ring, 0), min(cb + ring + 1, dims[1])):
-                        base = (a * dims[1] + b) * dims[2]
-                        c0, c1 = max(cc - ring, 0), min(cc + ring + 1, dims[2])
-                        for j in range(start[base + c0], start[base + c1]):
-                            dx = pts[j, 0] - px
-                            dy = pts[j, 1] - py
-                            dz = pts[j, 2] - pz
-                            buf[n] = dx * dx + dy * dy + dz * dz
-                            n += 1
+                        if a == ca - ring or a == ca + ring or b == cb - ring or b == cb + ring:
+                            if c_hi > c_lo:
+                                n = _add_cells(pts, start, dims, a, b, c_lo, c_hi, px, py, pz, buf, n)
+                        else:
+                            if cc - ring >= 0:
+                                n = _add_cells(pts, start, dims, a, b, cc - ring, cc - ring + 1, px, py, pz, buf, n)
+                            if cc + ring < dims[2]:
+                                n = _add_cells(pts, start, dims, a, b, cc + ring, cc + ring + 1, px, py, pz, buf, n)
                 if n < k and n < len(pts):
                     continue
                 kk = min(k, n)
@@ -278,7 +343,7 @@ def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np
                     margin = min(margin, pz - (lo[2] + (cc - ring) * cell_m))
                 if cc + ring + 1 < dims[2]:
                     margin = min(margin, lo[2] + (cc + ring + 1) * cell_m - pz)
-                if kth <= margin * margin:
+                if kth <= margin * margin or n >= len(pts):
                     out[qi] = acc / kk
                     break
     return out
@@ -385,3 +450,4 @@ def window_normals(points: NDArray[np.float64], lut: NDArray[np.int64], h: int, 
         _, vecs = np.linalg.eigh(cov)
         out[i] = vecs[:, 0]
     return out
+

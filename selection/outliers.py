@@ -52,16 +52,13 @@ def sor_decide(means: NDArray[np.float64], std_ratio: float) -> NDArray[np.bool_
 def _window_estimate(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], shape: tuple[int, int], k: int, radius_px: int
 ) -> NDArray[np.float64]:
-    from selection.kernels import window_sums
+    from selection.kernels import window_estimate
 
     h, w = shape
     if len(pixel_index) and (pixel_index.min() < 0 or pixel_index.max() >= h * w):
         raise ValueError(f"pixel_index out of the {w}x{h} frame")  # the compiled loop does not check
-    s, n = window_sums(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(pixel_index, np.int64), h, w, radius_px)
-    n = np.maximum(n, 1.0)
-    p = points
-    msd = (s[:, 3] - 2.0 * (p * s[:, :3]).sum(axis=1) + n * (p * p).sum(axis=1)) / n
-    return np.sqrt(np.maximum(msd, 0.0) * (k / n))
+    return window_estimate(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(pixel_index, np.int64),
+                           h, w, radius_px, k)
 
 
 def sor_image(
@@ -93,8 +90,10 @@ def sor_image(
     from selection.kernels import CellGrid, knn_mean
 
     # exact k-NN by a cell grid whose cells are about the k-th neighbour's distance (1.5x
-    # the mean distance for points spread over a surface): one ring of cells mostly suffices
-    grid = CellGrid(points, max(2.0 * float(np.median(est)), 1e-4))
+    # the mean distance for points spread over a surface): one ring of cells mostly suffices,
+    # and a search that needs more adds only the next shell (measured: 1.5 x the median
+    # estimate beats 0.6 to 2.0 on both frames; a finer grid meets the cap on cells)
+    grid = CellGrid(points, max(1.5 * float(np.median(est)), 1e-4))
 
     def exact(which: NDArray[np.int64]) -> NDArray[np.float64]:
         return knn_mean(grid, points[which], k)
