@@ -138,8 +138,9 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
         v.validate(e)
     transitions = [(e["from"], e["to"]) for e in events if e["kind"] == "transition"]
     assert transitions == list(zip(ORDER[:-1], ORDER[1:], strict=True))
-    # at least 10 Hz during motion, with no long gap
-    t_exec = [t for t, m in status if m["state"] == "EXECUTE"]
+    # at least 10 Hz during motion, with no long gap: on the publisher's clock (the time each
+    # message carries), so the test process's own scheduling under load is not measured
+    t_exec = [m["time"] for _, m in status if m["state"] == "EXECUTE"]
     assert len(t_exec) > 20 and (len(t_exec) - 1) / (t_exec[-1] - t_exec[0]) >= 10.0
     assert np.diff(t_exec).max() < 0.12
     # progress rises to 1 with every point done, the lamp was on during EXECUTE only
