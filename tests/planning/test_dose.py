@@ -94,12 +94,17 @@ def test_parallel_passes_at_the_sweep_speed_give_the_dose_between_them() -> None
     assert d.min() >= D * 0.99
 
 
-def test_plan_delivers_the_dose_on_a_small_table() -> None:
+def small_table() -> tuple[np.ndarray, BoxObstacle]:
+    """Cleaning points 70 mm apart on a 0.3 m x 0.2 m patch of a small table, and the table."""
     xs = np.arange(0.665, 0.95, 0.07)
     ys = np.arange(-0.105, 0.11, 0.07)
     x, y = np.meshgrid(xs, ys)
     pts = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    table = BoxObstacle(name="table", size_m=(0.4, 0.4, 0.05), center_m=(0.8, 0.0, -0.026))
+    return pts, BoxObstacle(name="table", size_m=(0.4, 0.4, 0.05), center_m=(0.8, 0.0, -0.026))
+
+
+def test_plan_delivers_the_dose_on_a_small_table() -> None:
+    pts, table = small_table()
     cfg = PlanningConfig(obstacles=(table,), ordering="zigzag")
     p = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg)
     s = p.dose.summary()
@@ -211,11 +216,7 @@ def test_knot_share_places_configurations_between_their_knots() -> None:
 
 
 def test_the_linear_programme_doses_with_less_lamp_time_than_the_iterative_loop() -> None:
-    xs = np.arange(0.665, 0.95, 0.07)
-    ys = np.arange(-0.105, 0.11, 0.07)
-    x, y = np.meshgrid(xs, ys)
-    pts = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    table = BoxObstacle(name="table", size_m=(0.4, 0.4, 0.05), center_m=(0.8, 0.0, -0.026))
+    pts, table = small_table()
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     runs = {}
     for solver in ("lp", "iterative"):
