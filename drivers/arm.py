@@ -126,11 +126,12 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             ctrl.servoStop(10.0)
         except Exception:  # noqa: BLE001
             pass
-        if kind in ("program-stopped", "disconnect"):
-            # the interfaces see the controller on separate links: give the safety state a
-            # moment to arrive, then name the cause (lamp and servo are already stopped and the
-            # caller was told; only the name waits: up to NAMING_S, as the simulator's state
-            # can pause 100 ms and more under load)
+        if kind in ("program-stopped", "disconnect", "servo-refused"):
+            # the interfaces see the controller on separate links (the control interface may
+            # see a safety stop first, and refuse servoJ): give the safety state a moment to
+            # arrive on the receive link, then name the cause (lamp and servo are already
+            # stopped and the caller was told; only the name waits: up to NAMING_S, as the
+            # simulator's state can pause 100 ms and more under load)
             deadline = time.monotonic() + NAMING_S
             while time.monotonic() < deadline:
                 try:
