@@ -126,6 +126,16 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
             ctrl.servoStop(10.0)
         except Exception:  # noqa: BLE001
             pass
+        if kind == "disconnect":
+            # ur_rtde reconnects within milliseconds, and a reconnected link's inputs satisfy
+            # the script's watchdog: the program would run on with the output as it was.
+            # Stop the script (the controller then drops its outputs) and switch the lamp off
+            # again, now that the links may be back
+            try:
+                ctrl.stopScript()
+            except Exception:  # noqa: BLE001 - still down: the watchdog stops the program
+                pass
+            lamp_off()
         if kind in ("program-stopped", "disconnect", "servo-refused"):
             # the interfaces see the controller on separate links (the control interface may
             # see a safety stop first, and refuse servoJ): give the safety state a moment to
