@@ -43,6 +43,20 @@ def _disc(rx: float, ry: float, rz: float, ex: float, ey: float, ez: float, nx: 
     return e
 
 
+@nb.njit(cache=True, nogil=True)
+def _pose_grid(c: NDArray[np.float64], cutoff: float) -> tuple[NDArray[np.float64], NDArray[np.int64],
+                                                              NDArray[np.int64], NDArray[np.int64]]:
+    """The poses' cell grid of both kernels: cubic cells of the cut-off over the poses'
+    bounding box (corner, dims, cell starts, pose order). Each kernel then walks the 27 cells
+    around a point; that walk is written in each (numba has no generators to share it)."""
+    lo, hi = bounds(c)
+    dims = np.empty(3, np.int64)
+    for a in range(3):
+        dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
+    start, order = _grid_build(c, lo, cutoff, dims)
+    return lo, dims, start, order
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
                     ez: NDArray[np.float64], dt: NDArray[np.float64], radius: float, pi_l: float,
@@ -50,11 +64,7 @@ def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c
     """mJ/cm^2 at each point: sum over poses k of dt[k] * E_k(point), E_k the irradiance of
     the disc centred at c[k] emitting along ez[k], where the point is in front of the disc
     (h > 1e-6) and within ``cutoff`` of its centre."""
-    lo, hi = bounds(c)  # the poses' cell grid
-    dims = np.empty(3, np.int64)
-    for a in range(3):
-        dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
-    start, order = _grid_build(c, lo, cutoff, dims)  # the poses counting-sorted by cell
+    lo, dims, start, order = _pose_grid(c, cutoff)  # the poses counting-sorted by cell
 
     r2 = radius * radius
     cut2 = cutoff * cutoff
@@ -93,11 +103,7 @@ def dose_matrix(points: NDArray[np.float64], normals: NDArray[np.float64], c: ND
     (the same irradiance as :func:`dose_from_poses`). Columns unused are -1. A point with
     more groups than ``width`` keeps the first ones and the rest is counted in the returned
     overflow (its dose is then under-estimated, never over)."""
-    lo, hi = bounds(c)
-    dims = np.empty(3, np.int64)
-    for a in range(3):
-        dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
-    start, order = _grid_build(c, lo, cutoff, dims)
+    lo, dims, start, order = _pose_grid(c, cutoff)  # the poses counting-sorted by cell
     r2 = radius * radius
     cut2 = cutoff * cutoff
     n = len(points)
