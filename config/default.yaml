@@ -60,8 +60,8 @@ selection:                      # the paper's Algorithm 1 (cleaning points) plus
   sor_method: image             # image (fast, approximates; >= 99% identical decisions) | exact
   sor_nb_neighbors: 300         # statistical outlier removal on the target (FusionVision's values)
   sor_std_ratio: 2.0
-  sor_window_px: 6              # image path: window radius of the first estimate
-  sor_refine_band: 0.05         # image path: estimates this near the threshold are recomputed exactly
+  sor_window_px: 9              # image path: window radius of the first estimate
+  sor_refine_band: 0.03         # image path: estimates this near the threshold are recomputed exactly
   sor_calib_samples: 400        # image path: exact values that calibrate the estimate per range
                                 # (0: the O(N) estimate alone, about 2x faster, 98.6-99.0% agreement)
   voxel_target_m: 0.07          # v_t: spacing of cleaning points (half to full lamp diameter)

@@ -17,8 +17,8 @@ class SelectionConfig(Frozen):
     sor_method: Literal["image", "exact"] = "image"
     sor_nb_neighbors: int = Field(300, ge=1, le=5000)
     sor_std_ratio: float = Field(2.0, gt=0.0, le=10.0)
-    sor_window_px: int = Field(6, ge=1, le=50)
-    sor_refine_band: float = Field(0.05, ge=0.0, le=1.0)
+    sor_window_px: int = Field(9, ge=1, le=50)
+    sor_refine_band: float = Field(0.03, ge=0.0, le=1.0)
     sor_calib_samples: int = Field(400, ge=0, le=100_000)
     voxel_target_m: float = Field(0.07, gt=0.0, le=1.0)
     voxel_nontarget_m: float = Field(0.01, gt=0.0, le=1.0)

@@ -170,15 +170,18 @@ def _integral(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: in
     return s
 
 
-@nb.njit(**_JIT)
+@nb.njit(parallel=True, **_JIT)
 def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int,
                 r: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per point, the sums of (x, y, z, |p|^2) (N, 4) and the count (N,) of the points whose
-    pixels lie in the (2r+1)^2 window around its pixel (clipped at the image border)."""
+    pixels lie in the (2r+1)^2 window around its pixel (clipped at the image border).
+
+    Parallel like its callee: a serial kernel calling the parallel ``_integral`` crashed
+    when loaded from numba's disk cache in a fresh process (numba 0.68.1)."""
     s = _integral(points, pixel_index, h, w)
     sums = np.empty((len(points), 4))
     cnt = np.empty(len(points))
-    for i in range(len(points)):
+    for i in nb.prange(len(points)):
         v, u = pixel_index[i] // w, pixel_index[i] % w
         v0, v1 = max(v - r, 0), min(v + r + 1, h)
         u0, u1 = max(u - r, 0), min(u + r + 1, w)
@@ -211,9 +214,63 @@ def window_estimate(points: NDArray[np.float64], pixel_index: NDArray[np.int64],
     return out
 
 
+@nb.njit(parallel=True, **_JIT)
+def calibrated_means(est: NDArray[np.float64], points: NDArray[np.float64], origin: NDArray[np.float64],
+                     centres: NDArray[np.float64], gains: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The SOR estimate times a gain interpolated on the range from ``origin`` (``centres``
+    ascending, ``gains``; constant beyond either end, as ``np.interp``)."""
+    n = len(est)
+    means = np.empty(n)
+    m = len(centres)
+    for i in nb.prange(n):
+        dx, dy, dz = points[i, 0] - origin[0], points[i, 1] - origin[1], points[i, 2] - origin[2]
+        r = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if m == 0:
+            g = 1.0
+        elif r <= centres[0]:
+            g = gains[0]
+        elif r >= centres[m - 1]:
+            g = gains[m - 1]
+        else:
+            j = 1
+            while centres[j] < r:
+                j += 1
+            f = (r - centres[j - 1]) / (centres[j] - centres[j - 1]) if centres[j] > centres[j - 1] else 1.0
+            g = gains[j - 1] + f * (gains[j] - gains[j - 1])
+        means[i] = est[i] * g
+    return means
+
+
+@nb.njit(**_JIT)
+def between(values: NDArray[np.float64], lo: float, hi: float, skip: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """Indices, ascending, of the values strictly between lo and hi whose ``skip`` is False."""
+    out = np.empty(len(values), np.int64)
+    c = 0
+    for i in range(len(values)):
+        if not skip[i] and lo < values[i] < hi:
+            out[c] = i
+            c += 1
+    return out[:c]
+
+
+@nb.njit(parallel=True, **_JIT)
+def sor_threshold(means: NDArray[np.float64], std_ratio: float) -> float:
+    """mean + std_ratio * sample std of the means (two passes: no cancellation)."""
+    n = len(means)
+    acc = 0.0
+    for i in nb.prange(n):
+        acc += means[i]
+    mu = acc / n
+    ss = 0.0
+    for i in nb.prange(n):
+        ss += (means[i] - mu) ** 2
+    return mu + std_ratio * np.sqrt(ss / max(n - 1, 1))
+
+
 @nb.njit(**_JIT)
 def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
-                dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+                dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Counting sort of the points into cells: (start (n_cells + 1,), the points cell by cell)."""
     n_cells = dims[0] * dims[1] * dims[2]
     start = np.zeros(n_cells + 1, np.int64)
     key = np.empty(len(points), np.int64)
@@ -226,26 +283,29 @@ def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: fl
     for j in range(n_cells):
         start[j + 1] += start[j]
     fill = start[:-1].copy()
-    order = np.empty(len(points), np.int64)
+    out = np.empty((len(points), 3))
     for i in range(len(points)):
-        order[fill[key[i]]] = i
-        fill[key[i]] += 1
-    return start, order
+        j = fill[key[i]]
+        out[j, 0] = points[i, 0]
+        out[j, 1] = points[i, 1]
+        out[j, 2] = points[i, 2]
+        fill[key[i]] = j + 1
+    return start, out
 
 
 class CellGrid:
     """Points counting-sorted into cubic cells of ``cell_m`` over their bounding box."""
 
     def __init__(self, points: NDArray[np.float64], cell_m: float, max_cells: int = 2_000_000):
-        self.points = np.ascontiguousarray(points, np.float64)
-        lo, hi = bounds(self.points)
+        pts = np.ascontiguousarray(points, np.float64)
+        lo, hi = bounds(pts)
         ext = np.maximum(hi - lo, 1e-9)
         cell_m = max(cell_m, float(np.cbrt(np.prod(ext) / max_cells)))  # bounded memory
         self.cell_m = cell_m
         self.lo = lo
         self.dims = (np.floor(ext / cell_m).astype(np.int64) + 1)
-        self.start, self.order = _grid_build(self.points, lo, cell_m, self.dims)
-        self.sorted = np.ascontiguousarray(self.points[self.order])  # cell by cell: the searches stream
+        # cell by cell: a search streams through memory
+        self.start, self.sorted = _grid_build(pts, lo, cell_m, self.dims)
 
 
 @nb.njit(**_JIT)
@@ -282,82 +342,140 @@ def _sum_smallest(buf: NDArray[np.float64], n: int, k: int) -> tuple[float, floa
     return acc, kth
 
 
+#: buckets of the k-smallest selection (see :func:`_sum_k_smallest`)
+_BUCKETS = 128
+#: a ball that holds fewer than k points grows by 1.15 sqrt(k / n) (a surface's count goes as
+#: r^2), within these bounds: a large step overshoots far (an isolated point's ball that
+#: reaches a surface), costing more than the few extra tries of small ones (measured: the mug
+#: frame's tail 7.2 ms at 4x, 2.8 at 1.4x)
+GROW_MIN, GROW_MAX = 1.25, 1.4
+
+
 @nb.njit(**_JIT)
-def _add_cells(pts: NDArray[np.float64], start: NDArray[np.int64], dims: NDArray[np.int64], a: int, b: int,
-               c0: int, c1: int, px: float, py: float, pz: float, buf: NDArray[np.float64], n: int) -> int:
-    """Append the squared distances of the points of cells (a, b, c0..c1-1) to buf[n:]."""
-    base = (a * dims[1] + b) * dims[2]
-    for j in range(start[base + c0], start[base + c1]):
-        dx = pts[j, 0] - px
-        dy = pts[j, 1] - py
-        dz = pts[j, 2] - pz
-        buf[n] = dx * dx + dy * dy + dz * dz
-        n += 1
+def _sum_k_smallest(buf: NDArray[np.float64], n: int, k: int, top: float, counts: NDArray[np.int64],
+                    spare: NDArray[np.float64]) -> float:
+    """Sum of the square roots of the k smallest of buf[:n], all in [0, top].
+
+    The values are squared distances within a ball: on a surface they spread evenly over
+    [0, top] (the area within d grows as d^2), so equal buckets of [0, top] hold about n / B
+    each. One pass counts them; a second sums the buckets wholly below the k-th value and
+    sets aside the one bucket that holds it, whose few values a quickselect finishes. Any
+    spread is exact, an uneven one only slower (at worst one quickselect of all)."""
+    nb_ = len(counts)
+    counts[:] = 0
+    scale = nb_ / top if top > 0.0 else 0.0
+    for i in range(n):
+        counts[min(int(buf[i] * scale), nb_ - 1)] += 1
+    cum = 0
+    edge = 0
+    while cum + counts[edge] < k:
+        cum += counts[edge]
+        edge += 1
+    acc = 0.0
+    m = 0
+    for i in range(n):
+        b = min(int(buf[i] * scale), nb_ - 1)
+        if b < edge:
+            acc += np.sqrt(buf[i])
+        elif b == edge:
+            spare[m] = buf[i]
+            m += 1
+    if k > cum:
+        rest, _ = _sum_smallest(spare, m, k - cum)
+        acc += rest
+    return acc
+
+
+@nb.njit(**_JIT)
+def _gather_ball(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np.float64], cell_m: float,
+                 dims: NDArray[np.int64], px: float, py: float, pz: float, r: float,
+                 buf: NDArray[np.float64]) -> int:
+    """Write to buf the squared distances of every grid point within ``r`` of (px, py, pz);
+    return how many. Only the cells the ball reaches are read: per column of cells (a, b)
+    the run of cells along z that the ball's chord crosses, one contiguous slice."""
+    r2 = r * r
+    a0 = max(int(np.floor((px - r - lo[0]) / cell_m)), 0)
+    a1 = min(int(np.floor((px + r - lo[0]) / cell_m)), dims[0] - 1)
+    b0 = max(int(np.floor((py - r - lo[1]) / cell_m)), 0)
+    b1 = min(int(np.floor((py + r - lo[1]) / cell_m)), dims[1] - 1)
+    n = 0
+    for a in range(a0, a1 + 1):
+        xa = lo[0] + a * cell_m
+        dx = xa - px if px < xa else (px - xa - cell_m if px > xa + cell_m else 0.0)
+        for b in range(b0, b1 + 1):
+            yb = lo[1] + b * cell_m
+            dy = yb - py if py < yb else (py - yb - cell_m if py > yb + cell_m else 0.0)
+            rem = r2 - dx * dx - dy * dy
+            if rem < 0.0:
+                continue
+            rz = np.sqrt(rem)
+            c0 = max(int(np.floor((pz - rz - lo[2]) / cell_m)), 0)
+            c1 = min(int(np.floor((pz + rz - lo[2]) / cell_m)), dims[2] - 1)
+            if c1 < c0:
+                continue
+            base = (a * dims[1] + b) * dims[2]
+            for j in range(start[base + c0], start[base + c1 + 1]):
+                ex = pts[j, 0] - px
+                ey = pts[j, 1] - py
+                ez = pts[j, 2] - pz
+                d = ex * ex + ey * ey + ez * ez
+                if d <= r2:
+                    buf[n] = d
+                    n += 1
     return n
 
 
 @nb.njit(parallel=True, **_JIT)
 def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np.float64], cell_m: float,
-              dims: NDArray[np.int64], queries: NDArray[np.float64], k: int, max_ring: int,
+              dims: NDArray[np.int64], queries: NDArray[np.float64], radius: NDArray[np.float64], k: int,
               n_threads: int) -> NDArray[np.float64]:
     out = np.full(len(queries), np.nan)
+    kk = min(k, len(pts))
+    # a ball this large holds the whole grid's box, wherever its centre
+    lo_q, hi_q = bounds(queries)
+    span = 0.0
+    for a in range(3):
+        far = max(abs(lo[a] + dims[a] * cell_m - lo_q[a]), abs(hi_q[a] - lo[a]), abs(lo_q[a] - lo[a]),
+                  abs(lo[a] + dims[a] * cell_m - hi_q[a]))
+        span += far * far
+    span = np.sqrt(span)
     chunk = (len(queries) + n_threads - 1) // n_threads
     for t in nb.prange(n_threads):
         buf = np.empty(len(pts))
+        spare = np.empty(len(pts))
+        counts = np.zeros(_BUCKETS, np.int64)
         for qi in range(t * chunk, min((t + 1) * chunk, len(queries))):
             px, py, pz = queries[qi, 0], queries[qi, 1], queries[qi, 2]
-            ca = min(max(int((px - lo[0]) / cell_m), 0), dims[0] - 1)
-            cb = min(max(int((py - lo[1]) / cell_m), 0), dims[1] - 1)
-            cc = min(max(int((pz - lo[2]) / cell_m), 0), dims[2] - 1)
-            n = _add_cells(pts, start, dims, ca, cb, cc, cc + 1, px, py, pz, buf, 0)
-            for ring in range(1, max_ring + 1):
-                # the shell of cells at Chebyshev distance ``ring`` from the query's cell: the
-                # distances gathered so far stay in buf (a quickselect only reorders them)
-                c_lo, c_hi = max(cc - ring, 0), min(cc + ring + 1, dims[2])
-                for a in range(max(ca - ring, 0), min(ca + ring + 1, dims[0])):
-                    for b in range(max(cb - ring, 0), min(cb + ring + 1, dims[1])):
-                        if a == ca - ring or a == ca + ring or b == cb - ring or b == cb + ring:
-                            if c_hi > c_lo:
-                                n = _add_cells(pts, start, dims, a, b, c_lo, c_hi, px, py, pz, buf, n)
-                        else:
-                            if cc - ring >= 0:
-                                n = _add_cells(pts, start, dims, a, b, cc - ring, cc - ring + 1, px, py, pz, buf, n)
-                            if cc + ring < dims[2]:
-                                n = _add_cells(pts, start, dims, a, b, cc + ring, cc + ring + 1, px, py, pz, buf, n)
-                if n < k and n < len(pts):
-                    continue
-                kk = min(k, n)
-                acc, kth = _sum_smallest(buf, n, kk)
-                # the cube of cells searched holds every point closer than its nearest face
-                # (a face on the grid's border has nothing beyond it)
-                margin = np.inf
-                if ca - ring > 0:
-                    margin = min(margin, px - (lo[0] + (ca - ring) * cell_m))
-                if ca + ring + 1 < dims[0]:
-                    margin = min(margin, lo[0] + (ca + ring + 1) * cell_m - px)
-                if cb - ring > 0:
-                    margin = min(margin, py - (lo[1] + (cb - ring) * cell_m))
-                if cb + ring + 1 < dims[1]:
-                    margin = min(margin, lo[1] + (cb + ring + 1) * cell_m - py)
-                if cc - ring > 0:
-                    margin = min(margin, pz - (lo[2] + (cc - ring) * cell_m))
-                if cc + ring + 1 < dims[2]:
-                    margin = min(margin, lo[2] + (cc + ring + 1) * cell_m - pz)
-                if kth <= margin * margin or n >= len(pts):
-                    out[qi] = acc / kk
+            r = radius[qi]
+            if not (r > 0.0 and np.isfinite(r)):
+                r = cell_m
+            r = min(r, span)
+            while True:
+                n = _gather_ball(pts, start, lo, cell_m, dims, px, py, pz, r, buf)
+                if n >= kk or r >= span:  # every point within r is in buf: the k nearest are
+                    m = min(kk, n)
+                    out[qi] = _sum_k_smallest(buf, n, m, r * r, counts, spare) / m
                     break
+                r = min(r * min(max(1.15 * np.sqrt(kk / max(n, 1)), GROW_MIN), GROW_MAX), span)
     return out
 
 
-def knn_mean(grid: CellGrid, queries: NDArray[np.float64], k: int) -> NDArray[np.float64]:
+def knn_mean(grid: CellGrid, queries: NDArray[np.float64], k: int,
+             radius: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Exact mean distance from each query to its k nearest grid points (a query that is a
-    grid point counts itself, at 0). The rings grow until the k-th distance is inside the
-    searched cube, at worst to the whole grid: always exact, costly only for isolated points."""
+    grid point counts itself, at 0).
+
+    Each query gathers the points within a ball, ``radius`` (per query; default one cell),
+    and when fewer than k lie in it, searches again with a ball grown by the shortfall:
+    always exact (a result comes only from a ball that holds k points, every point inside it
+    seen), fast when the radius is near the k-th neighbour's distance."""
     q = np.ascontiguousarray(queries, np.float64)
     if len(q) == 0:
         return np.zeros(0)
-    max_ring = int(grid.dims.max())
-    return _knn_mean(grid.sorted, grid.start, grid.lo, grid.cell_m, grid.dims, q, k, max_ring, nb.get_num_threads())
+    r = np.full(len(q), grid.cell_m) if radius is None else np.ascontiguousarray(radius, np.float64)
+    if r.shape != (len(q),):
+        raise ValueError(f"radius must have one entry per query, got {r.shape} for {len(q)}")
+    return _knn_mean(grid.sorted, grid.start, grid.lo, grid.cell_m, grid.dims, q, r, int(k), nb.get_num_threads())
 
 
 @nb.njit(**_JIT)

@@ -14,13 +14,17 @@ fast path uses that the cloud comes from an image, and **approximates the exact 
 2. the estimate's scale depends on range (depth quantisation of the sensor, slant): it is
    calibrated against exact values on a seeded random sample of ``calib_samples`` points,
    per range bin;
-3. the points whose calibrated estimate lies within ``refine_band`` of the threshold, the only
-   ones whose decision a small estimation error can flip, get their exact value; the
-   threshold is then taken over the mixed values.
+3. the tail: the points estimated above the threshold set it, through the std (2 % of the
+   mug frame's points doubled its std: a window across a depth step holds points of both
+   sides, which its RMS counts and the 3-D neighbours do not). A small tail gets exact values;
+   a large one a sample of exact values, which rescales the rest and bounds the threshold's
+   error; when that bound exceeds half the band, the whole tail gets exact values;
+4. the points whose value lies within ``refine_band`` of the threshold, the only ones whose
+   decision a small estimation error can flip, get their exact value; the threshold is then
+   taken over the mixed values.
 
-The exact values (steps 2 and 3) come from :func:`selection.kernels.knn_mean`: a cell grid
-with cells about the k-th neighbour's distance, searched ring by ring until the k-th
-distance is provably inside the searched cube: exact, a few microseconds per point.
+The exact values come from :func:`selection.kernels.knn_mean`: the points within a ball
+sized from the estimate, in a cell grid, grown until it holds k: exact, about 2 us a point.
 
 Agreement with the exact rule is measured on the shared frames by the tests and by
 ``uvd bench selection``.
@@ -49,6 +53,24 @@ def sor_decide(means: NDArray[np.float64], std_ratio: float) -> NDArray[np.bool_
     return (means > 0) & (means < thr)
 
 
+#: the grid's cell for the exact k-NN, times the median estimate (the balls of the sample
+#: span about 1.7 cells, those of the band, near the threshold, several: measured 2 to 3
+#: equally fast on both frames; smaller cells cost more to build and to walk)
+GRID_CELL_X = 2.5
+#: the first ball's radius, times the mean distance it is expected to find
+KTH_OVER_MEAN = 1.7
+#: a tail (step 3) this small gets exact values throughout; a larger one a sample of this many
+TAIL_EXACT_MAX = 1024
+TAIL_SAMPLE = 256
+#: the sampled tail is trusted while the threshold's standard error from it is at most this
+#: share of the band (the band then still covers the points near the real threshold)
+TAIL_SE_MAX = 0.5
+#: the calibration sample's balls are sized from the raw estimate times this (the gains
+#: measured on both frames are 0.84 to 0.89 at the median: a ball too small is searched
+#: again, exact either way)
+SAMPLE_GAIN = 0.9
+
+
 def _window_estimate(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], shape: tuple[int, int], k: int, radius_px: int
 ) -> NDArray[np.float64]:
@@ -68,8 +90,8 @@ def sor_image(
     nb_neighbors: int = 300,
     std_ratio: float = 2.0,
     camera_origin: NDArray[np.float64] | None = None,
-    radius_px: int = 6,
-    refine_band: float = 0.05,
+    radius_px: int = 9,
+    refine_band: float = 0.03,
     calib_samples: int = 400,
     seed: int = 0,
     workers: int = -1,
@@ -86,33 +108,81 @@ def sor_image(
     if calib_samples == 0:  # the O(N) estimate alone: fastest, least faithful
         return sor_decide(est, std_ratio)
     origin = np.zeros(3) if camera_origin is None else np.asarray(camera_origin, np.float64)
-    rng_m = np.linalg.norm(points - origin, axis=1)
-    from selection.kernels import CellGrid, knn_mean
+    pts = np.ascontiguousarray(points, np.float64)
+    from selection.kernels import CellGrid, between, calibrated_means, knn_mean, sor_threshold
 
-    # exact k-NN by a cell grid whose cells are about the k-th neighbour's distance (1.5x
-    # the mean distance for points spread over a surface): one ring of cells mostly suffices,
-    # and a search that needs more adds only the next shell (measured: 1.5 x the median
-    # estimate beats 0.6 to 2.0 on both frames; a finer grid meets the cap on cells)
-    grid = CellGrid(points, max(1.5 * float(np.median(est)), 1e-4))
+    rs = np.random.default_rng(seed)
+    sample = rs.choice(n, min(calib_samples, n), replace=False)
+    grid = CellGrid(pts, max(GRID_CELL_X * float(np.median(est[sample])), 1e-4))
 
-    def exact(which: NDArray[np.int64]) -> NDArray[np.float64]:
-        return knn_mean(grid, points[which], k)
+    def exact(which: NDArray[np.int64], mean_hint: NDArray[np.float64]) -> NDArray[np.float64]:
+        # balls sized from the expected mean (see KTH_OVER_MEAN), grown when too small
+        return knn_mean(grid, pts[which], k, KTH_OVER_MEAN * mean_hint)
 
-    known = np.full(n, np.nan)
-    sample = np.random.default_rng(seed).choice(n, min(calib_samples, n), replace=False)
-    known[sample] = exact(sample)
-    ratio = known[sample] / np.maximum(est[sample], 1e-12)
-    edges = np.unique(np.quantile(rng_m[sample], np.linspace(0.0, 1.0, 9)))
+    known = exact(sample, SAMPLE_GAIN * est[sample])
+    rng_s = np.linalg.norm(pts[sample] - origin, axis=1)
+    centres, gains = _range_gains(rng_s, known / np.maximum(est[sample], 1e-12))
+    means = calibrated_means(est, pts, origin, centres, gains)
+    means[sample] = known
+    done = np.zeros(n, bool)
+    done[sample] = True
+
+    # the tail (step 3); its balls are sized from the sample's 90th percentile at most: an
+    # estimate across a depth step can be several times the point's real value
+    thr = sor_threshold(means, std_ratio)
+    tail = between(means, thr * (1.0 + refine_band), np.inf, done)
+    cap = float(np.quantile(known, 0.9))
+    if len(tail) <= TAIL_EXACT_MAX:
+        means[tail] = exact(tail, np.minimum(means[tail], cap))
+        done[tail] = True
+    else:
+        some = rs.choice(tail, TAIL_SAMPLE, replace=False)
+        got = exact(some, np.minimum(means[some], cap))
+        rest = tail[~np.isin(tail, some, assume_unique=True)]
+        if _tail_rescale(means, rest, some, got, std_ratio, refine_band):
+            means[rest] = exact(rest, np.minimum(means[rest], cap))
+            done[rest] = True
+        means[some] = got
+        done[some] = True
+    thr = sor_threshold(means, std_ratio)
+    band = between(means, thr * (1.0 - refine_band), thr * (1.0 + refine_band), done)
+    if len(band):
+        means[band] = exact(band, means[band])
+    thr = sor_threshold(means, std_ratio)
+    return (means > 0) & (means < thr)
+
+
+def _range_gains(rng_m: NDArray[np.float64],
+                 ratio: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Exact / estimate per range bin of the sample (8 bins of equal count): the bins'
+    median ranges (ascending) and median ratios."""
+    edges = np.unique(np.quantile(rng_m, np.linspace(0.0, 1.0, 9)))
     centres, gains = [], []
     for a, b in zip(edges[:-1], edges[1:], strict=True):
-        sel = (rng_m[sample] >= a) & (rng_m[sample] <= b)
+        sel = (rng_m >= a) & (rng_m <= b)
         if sel.any():
-            centres.append(float(np.median(rng_m[sample][sel])))
+            centres.append(float(np.median(rng_m[sel])))
             gains.append(float(np.median(ratio[sel])))
-    means = est * (np.interp(rng_m, centres, gains) if centres else 1.0)
-    means[sample] = known[sample]
-    thr = means.mean() + std_ratio * means.std(ddof=1)
-    band = np.flatnonzero((np.abs(means / thr - 1.0) < refine_band) & np.isnan(known))
-    if len(band):
-        means[band] = exact(band)
-    return sor_decide(means, std_ratio)
+    return np.asarray(centres, np.float64), np.asarray(gains, np.float64)
+
+
+def _tail_rescale(means: NDArray[np.float64], rest: NDArray[np.int64], some: NDArray[np.int64],
+                  got: NDArray[np.float64], std_ratio: float, band: float) -> bool:
+    """Rescale the tail's estimates ``means[rest]`` in place by the sample ``some`` of it
+    (exact values ``got``): by sqrt of the ratio of sums of squares, so that the tail's sum of
+    squares, which sets the std and so the threshold, is a ratio estimate. Return whether the threshold's standard error from that
+    sample exceeds ``TAIL_SE_MAX`` of ``band`` (then the caller computes the whole tail)."""
+    est = means[some]
+    c2 = float((got**2).sum() / max((est**2).sum(), 1e-300))
+    n = len(means)
+    q_tail = float((means[rest] ** 2).sum())
+    # the standard error of c2 (a ratio estimator) carried to the threshold through the std
+    resid = got**2 - c2 * est**2
+    se_c2 = float(np.sqrt(resid.var(ddof=1) / len(some)) / max(float((est**2).mean()), 1e-300))
+    mu = means.mean()
+    sd = max(float(means.std(ddof=1)), 1e-300)
+    se_thr = std_ratio * q_tail * se_c2 / (2.0 * sd * (n - 1))
+    if se_thr > TAIL_SE_MAX * band * (mu + std_ratio * sd):
+        return True
+    means[rest] *= np.sqrt(c2)
+    return False
