@@ -64,16 +64,27 @@ def bounds(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np
 
 
 @nb.njit(**_JIT)
-def _labels(key: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
-    """Dense labels 0..m-1 of the distinct keys, in the order of first appearance (an
-    open-addressing hash table of twice the points: O(N) whatever the grid's extent)."""
+def _labels(key: NDArray[np.int64], n_keys: int) -> tuple[NDArray[np.int64], int]:
+    """Dense labels 0..m-1 of the distinct keys (each in [0, n_keys)), in the order of first
+    appearance. A direct table when the key range is small (a coarse grid: it stays in
+    cache), else an open-addressing hash table of twice the points: O(N) either way."""
+    inv = np.empty(len(key), np.int64)
+    m = 0
+    if n_keys <= 4 * len(key) + 4096:
+        table = np.full(n_keys, -1, np.int64)
+        for i in range(len(key)):
+            t = table[key[i]]
+            if t < 0:
+                t = m
+                table[key[i]] = m
+                m += 1
+            inv[i] = t
+        return inv, m
     size = 1
     while size < 2 * len(key):
         size *= 2
     slot_key = np.full(size, -1, np.int64)
     slot_label = np.empty(size, np.int64)
-    inv = np.empty(len(key), np.int64)
-    m = 0
     for i in range(len(key)):
         k = key[i]
         h = (k * 0x9E3779B97F4A7C15) & (size - 1)
@@ -88,28 +99,39 @@ def _labels(key: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
 
 
 @nb.njit(**_JIT)
-def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
-    """Indices of the point nearest each occupied voxel's centroid (ties: the lowest index),
-    in ascending order; voxel (i, j, k) holds [lo + i v, lo + (i + 1) v) x ..."""
+def voxel_winners_masked(points: NDArray[np.float64], mask: NDArray[np.bool_], lo: NDArray[np.float64],
+                         voxel_m: float) -> NDArray[np.int64]:
+    """Among the points whose ``mask`` is set, the index (into ``points``) of the one nearest
+    each occupied voxel's centroid (ties: the lowest index), ascending; voxel (i, j, k)
+    holds [lo + i v, lo + (i + 1) v) x ... Three passes over the points, no copy of them."""
     n = len(points)
+    idx = np.empty(n, np.int64)
     cell = np.empty((n, 3), np.int64)
     cmin = np.full(3, np.iinfo(np.int64).max)
     cmax = np.full(3, np.iinfo(np.int64).min)
+    c = 0
     for i in range(n):
+        if not mask[i]:
+            continue
+        idx[c] = i
         for a in range(3):
-            c = int(np.floor((points[i, a] - lo[a]) / voxel_m))
-            cell[i, a] = c
-            cmin[a] = min(cmin[a], c)
-            cmax[a] = max(cmax[a], c)
-    d1, d2 = cmax[1] - cmin[1] + 1, cmax[2] - cmin[2] + 1
-    key = np.empty(n, np.int64)
-    for i in range(n):
-        key[i] = ((cell[i, 0] - cmin[0]) * d1 + (cell[i, 1] - cmin[1])) * d2 + (cell[i, 2] - cmin[2])
-    inv, m = _labels(key)
+            g = int(np.floor((points[i, a] - lo[a]) / voxel_m))
+            cell[c, a] = g
+            cmin[a] = min(cmin[a], g)
+            cmax[a] = max(cmax[a], g)
+        c += 1
+    if c == 0:
+        return np.zeros(0, np.int64)
+    d0, d1, d2 = cmax[0] - cmin[0] + 1, cmax[1] - cmin[1] + 1, cmax[2] - cmin[2] + 1
+    key = np.empty(c, np.int64)
+    for t in range(c):
+        key[t] = ((cell[t, 0] - cmin[0]) * d1 + (cell[t, 1] - cmin[1])) * d2 + (cell[t, 2] - cmin[2])
+    inv, m = _labels(key, d0 * d1 * d2)
     acc = np.zeros((m, 3))
     cnt = np.zeros(m)
-    for i in range(n):
-        v = inv[i]
+    for t in range(c):
+        v = inv[t]
+        i = idx[t]
         acc[v, 0] += points[i, 0]
         acc[v, 1] += points[i, 1]
         acc[v, 2] += points[i, 2]
@@ -120,8 +142,9 @@ def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m:
         acc[v, 2] /= cnt[v]
     best = np.full(m, np.inf)
     win = np.full(m, n, np.int64)
-    for i in range(n):
-        v = inv[i]
+    for t in range(c):
+        v = inv[t]
+        i = idx[t]
         dx = points[i, 0] - acc[v, 0]
         dy = points[i, 1] - acc[v, 1]
         dz = points[i, 2] - acc[v, 2]
@@ -130,6 +153,76 @@ def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m:
             best[v] = d
             win[v] = i
     return np.sort(win)
+
+
+@nb.njit(**_JIT)
+def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
+    """:func:`voxel_winners_masked` over all the points."""
+    return voxel_winners_masked(points, np.ones(len(points), np.bool_), lo, voxel_m)
+
+
+@nb.njit(**_JIT)
+def _kth(buf: NDArray[np.float64], n: int, kk: int) -> float:
+    """The kk-th smallest (0-based) of buf[:n] by an in-place quickselect (buf[:n] is
+    reordered: after it, buf[:kk] holds the kk smallest)."""
+    lo, hi = 0, n - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        # median of three as the pivot
+        a, b, c = buf[lo], buf[mid], buf[hi]
+        pivot = max(min(a, b), min(max(a, b), c))
+        i, j = lo, hi
+        while i <= j:
+            while buf[i] < pivot:
+                i += 1
+            while buf[j] > pivot:
+                j -= 1
+            if i <= j:
+                buf[i], buf[j] = buf[j], buf[i]
+                i += 1
+                j -= 1
+        if kk <= j:
+            hi = j
+        elif kk >= i:
+            lo = i
+        else:
+            break
+    return buf[kk]
+
+
+@nb.njit(**_JIT)
+def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArray[np.float64]:
+    """Per axis, the q-th percentile of points[::step] with numpy's default (linear)
+    interpolation, by two quickselects instead of a sort."""
+    m = (len(points) + step - 1) // step
+    out = np.empty(3)
+    buf = np.empty(m)
+    h = q / 100.0 * (m - 1)
+    j = int(np.floor(h))
+    f = h - j
+    for a in range(3):
+        for t in range(m):
+            buf[t] = points[t * step, a]
+        lo_v = _kth(buf, m, j)
+        hi_v = _kth(buf, m, j + 1) if j + 1 < m else lo_v
+        out[a] = lo_v + (hi_v - lo_v) * f
+    return out
+
+
+@nb.njit(**_JIT)
+def take_within(points: NDArray[np.float64], pixel_index: NDArray[np.int64], origin: NDArray[np.float64],
+                reach_m: float) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+    """:func:`finite_within` and the points and pixels it keeps, in one pass."""
+    idx = finite_within(points, origin, reach_m)
+    pts = np.empty((len(idx), 3))
+    pix = np.empty(len(idx), np.int64)
+    for t in range(len(idx)):
+        i = idx[t]
+        pts[t, 0] = points[i, 0]
+        pts[t, 1] = points[i, 1]
+        pts[t, 2] = points[i, 2]
+        pix[t] = pixel_index[i]
+    return idx, pts, pix
 
 
 @nb.njit(parallel=True, **_JIT)
@@ -312,30 +405,7 @@ class CellGrid:
 def _sum_smallest(buf: NDArray[np.float64], n: int, k: int) -> tuple[float, float]:
     """(sum of sqrt of the k smallest of buf[:n], the k-th smallest), by an in-place
     quickselect (buf[:n] is reordered)."""
-    lo, hi = 0, n - 1
-    kk = k - 1
-    while lo < hi:
-        mid = (lo + hi) // 2
-        # median of three as the pivot
-        a, b, c = buf[lo], buf[mid], buf[hi]
-        pivot = max(min(a, b), min(max(a, b), c))
-        i, j = lo, hi
-        while i <= j:
-            while buf[i] < pivot:
-                i += 1
-            while buf[j] > pivot:
-                j -= 1
-            if i <= j:
-                buf[i], buf[j] = buf[j], buf[i]
-                i += 1
-                j -= 1
-        if kk <= j:
-            hi = j
-        elif kk >= i:
-            lo = i
-        else:
-            break
-    kth = buf[kk]
+    kth = _kth(buf, n, k - 1)
     acc = 0.0
     for t in range(k):
         acc += np.sqrt(buf[t])
@@ -520,6 +590,16 @@ def any_within(grid: CellGrid, queries: NDArray[np.float64], dist: float) -> NDA
     if len(q) == 0:
         return np.zeros(0, bool)
     return _any_within(grid.sorted, grid.start, grid.lo, grid.cell_m, grid.dims, q, float(dist))
+
+
+@nb.njit(**_JIT)
+def pixel_lut(pixel_index: NDArray[np.int64], mask: NDArray[np.bool_], size: int) -> NDArray[np.int64]:
+    """Per pixel, the index of the masked point there, or -1."""
+    lut = np.full(size, -1, np.int64)
+    for i in range(len(pixel_index)):
+        if mask[i]:
+            lut[pixel_index[i]] = i
+    return lut
 
 
 @nb.njit(**_JIT)

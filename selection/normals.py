@@ -15,8 +15,12 @@ def normals_at(
     focal_px: float,
     camera_origin: NDArray[np.float64],
     max_window_px: int = 40,
+    mask: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """Unit normals (len(at), 3) at ``points[at]``, oriented toward ``camera_origin``.
+
+    With ``mask``, only the masked points count as neighbours (the cloud after outlier
+    removal, without copying it).
 
     The neighbours of a point are the cloud's points within ``radius_m`` of it among the
     pixels of a window around its pixel (sized from the radius and the range; the cloud comes
@@ -28,15 +32,15 @@ def normals_at(
     out = np.zeros((len(at), 3))
     if len(at) == 0:
         return out
-    lut = np.full(h * w, -1, np.int64)
-    lut[pixel_index] = np.arange(len(pixel_index))
+    from selection.kernels import pixel_lut, window_normals
+
+    m = np.ones(len(points), bool) if mask is None else np.ascontiguousarray(mask, np.bool_)
+    lut = pixel_lut(np.ascontiguousarray(pixel_index, np.int64), m, h * w)
     p = points[at]
     view = camera_origin[None, :] - p
     view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
     rng = np.linalg.norm(p - camera_origin, axis=1)
     r_px = np.clip(np.ceil(radius_m * focal_px / np.maximum(rng, 1e-3)).astype(int), 1, max_window_px)
-    from selection.kernels import window_normals
-
     out = window_normals(np.ascontiguousarray(points, np.float64), lut, h, w, np.asarray(at, np.int64),
                          np.asarray(pixel_index[at], np.int64), r_px.astype(np.int64), float(radius_m),
                          np.ascontiguousarray(view))

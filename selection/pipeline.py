@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 from selection.config import SelectionConfig
 from selection.normals import normals_at
 from selection.outliers import sor_decide, sor_exact_means, sor_image
-from selection.voxels import outside_buffer, voxel_anchor, voxel_nearest_to_centroid, within_reach
+from selection.kernels import take_within
+from selection.voxels import outside_buffer, voxel_anchor, voxel_nearest_to_centroid
 from uvd.errors import SelectionError
 
 
@@ -84,20 +85,19 @@ def select_cleaning_points(
         if len(c.pixel_index) and (c.pixel_index.min() < 0 or c.pixel_index.max() >= h * w):
             raise SelectionError(f"{name} pixel_index out of the {w}x{h} frame (allowed 0 to {h * w - 1})")
     origin = np.asarray(cfg.reach_origin_m, np.float64)
-    t_idx = within_reach(target.points, cfg.max_reach_m, origin)  # finite and within reach
-    # non-target points count up to reach + buffer: an object just out of reach still keeps
-    # cleaning points a buffer away (the paper's reach filter on both clouds would drop it)
-    nt_idx = within_reach(nontarget.points, cfg.max_reach_m + cfg.buffer, origin)
+    # finite and within reach; non-target points count up to reach + buffer: an object just
+    # out of reach still keeps cleaning points a buffer away (the paper's reach filter on
+    # both clouds would drop it)
+    t_idx, tp, tpix = take_within(target.points, target.pixel_index, origin, cfg.max_reach_m)
+    _, nt_pts, _ = take_within(nontarget.points, nontarget.pixel_index, origin, cfg.max_reach_m + cfg.buffer)
     counts = {"target_in": len(target.points), "nontarget_in": len(nontarget.points),
-              "target_in_reach": len(t_idx), "nontarget_in_reach": len(nt_idx)}
-    nt_pts = nontarget.points[nt_idx]
+              "target_in_reach": len(t_idx), "nontarget_in_reach": len(nt_pts)}
     nt_down = nt_pts[voxel_nearest_to_centroid(nt_pts, cfg.voxel_nontarget_m)] if len(nt_pts) else np.zeros((0, 3))
     counts["nontarget_down"] = len(nt_down)
     if len(t_idx) == 0:
         counts.update(target_inliers=0, target_down=0, cleaning_points=0)
         return _empty(nt_down, counts)
 
-    tp, tpix = target.points[t_idx], target.pixel_index[t_idx]
     grid_lo = voxel_anchor(tp, cfg.voxel_target_m)  # before outlier removal: one grid for both paths
     if cfg.sor_method == "exact":
         inl = sor_decide(sor_exact_means(tp, cfg.sor_nb_neighbors), cfg.sor_std_ratio)
@@ -107,20 +107,19 @@ def select_cleaning_points(
             radius_px=cfg.sor_window_px, refine_band=cfg.sor_refine_band,
             calib_samples=cfg.sor_calib_samples, seed=cfg.seed,
         )
-    keep = np.flatnonzero(inl)
-    counts["target_inliers"] = len(keep)
-    if len(keep) == 0:
+    counts["target_inliers"] = int(np.count_nonzero(inl))
+    if counts["target_inliers"] == 0:
         counts.update(target_down=0, cleaning_points=0)
         return _empty(nt_down, counts)
-    down = keep[voxel_nearest_to_centroid(tp[keep], cfg.voxel_target_m, grid_lo)]
+    down = voxel_nearest_to_centroid(tp, cfg.voxel_target_m, grid_lo, mask=inl)  # indices into tp
     counts["target_down"] = len(down)
     ok = outside_buffer(tp[down], nt_down, cfg.buffer)
     removed = np.setdiff1d(np.arange(len(down)), ok)
     chosen = down[ok]
     counts["cleaning_points"] = len(chosen)
     normals = normals_at(
-        tp[keep], tpix[keep], shape, np.searchsorted(keep, chosen), cfg.normal_radius_m, focal_px,
-        np.asarray(camera_origin, np.float64), cfg.normal_max_window_px,
+        tp, tpix, shape, chosen, cfg.normal_radius_m, focal_px,
+        np.asarray(camera_origin, np.float64), cfg.normal_max_window_px, mask=inl,
     )
     return Selection(
         points=tp[chosen],

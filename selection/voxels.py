@@ -32,9 +32,14 @@ ANCHOR_SAMPLES = 50_000
 def voxel_anchor(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.float64]:
     """The grid's corner for a cloud: half a voxel below its low (0.5th) percentile on
     each axis (see :func:`voxel_cells`), over every n-th point (at most ``ANCHOR_SAMPLES``)."""
-    step = max(1, -(-len(points) // ANCHOR_SAMPLES))
-    sub = np.ascontiguousarray(np.asarray(points)[::step].T)
-    return np.percentile(sub, ANCHOR_PERCENTILE, axis=1) - voxel_m / 2
+    from selection.kernels import percentile_every
+
+    pts = np.ascontiguousarray(points, np.float64)
+    if len(pts) == 0:
+        raise ValueError("a voxel grid's anchor needs at least one point")
+    step = max(1, -(-len(pts) // ANCHOR_SAMPLES))
+    # numpy's percentile (linear interpolation) by two quickselects per axis: 10x its time
+    return percentile_every(pts, step, ANCHOR_PERCENTILE) - voxel_m / 2
 
 
 def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
@@ -53,18 +58,24 @@ def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.floa
 
 
 def voxel_nearest_to_centroid(points: NDArray[np.float64], voxel_m: float,
-                              lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
+                              lo: NDArray[np.float64] | None = None,
+                              mask: NDArray[np.bool_] | None = None) -> NDArray[np.int64]:
     """For each occupied voxel (grid corner ``lo``, see :func:`voxel_cells`), the index of
     the real point nearest the voxel's centroid (ties: the lowest index), in ascending
-    order. Two O(N) compiled passes (:func:`selection.kernels.voxel_winners`)."""
-    from selection.kernels import voxel_winners
+    order; with ``mask``, of the masked points only (indices still into ``points``). Three
+    O(N) compiled passes (:func:`selection.kernels.voxel_winners_masked`)."""
+    from selection.kernels import voxel_winners_masked
 
     if voxel_m <= 0:
         raise ValueError(f"voxel size must be > 0, got {voxel_m}")
     if len(points) == 0:
         return np.zeros(0, np.int64)
-    lo = voxel_anchor(points, voxel_m) if lo is None else np.asarray(lo, np.float64)
-    return voxel_winners(np.ascontiguousarray(points, np.float64), lo, float(voxel_m))
+    pts = np.ascontiguousarray(points, np.float64)
+    m = np.ones(len(pts), bool) if mask is None else np.ascontiguousarray(mask, np.bool_)
+    if m.shape != (len(pts),):
+        raise ValueError(f"mask must have one entry per point, got {m.shape} for {len(pts)}")
+    lo = voxel_anchor(pts, voxel_m) if lo is None else np.asarray(lo, np.float64)
+    return voxel_winners_masked(pts, m, lo, float(voxel_m))
 
 
 def outside_buffer(
