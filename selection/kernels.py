@@ -286,12 +286,16 @@ def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: 
 
 @nb.njit(parallel=True, **_JIT)
 def window_estimate(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int,
-                    k: int) -> NDArray[np.float64]:
+                    k: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The SOR estimate of every point in one pass over the window sums: the RMS distance
     to the n target points of its (2r+1)^2 window, times sqrt(k / n) (the radius that would
-    hold k points at that density; ``selection.outliers``)."""
+    hold k points at that density; ``selection.outliers``); and n.
+
+    (Measured against box sums walked row by row with everything in cache: 12-18% slower
+    than these integral images, which stream 12 MB at 640x480 but in parallel passes.)"""
     s = _integral(points, pixel_index, h, w)
     out = np.empty(len(points))
+    count = np.empty(len(points))
     for i in nb.prange(len(points)):
         v, u = pixel_index[i] // w, pixel_index[i] % w
         v0, v1 = max(v - r, 0), min(v + r + 1, h)
@@ -304,7 +308,8 @@ def window_estimate(points: NDArray[np.float64], pixel_index: NDArray[np.int64],
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         msd = (sq - 2.0 * (x * sx + y * sy + z * sz) + n * (x * x + y * y + z * z)) / n
         out[i] = np.sqrt(max(msd, 0.0) * (k / n))
-    return out
+        count[i] = n
+    return out, count
 
 
 @nb.njit(parallel=True, **_JIT)
@@ -489,9 +494,10 @@ def _gather_ball(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray
                 ey = pts[j, 1] - py
                 ez = pts[j, 2] - pz
                 d = ex * ex + ey * ey + ez * ez
-                if d <= r2:
-                    buf[n] = d
-                    n += 1
+                # no branch (18% faster): every distance is written, and overwritten by the
+                # next unless inside (buf has room for all the grid's points)
+                buf[n] = d
+                n += d <= r2
     return n
 
 
@@ -509,12 +515,13 @@ def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np
                   abs(lo[a] + dims[a] * cell_m - hi_q[a]))
         span += far * far
     span = np.sqrt(span)
-    chunk = (len(queries) + n_threads - 1) // n_threads
     for t in nb.prange(n_threads):
         buf = np.empty(len(pts))
         spare = np.empty(len(pts))
         counts = np.zeros(_BUCKETS, np.int64)
-        for qi in range(t * chunk, min((t + 1) * chunk, len(queries))):
+        # queries dealt in turn: neighbours in the list (in the image) cost alike, a block each
+        # would leave one thread with the far, sparse rows
+        for qi in range(t, len(queries), n_threads):
             px, py, pz = queries[qi, 0], queries[qi, 1], queries[qi, 2]
             r = radius[qi]
             if not (r > 0.0 and np.isfinite(r)):

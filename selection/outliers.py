@@ -59,6 +59,9 @@ def sor_decide(means: NDArray[np.float64], std_ratio: float) -> NDArray[np.bool_
 GRID_CELL_X = 2.5
 #: the first ball's radius, times the mean distance it is expected to find
 KTH_OVER_MEAN = 1.7
+#: points whose window holds fewer than this share of k target points get exact values
+#: (none on the shared frames at k = 300; a speckle of flying pixels would)
+SPARSE_WINDOW = 0.2
 #: a tail (step 3) this small gets exact values throughout; a larger one a sample of this many
 TAIL_EXACT_MAX = 1024
 TAIL_SAMPLE = 256
@@ -73,7 +76,8 @@ SAMPLE_GAIN = 0.9
 
 def _window_estimate(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], shape: tuple[int, int], k: int, radius_px: int
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(the estimate, the window's point count) per point; see :func:`selection.kernels.window_estimate`."""
     from selection.kernels import window_estimate
 
     h, w = shape
@@ -104,7 +108,7 @@ def sor_image(
     if n < 2:
         return np.ones(n, bool)
     k = min(nb_neighbors, n)
-    est = _window_estimate(points, pixel_index, shape, k, radius_px)
+    est, count = _window_estimate(points, pixel_index, shape, k, radius_px)
     if calib_samples == 0:  # the O(N) estimate alone: fastest, least faithful
         return sor_decide(est, std_ratio)
     origin = np.zeros(3) if camera_origin is None else np.asarray(camera_origin, np.float64)
@@ -120,12 +124,17 @@ def sor_image(
         return knn_mean(grid, pts[which], k, KTH_OVER_MEAN * mean_hint)
 
     known = exact(sample, SAMPLE_GAIN * est[sample])
+    done = np.zeros(n, bool)
+    done[sample] = True
     rng_s = np.linalg.norm(pts[sample] - origin, axis=1)
     centres, gains = _range_gains(rng_s, known / np.maximum(est[sample], 1e-12))
     means = calibrated_means(est, pts, origin, centres, gains)
     means[sample] = known
-    done = np.zeros(n, bool)
-    done[sample] = True
+    # a sparse window says little (an isolated pixel's estimate is 0): exact values
+    sparse = between(count, -1.0, SPARSE_WINDOW * k, done)
+    if len(sparse):
+        means[sparse] = exact(sparse, np.full(len(sparse), float(np.median(known))))
+        done[sparse] = True
 
     # the tail (step 3); its balls are sized from the sample's 90th percentile at most: an
     # estimate across a depth step can be several times the point's real value
