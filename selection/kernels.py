@@ -10,12 +10,16 @@ first run of a fresh install takes a few seconds more.
   (lowest index on ties), two O(N) passes with a hash of the occupied voxels.
 * :func:`window_sums` / :func:`window_estimate`: integral images of (x, y, z, |p|^2, count)
   over the pixel grid and the (2R+1)^2 window sums at each point, or straight the SOR
-  estimate from them, O(H W + N).
+  estimate from them, O(H W + N); :func:`calibrated_means`, :func:`sor_threshold`,
+  :func:`between`: the rest of the fast SOR's passes over all points.
 * :class:`CellGrid` / :func:`knn_mean`: a counting-sorted 3-D cell grid and the exact mean
-  distance to the k nearest neighbours of chosen points, by rings of cells grown until the
-  k-th distance is provably inside the searched cube.
-* :func:`min_dist_below`: for each candidate, whether any obstacle point is closer than a
+  distance to the k nearest neighbours of chosen points: the points within a ball sized
+  from a hint, gathered column by column of cells, the ball grown while it holds fewer
+  than k, the k smallest summed through equal buckets of the squared distances.
+* :func:`any_within`: for each candidate, whether any obstacle point is closer than a
   distance (the buffer rule), with the same grid.
+* :func:`take_within`, :func:`percentile_every`, :func:`pixel_lut`: the reach filter with
+  its gather, the voxel grid's anchor, a pixel's point.
 """
 
 from __future__ import annotations

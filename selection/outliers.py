@@ -13,15 +13,24 @@ fast path uses that the cloud comes from an image, and **approximates the exact 
    sqrt(k / n) to the radius that would hold k points at that density. O(N), a few ms;
 2. the estimate's scale depends on range (depth quantisation of the sensor, slant): it is
    calibrated against exact values on a seeded random sample of ``calib_samples`` points,
-   per range bin;
+   per range bin. Points whose window holds few target points (under ``SPARSE_WINDOW`` k:
+   a lone flying pixel's estimate is 0) get exact values;
 3. the tail: the points estimated above the threshold set it, through the std (2 % of the
    mug frame's points doubled its std: a window across a depth step holds points of both
    sides, which its RMS counts and the 3-D neighbours do not). A small tail gets exact values;
    a large one a sample of exact values, which rescales the rest and bounds the threshold's
-   error; when that bound exceeds half the band, the whole tail gets exact values;
+   error; when that bound exceeds half the band, the whole tail gets exact values. With the
+   threshold it leaves, the next round takes the estimates now above it, until none is left;
 4. the points whose value lies within ``refine_band`` of the threshold, the only ones whose
    decision a small estimation error can flip, get their exact value; the threshold is then
    taken over the mixed values.
+
+Measured on the shared frames (Open3D's decisions as the reference): 99.9 % (mug) and
+99.5 % (carpet) identical, where steps 1, 2 and 4 alone gave 99.0 % on the mug. Known
+weakness: where a large share of the target's points sit next to a depth step inside the
+target mask, estimates just below the threshold but inflated still raise it (a 120 x 160
+synthetic frame with 19 % of its points within 9 px of a 25 cm step: 95 %; at 240 x 320, 5 %
+of them: 99.4 %).
 
 The exact values come from :func:`selection.kernels.knn_mean`: the points within a ball
 sized from the estimate, in a cell grid, grown until it holds k: exact, about 2 us a point.
@@ -65,6 +74,8 @@ SPARSE_WINDOW = 0.2
 #: a tail (step 3) this small gets exact values throughout; a larger one a sample of this many
 TAIL_EXACT_MAX = 1024
 TAIL_SAMPLE = 256
+#: rounds of the tail (each with the threshold the previous one left)
+TAIL_ROUNDS = 6
 #: the sampled tail is trusted while the threshold's standard error from it is at most this
 #: share of the band (the band then still covers the points near the real threshold)
 TAIL_SE_MAX = 0.5
@@ -137,14 +148,24 @@ def sor_image(
         done[sparse] = True
 
     # the tail (step 3); its balls are sized from the sample's 90th percentile at most: an
-    # estimate across a depth step can be several times the point's real value
-    thr = sor_threshold(means, std_ratio)
-    tail = between(means, thr * (1.0 + refine_band), np.inf, done)
+    # estimate across a depth step can be several times the point's real value. Estimates
+    # that high also raise the threshold, so the points between the true threshold and the
+    # raised one are found only once the tail is known: repeat with the new threshold until
+    # no estimate above it is left unchecked
     cap = float(np.quantile(known, 0.9))
-    if len(tail) <= TAIL_EXACT_MAX:
-        means[tail] = exact(tail, np.minimum(means[tail], cap))
-        done[tail] = True
-    else:
+    seen = done.copy()  # exact, or part of a tail sampled and rescaled
+    sampled = False
+    for _ in range(TAIL_ROUNDS):
+        thr = sor_threshold(means, std_ratio)
+        tail = between(means, thr * (1.0 + refine_band), np.inf, seen)
+        if len(tail) == 0:
+            break
+        seen[tail] = True
+        if len(tail) <= TAIL_EXACT_MAX or sampled:
+            means[tail] = exact(tail, np.minimum(means[tail], cap))
+            done[tail] = True
+            continue
+        sampled = True
         some = rs.choice(tail, TAIL_SAMPLE, replace=False)
         got = exact(some, np.minimum(means[some], cap))
         rest = tail[~np.isin(tail, some, assume_unique=True)]
