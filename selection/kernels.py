@@ -102,30 +102,45 @@ def _labels(key: NDArray[np.int64], n_keys: int) -> tuple[NDArray[np.int64], int
     return inv, m
 
 
-@nb.njit(**_JIT)
+@nb.njit(parallel=True, **_JIT)
+def _voxel_cells(points: NDArray[np.float64], idx: NDArray[np.int64], lo: NDArray[np.float64],
+                 voxel_m: float) -> NDArray[np.int64]:
+    """The integer voxel of each ``points[idx[t]]`` (floor((p - lo) / v), as Open3D's grid),
+    in parallel: the floors are most of a voxel pass's time."""
+    cell = np.empty((len(idx), 3), np.int64)
+    for t in nb.prange(len(idx)):
+        i = idx[t]
+        for a in range(3):
+            cell[t, a] = int(np.floor((points[i, a] - lo[a]) / voxel_m))
+    return cell
+
+
+@nb.njit(parallel=True, **_JIT)  # parallel like its callee: see window_sums
 def voxel_winners_masked(points: NDArray[np.float64], mask: NDArray[np.bool_], lo: NDArray[np.float64],
                          voxel_m: float) -> NDArray[np.int64]:
     """Among the points whose ``mask`` is set, the index (into ``points``) of the one nearest
     each occupied voxel's centroid (ties: the lowest index), ascending; voxel (i, j, k)
-    holds [lo + i v, lo + (i + 1) v) x ... Three passes over the points, no copy of them."""
+    holds [lo + i v, lo + (i + 1) v) x ... No copy of the points: their voxels, a label per
+    voxel with the centroid sums, then the nearest."""
     n = len(points)
-    idx = np.empty(n, np.int64)
-    cell = np.empty((n, 3), np.int64)
-    cmin = np.full(3, np.iinfo(np.int64).max)
-    cmax = np.full(3, np.iinfo(np.int64).min)
     c = 0
     for i in range(n):
-        if not mask[i]:
-            continue
-        idx[c] = i
-        for a in range(3):
-            g = int(np.floor((points[i, a] - lo[a]) / voxel_m))
-            cell[c, a] = g
-            cmin[a] = min(cmin[a], g)
-            cmax[a] = max(cmax[a], g)
-        c += 1
+        c += mask[i]
     if c == 0:
         return np.zeros(0, np.int64)
+    idx = np.empty(c, np.int64)
+    t = 0
+    for i in range(n):
+        if mask[i]:
+            idx[t] = i
+            t += 1
+    cell = _voxel_cells(points, idx, lo, voxel_m)
+    cmin = cell[0].copy()
+    cmax = cell[0].copy()
+    for t in range(c):
+        for a in range(3):
+            cmin[a] = min(cmin[a], cell[t, a])
+            cmax[a] = max(cmax[a], cell[t, a])
     d0, d1, d2 = cmax[0] - cmin[0] + 1, cmax[1] - cmin[1] + 1, cmax[2] - cmin[2] + 1
     key = np.empty(c, np.int64)
     for t in range(c):
@@ -159,7 +174,7 @@ def voxel_winners_masked(points: NDArray[np.float64], mask: NDArray[np.bool_], l
     return np.sort(win)
 
 
-@nb.njit(**_JIT)
+@nb.njit(parallel=True, **_JIT)
 def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
     """:func:`voxel_winners_masked` over all the points."""
     return voxel_winners_masked(points, np.ones(len(points), np.bool_), lo, voxel_m)
@@ -273,8 +288,9 @@ def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: 
     """Per point, the sums of (x, y, z, |p|^2) (N, 4) and the count (N,) of the points whose
     pixels lie in the (2r+1)^2 window around its pixel (clipped at the image border).
 
-    Parallel like its callee: a serial kernel calling the parallel ``_integral`` crashed
-    when loaded from numba's disk cache in a fresh process (numba 0.68.1)."""
+    Parallel like its callee: as a serial kernel calling the parallel ``_integral`` it once
+    crashed when loaded from numba's disk cache in a fresh process (numba 0.68.1; not
+    reproduced since), so every kernel that calls a parallel one is parallel itself."""
     s = _integral(points, pixel_index, h, w)
     sums = np.empty((len(points), 4))
     cnt = np.empty(len(points))

@@ -155,9 +155,9 @@ def test_window_estimate_is_the_rms_of_the_window_scaled() -> None:
 
 
 def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    # numba 0.68.1 crashed loading a serial kernel that calls a parallel one from its cache:
-    # run every selection kernel in two fresh processes (the first may compile and store,
-    # the second loads what was stored) and compare what they print
+    # numba 0.68.1 once crashed loading from its cache a serial kernel that calls a parallel
+    # one: run the selection kernels in two fresh processes (the first may compile and
+    # store, the second loads what was stored) and compare what they print
     import subprocess
     import sys
 
@@ -165,7 +165,7 @@ def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None: 
     script.write_text(
         "import numpy as np\n"
         "from selection.config import SelectionConfig\n"
-        "from selection.kernels import CellGrid, any_within, knn_mean, window_sums\n"
+        "from selection.kernels import CellGrid, any_within, knn_mean, voxel_winners, window_sums\n"
         "from selection.pipeline import CloudIn, select_cleaning_points\n"
         "rng = np.random.default_rng(0)\n"
         "h, w = 60, 80\n"
@@ -173,12 +173,14 @@ def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None: 
         "z = 1.0 + rng.normal(0, 0.002, (h, w))\n"
         "p = np.stack([(u - 40) / 80 * z, (v - 30) / 80 * z, z], -1).reshape(-1, 3)\n"
         "pix = np.arange(h * w)\n"
+        "ws = round(float(window_sums(p, pix, h, w, 2)[0].sum()), 6)  # first: it crashed when first\n"
+        "vw = len(voxel_winners(p, p.min(axis=0), 0.05))\n"
         "t, nt = CloudIn(p[pix % w < 60], pix[pix % w < 60]), CloudIn(p[pix % w >= 60], pix[pix % w >= 60])\n"
         "s = select_cleaning_points(t, nt, (h, w), np.zeros(3), 80.0,\n"
         "                           SelectionConfig(max_reach_m=3.0, voxel_target_m=0.05, sor_nb_neighbors=50))\n"
         "g = CellGrid(p, 0.02)\n"
-        "print(len(s.points), round(float(knn_mean(g, p[:50], 30).sum()), 9), int(any_within(g, p[:50] + 0.01, 0.02).sum()),\n"
-        "      round(float(window_sums(p, pix, h, w, 2)[0].sum()), 6))\n"
+        "print(ws, vw, len(s.points), round(float(knn_mean(g, p[:50], 30).sum()), 9),\n"
+        "      int(any_within(g, p[:50] + 0.01, 0.02).sum()))\n"
     )
     runs = [subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300) for _ in range(2)]
     for r in runs:
