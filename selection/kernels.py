@@ -183,7 +183,7 @@ def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m:
 @nb.njit(**_JIT)
 def _kth(buf: NDArray[np.float64], n: int, kk: int) -> float:
     """The kk-th smallest (0-based) of buf[:n] by an in-place quickselect (buf[:n] is
-    reordered: after it, buf[:kk] holds the kk smallest)."""
+    reordered: after it, buf[:kk] holds the kk smallest and buf[kk + 1:n] the rest)."""
     lo, hi = 0, n - 1
     while lo < hi:
         mid = (lo + hi) // 2
@@ -212,7 +212,7 @@ def _kth(buf: NDArray[np.float64], n: int, kk: int) -> float:
 @nb.njit(**_JIT)
 def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArray[np.float64]:
     """Per axis, the q-th percentile of points[::step] with numpy's default (linear)
-    interpolation, by two quickselects instead of a sort."""
+    interpolation, by a quickselect instead of a sort."""
     m = (len(points) + step - 1) // step
     out = np.empty(3)
     buf = np.empty(m)
@@ -223,7 +223,11 @@ def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArra
         for t in range(m):
             buf[t] = points[t * step, a]
         lo_v = _kth(buf, m, j)
-        hi_v = _kth(buf, m, j + 1) if j + 1 < m else lo_v
+        hi_v = lo_v
+        if j + 1 < m:  # the next order statistic: the least of those the quickselect left above
+            hi_v = buf[j + 1]
+            for t in range(j + 2, m):
+                hi_v = min(hi_v, buf[t])
         out[a] = lo_v + (hi_v - lo_v) * f
     return out
 
@@ -629,7 +633,7 @@ def pixel_lut(pixel_index: NDArray[np.int64], mask: NDArray[np.bool_], size: int
     return lut
 
 
-@nb.njit(**_JIT)
+@nb.njit(parallel=True, **_JIT)
 def window_normals(points: NDArray[np.float64], lut: NDArray[np.int64], h: int, w: int, at: NDArray[np.int64],
                    pix: NDArray[np.int64], r_px: NDArray[np.int64], radius_m: float,
                    fallback: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -639,7 +643,7 @@ def window_normals(points: NDArray[np.float64], lut: NDArray[np.int64], h: int, 
     ``fallback[i]`` where fewer than 3 neighbours are found. Not oriented."""
     out = np.empty((len(at), 3))
     r2 = radius_m * radius_m
-    for i in range(len(at)):
+    for i in nb.prange(len(at)):
         p = points[at[i]]
         v0, u0 = pix[i] // w, pix[i] % w
         r = r_px[i]

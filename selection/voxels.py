@@ -25,8 +25,8 @@ ANCHOR_PERCENTILE = 0.5
 
 
 #: the anchor's percentile is taken over every n-th point, at most this many (a robust
-#: statistic needs no more; a full-frame percentile costs several ms)
-ANCHOR_SAMPLES = 50_000
+#: statistic needs no more: at 10,000, 50 points lie below it; 50,000 cost 0.8 ms a cloud)
+ANCHOR_SAMPLES = 10_000
 
 
 def voxel_anchor(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.float64]:
