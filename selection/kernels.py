@@ -232,19 +232,42 @@ def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArra
     return out
 
 
-@nb.njit(**_JIT)
+@nb.njit(parallel=True, **_JIT)
 def take_within(points: NDArray[np.float64], pixel_index: NDArray[np.int64], origin: NDArray[np.float64],
                 reach_m: float) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
-    """:func:`finite_within` and the points and pixels it keeps, in one pass."""
-    idx = finite_within(points, origin, reach_m)
-    pts = np.empty((len(idx), 3))
-    pix = np.empty(len(idx), np.int64)
-    for t in range(len(idx)):
-        i = idx[t]
-        pts[t, 0] = points[i, 0]
-        pts[t, 1] = points[i, 1]
-        pts[t, 2] = points[i, 2]
-        pix[t] = pixel_index[i]
+    """:func:`finite_within` and the points and pixels it keeps, in two parallel passes
+    over blocks (count, then write at each block's offset): the order is kept."""
+    n = len(points)
+    blocks = max(1, min(64, n // 4096))
+    per = (n + blocks - 1) // blocks
+    keep = np.empty(n, np.bool_)
+    counts = np.zeros(blocks + 1, np.int64)
+    r2 = reach_m * reach_m
+    for bl in nb.prange(blocks):
+        c = 0
+        for i in range(bl * per, min((bl + 1) * per, n)):
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
+            dx, dy, dz = x - origin[0], y - origin[1], z - origin[2]
+            ok = np.isfinite(x) and np.isfinite(y) and np.isfinite(z) and dx * dx + dy * dy + dz * dz <= r2
+            keep[i] = ok
+            c += ok
+        counts[bl + 1] = c
+    for bl in range(blocks):
+        counts[bl + 1] += counts[bl]
+    m = counts[blocks]
+    idx = np.empty(m, np.int64)
+    pts = np.empty((m, 3))
+    pix = np.empty(m, np.int64)
+    for bl in nb.prange(blocks):
+        t = counts[bl]
+        for i in range(bl * per, min((bl + 1) * per, n)):
+            if keep[i]:
+                idx[t] = i
+                pts[t, 0] = points[i, 0]
+                pts[t, 1] = points[i, 1]
+                pts[t, 2] = points[i, 2]
+                pix[t] = pixel_index[i]
+                t += 1
     return idx, pts, pix
 
 
