@@ -4,7 +4,7 @@
 The poses are counting-sorted into cubic cells of the cut-off distance (selection's cell
 grid builder), so each point visits
 the 27 cells around it; points run in parallel (each writes only its own sum). Compiled on
-first use and cached on disk beside this file.
+first use and cached on disk (see :mod:`uvd.jitcache`).
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@ would sort or scatter with ``ufunc.at``.
 
 Each kernel is exact (no approximation here; the only approximate step of the fast path is
 the SOR estimate in :mod:`selection.outliers`, which these kernels make cheap to refine).
-They are compiled on first use and cached on disk next to this file (``cache=True``): the
-first run of a fresh install takes a few seconds more.
+They are compiled on first use and cached on disk (``cache=True``) in ``.cache/numba/``, one
+folder per version of the kernel files (:mod:`uvd.jitcache`): the first run of a fresh
+install, or after a kernel changed, takes a few seconds more.
 
 * :func:`voxel_winners`: for each occupied voxel, the real point nearest its centroid
   (lowest index on ties), two O(N) passes with a hash of the occupied voxels.
@@ -27,6 +28,12 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
+
+from uvd.jitcache import configure as _configure_cache
+
+# one cache folder per version of all kernel files (numba's own keys miss a change in a
+# callee's file); before any kernel here or in planning/ is decorated
+_configure_cache()
 
 # OpenMP first: thread-safe (selection may run in a worker thread) and no warning about an
 # old TBB another package ships
@@ -413,9 +420,10 @@ def sor_threshold(means: NDArray[np.float64], std_ratio: float) -> float:
 
 
 @nb.njit(**_JIT)
-def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
-                dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Counting sort of the points into cells: (start (n_cells + 1,), the points cell by cell)."""
+def _grid_keys(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
+               dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Each point's cell (clamped into the grid) and the cells' starts (n_cells + 1,) of a
+    counting sort."""
     n_cells = dims[0] * dims[1] * dims[2]
     start = np.zeros(n_cells + 1, np.int64)
     key = np.empty(len(points), np.int64)
@@ -427,6 +435,28 @@ def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: fl
         start[key[i] + 1] += 1
     for j in range(n_cells):
         start[j + 1] += start[j]
+    return key, start
+
+
+@nb.njit(**_JIT)
+def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
+                dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Counting sort of the points into cells: (start (n_cells + 1,), the point indices cell
+    by cell). Also used by ``planning.dose_kernel``."""
+    key, start = _grid_keys(points, lo, cell_m, dims)
+    fill = start[:-1].copy()
+    order = np.empty(len(points), np.int64)
+    for i in range(len(points)):
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return start, order
+
+
+@nb.njit(**_JIT)
+def _grid_build_sorted(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
+                       dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """As :func:`_grid_build`, with the points themselves copied cell by cell."""
+    key, start = _grid_keys(points, lo, cell_m, dims)
     fill = start[:-1].copy()
     out = np.empty((len(points), 3))
     for i in range(len(points)):
@@ -450,7 +480,7 @@ class CellGrid:
         self.lo = lo
         self.dims = (np.floor(ext / cell_m).astype(np.int64) + 1)
         # cell by cell: a search streams through memory
-        self.start, self.sorted = _grid_build(pts, lo, cell_m, self.dims)
+        self.start, self.sorted = _grid_build_sorted(pts, lo, cell_m, self.dims)
 
 
 @nb.njit(**_JIT)
