@@ -48,13 +48,41 @@ def _pose_grid(c: NDArray[np.float64], cutoff: float) -> tuple[NDArray[np.float6
                                                               NDArray[np.int64], NDArray[np.int64]]:
     """The poses' cell grid of both kernels: cubic cells of the cut-off over the poses'
     bounding box (corner, dims, cell starts, pose order). Each kernel then walks the 27 cells
-    around a point; that walk is written in each (numba has no generators to share it)."""
+    around a point, column by column (:func:`_column`)."""
     lo, hi = bounds(c)
     dims = np.empty(3, np.int64)
     for a in range(3):
         dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
     start, order = _grid_build(c, lo, cutoff, dims)
     return lo, dims, start, order
+
+
+@nb.njit(cache=True, inline="always")
+def _cell_of(px: float, py: float, pz: float, lo: NDArray[np.float64], cutoff: float) -> tuple[int, int, int]:
+    """The pose grid's cell of a point (may lie outside the grid)."""
+    return (int(np.floor((px - lo[0]) / cutoff)), int(np.floor((py - lo[1]) / cutoff)),
+            int(np.floor((pz - lo[2]) / cutoff)))
+
+
+@nb.njit(cache=True, inline="always")
+def _column(ia: int, ib: int, ic: int, col: int, dims: NDArray[np.int64],
+            start: NDArray[np.int64]) -> tuple[int, int]:
+    """Column ``col`` (0..8, a outer, b inner) of the 27 cells around cell (ia, ib, ic): the
+    slice of the pose order holding its up to three cells along z (empty outside the grid).
+    The walk both kernels share: for col in range(9), then the slice."""
+    a, b = ia + col // 3 - 1, ib + col % 3 - 1
+    c0, c1 = max(ic - 1, 0), min(ic + 2, dims[2])
+    if a < 0 or a >= dims[0] or b < 0 or b >= dims[1] or c1 <= c0:
+        return 0, 0
+    base = (a * dims[1] + b) * dims[2]
+    return start[base + c0], start[base + c1]
+
+
+@nb.njit(cache=True, inline="always")
+def _pose_irradiance(k: int, c: NDArray[np.float64], ez: NDArray[np.float64], px: float, py: float, pz: float,
+                     nx: float, ny: float, nz: float, r2: float, cut2: float) -> tuple[int, float]:
+    """(k, the irradiance factor of pose k's disc at the point), 0 where it does not reach."""
+    return k, _disc(px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz, r2, cut2)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -72,22 +100,14 @@ def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c
     for i in nb.prange(len(points)):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        ia = int(np.floor((px - lo[0]) / cutoff))
-        ib = int(np.floor((py - lo[1]) / cutoff))
-        ic = int(np.floor((pz - lo[2]) / cutoff))
+        ia, ib, ic = _cell_of(px, py, pz, lo, cutoff)
         acc = 0.0
-        for a in range(max(ia - 1, 0), min(ia + 2, dims[0])):
-            for b in range(max(ib - 1, 0), min(ib + 2, dims[1])):
-                base = (a * dims[1] + b) * dims[2]
-                c0, c1 = max(ic - 1, 0), min(ic + 2, dims[2])
-                if c1 <= c0:
-                    continue
-                for j in range(start[base + c0], start[base + c1]):
-                    k = order[j]
-                    e = _disc(px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz,
-                              r2, cut2)
-                    if e > 0.0:
-                        acc += dt[k] * pi_l * e
+        for col in range(9):
+            j0, j1 = _column(ia, ib, ic, col, dims, start)
+            for j in range(j0, j1):
+                k, e = _pose_irradiance(order[j], c, ez, px, py, pz, nx, ny, nz, r2, cut2)
+                if e > 0.0:
+                    acc += dt[k] * pi_l * e
         out[i] = acc
     return out
 
@@ -113,45 +133,37 @@ def dose_matrix(points: NDArray[np.float64], normals: NDArray[np.float64], c: ND
     for i in nb.prange(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        ia = int(np.floor((px - lo[0]) / cutoff))
-        ib = int(np.floor((py - lo[1]) / cutoff))
-        ic = int(np.floor((pz - lo[2]) / cutoff))
+        ia, ib, ic = _cell_of(px, py, pz, lo, cutoff)
         used = 0
         last = 0  # the slot of the last group seen: poses of a cell come in time order
-        for a in range(max(ia - 1, 0), min(ia + 2, dims[0])):
-            for b in range(max(ib - 1, 0), min(ib + 2, dims[1])):
-                base = (a * dims[1] + b) * dims[2]
-                c0, c1 = max(ic - 1, 0), min(ic + 2, dims[2])
-                if c1 <= c0:
+        for col in range(9):
+            j0, j1 = _column(ia, ib, ic, col, dims, start)
+            for j in range(j0, j1):
+                k, e = _pose_irradiance(order[j], c, ez, px, py, pz, nx, ny, nz, r2, cut2)
+                if e <= 0.0:
                     continue
-                for j in range(start[base + c0], start[base + c1]):
-                    k = order[j]
-                    e = _disc(px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz,
-                              r2, cut2)
-                    if e <= 0.0:
+                for side in range(2):
+                    if side == 0:
+                        g, share = group[k], 1.0 - frac_b[k]
+                    else:
+                        g, share = group_b[k], frac_b[k]
+                    if share <= 0.0:
                         continue
-                    for side in range(2):
-                        if side == 0:
-                            g, share = group[k], 1.0 - frac_b[k]
-                        else:
-                            g, share = group_b[k], frac_b[k]
-                        if share <= 0.0:
-                            continue
-                        if used > 0 and cols[i, last] == g:
-                            slot = last
-                        else:
-                            slot = -1
-                            for u in range(used):
-                                if cols[i, u] == g:
-                                    slot = u
-                                    break
-                            if slot < 0:
-                                if used == width:
-                                    lost[i] += 1
-                                    continue
-                                slot = used
-                                cols[i, slot] = g
-                                used += 1
-                        vals[i, slot] += share * dt[k] * pi_l * e
-                        last = slot
+                    if used > 0 and cols[i, last] == g:
+                        slot = last
+                    else:
+                        slot = -1
+                        for u in range(used):
+                            if cols[i, u] == g:
+                                slot = u
+                                break
+                        if slot < 0:
+                            if used == width:
+                                lost[i] += 1
+                                continue
+                            slot = used
+                            cols[i, slot] = g
+                            used += 1
+                    vals[i, slot] += share * dt[k] * pi_l * e
+                    last = slot
     return cols, vals, int(lost.sum())
