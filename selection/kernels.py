@@ -41,6 +41,16 @@ nb.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 _JIT = {"cache": True, "nogil": True}
 
 
+@nb.njit(inline="always", **_JIT)
+def _within(points: NDArray[np.float64], i: int, origin: NDArray[np.float64], r2: float) -> bool:
+    """The reach rule: point i is finite and at most sqrt(r2) from ``origin``."""
+    x, y, z = points[i, 0], points[i, 1], points[i, 2]
+    if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+        return False
+    dx, dy, dz = x - origin[0], y - origin[1], z - origin[2]
+    return dx * dx + dy * dy + dz * dz <= r2
+
+
 @nb.njit(**_JIT)
 def finite_within(points: NDArray[np.float64], origin: NDArray[np.float64], reach_m: float) -> NDArray[np.int64]:
     """Indices of the finite points at most ``reach_m`` from ``origin``, ascending."""
@@ -48,11 +58,7 @@ def finite_within(points: NDArray[np.float64], origin: NDArray[np.float64], reac
     m = 0
     r2 = reach_m * reach_m
     for i in range(len(points)):
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
-            continue
-        dx, dy, dz = x - origin[0], y - origin[1], z - origin[2]
-        if dx * dx + dy * dy + dz * dz <= r2:
+        if _within(points, i, origin, r2):
             out[m] = i
             m += 1
     return out[:m]
@@ -253,9 +259,7 @@ def take_within(points: NDArray[np.float64], pixel_index: NDArray[np.int64], ori
     for bl in nb.prange(blocks):
         c = 0
         for i in range(bl * per, min((bl + 1) * per, n)):
-            x, y, z = points[i, 0], points[i, 1], points[i, 2]
-            dx, dy, dz = x - origin[0], y - origin[1], z - origin[2]
-            ok = np.isfinite(x) and np.isfinite(y) and np.isfinite(z) and dx * dx + dy * dy + dz * dz <= r2
+            ok = _within(points, i, origin, r2)
             keep[i] = ok
             c += ok
         counts[bl + 1] = c

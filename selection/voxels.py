@@ -38,7 +38,7 @@ def voxel_anchor(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.floa
     if len(pts) == 0:
         raise ValueError("a voxel grid's anchor needs at least one point")
     step = max(1, -(-len(pts) // ANCHOR_SAMPLES))
-    # numpy's percentile (linear interpolation) by two quickselects per axis: 10x its time
+    # numpy's percentile (linear interpolation), by a compiled quickselect per axis
     return percentile_every(pts, step, ANCHOR_PERCENTILE) - voxel_m / 2
 
 
