@@ -8,7 +8,6 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.uvd-installed
-SHARED ?= ../shared
 
 .PHONY: setup sysdeps venv models demo test clean
 

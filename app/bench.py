@@ -18,7 +18,9 @@ def _frames() -> list[tuple[str, Path, str]]:
     out = [(p.removesuffix(".pcd"), d / p, prompt) for p, prompt in SHARED_FRAMES.items()]
     missing = [str(p) for _, p, _ in out if not p.is_file()]
     if missing:
-        raise ConfigError(f"{missing[0]}: shared frame missing (set UVD_SHARED to the shared/ folder)")
+        raise ConfigError(
+            f"{missing[0]}: frame missing (it ships in tests/data/pcl; restore it with git checkout)"
+        )
     return out
 
 
@@ -34,7 +36,9 @@ def bench_perception(runs: int, config: str | None) -> dict[str, Any]:
         frame = load_frame(path, T_base_camera=cfg.camera.transform())
         perceive(frame, prompt, stack, cfg)  # warm-up: first ONNX runs allocate
         results = [perceive(frame, prompt, stack, cfg) for _ in range(runs)]
-        stages = {k: statistics.median(r.stages_ms[k] for r in results) for k in results[0].stages_ms}
+        stages = {
+            k: statistics.median(r.stages_ms[k] for r in results) for k in results[0].stages_ms
+        }
         cases.append(
             {
                 "name": name,
@@ -64,22 +68,31 @@ def _selection_cases(config: str | None) -> list[tuple[str, Any, Any, tuple[int,
     for name, path, prompt in _frames():
         r = perceive(load_frame(path), prompt, stack, cfg)
         f = r.frame
-        cases.append((
-            name,
-            CloudIn(r.target_cloud.points, r.target_cloud.pixel_index),
-            CloudIn(r.nontarget_cloud.points, r.nontarget_cloud.pixel_index),
-            (f.height, f.width), np.zeros(3), f.intrinsics.fx,
-        ))
+        cases.append(
+            (
+                name,
+                CloudIn(r.target_cloud.points, r.target_cloud.pixel_index),
+                CloudIn(r.nontarget_cloud.points, r.nontarget_cloud.pixel_index),
+                (f.height, f.width),
+                np.zeros(3),
+                f.intrinsics.fx,
+            )
+        )
     sc = table_scene(1280, 720, seed=0)
     pts = sc.frame.points_camera().reshape(-1, 3)
     ok = sc.frame.valid_depth().reshape(-1)
     lab = sc.labels.reshape(-1)
     ti, ni = np.flatnonzero(ok & (lab == TABLE)), np.flatnonzero(ok & (lab == OBJECT))
-    cases.append((
-        "synthetic_table_1280x720",
-        CloudIn(pts[ti].astype(np.float64), ti), CloudIn(pts[ni].astype(np.float64), ni),
-        (720, 1280), np.zeros(3), sc.frame.intrinsics.fx,
-    ))
+    cases.append(
+        (
+            "synthetic_table_1280x720",
+            CloudIn(pts[ti].astype(np.float64), ti),
+            CloudIn(pts[ni].astype(np.float64), ni),
+            (720, 1280),
+            np.zeros(3),
+            sc.frame.intrinsics.fx,
+        )
+    )
     return cases
 
 
@@ -102,11 +115,18 @@ def bench_selection(runs: int, config: str | None) -> dict[str, Any]:
             ref_idx, _ = select_open3d(t, nt, origin, sc)
             ref.append((time.perf_counter() - t0) * 1e3)
         o, r = statistics.median(ours), statistics.median(ref)
-        out.append({
-            "name": name, "points_in": len(t.points) + len(nt.points), "runs": runs,
-            "ours_ms": round(o, 1), "open3d_ms": round(r, 1), "speedup": round(r / o, 1),
-            "cleaning_points": len(sel.points), "cleaning_points_open3d": len(ref_idx),
-        })
+        out.append(
+            {
+                "name": name,
+                "points_in": len(t.points) + len(nt.points),
+                "runs": runs,
+                "ours_ms": round(o, 1),
+                "open3d_ms": round(r, 1),
+                "speedup": round(r / o, 1),
+                "cleaning_points": len(sel.points),
+                "cleaning_points_open3d": len(ref_idx),
+            }
+        )
     return {"cases": out}
 
 
@@ -139,14 +159,18 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     pts = bench_table_points()
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     arm = build_arm(cfg)
-    plan(pts, nrm, cfg, arm=arm)  # warm-up: the compiled kernels load (or compile, once per install)
+    plan(
+        pts, nrm, cfg, arm=arm
+    )  # warm-up: the compiled kernels load (or compile, once per install)
     plans, totals = [], []
     for _ in range(runs):
         t0 = time.perf_counter()
         plans.append(plan(pts, nrm, cfg, arm=arm))
         totals.append((time.perf_counter() - t0) * 1e3)
     p = plans[-1]
-    stages = {k: round(statistics.median(pl.timings_ms[k] for pl in plans), 1) for k in p.timings_ms}
+    stages = {
+        k: round(statistics.median(pl.timings_ms[k] for pl in plans), 1) for k in p.timings_ms
+    }
     # IK per waypoint, along the planned order, each seeded by the previous solution
     ik = LampIk(arm)
     ik_us = []
@@ -162,9 +186,13 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     stop_and_go_dose = None
     if p.dose is not None:
         sg = stop_and_go_dose_duration(p, cfg)
-        stop_and_go_dose = {"duration_s": round(sg["duration_s"], 1), "dwell_s_per_point": round(sg["dwell_s"], 3),
-                            "hops_s": round(sg["hops_s"], 1), "lamp_on_s": round(sg["lamp_on_s"], 1),
-                            "ratio": round(sg["duration_s"] / p.trajectory.duration_s, 2)}
+        stop_and_go_dose = {
+            "duration_s": round(sg["duration_s"], 1),
+            "dwell_s_per_point": round(sg["dwell_s"], 3),
+            "hops_s": round(sg["hops_s"], 1),
+            "lamp_on_s": round(sg["lamp_on_s"], 1),
+            "ratio": round(sg["duration_s"] / p.trajectory.duration_s, 2),
+        }
     speeds = []
     from planning.config import DoseConfig
 
@@ -173,8 +201,14 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
         c = cfg.model_copy(update={"max_lamp_speed_m_s": v, "dose": DoseConfig(enabled=False)})
         pv = plan(pts, nrm, c, arm=arm)
         b = stop_and_go_duration(pv, c)
-        speeds.append({"max_lamp_speed_m_s": v, "duration_s": round(pv.trajectory.duration_s, 1),
-                       "stop_and_go_s": round(b, 1), "ratio": round(b / pv.trajectory.duration_s, 2)})
+        speeds.append(
+            {
+                "max_lamp_speed_m_s": v,
+                "duration_s": round(pv.trajectory.duration_s, 1),
+                "stop_and_go_s": round(b, 1),
+                "ratio": round(b / pv.trajectory.duration_s, 2),
+            }
+        )
     rng = np.random.default_rng(0)
     tsp_cases = []
     for _ in range(5):
@@ -185,7 +219,9 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
             o = tsp(q, start=np.zeros(3))
             ts.append((time.perf_counter() - t0) * 1e3)
         ref = reference_path(q, int(o[0]), seconds=2.0)
-        tsp_cases.append({"ms": statistics.median(ts), "gap": path_length(q, o) / path_length(q, ref) - 1})
+        tsp_cases.append(
+            {"ms": statistics.median(ts), "gap": path_length(q, o) / path_length(q, ref) - 1}
+        )
     return {
         "points": len(pts),
         "waypoints": len(p.waypoints),
@@ -206,7 +242,9 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     }
 
 
-def bench_streaming(seconds: float, config: str | None, with_perception: bool = True) -> dict[str, Any]:
+def bench_streaming(
+    seconds: float, config: str | None, with_perception: bool = True
+) -> dict[str, Any]:
     """Stream a smooth trajectory at 500 Hz to the simulator while perception runs."""
     import threading
 
@@ -239,14 +277,16 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
         # the simulator's tolerances (sim.stale_state_s, sim.watchdog_hz), as in a dry run:
         # its Python loop can pause where a controller would not; the benchmark counts the
         # late periods instead of stopping at the first one
-        arm = UrRtdeArm(host, lamp_output=0, stale_s=sim_cfg.stale_state_s, watchdog_hz=sim_cfg.watchdog_hz)
+        arm = UrRtdeArm(
+            host, lamp_output=0, stale_s=sim_cfg.stale_state_s, watchdog_hz=sim_cfg.watchdog_hz
+        )
         arm.connect()
         q0 = np.array(arm.state().q)
         t = np.arange(0.0, seconds, 0.002)
         # a smooth sweep on every joint, well inside the limits
         amp = np.array([0.3, 0.15, 0.2, 0.3, 0.3, 0.5])
         q = q0 + np.sin(2 * np.pi * 0.1 * t)[:, None] * amp
-        lamp = (np.sin(2 * np.pi * 0.05 * t) > 0)
+        lamp = np.sin(2 * np.pi * 0.05 * t) > 0
         worker = threading.Thread(target=perceive_loop, daemon=True)
         if with_perception:
             worker.start()
@@ -273,13 +313,19 @@ def bench_streaming(seconds: float, config: str | None, with_perception: bool = 
         # controller cycles, from the first command served to the last (the settle after
         # the trajectory included), that found no new command
         "missed": int(max(0, span - len(served))),
-        "period_ms": {"p50": round(float(np.median(periods)), 3), "p99": round(float(np.percentile(periods, 99)), 3),
-                      "max": round(float(periods.max()), 3)},
+        "period_ms": {
+            "p50": round(float(np.median(periods)), 3),
+            "p99": round(float(np.percentile(periods, 99)), 3),
+            "max": round(float(periods.max()), 3),
+        },
         "tracking_error_rad_max": round(float(st["servo_err_max"]), 5),
         "perception_runs_meanwhile": loops[0],
         # the driver's own loop, as it timed itself
-        "driver": {"late_cycles": res.late_cycles, "period_ms_p99": round(res.period_ms_p99, 3),
-                   "period_ms_max": round(res.period_ms_max, 3)},
+        "driver": {
+            "late_cycles": res.late_cycles,
+            "period_ms_p99": round(res.period_ms_p99, 3),
+            "period_ms_max": round(res.period_ms_max, 3),
+        },
         # the same wait with no work, same priority and load: what the machine itself takes
         "timer_floor": floor,
         # CPU time the hypervisor took from this virtual machine during the stream (/proc/stat)
@@ -311,7 +357,12 @@ def _timer_floor(seconds: float) -> dict[str, Any]:
     p.start()
     late, n, worst = a.recv() if a.poll(seconds + 30.0) else (-1, 0, float("nan"))
     p.join(5.0)
-    return {"cycles": n, "late_cycles": late, "lateness_ms_max": round(worst, 3), "seconds": seconds}
+    return {
+        "cycles": n,
+        "late_cycles": late,
+        "lateness_ms_max": round(worst, 3),
+        "seconds": seconds,
+    }
 
 
 def _print_table(title: str, cases: list[dict[str, Any]]) -> None:
@@ -340,8 +391,19 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
     what is measured, ours, the alternative a user would otherwise pick, their ratio."""
     rows: list[dict[str, Any]] = []
 
-    def row(bench: str, measure: str, ours: Any, alt: Any = None, ratio: Any = None, goal: str = "") -> None:
-        rows.append({"bench": bench, "measure": measure, "ours": ours, "alternative": alt, "ratio": ratio, "goal": goal})
+    def row(
+        bench: str, measure: str, ours: Any, alt: Any = None, ratio: Any = None, goal: str = ""
+    ) -> None:
+        rows.append(
+            {
+                "bench": bench,
+                "measure": measure,
+                "ours": ours,
+                "alternative": alt,
+                "ratio": ratio,
+                "goal": goal,
+            }
+        )
 
     t0 = time.monotonic()
     per = bench_perception(runs or 10, config)
@@ -349,34 +411,79 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
         row("perception", f"{c['name']}: whole pass (ms)", c["total_ms"], goal="")
     sel = bench_selection(runs or 20, config)
     for c in sel["cases"]:
-        row("selection", f"{c['name']}: Algorithm 1 (ms) vs Open3D", c["ours_ms"], c["open3d_ms"], c["speedup"],
-            ">= 10x; <= 30 ms at 640x480")
+        row(
+            "selection",
+            f"{c['name']}: Algorithm 1 (ms) vs Open3D",
+            c["ours_ms"],
+            c["open3d_ms"],
+            c["speedup"],
+            ">= 10x; <= 30 ms at 640x480",
+        )
     pl = bench_planning(runs or 5, config)
-    row("planning", f"{pl['points']}-point table: whole plan (ms)", pl["plan_ms"], goal="<= 1000 ms")
+    row(
+        "planning", f"{pl['points']}-point table: whole plan (ms)", pl["plan_ms"], goal="<= 1000 ms"
+    )
     row("planning", "IK per waypoint (us)", pl["ik_us_per_waypoint"], goal="<= 100 us")
     ts = pl["tsp_200"]
-    row("planning", "TSP 200 points (ms) / gap to OR-Tools", ts["ms_median"], f"{100 * ts['gap_to_reference_max']:.2f}% max",
-        goal="<= 50 ms, <= 3%")
+    row(
+        "planning",
+        "TSP 200 points (ms) / gap to OR-Tools",
+        ts["ms_median"],
+        f"{100 * ts['gap_to_reference_max']:.2f}% max",
+        goal="<= 50 ms, <= 3%",
+    )
     if pl.get("stop_and_go_dose"):
         sd = pl["stop_and_go_dose"]
-        row("planning", "duration, same dose (s) vs stop-and-go with one dwell per point", pl["duration_s"],
-            sd["duration_s"], sd["ratio"], ">= 2x")
+        row(
+            "planning",
+            "duration, same dose (s) vs stop-and-go with one dwell per point",
+            pl["duration_s"],
+            sd["duration_s"],
+            sd["ratio"],
+            ">= 2x",
+        )
     for sp in pl["lamp_speeds"]:
-        row("planning", f"no dose model, {sp['max_lamp_speed_m_s']} m/s (s) vs stop-and-go, equal rest", sp["duration_s"],
-            sp["stop_and_go_s"], sp["ratio"], "")
+        row(
+            "planning",
+            f"no dose model, {sp['max_lamp_speed_m_s']} m/s (s) vs stop-and-go, equal rest",
+            sp["duration_s"],
+            sp["stop_and_go_s"],
+            sp["ratio"],
+            "",
+        )
     if pl.get("dose"):
         dz = pl["dose"]
-        row("planning", "dose: lamp on (s) vs lower bound D A / P", dz["lamp_on_s"], dz["lower_bound_s"],
-            dz["lamp_on_over_lower_bound"], f"covered {100 * dz['covered_fraction']:.2f}%")
-    st = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception")
-    row("streaming", f"500 Hz, {st['cycles']} cycles: missed / p99 period (ms)", st["missed"], st["period_ms"]["p99"],
-        goal="0 missed, p99 <= 3 ms")
-    row("streaming", "late cycles: the driver's loop / a bare timer loop, same load", st["driver"]["late_cycles"],
-        st["timer_floor"]["late_cycles"], goal="")
+        row(
+            "planning",
+            "dose: lamp on (s) vs lower bound D A / P",
+            dz["lamp_on_s"],
+            dz["lower_bound_s"],
+            dz["lamp_on_over_lower_bound"],
+            f"covered {100 * dz['covered_fraction']:.2f}%",
+        )
+    st = bench_streaming(
+        60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception"
+    )
+    row(
+        "streaming",
+        f"500 Hz, {st['cycles']} cycles: missed / p99 period (ms)",
+        st["missed"],
+        st["period_ms"]["p99"],
+        goal="0 missed, p99 <= 3 ms",
+    )
+    row(
+        "streaming",
+        "late cycles: the driver's loop / a bare timer loop, same load",
+        st["driver"]["late_cycles"],
+        st["timer_floor"]["late_cycles"],
+        goal="",
+    )
     return {"rows": rows, "seconds": round(time.monotonic() - t0, 1)}
 
 
-def run(what: str | None, as_json: bool, runs: int | None, config: str | None, load: str = "perception") -> int:
+def run(
+    what: str | None, as_json: bool, runs: int | None, config: str | None, load: str = "perception"
+) -> int:
     if runs is not None and runs < 1:
         raise ConfigError(f"--runs: {runs} is out of range (allowed: >= 1)")
     if what is None:
@@ -390,8 +497,12 @@ def run(what: str | None, as_json: bool, runs: int | None, config: str | None, l
         for col in ("bench", "measure", "ours", "alternative", "ratio", "goal"):
             t.add_column(col, justify="left" if col in ("bench", "measure", "goal") else "right")
         for r in res["rows"]:
-            t.add_row(*(("" if r[k] is None else (f"{r[k]}x" if k == "ratio" else str(r[k])))
-                        for k in ("bench", "measure", "ours", "alternative", "ratio", "goal")))
+            t.add_row(
+                *(
+                    ("" if r[k] is None else (f"{r[k]}x" if k == "ratio" else str(r[k])))
+                    for k in ("bench", "measure", "ours", "alternative", "ratio", "goal")
+                )
+            )
         Console(width=140).print(t)
         return 0
     if runs is None:
@@ -413,27 +524,47 @@ def run(what: str | None, as_json: bool, runs: int | None, config: str | None, l
             from rich.console import Console
             from rich.table import Table
 
-            t = Table(title=f"selection (Algorithm 1), median of {runs} runs, same inputs, one process")
-            for col in ("case", "points in", "ours ms", "Open3D ms", "speedup", "points (ours / Open3D)"):
+            t = Table(
+                title=f"selection (Algorithm 1), median of {runs} runs, same inputs, one process"
+            )
+            for col in (
+                "case",
+                "points in",
+                "ours ms",
+                "Open3D ms",
+                "speedup",
+                "points (ours / Open3D)",
+            ):
                 t.add_column(col, justify="left" if col == "case" else "right")
             for c in res["cases"]:
-                t.add_row(c["name"], str(c["points_in"]), f"{c['ours_ms']:.1f}", f"{c['open3d_ms']:.1f}",
-                          f"{c['speedup']:.1f}x", f"{c['cleaning_points']} / {c['cleaning_points_open3d']}")
+                t.add_row(
+                    c["name"],
+                    str(c["points_in"]),
+                    f"{c['ours_ms']:.1f}",
+                    f"{c['open3d_ms']:.1f}",
+                    f"{c['speedup']:.1f}x",
+                    f"{c['cleaning_points']} / {c['cleaning_points_open3d']}",
+                )
             Console(width=120).print(t)
         return 0
     if what == "streaming":
-        res = bench_streaming(60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception")
+        res = bench_streaming(
+            60.0 if runs is None or runs >= 10 else 6.0 * runs, config, load == "perception"
+        )
         if as_json:
             return _print_json(res)
-        print((
-            f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
-            f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "
-            f"max {res['period_ms']['max']} ms; tracking error max {res['tracking_error_rad_max']} rad; "
-            f"{res['perception_runs_meanwhile']} perception runs meanwhile; the driver's loop: "
-            f"{res['driver']['late_cycles']} late, max {res['driver']['period_ms_max']} ms; a bare timer loop, same "
-            f"load and time: {res['timer_floor']['late_cycles']} late of {res['timer_floor']['cycles']}, "
-            f"max {res['timer_floor']['lateness_ms_max']} ms; CPU time taken by the hypervisor during the "
-            f"stream: {res['steal_ms_during_stream']} ms"))
+        print(
+            (
+                f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
+                f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "
+                f"max {res['period_ms']['max']} ms; tracking error max {res['tracking_error_rad_max']} rad; "
+                f"{res['perception_runs_meanwhile']} perception runs meanwhile; the driver's loop: "
+                f"{res['driver']['late_cycles']} late, max {res['driver']['period_ms_max']} ms; a bare timer loop, same "
+                f"load and time: {res['timer_floor']['late_cycles']} late of {res['timer_floor']['cycles']}, "
+                f"max {res['timer_floor']['lateness_ms_max']} ms; CPU time taken by the hypervisor during the "
+                f"stream: {res['steal_ms_during_stream']} ms"
+            )
+        )
         return 0
     if what == "planning":
         res = bench_planning(runs, config)
@@ -443,30 +574,51 @@ def run(what: str | None, as_json: bool, runs: int | None, config: str | None, l
             from rich.console import Console
             from rich.table import Table
 
-            t = Table(title=f"planning: 1.2 x 0.6 m table, {res['points']} points 70 mm apart, median of {runs} runs")
+            t = Table(
+                title=f"planning: 1.2 x 0.6 m table, {res['points']} points 70 mm apart, median of {runs} runs"
+            )
             t.add_column("measure")
             t.add_column("value", justify="right")
-            t.add_row("waypoints / unreachable / strokes", f"{res['waypoints']} / {res['unreachable']} / {res['strokes']}")
+            t.add_row(
+                "waypoints / unreachable / strokes",
+                f"{res['waypoints']} / {res['unreachable']} / {res['strokes']}",
+            )
             t.add_row("whole plan (ms)", f"{res['plan_ms']:.0f}")
             for k, v in res["stages_ms"].items():
                 t.add_row(f"  {k} (ms)", f"{v:.1f}")
             t.add_row("IK per waypoint (us)", f"{res['ik_us_per_waypoint']:.0f}")
             dz = res.get("dose")
             if dz:
-                t.add_row(f"dose {dz['required_mJ_cm2']:g} mJ/cm^2: area at >= D", f"{100 * dz['covered_fraction']:.2f}%")
-                t.add_row("dose: overdose mean / max (x D)", f"{dz['overdose_mean']} / {dz['overdose_max']}")
-                t.add_row("dose: lamp on / lower bound D A / P (s)",
-                          f"{dz['lamp_on_s']} / {dz['lower_bound_s']} ({dz['lamp_on_over_lower_bound']}x)")
+                t.add_row(
+                    f"dose {dz['required_mJ_cm2']:g} mJ/cm^2: area at >= D",
+                    f"{100 * dz['covered_fraction']:.2f}%",
+                )
+                t.add_row(
+                    "dose: overdose mean / max (x D)",
+                    f"{dz['overdose_mean']} / {dz['overdose_max']}",
+                )
+                t.add_row(
+                    "dose: lamp on / lower bound D A / P (s)",
+                    f"{dz['lamp_on_s']} / {dz['lower_bound_s']} ({dz['lamp_on_over_lower_bound']}x)",
+                )
                 t.add_row("duration with the dose model (s)", f"{res['duration_s']}")
                 sd = res["stop_and_go_dose"]
-                t.add_row("stop-and-go, same dose: dwell per point (s) / duration (s)",
-                          f"{sd['dwell_s_per_point']} / {sd['duration_s']} ({sd['ratio']}x ours)")
+                t.add_row(
+                    "stop-and-go, same dose: dwell per point (s) / duration (s)",
+                    f"{sd['dwell_s_per_point']} / {sd['duration_s']} ({sd['ratio']}x ours)",
+                )
             for sp in res["lamp_speeds"]:
-                t.add_row(f"no dose model, cap {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
-                          f"{sp['duration_s']} / {sp['stop_and_go_s']} ({sp['ratio']}x)")
+                t.add_row(
+                    f"no dose model, cap {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
+                    f"{sp['duration_s']} / {sp['stop_and_go_s']} ({sp['ratio']}x)",
+                )
             ts = res["tsp_200"]
-            t.add_row("TSP 200 points: ms / gap to OR-Tools (median, max)",
-                      f"{ts['ms_median']:.1f} / {100 * ts['gap_to_reference_median']:.2f}%, {100 * ts['gap_to_reference_max']:.2f}%")
+            t.add_row(
+                "TSP 200 points: ms / gap to OR-Tools (median, max)",
+                f"{ts['ms_median']:.1f} / {100 * ts['gap_to_reference_median']:.2f}%, {100 * ts['gap_to_reference_max']:.2f}%",
+            )
             Console(width=110).print(t)
         return 0
-    raise ConfigError(f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, streaming)")
+    raise ConfigError(
+        f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, streaming)"
+    )

@@ -47,7 +47,9 @@ class CameraConfig(Frozen):
     """The camera of a run, and where it is: its pose in the arm's base frame, when known."""
 
     source: Literal["simulated", "realsense", "file"] = "simulated"
-    mount: Literal["wrist", "fixed"] = "wrist"  # wrist: pose from the arm's q and planning.T_flange_camera
+    mount: Literal["wrist", "fixed"] = (
+        "wrist"  # wrist: pose from the arm's q and planning.T_flange_camera
+    )
     file: str | None = None  # source file: an organized .pcd or a frame folder
     width: int = 640
     height: int = 480
@@ -55,18 +57,23 @@ class CameraConfig(Frozen):
     realsense_filters: tuple[Literal["spatial", "temporal", "hole_filling"], ...] = ()
 
     T_base_camera: tuple[tuple[float, ...], ...] | None = Field(
-        None, description="4x4 row-major transform, base <- camera; null keeps clouds in the camera frame"
+        None,
+        description="4x4 row-major transform, base <- camera; null keeps clouds in the camera frame",
     )
 
     @field_validator("T_base_camera")
     @classmethod
-    def _transform(cls, v: tuple[tuple[float, ...], ...] | None) -> tuple[tuple[float, ...], ...] | None:
+    def _transform(
+        cls, v: tuple[tuple[float, ...], ...] | None
+    ) -> tuple[tuple[float, ...], ...] | None:
         if v is None:
             return v
         t = np.asarray(v, dtype=np.float64)
         if t.shape != (4, 4):
             raise ValueError("must be a 4x4 matrix (4 rows of 4 numbers)")
-        if not np.allclose(t[3], [0, 0, 0, 1]) or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6):
+        if not np.allclose(t[3], [0, 0, 0, 1]) or not np.allclose(
+            t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6
+        ):
             raise ValueError("must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
         return v
 
@@ -74,7 +81,9 @@ class CameraConfig(Frozen):
     @classmethod
     def _size(cls, v: int, info: Any) -> int:
         if (info.data.get("width"), v) not in ((640, 480), (1280, 720)):
-            raise ValueError("width x height must be 640 x 480 or 1280 x 720 (the D435i's colour modes)")
+            raise ValueError(
+                "width x height must be 640 x 480 or 1280 x 720 (the D435i's colour modes)"
+            )
         return v
 
     def transform(self) -> np.ndarray | None:
@@ -113,7 +122,9 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: the top level must be a mapping of sections, got {type(data).__name__}")
+        raise ConfigError(
+            f"{path}: the top level must be a mapping of sections, got {type(data).__name__}"
+        )
     return data
 
 
@@ -162,7 +173,12 @@ def _format_error(err: dict[str, Any], root: type[BaseModel]) -> str:
         allowed = ", ".join(holder.model_fields) if holder else "see config/default.yaml"
         return f"{key}: unknown key (allowed here: {allowed})"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
+        op = {
+            "greater_than": ">",
+            "greater_than_equal": ">=",
+            "less_than": "<",
+            "less_than_equal": "<=",
+        }[kind]
         bound = next(iter(ctx.values())) if ctx else "?"
         return f"{key}: {err.get('input')!r} is out of range (allowed: {op} {bound})"
     if kind == "literal_error":
@@ -185,11 +201,15 @@ def load_config(path: str | os.PathLike[str] | None = None) -> UvdConfig:
     except ValidationError as e:
         err = e.errors()[0]
         loc = tuple(err.get("loc", ()))
-        src = Path(path) if path is not None and _has_path(user, loc[:-1] or loc) else DEFAULT_CONFIG
+        src = (
+            Path(path) if path is not None and _has_path(user, loc[:-1] or loc) else DEFAULT_CONFIG
+        )
         more = f" (+{e.error_count() - 1} more)" if e.error_count() > 1 else ""
         raise ConfigError(f"{src}: {_format_error(err, UvdConfig)}{more}") from None
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"{path or DEFAULT_CONFIG}: values must be plain YAML scalars, lists and mappings ({e})") from None
+        raise ConfigError(
+            f"{path or DEFAULT_CONFIG}: values must be plain YAML scalars, lists and mappings ({e})"
+        ) from None
 
 
 def config_hash(cfg: UvdConfig) -> str:
@@ -205,10 +225,18 @@ def config_as_dict(cfg: UvdConfig) -> dict[str, Any]:
 
 
 def shared_frames_dir() -> Path:
-    """The real RGB-D frames of ``shared/data/pcl`` (beside the repository, or $UVD_SHARED)."""
+    """The real RGB-D frames: ``tests/data/pcl`` in the repository (PCL's test data, BSD).
+
+    ``$UVD_SHARED`` may point at a ``shared/`` folder holding ``data/pcl`` with the same frames
+    (or more); it is an option, never a need: when unset, or when that folder lacks the frames,
+    the repository's own copies are used.
+    """
     env = os.environ.get("UVD_SHARED")
-    base = Path(env) if env else project_home().parent / "shared"
-    return base / "data" / "pcl"
+    if env:
+        d = Path(env) / "data" / "pcl"
+        if all((d / name).is_file() for name in SHARED_FRAMES):
+            return d
+    return project_home() / "tests" / "data" / "pcl"
 
 
 #: The shared frames and the prompt each is meant for.

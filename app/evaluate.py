@@ -70,8 +70,9 @@ class FrameSpec:
     seed: int
 
 
-def camera_poses(look_at: tuple[float, float, float], n: int, rng: np.random.Generator,
-                 reach_m: float = 1.15) -> list[NDArray[np.float64]]:
+def camera_poses(
+    look_at: tuple[float, float, float], n: int, rng: np.random.Generator, reach_m: float = 1.15
+) -> list[NDArray[np.float64]]:
     """``n`` wrist-camera poses around the robot's side of the target: 0.45 to 0.8 m from
     it, 35 to 70 degrees above it, within 50 degrees of the direction to the arm base, the
     eye within ``reach_m`` of the base and at least 0.25 m from its axis."""
@@ -141,7 +142,7 @@ def render(spec: FrameSpec) -> Rendered:
     frame = cam.capture()
     inst = cam.last_instances
     if inst is None:  # capture() always sets it
-        raise RuntimeError('the simulated camera gave no instance image')
+        raise RuntimeError("the simulated camera gave no instance image")
     surfaces: dict[str, NDArray[np.bool_]] = {}
     objects: dict[str, NDArray[np.bool_]] = {}
     for i, o in enumerate(scene):
@@ -173,8 +174,13 @@ class GroundTruthBoxes:
                 out.append(Detection((float(x), float(y), float(x + w), float(y + h)), 1.0, phrase))
         return out
 
-    def detect(self, frame: RgbdFrame, phrase: str, box_threshold: float,
-               role: Literal["target", "fine", "nontarget"] = "target") -> list[Any]:
+    def detect(
+        self,
+        frame: RgbdFrame,
+        phrase: str,
+        box_threshold: float,
+        role: Literal["target", "fine", "nontarget"] = "target",
+    ) -> list[Any]:
         if role == "target":
             return [d for m in self._r.surfaces.values() for d in self._boxes(m, phrase)]
         out = []
@@ -183,7 +189,18 @@ class GroundTruthBoxes:
             if len(xs) >= MIN_VISIBLE_PX:  # one box per object, around all its visible pieces
                 from perception.detection import Detection
 
-                out.append(Detection((float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)), 1.0, phrase))
+                out.append(
+                    Detection(
+                        (
+                            float(xs.min()),
+                            float(ys.min()),
+                            float(xs.max() + 1),
+                            float(ys.max() + 1),
+                        ),
+                        1.0,
+                        phrase,
+                    )
+                )
         return out
 
 
@@ -208,11 +225,17 @@ def judged_pixels(obj: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return core if core.sum() >= MIN_VISIBLE_PX else obj
 
 
-def score(r: Rendered, target_with: NDArray[np.bool_], target_without: NDArray[np.bool_]
-          ) -> tuple[float | None, float | None, dict[str, bool], dict[str, bool]]:
+def score(
+    r: Rendered, target_with: NDArray[np.bool_], target_without: NDArray[np.bool_]
+) -> tuple[float | None, float | None, dict[str, bool], dict[str, bool]]:
     """(T with NTM, T without, NT per object with, NT per object without) of one frame."""
+
     def t_of(mask: NDArray[np.bool_]) -> float | None:
-        vals = [float((mask & s).sum() >= 0.5 * s.sum()) for s in r.surfaces.values() if s.sum() >= MIN_SURFACE_PX]
+        vals = [
+            float((mask & s).sum() >= 0.5 * s.sum())
+            for s in r.surfaces.values()
+            if s.sum() >= MIN_SURFACE_PX
+        ]
         return float(np.mean(vals)) if vals else None
 
     cores = {name: judged_pixels(m) for name, m in r.objects.items() if m.sum() >= MIN_VISIBLE_PX}
@@ -223,7 +246,9 @@ def score(r: Rendered, target_with: NDArray[np.bool_], target_without: NDArray[n
     return t_of(target_with), t_of(target_without), nt_of(target_with), nt_of(target_without)
 
 
-def _tile(r: Rendered, mask: NDArray[np.bool_], caption: str, failed: set[str]) -> NDArray[np.uint8]:
+def _tile(
+    r: Rendered, mask: NDArray[np.bool_], caption: str, failed: set[str]
+) -> NDArray[np.uint8]:
     img = cv2.cvtColor(r.frame.color, cv2.COLOR_RGB2BGR).astype(np.float64)
     img[mask] = img[mask] * 0.5 + np.array([60, 200, 60]) * 0.5
     for name, m in r.objects.items():  # the judged pixels of an object the mask covers, in red
@@ -239,7 +264,9 @@ def _tile(r: Rendered, mask: NDArray[np.bool_], caption: str, failed: set[str]) 
         cv2.drawContours(img, cs, -1, (255, 255, 255), 1)
     img = cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA)
     cv2.rectangle(img, (0, 0), (320, 18), (0, 0, 0), -1)
-    cv2.putText(img, caption[:52], (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        img, caption[:52], (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA
+    )
     return img
 
 
@@ -248,11 +275,16 @@ def _montage(tiles: list[NDArray[np.uint8]], cols: int = 4) -> NDArray[np.uint8]
         return np.zeros((240, 320, 3), np.uint8)
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
-    return np.vstack([np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
+    return np.vstack([np.hstack(tiles[i : i + cols]) for i in range(0, len(tiles), cols)])
 
 
-def evaluate(cfg: Any, quick: bool = False, seed: int = 0, backends: tuple[str, ...] = BACKENDS,
-             progress: Callable[[str], None] | None = None) -> tuple[dict[str, Any], dict[str, NDArray[np.uint8]]]:
+def evaluate(
+    cfg: Any,
+    quick: bool = False,
+    seed: int = 0,
+    backends: tuple[str, ...] = BACKENDS,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[str, Any], dict[str, NDArray[np.uint8]]]:
     """Run the protocol; the result (rows, overall, per-frame records) and sample figures."""
     from app.perceive import PerceptionStack, build_stack, perceive
     from drivers.sim_scenes import TARGETS
@@ -265,39 +297,88 @@ def evaluate(cfg: Any, quick: bool = False, seed: int = 0, backends: tuple[str, 
     prompts = {name: build().prompt for name, build in TARGETS.items()}
     records: list[FrameScore] = []
     # one success (with objects) and one failure per target and backend
-    samples: dict[str, dict[str, dict[str, NDArray[np.uint8]]]] = {b: {"ok": {}, "fail": {}} for b in backends}
+    samples: dict[str, dict[str, dict[str, NDArray[np.uint8]]]] = {
+        b: {"ok": {}, "fail": {}} for b in backends
+    }
     t0 = time.monotonic()
     for k, spec in enumerate(specs):
         r = render(spec)
         emb = stack.segmenter.encode(r.frame.color)
         for b in backends:
             det = geometric if b == "geometric" else GroundTruthBoxes(r)
-            res = perceive(r.frame, prompts[spec.target], PerceptionStack(det, stack.segmenter), cfg, embedding=emb)
+            res = perceive(
+                r.frame,
+                prompts[spec.target],
+                PerceptionStack(det, stack.segmenter),
+                cfg,
+                embedding=emb,
+            )
             t_w, t_wo, nt_w, nt_wo = score(r, res.masks.target, res.masks.target_eroded)
-            rec = FrameScore(spec.target, spec.pose, spec.objects, b, t_w or 0.0, t_wo or 0.0, nt_w, nt_wo, t_w is not None)
+            rec = FrameScore(
+                spec.target,
+                spec.pose,
+                spec.objects,
+                b,
+                t_w or 0.0,
+                t_wo or 0.0,
+                nt_w,
+                nt_wo,
+                t_w is not None,
+            )
             records.append(rec)
             failed = {n for n, ok in nt_w.items() if not ok}
             good = rec.scored and rec.T == 1.0 and not failed
             bucket = samples[b]["ok" if good else "fail"]
             if spec.target not in bucket and (not good or spec.objects):
-                why = "ok" if good else ("T=%.1f" % rec.T) + (f" lit: {', '.join(sorted(failed))}" if failed else "")
-                bucket[spec.target] = _tile(r, res.masks.target, f"{spec.target} p{spec.pose} {why}", failed)
+                why = (
+                    "ok"
+                    if good
+                    else ("T=%.1f" % rec.T)
+                    + (f" lit: {', '.join(sorted(failed))}" if failed else "")
+                )
+                bucket[spec.target] = _tile(
+                    r, res.masks.target, f"{spec.target} p{spec.pose} {why}", failed
+                )
         if (k + 1) % 20 == 0 or k + 1 == len(specs):
             say(f"{k + 1}/{len(specs)} frames, {time.monotonic() - t0:.0f} s")
     result = tabulate(records, prompts, backends)
-    result["protocol"] = {"seed": seed, "quick": quick, "frames": len(specs), "poses_per_target": 1 if quick else POSES_PER_TARGET,
-                          "object_counts": list(OBJECT_COUNTS), "nt_tolerance_px": NT_TOLERANCE_PX,
-                          "min_visible_px": MIN_VISIBLE_PX, "seconds": round(time.monotonic() - t0, 1)}
-    result["frames"] = [{"target": x.target, "pose": x.pose, "objects": list(x.objects), "backend": x.backend,
-                         "T": x.T if x.scored else None, "T_without_ntm": x.T_without_ntm if x.scored else None,
-                         "NT_with_ntm": x.nt_with, "NT_without_ntm": x.nt_without} for x in records]
+    result["protocol"] = {
+        "seed": seed,
+        "quick": quick,
+        "frames": len(specs),
+        "poses_per_target": 1 if quick else POSES_PER_TARGET,
+        "object_counts": list(OBJECT_COUNTS),
+        "nt_tolerance_px": NT_TOLERANCE_PX,
+        "min_visible_px": MIN_VISIBLE_PX,
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+    result["frames"] = [
+        {
+            "target": x.target,
+            "pose": x.pose,
+            "objects": list(x.objects),
+            "backend": x.backend,
+            "T": x.T if x.scored else None,
+            "T_without_ntm": x.T_without_ntm if x.scored else None,
+            "NT_with_ntm": x.nt_with,
+            "NT_without_ntm": x.nt_without,
+        }
+        for x in records
+    ]
     blank = np.zeros((240, 320, 3), np.uint8)
-    figs = {b: _montage([samples[b][k].get(t, blank) for k in ("ok", "fail") for t in prompts], cols=len(prompts))
-            for b in backends}
+    figs = {
+        b: _montage(
+            [samples[b][k].get(t, blank) for k in ("ok", "fail") for t in prompts],
+            cols=len(prompts),
+        )
+        for b in backends
+    }
     return result, figs
 
 
-def tabulate(records: list[FrameScore], prompts: dict[str, str], backends: tuple[str, ...]) -> dict[str, Any]:
+def tabulate(
+    records: list[FrameScore], prompts: dict[str, str], backends: tuple[str, ...]
+) -> dict[str, Any]:
     def agg(rs: list[FrameScore]) -> dict[str, Any]:
         scored = [x for x in rs if x.scored]
         with_ = [v for x in rs for v in x.nt_with.values()]
@@ -307,7 +388,9 @@ def tabulate(records: list[FrameScore], prompts: dict[str, str], backends: tuple
             "frames_scored": len(scored),
             "appearances": len(with_),
             "T": round(float(np.mean([x.T for x in scored])), 4) if scored else None,
-            "T_without_ntm": round(float(np.mean([x.T_without_ntm for x in scored])), 4) if scored else None,
+            "T_without_ntm": round(float(np.mean([x.T_without_ntm for x in scored])), 4)
+            if scored
+            else None,
             "NT_without_ntm": round(float(np.mean(without)), 4) if without else None,
             "NT_with_ntm": round(float(np.mean(with_)), 4) if with_ else None,
         }
@@ -337,21 +420,37 @@ def markdown(result: dict[str, Any]) -> str:
         "|---|---|---|---:|---:|---:|---:|---:|",
     ]
     for r in result["rows"]:
-        lines.append(f"| {r['target']} | '{r['prompt']}' | {r['backend']} | {r['frames']} | {r['appearances']} | "
-                     f"{pct(r['T'])} | {pct(r['NT_without_ntm'])} | {pct(r['NT_with_ntm'])} |")
+        lines.append(
+            f"| {r['target']} | '{r['prompt']}' | {r['backend']} | {r['frames']} | {r['appearances']} | "
+            f"{pct(r['T'])} | {pct(r['NT_without_ntm'])} | {pct(r['NT_with_ntm'])} |"
+        )
     for b, o in result["overall"].items():
-        lines.append(f"| **overall** | | {b} | {o['frames']} | {o['appearances']} | {pct(o['T'])} | "
-                     f"{pct(o['NT_without_ntm'])} | {pct(o['NT_with_ntm'])} |")
+        lines.append(
+            f"| **overall** | | {b} | {o['frames']} | {o['appearances']} | {pct(o['T'])} | "
+            f"{pct(o['NT_without_ntm'])} | {pct(o['NT_with_ntm'])} |"
+        )
     pp = result["paper"]
-    lines.append(f"| *paper (real images, Grounding DINO + SAM)* | | | 400 | 600 | {pct(pp['T'])} | "
-                 f"{pct(pp['NT_without_ntm'])} | {pct(pp['NT_with_ntm'])} |")
-    lines += ["", "Samples: `samples_<backend>.png`, one column per target (top: a success; bottom: a failure; "
-              "green tint: the target mask; red outline and fill: an object and its pixels the target mask covers)."]
+    lines.append(
+        f"| *paper (real images, Grounding DINO + SAM)* | | | 400 | 600 | {pct(pp['T'])} | "
+        f"{pct(pp['NT_without_ntm'])} | {pct(pp['NT_with_ntm'])} |"
+    )
+    lines += [
+        "",
+        "Samples: `samples_<backend>.png`, one column per target (top: a success; bottom: a failure; "
+        "green tint: the target mask; red outline and fill: an object and its pixels the target mask covers).",
+    ]
     return "\n".join(lines) + "\n"
 
 
-def run(cfg: Any, out: Path, quick: bool, as_json: bool, seed: int, backends: tuple[str, ...],
-        say: Callable[[str], None]) -> int:
+def run(
+    cfg: Any,
+    out: Path,
+    quick: bool,
+    as_json: bool,
+    seed: int,
+    backends: tuple[str, ...],
+    say: Callable[[str], None],
+) -> int:
     from app.perceive import OutputDir
 
     od = OutputDir(out)

@@ -10,8 +10,20 @@ from typing import Any
 
 from uvd.errors import ConfigError
 
-COLUMNS = ("run_id", "config_hash", "prompt", "mode", "started", "ended", "outcome", "points_planned",
-           "points_done", "faults", "run_dir", "attempts")
+COLUMNS = (
+    "run_id",
+    "config_hash",
+    "prompt",
+    "mode",
+    "started",
+    "ended",
+    "outcome",
+    "points_planned",
+    "points_done",
+    "faults",
+    "run_dir",
+    "attempts",
+)
 
 _SCHEMA = """
 create table if not exists jobs (
@@ -50,14 +62,18 @@ class JobStore:
         marks = ", ".join("?" for _ in row)
         update = ", ".join(f"{k} = excluded.{k}" for k in row if k != "run_id")
         with self._db() as db:
-            db.execute(f"insert into jobs ({keys}) values ({marks}) on conflict(run_id) do update set {update}",
-                       tuple(row.values()))
+            db.execute(
+                f"insert into jobs ({keys}) values ({marks}) on conflict(run_id) do update set {update}",
+                tuple(row.values()),
+            )
 
     def list(self, limit: int = 50) -> list[dict[str, Any]]:
         if not self.path.exists():
             return []
         with self._db() as db:
-            rows = db.execute(f"select {', '.join(COLUMNS)} from jobs order by started desc limit ?", (limit,)).fetchall()
+            rows = db.execute(
+                f"select {', '.join(COLUMNS)} from jobs order by started desc limit ?", (limit,)
+            ).fetchall()
         out = []
         for r in rows:
             d = dict(zip(COLUMNS, r, strict=True))
@@ -73,7 +89,9 @@ def format_jobs(rows: list[dict[str, Any]]) -> str:
         started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(r["started"]))
         mins = f"{(r['ended'] - r['started']) / 60:.1f}" if r["ended"] else "-"
         faults = "; ".join(f["kind"] for f in r["faults"])
-        lines.append(f"{r['run_id']:<34} {started:<19} {mins:>5} {r['outcome']:<8} "
-                     f"{r['points_done']:>4}/{r['points_planned']:<4} {r['mode']:<4} {r['prompt']}"
-                     + (f" [{faults}]" if faults else ""))
+        lines.append(
+            f"{r['run_id']:<34} {started:<19} {mins:>5} {r['outcome']:<8} "
+            f"{r['points_done']:>4}/{r['points_planned']:<4} {r['mode']:<4} {r['prompt']}"
+            + (f" [{faults}]" if faults else "")
+        )
     return "\n".join(lines)

@@ -68,8 +68,13 @@ class Fault:
     t_reached_s: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "state": self.state, "detail": self.detail, "time": self.time,
-                "t_reached_s": self.t_reached_s}
+        return {
+            "kind": self.kind,
+            "state": self.state,
+            "detail": self.detail,
+            "time": self.time,
+            "t_reached_s": self.t_reached_s,
+        }
 
 
 @dataclass
@@ -106,8 +111,12 @@ class Work:
     stream: dict[str, Any] | None = None  # late cycles etc. of the last finished stream
 
 
-def surface_samples(cloud: NDArray[np.float64], points: NDArray[np.float64], normals: NDArray[np.float64],
-                    spacing_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def surface_samples(
+    cloud: NDArray[np.float64],
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    spacing_m: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The dose map's target samples: the real target points nearest the centroids of a
     ``spacing_m`` grid, each with the normal of its nearest cleaning point."""
     from scipy.spatial import cKDTree
@@ -148,9 +157,19 @@ class Hooks:
 
 
 class Machine:
-    def __init__(self, cfg: UvdConfig, arm: Any, hooks: Hooks, bus: Any, run_id: str, mode: str,
-                 log_line: Callable[[str], None], resume: Work | None = None,
-                 inject: tuple[str, float] | None = None, run_dir: str = ""):
+    def __init__(
+        self,
+        cfg: UvdConfig,
+        arm: Any,
+        hooks: Hooks,
+        bus: Any,
+        run_id: str,
+        mode: str,
+        log_line: Callable[[str], None],
+        resume: Work | None = None,
+        inject: tuple[str, float] | None = None,
+        run_dir: str = "",
+    ):
         self.cfg, self.arm, self.hooks, self.bus = cfg, arm, hooks, bus
         self.run_dir = run_dir
         self.run_id, self.mode, self.log_line = run_id, mode, log_line
@@ -208,23 +227,41 @@ class Machine:
         w = self.work
         self._seq += 1
         return {
-            "schema": "uvd.status/1", "site": self.cfg.run.site, "robot": self.cfg.run.robot_name,
-            "state": str(self.state), "run_id": self.run_id, "mode": self.mode, "progress": round(self.progress(), 4),
-            "points_done": len(w.done), "points_total": self.points_total(), "lamp": bool(w.lamp),
+            "schema": "uvd.status/1",
+            "site": self.cfg.run.site,
+            "robot": self.cfg.run.robot_name,
+            "state": str(self.state),
+            "run_id": self.run_id,
+            "mode": self.mode,
+            "progress": round(self.progress(), 4),
+            "points_done": len(w.done),
+            "points_total": self.points_total(),
+            "lamp": bool(w.lamp),
             "q": [round(v, 6) for v in w.q] if w.q is not None else None,
             "tcp_pose": [round(v, 6) for v in w.tcp] if w.tcp is not None else None,
-            "faults": [f.as_dict() for f in self.faults], "time": time.time(), "version": __version__, "seq": self._seq,
+            "faults": [f.as_dict() for f in self.faults],
+            "time": time.time(),
+            "version": __version__,
+            "seq": self._seq,
         }
 
     def summary(self) -> dict[str, Any]:
         from app.config import config_hash
 
         return {
-            "schema": "uvd.run/1", "run_id": self.run_id, "state": str(self.state), "mode": self.mode,
-            "prompt": self.cfg.run.prompt, "config_hash": config_hash(self.cfg), "started": self.started,
-            "ended": self.ended, "points_planned": self.points_total(), "points_done": len(self.work.done),
+            "schema": "uvd.run/1",
+            "run_id": self.run_id,
+            "state": str(self.state),
+            "mode": self.mode,
+            "prompt": self.cfg.run.prompt,
+            "config_hash": config_hash(self.cfg),
+            "started": self.started,
+            "ended": self.ended,
+            "points_planned": self.points_total(),
+            "points_done": len(self.work.done),
             "faults": [f.as_dict() for f in self.faults],
-            "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()}, "run_dir": self.run_dir,
+            "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()},
+            "run_dir": self.run_dir,
         }
 
     # ----------------------------------------------------------------- the tick
@@ -240,10 +277,14 @@ class Machine:
                 return self._fault(*fault)
             getattr(self, f"_step_{self.state.lower()}")()
         except StreamFault as e:
-            self._take_progress(e.t_reached, None, False)  # the waypoints passed before it count as done
+            self._take_progress(
+                e.t_reached, None, False
+            )  # the waypoints passed before it count as done
             self._fault(e.kind, e.detail or str(e), e.t_reached)
         except UvdError as e:
-            self._fault(getattr(e, "kind", type(e).__name__.replace("Error", "").lower() or "error"), str(e))
+            self._fault(
+                getattr(e, "kind", type(e).__name__.replace("Error", "").lower() or "error"), str(e)
+            )
         except Exception as e:  # noqa: BLE001 - anything unexpected: stop safely, report
             log.exception("unexpected error in %s", self.state)
             self._fault("error", f"{type(e).__name__}: {e}")
@@ -259,7 +300,11 @@ class Machine:
                 if r.age_s > self.cfg.run.heartbeat_timeout_s:
                     self.arm.abandon_stream()
                     self._connected = False
-                    return ("heartbeat", f"no report from the driver for {r.age_s * 1000:.0f} ms", self.work.t_reached)
+                    return (
+                        "heartbeat",
+                        f"no report from the driver for {r.age_s * 1000:.0f} ms",
+                        self.work.t_reached,
+                    )
             else:
                 self._stream_done(r)
             return None
@@ -292,9 +337,19 @@ class Machine:
         tr = Transition(time.time(), str(src), str(dst), reason)
         self.transitions.append(tr)
         self.log_line(f"{src} -> {dst}: {reason}")
-        self.bus.event({"schema": "uvd.event/1", "site": self.cfg.run.site, "robot": self.cfg.run.robot_name,
-                        "run_id": self.run_id, "kind": "transition", "from": str(src), "to": str(dst),
-                        "detail": reason, "time": tr.time})
+        self.bus.event(
+            {
+                "schema": "uvd.event/1",
+                "site": self.cfg.run.site,
+                "robot": self.cfg.run.robot_name,
+                "run_id": self.run_id,
+                "kind": "transition",
+                "from": str(src),
+                "to": str(dst),
+                "detail": reason,
+                "time": tr.time,
+            }
+        )
         if dst in FINAL:
             self.ended = time.time()
             self._pool.shutdown(wait=False, cancel_futures=True)
@@ -306,8 +361,18 @@ class Machine:
             t_reached = self.work.t_reached
         f = Fault(kind, str(self.state), detail, time.time(), t_reached)
         self.faults.append(f)
-        self.bus.event({"schema": "uvd.event/1", "site": self.cfg.run.site, "robot": self.cfg.run.robot_name,
-                        "run_id": self.run_id, "kind": "fault", "fault": kind, "detail": detail, "time": f.time})
+        self.bus.event(
+            {
+                "schema": "uvd.event/1",
+                "site": self.cfg.run.site,
+                "robot": self.cfg.run.robot_name,
+                "run_id": self.run_id,
+                "kind": "fault",
+                "fault": kind,
+                "detail": detail,
+                "time": f.time,
+            }
+        )
         self._stop_motion()
         self._go(State.FAULT, f"{kind}: {detail}")
 
@@ -328,7 +393,9 @@ class Machine:
                 except StreamFault as e:
                     self._take_progress(e.t_reached, None, False)
                     break
-            if self.arm.streaming:  # no answer: kill the driver; the script's watchdog stops the arm
+            if (
+                self.arm.streaming
+            ):  # no answer: kill the driver; the script's watchdog stops the arm
                 self.arm.abandon_stream()
                 self._connected = False
 
@@ -339,7 +406,9 @@ class Machine:
             try:
                 self.arm.lamp(False)
             except UvdError as e:
-                self.log_line(f"lamp off could not be sent ({e}); the controller drops outputs when its program stops")
+                self.log_line(
+                    f"lamp off could not be sent ({e}); the controller drops outputs when its program stops"
+                )
         off = self.hooks.lamp_output_off()
         if off is False:
             self.log_line("WARNING: the lamp output reads ON after the motion ended")
@@ -357,7 +426,9 @@ class Machine:
         """On a fixed cadence (not 'a period after the last one', which tick jitter stretches)."""
         if self.finished:
             return
-        period = 1.0 / (self.cfg.status.rate_hz if self.state in MOTION else self.cfg.status.idle_rate_hz)
+        period = 1.0 / (
+            self.cfg.status.rate_hz if self.state in MOTION else self.cfg.status.idle_rate_hz
+        )
         now = time.monotonic()
         due = self._next_status if self._next_status is not None else self._last_status + period
         if now >= due - 1e-3:
@@ -382,11 +453,18 @@ class Machine:
             if time.monotonic() - self._last_progress_save > 1.0:
                 self._last_progress_save = time.monotonic()
                 self.hooks.saved("progress", w)
-        if (self.inject and not self.injected and self._motion == "clean" and w.plan is not None
-                and w.t_reached >= self.inject[1] * w.plan.trajectory.duration_s):
+        if (
+            self.inject
+            and not self.injected
+            and self._motion == "clean"
+            and w.plan is not None
+            and w.t_reached >= self.inject[1] * w.plan.trajectory.duration_s
+        ):
             self.injected = True
-            self.log_line(f"injecting {self.inject[0]} at {100 * self.inject[1]:.0f}% of the trajectory "
-                          f"(t = {w.t_reached:.2f} s)")
+            self.log_line(
+                f"injecting {self.inject[0]} at {100 * self.inject[1]:.0f}% of the trajectory "
+                f"(t = {w.t_reached:.2f} s)"
+            )
             self.hooks.inject(self.inject[0])
 
     # ----------------------------------------------------------------- workers
@@ -413,14 +491,21 @@ class Machine:
 
     def _stream_done(self, r: StreamResult) -> None:
         self._take_progress(r.t_reached, None, False)
-        self.work.stream = {"cycles": r.cycles, "late_cycles": r.late_cycles, "period_ms_p50": r.period_ms_p50,
-                            "period_ms_p99": r.period_ms_p99, "period_ms_max": r.period_ms_max}
+        self.work.stream = {
+            "cycles": r.cycles,
+            "late_cycles": r.late_cycles,
+            "period_ms_p50": r.period_ms_p50,
+            "period_ms_p99": r.period_ms_p99,
+            "period_ms_max": r.period_ms_max,
+        }
         self._motion_done = True
 
     # ----------------------------------------------------------------- states
     def _step_idle(self) -> None:
         self._publish()  # the fleet sees the run from its first state
-        self._go(State.CONNECT, f"{self.mode} run {self.run_id}" + (" (resume)" if self.resuming else ""))
+        self._go(
+            State.CONNECT, f"{self.mode} run {self.run_id}" + (" (resume)" if self.resuming else "")
+        )
 
     def _step_connect(self) -> None:
         done, _ = self._job_result(lambda: self.arm.connect(self.cfg.robot.connect_timeout_s))
@@ -429,7 +514,10 @@ class Machine:
         self._connected = True
         if self.resuming:
             left = self.points_total() - len(self.work.done)
-            self._go(State.PLAN, f"resume: {left} of {self.points_total()} points left; the arm plans from where it is")
+            self._go(
+                State.PLAN,
+                f"resume: {left} of {self.points_total()} points left; the arm plans from where it is",
+            )
         else:
             self._go(State.HOME, "connected")
 
@@ -442,8 +530,9 @@ class Machine:
                 world = build_world(self.arm_model, pc, None)
                 c = self.cfg.run.capture
                 if self.cfg.camera.mount == "wrist":
-                    self.work.capture_q = capture_configuration(self.arm_model, world, c.look_from_m, c.look_at_m,
-                                                                np.asarray(pc.home_q))
+                    self.work.capture_q = capture_configuration(
+                        self.arm_model, world, c.look_from_m, c.look_at_m, np.asarray(pc.home_q)
+                    )
                 else:
                     self.work.capture_q = np.asarray(pc.home_q, np.float64)
                 return plan_transfer(q_now, self.work.capture_q, pc, None, self.arm_model)
@@ -462,14 +551,21 @@ class Machine:
     def _step_capture(self) -> None:
         if self._job is None:
             self.work.capture_attempts += 1
-            pose = self.arm_model.pose(np.asarray(self.work.q), "camera") if self.cfg.camera.mount == "wrist" else None
+            pose = (
+                self.arm_model.pose(np.asarray(self.work.q), "camera")
+                if self.cfg.camera.mount == "wrist"
+                else None
+            )
             self._submit(lambda: self.hooks.capture(pose))
             return
         done, frame = self._result()
         if done:
             self.work.frame = frame
             self.hooks.saved("capture", self.work)
-            self._go(State.PERCEIVE, f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts})")
+            self._go(
+                State.PERCEIVE,
+                f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts})",
+            )
 
     def _step_perceive(self) -> None:
         done, res = self._job_result(lambda: self.hooks.perceive(self.work.frame))
@@ -478,7 +574,10 @@ class Machine:
         self.work.perception = res
         if len(res.target_cloud) == 0:
             return self._retry_capture(f"no target found for '{self.cfg.run.prompt}'")
-        self._go(State.SELECT, f"{len(res.target_cloud)} target and {len(res.nontarget_cloud)} non-target points")
+        self._go(
+            State.SELECT,
+            f"{len(res.target_cloud)} target and {len(res.nontarget_cloud)} non-target points",
+        )
 
     def _retry_capture(self, why: str) -> None:
         if self.work.capture_attempts < self.cfg.run.capture.max_attempts:
@@ -493,8 +592,10 @@ class Machine:
         w = self.work
         w.selection = sel
         if len(sel.points) < self.cfg.run.min_cleaning_points:
-            return self._retry_capture(f"{len(sel.points)} cleaning points (run.min_cleaning_points "
-                                       f"{self.cfg.run.min_cleaning_points})")
+            return self._retry_capture(
+                f"{len(sel.points)} cleaning points (run.min_cleaning_points "
+                f"{self.cfg.run.min_cleaning_points})"
+            )
         w.points, w.normals = np.asarray(sel.points), np.asarray(sel.normals)
         w.cloud = np.vstack([w.perception.target_cloud.points, w.perception.nontarget_cloud.points])
         w.keep_out = np.asarray(sel.nontarget_down)
@@ -506,21 +607,37 @@ class Machine:
         w = self.work
         if self._job is None:
             w.plan_attempts += 1
-            todo = np.array([i for i in range(len(w.points)) if i not in w.done and i not in w.unreachable], np.int64)
+            todo = np.array(
+                [i for i in range(len(w.points)) if i not in w.done and i not in w.unreachable],
+                np.int64,
+            )
             pc = self.cfg.planning
             if w.plan_attempts > 1:  # a retry: another seed, more time for OMPL
                 k = w.plan_attempts - 1
-                pc = pc.model_copy(update={"seed": pc.seed + k, "ompl_time_s": pc.ompl_time_s * 2 ** k})
+                pc = pc.model_copy(
+                    update={"seed": pc.seed + k, "ompl_time_s": pc.ompl_time_s * 2**k}
+                )
             start = np.asarray(w.q, np.float64)
             w.plan_points = todo
 
             def job() -> Plan:
                 surface = None
                 if w.target_cloud is not None and len(w.target_cloud) and pc.dose.enabled:
-                    surface = surface_samples(w.target_cloud, w.points, w.normals, pc.dose.sample_spacing_m)
-                p = plan(w.points[todo], w.normals[todo], pc, cloud=w.cloud, arm=self.arm_model, start_q=start,
-                         keep_out=w.keep_out, keep_out_m=self.cfg.selection.buffer, surface=surface,
-                         nontarget_samples=w.keep_out)
+                    surface = surface_samples(
+                        w.target_cloud, w.points, w.normals, pc.dose.sample_spacing_m
+                    )
+                p = plan(
+                    w.points[todo],
+                    w.normals[todo],
+                    pc,
+                    cloud=w.cloud,
+                    arm=self.arm_model,
+                    start_q=start,
+                    keep_out=w.keep_out,
+                    keep_out_m=self.cfg.selection.buffer,
+                    surface=surface,
+                    nontarget_samples=w.keep_out,
+                )
                 self.hooks.save_plan(p, w.points[todo])
                 return p
 
@@ -530,7 +647,9 @@ class Machine:
             done, p = self._result()
         except UvdError as e:
             if w.plan_attempts <= self.cfg.run.max_replans:
-                self.log_line(f"planning failed ({e}); planning again (attempt {w.plan_attempts + 1})")
+                self.log_line(
+                    f"planning failed ({e}); planning again (attempt {w.plan_attempts + 1})"
+                )
                 return
             raise
         if not done:
@@ -544,9 +663,14 @@ class Machine:
             if not self.resuming and not w.unreachable:
                 return self._fault("planning", "nothing to plan")
             if self.points_total() == 0:
-                return self._fault("unreachable", f"all {len(w.unreachable)} cleaning points are unreachable")
-        self._go(State.EXECUTE, f"{len(p.waypoints)} waypoints in {len(p.strokes)} strokes, {len(p.unreachable)} "
-                                f"unreachable; {p.trajectory.duration_s:.1f} s")
+                return self._fault(
+                    "unreachable", f"all {len(w.unreachable)} cleaning points are unreachable"
+                )
+        self._go(
+            State.EXECUTE,
+            f"{len(p.waypoints)} waypoints in {len(p.strokes)} strokes, {len(p.unreachable)} "
+            f"unreachable; {p.trajectory.duration_s:.1f} s",
+        )
 
     def _step_execute(self) -> None:
         w = self.work
@@ -556,8 +680,11 @@ class Machine:
             return
         if self._motion_done:
             missed = self.points_total() - len(w.done)
-            self._go(State.VERIFY, f"trajectory done ({w.t_reached:.1f} s); {len(w.done)} points done"
-                                   + (f", {missed} not" if missed else ""))
+            self._go(
+                State.VERIFY,
+                f"trajectory done ({w.t_reached:.1f} s); {len(w.done)} points done"
+                + (f", {missed} not" if missed else ""),
+            )
 
     def _step_verify(self) -> None:
         w = self.work
@@ -569,15 +696,24 @@ class Machine:
             problems.append("the lamp output reads on")
         home = np.asarray(self.cfg.planning.home_q)
         if w.q is not None and np.abs(np.asarray(w.q) - home).max() > 0.02:
-            problems.append(f"the arm is not home (max joint error {np.abs(np.asarray(w.q) - home).max():.3f} rad)")
+            problems.append(
+                f"the arm is not home (max joint error {np.abs(np.asarray(w.q) - home).max():.3f} rad)"
+            )
         missed = self.points_total() - len(w.done)
         if missed:
             problems.append(f"{missed} reachable points were not done")
         if problems:
             return self._fault("verify", "; ".join(problems))
         self.hooks.saved("verified", w)
-        self._go(State.DONE, f"{len(w.done)} of {len(w.done) + len(w.unreachable)} cleaning points done"
-                             + (f", {len(w.unreachable)} unreachable (listed in the report)" if w.unreachable else ""))
+        self._go(
+            State.DONE,
+            f"{len(w.done)} of {len(w.done) + len(w.unreachable)} cleaning points done"
+            + (
+                f", {len(w.unreachable)} unreachable (listed in the report)"
+                if w.unreachable
+                else ""
+            ),
+        )
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

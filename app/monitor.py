@@ -25,10 +25,23 @@ class Fleet:
     def _entry(self, key: str) -> dict[str, Any]:
         parts = key.split("/")
         site, robot = (parts[1], parts[2]) if len(parts) >= 3 else ("?", key)
-        return self.robots.setdefault(f"{site}/{robot}", {
-            "site": site, "robot": robot, "online": True, "state": "-", "run_id": "", "progress": 0.0,
-            "points_done": 0, "points_total": 0, "lamp": False, "last_seen": 0.0, "faults": [], "offline_since": None,
-        })
+        return self.robots.setdefault(
+            f"{site}/{robot}",
+            {
+                "site": site,
+                "robot": robot,
+                "online": True,
+                "state": "-",
+                "run_id": "",
+                "progress": 0.0,
+                "points_done": 0,
+                "points_total": 0,
+                "lamp": False,
+                "last_seen": 0.0,
+                "faults": [],
+                "offline_since": None,
+            },
+        )
 
     def on_status(self, sample: Any) -> None:
         try:
@@ -37,10 +50,16 @@ class Fleet:
             return
         with self.lock:
             e = self._entry(str(sample.key_expr))
-            e.update(state=msg.get("state", "?"), run_id=msg.get("run_id", ""), progress=float(msg.get("progress", 0.0)),
-                     points_done=msg.get("points_done", 0), points_total=msg.get("points_total", 0),
-                     lamp=bool(msg.get("lamp")), last_seen=time.time(),
-                     faults=[f.get("kind", "?") for f in msg.get("faults", [])])
+            e.update(
+                state=msg.get("state", "?"),
+                run_id=msg.get("run_id", ""),
+                progress=float(msg.get("progress", 0.0)),
+                points_done=msg.get("points_done", 0),
+                points_total=msg.get("points_total", 0),
+                lamp=bool(msg.get("lamp")),
+                last_seen=time.time(),
+                faults=[f.get("kind", "?") for f in msg.get("faults", [])],
+            )
 
     def on_live(self, sample: Any) -> None:
         import zenoh
@@ -50,7 +69,9 @@ class Fleet:
             if sample.kind == zenoh.SampleKind.DELETE:
                 e.update(online=False, offline_since=time.time())
             else:
-                e.update(online=True, offline_since=None, last_seen=max(e["last_seen"], time.time()))
+                e.update(
+                    online=True, offline_since=None, last_seen=max(e["last_seen"], time.time())
+                )
 
     def snapshot(self) -> list[dict[str, Any]]:
         now = time.time()
@@ -66,13 +87,33 @@ def table(rows: list[dict[str, Any]]) -> Any:
     from rich.table import Table
 
     t = Table(title=f"uvd fleet ({sum(r['online'] for r in rows)} online of {len(rows)})")
-    for c in ("site", "robot", "online", "state", "progress", "points", "lamp", "last seen", "faults", "run"):
+    for c in (
+        "site",
+        "robot",
+        "online",
+        "state",
+        "progress",
+        "points",
+        "lamp",
+        "last seen",
+        "faults",
+        "run",
+    ):
         t.add_column(c)
     for r in rows:
         seen = "-" if r["last_seen_s_ago"] is None else f"{r['last_seen_s_ago']:.1f} s ago"
-        t.add_row(r["site"], r["robot"], "yes" if r["online"] else "[red]OFFLINE[/red]", r["state"],
-                  f"{100 * r['progress']:.0f}%", f"{r['points_done']}/{r['points_total']}",
-                  "[magenta]ON[/magenta]" if r["lamp"] else "off", seen, ", ".join(r["faults"]) or "-", r["run_id"])
+        t.add_row(
+            r["site"],
+            r["robot"],
+            "yes" if r["online"] else "[red]OFFLINE[/red]",
+            r["state"],
+            f"{100 * r['progress']:.0f}%",
+            f"{r['points_done']}/{r['points_total']}",
+            "[magenta]ON[/magenta]" if r["lamp"] else "off",
+            seen,
+            ", ".join(r["faults"]) or "-",
+            r["run_id"],
+        )
     return t
 
 
@@ -91,8 +132,10 @@ def monitor(cfg: UvdConfig, site: str | None, once: bool, as_json: bool, wait_s:
         raise ConfigError(f"status.zenoh: the Zenoh session could not be opened ({e})") from None
     fleet = Fleet()
     s = site or "*"
-    subs = [session.declare_subscriber(f"uvd/{s}/*/status", fleet.on_status),
-            session.liveliness().declare_subscriber(f"uvd/{s}/*/alive", fleet.on_live, history=True)]
+    subs = [
+        session.declare_subscriber(f"uvd/{s}/*/status", fleet.on_status),
+        session.liveliness().declare_subscriber(f"uvd/{s}/*/alive", fleet.on_live, history=True),
+    ]
     try:
         if once:
             time.sleep(max(0.1, wait_s))

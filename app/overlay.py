@@ -13,7 +13,9 @@ RED = (0, 0, 230)
 ORANGE = (0, 140, 255)
 
 
-def _tint(img: NDArray[np.uint8], mask: NDArray[np.bool_], bgr: tuple[int, int, int], alpha: float) -> None:
+def _tint(
+    img: NDArray[np.uint8], mask: NDArray[np.bool_], bgr: tuple[int, int, int], alpha: float
+) -> None:
     if mask.any():
         img[mask] = (img[mask] * (1 - alpha) + np.array(bgr, np.float32) * alpha).astype(np.uint8)
 
@@ -25,7 +27,16 @@ def _box(img: NDArray[np.uint8], d: Detection, bgr: tuple[int, int, int]) -> Non
     (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
     ty = max(th + base, y0)
     cv2.rectangle(img, (x0, ty - th - base), (x0 + tw + 4, ty), bgr, -1)
-    cv2.putText(img, label, (x0 + 2, ty - base), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        label,
+        (x0 + 2, ty - base),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
 
 
 def perception_overlay(

@@ -78,7 +78,11 @@ class PerceptionResult:
 
 
 def perceive(
-    frame: RgbdFrame, prompt: str, stack: PerceptionStack, cfg: UvdConfig, progress: Progress | None = None,
+    frame: RgbdFrame,
+    prompt: str,
+    stack: PerceptionStack,
+    cfg: UvdConfig,
+    progress: Progress | None = None,
     embedding: ImageEmbedding | None = None,
 ) -> PerceptionResult:
     """Two detector + segmenter passes, the paper's mask algebra, and the two clouds.
@@ -102,13 +106,22 @@ def perceive(
     det = stack.detector
 
     def detect(prompt_: str, threshold: float, role: str) -> list[Detection]:
-        found = [d for p in split_phrases(prompt_) for d in det.detect(frame, p, threshold, role=role)]  # type: ignore[arg-type]
+        found = [
+            d for p in split_phrases(prompt_) for d in det.detect(frame, p, threshold, role=role)
+        ]  # type: ignore[arg-type]
         return dedupe(found, DEDUPE_IOU)
 
     targets = timed("detect_target", lambda: detect(prompt, mc.target_box_threshold, "target"))
     fines = timed("detect_fine", lambda: detect(mc.fine_prompt, mc.fine_box_threshold, "fine"))
-    objects = timed("detect_nontarget", lambda: detect(mc.nontarget_prompt, mc.nontarget_box_threshold, "nontarget"))
-    emb = embedding if embedding is not None else timed("encode", lambda: stack.segmenter.encode(frame.color))
+    objects = timed(
+        "detect_nontarget",
+        lambda: detect(mc.nontarget_prompt, mc.nontarget_box_threshold, "nontarget"),
+    )
+    emb = (
+        embedding
+        if embedding is not None
+        else timed("encode", lambda: stack.segmenter.encode(frame.color))
+    )
     decoded: dict[tuple[float, ...], NDArray[np.bool_]] = {}
 
     def decode_all(ds: list[Detection]) -> list[NDArray[np.bool_]]:
@@ -127,14 +140,20 @@ def perceive(
         "masks",
         lambda: combine_masks(
             (frame.height, frame.width),
-            t_masks, [d.score for d in targets],
-            f_masks, [d.score for d in fines],
+            t_masks,
+            [d.score for d in targets],
+            f_masks,
+            [d.score for d in fines],
             mc,
-            o_masks, [d.score for d in objects],
+            o_masks,
+            [d.score for d in objects],
         ),
     )
     cc = cfg.perception.clouds
-    tc, ntc = timed("clouds", lambda: (mask_to_cloud(frame, masks.target, cc), mask_to_cloud(frame, masks.nontarget, cc)))
+    tc, ntc = timed(
+        "clouds",
+        lambda: (mask_to_cloud(frame, masks.target, cc), mask_to_cloud(frame, masks.nontarget, cc)),
+    )
     return PerceptionResult(
         frame=frame,
         prompt=prompt,
@@ -150,7 +169,14 @@ def perceive(
 
 def summary(result: PerceptionResult, stack: PerceptionStack, cfg: UvdConfig) -> dict[str, Any]:
     def dets(ds: tuple[Detection, ...]) -> list[dict[str, Any]]:
-        return [{"phrase": d.phrase, "score": round(d.score, 4), "box_xyxy": [round(v, 1) for v in d.box_xyxy]} for d in ds]
+        return [
+            {
+                "phrase": d.phrase,
+                "score": round(d.score, 4),
+                "box_xyxy": [round(v, 1) for v in d.box_xyxy],
+            }
+            for d in ds
+        ]
 
     k = result.frame.intrinsics
     return {
@@ -180,8 +206,14 @@ def summary(result: PerceptionResult, stack: PerceptionStack, cfg: UvdConfig) ->
             "fine": dets(result.fine_detections),
             "nontarget": dets(result.nontarget_detections),
         },
-        "timings_ms": {**{k2: round(v, 2) for k2, v in result.stages_ms.items()}, "total": round(result.total_ms, 2)},
-        "model_files": {name: {"path": str(p), "sha256": sha256_file(p)} for name, p in stack.model_files.items()},
+        "timings_ms": {
+            **{k2: round(v, 2) for k2, v in result.stages_ms.items()},
+            "total": round(result.total_ms, 2),
+        },
+        "model_files": {
+            name: {"path": str(p), "sha256": sha256_file(p)}
+            for name, p in stack.model_files.items()
+        },
         "parameters": config_as_dict(cfg),
     }
 
@@ -194,7 +226,9 @@ class OutputDir:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise PerceptionError(f"{out}: cannot create the output folder ({e.strerror})") from None
+            raise PerceptionError(
+                f"{out}: cannot create the output folder ({e.strerror})"
+            ) from None
         self.stage = out / f".partial-{os.getpid()}"
         self.stage.mkdir(exist_ok=True)
 

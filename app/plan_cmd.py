@@ -44,7 +44,9 @@ def read_points_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64
     return a[:, :3], a[:, 3:] / np.linalg.norm(a[:, 3:], axis=1, keepdims=True)
 
 
-def fitted_surface(points: NDArray[np.float64], thickness_m: float = 0.05, margin_m: float = 0.05) -> BoxObstacle | None:
+def fitted_surface(
+    points: NDArray[np.float64], thickness_m: float = 0.05, margin_m: float = 0.05
+) -> BoxObstacle | None:
     """Without a perceived scene: the surface the points lie on, as a slab under them."""
     if len(points) < 3:
         return None
@@ -57,8 +59,15 @@ def fitted_surface(points: NDArray[np.float64], thickness_m: float = 0.05, margi
     yaw = float(np.degrees(np.arctan2(u[1], u[0])))
     a, b = (points - c) @ vt[0], (points - c) @ vt[1]
     size = (float(np.ptp(a) + 2 * margin_m), float(np.ptp(b) + 2 * margin_m), thickness_m)
-    centre = c + vt[0] * (a.max() + a.min()) / 2 + vt[1] * (b.max() + b.min()) / 2 - n * (thickness_m / 2 + 0.001)
-    return BoxObstacle(name="surface", size_m=size, center_m=tuple(float(v) for v in centre), yaw_deg=yaw)  # type: ignore[arg-type]
+    centre = (
+        c
+        + vt[0] * (a.max() + a.min()) / 2
+        + vt[1] * (b.max() + b.min()) / 2
+        - n * (thickness_m / 2 + 0.001)
+    )
+    return BoxObstacle(
+        name="surface", size_m=size, center_m=tuple(float(v) for v in centre), yaw_deg=yaw
+    )  # type: ignore[arg-type]
 
 
 def scene_cloud(frame_dir: Path) -> NDArray[np.float64]:
@@ -92,7 +101,10 @@ def plan_json(p: Plan, cfg: UvdConfig, points: NDArray[np.float64]) -> dict[str,
             }
             for w in p.waypoints
         ],
-        "unreachable": [{"point": points[i].round(6).tolist(), "point_index": i, "reason": r} for i, r in p.unreachable],
+        "unreachable": [
+            {"point": points[i].round(6).tolist(), "point_index": i, "reason": r}
+            for i, r in p.unreachable
+        ],
         "strokes": len(p.strokes),
         "ordering": {"method": p.ordering, "tour_length_m": round(p.tour_length_m, 4)},
         "timings_ms": {k: round(v, 2) for k, v in p.timings_ms.items()},
@@ -106,10 +118,12 @@ def dose_line(p: Plan) -> str:
     if p.dose is None:
         return "dose: off (planning.dose.enabled is false)"
     d = p.dose.summary()
-    return (f"dose: {100 * d['covered_fraction']:.1f}% of {d['target_area_m2']:.3f} m^2 at >= {d['required_mJ_cm2']:g} mJ/cm^2, "
-            f"overdose mean {d['overdose_mean']:.2f}x max {d['overdose_max']:.2f}x, non-target max "
-            f"{d['nontarget_max_mJ_cm2']:.2f} mJ/cm^2 ({100 * d['nontarget_max_mJ_cm2'] / d['required_mJ_cm2']:.0f}% of D); "
-            f"lamp on {d['lamp_on_s']:.1f} s = {d['lamp_on_over_lower_bound']:.2f}x the lower bound {d['lower_bound_s']:.1f} s")
+    return (
+        f"dose: {100 * d['covered_fraction']:.1f}% of {d['target_area_m2']:.3f} m^2 at >= {d['required_mJ_cm2']:g} mJ/cm^2, "
+        f"overdose mean {d['overdose_mean']:.2f}x max {d['overdose_max']:.2f}x, non-target max "
+        f"{d['nontarget_max_mJ_cm2']:.2f} mJ/cm^2 ({100 * d['nontarget_max_mJ_cm2'] / d['required_mJ_cm2']:.0f}% of D); "
+        f"lamp on {d['lamp_on_s']:.1f} s = {d['lamp_on_over_lower_bound']:.2f}x the lower bound {d['lower_bound_s']:.1f} s"
+    )
 
 
 def dose_png(p: Plan, path: Path) -> bool:
@@ -125,16 +139,39 @@ def dose_png(p: Plan, path: Path) -> bool:
     fig, ax = plt.subplots(figsize=(8, 6))
     ratio = d.dose / d.required
     r = d.reachable
-    sc = ax.scatter(d.samples[r, 0], d.samples[r, 1], c=np.minimum(ratio[r], 3.0), s=4, cmap="viridis", vmin=0, vmax=3)
+    sc = ax.scatter(
+        d.samples[r, 0],
+        d.samples[r, 1],
+        c=np.minimum(ratio[r], 3.0),
+        s=4,
+        cmap="viridis",
+        vmin=0,
+        vmax=3,
+    )
     if (~r).any():
-        ax.scatter(d.samples[~r, 0], d.samples[~r, 1], c="0.8", s=2, label="buffer zone / outside (not counted)")
+        ax.scatter(
+            d.samples[~r, 0],
+            d.samples[~r, 1],
+            c="0.8",
+            s=2,
+            label="buffer zone / outside (not counted)",
+        )
     short = r & (ratio < 1.0)
     if short.any():
-        ax.scatter(d.samples[short, 0], d.samples[short, 1], marker="x", c="red", s=10, label="under the dose")
+        ax.scatter(
+            d.samples[short, 0],
+            d.samples[short, 1],
+            marker="x",
+            c="red",
+            s=10,
+            label="under the dose",
+        )
     fig.colorbar(sc, ax=ax, label="dose / required (capped at 3)")
     s = d.summary()
-    ax.set_title(f"dose: {100 * s['covered_fraction']:.1f}% >= {s['required_mJ_cm2']:g} mJ/cm^2, "
-                 f"mean {s['overdose_mean']:.2f}x, non-target max {s['nontarget_max_mJ_cm2']:.2f} mJ/cm^2")
+    ax.set_title(
+        f"dose: {100 * s['covered_fraction']:.1f}% >= {s['required_mJ_cm2']:g} mJ/cm^2, "
+        f"mean {s['overdose_mean']:.2f}x, non-target max {s['nontarget_max_mJ_cm2']:.2f} mJ/cm^2"
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, base frame)")
     ax.set_ylabel("y (m)")
@@ -148,9 +185,17 @@ def dose_png(p: Plan, path: Path) -> bool:
 
 def trajectory_csv(p: Plan) -> str:
     tr = p.trajectory
-    head = "t," + ",".join(f"q{i}" for i in range(1, 7)) + "," + ",".join(f"qd{i}" for i in range(1, 7)) + ",lamp"
+    head = (
+        "t,"
+        + ",".join(f"q{i}" for i in range(1, 7))
+        + ","
+        + ",".join(f"qd{i}" for i in range(1, 7))
+        + ",lamp"
+    )
     data = np.column_stack([tr.t, tr.q, tr.qd, tr.lamp.astype(int)])
-    body = "\n".join(",".join([f"{r[0]:.4f}", *(f"{v:.6f}" for v in r[1:13]), str(int(r[13]))]) for r in data)
+    body = "\n".join(
+        ",".join([f"{r[0]:.4f}", *(f"{v:.6f}" for v in r[1:13]), str(int(r[13]))]) for r in data
+    )
     return head + "\n" + body + "\n"
 
 
@@ -162,7 +207,11 @@ def plan_png(p: Plan, path: Path, points: NDArray[np.float64]) -> None:
 
     tr, arm = p.trajectory, p.arm
     fig = plt.figure(figsize=(14, 9))
-    ax_q, ax_v, ax_top = fig.add_subplot(2, 2, 1), fig.add_subplot(2, 2, 3), fig.add_subplot(1, 2, 2)
+    ax_q, ax_v, ax_top = (
+        fig.add_subplot(2, 2, 1),
+        fig.add_subplot(2, 2, 3),
+        fig.add_subplot(1, 2, 2),
+    )
     on = tr.lamp.astype(int)
     edges = np.flatnonzero(np.diff(np.r_[0, on, 0]))
     for ax in (ax_q, ax_v):
@@ -183,21 +232,27 @@ def plan_png(p: Plan, path: Path, points: NDArray[np.float64]) -> None:
     ax_top.plot(lamp[:, 0], lamp[:, 1], color="0.6", lw=0.8, label="lamp path")
     lit = arm.poses(tr.q[tr.lamp][::10], "lamp")[:, :3, 3] if tr.lamp.any() else np.zeros((0, 3))
     ax_top.plot(lit[:, 0], lit[:, 1], ".", color="#7b3fe4", ms=1.5, label="lamp on")
-    ax_top.plot(points[:, 0], points[:, 1], "o", mfc="none", color="green", ms=5, label="cleaning points")
+    ax_top.plot(
+        points[:, 0], points[:, 1], "o", mfc="none", color="green", ms=5, label="cleaning points"
+    )
     if p.unreachable:
         u = points[[i for i, _ in p.unreachable]]
         ax_top.plot(u[:, 0], u[:, 1], "x", color="red", ms=6, label="unreachable")
     ax_top.set_aspect("equal")
     ax_top.set_xlabel("x (m, base frame)")
     ax_top.set_ylabel("y (m)")
-    ax_top.set_title(f"{len(p.waypoints)} waypoints, {len(p.strokes)} strokes, {tr.duration_s:.1f} s")
+    ax_top.set_title(
+        f"{len(p.waypoints)} waypoints, {len(p.strokes)} strokes, {tr.duration_s:.1f} s"
+    )
     ax_top.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
-def run_plan(points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: Path, quiet: bool) -> int:
+def run_plan(
+    points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: Path, quiet: bool
+) -> int:
     from app.perceive import OutputDir
 
     pts, nrm = read_points_csv(points_csv)
@@ -215,8 +270,18 @@ def run_plan(points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: 
 
         nt = np.load(frame_dir / "nontarget_points.npy")
         keep_out = nt[np.isfinite(nt).all(axis=1)]
-        surface = surface_samples(np.load(frame_dir / "target_points.npy"), pts, nrm, pc.dose.sample_spacing_m)
-    result = plan(pts, nrm, pc, cloud=cloud, keep_out=keep_out, keep_out_m=cfg.selection.buffer, surface=surface)
+        surface = surface_samples(
+            np.load(frame_dir / "target_points.npy"), pts, nrm, pc.dose.sample_spacing_m
+        )
+    result = plan(
+        pts,
+        nrm,
+        pc,
+        cloud=cloud,
+        keep_out=keep_out,
+        keep_out_m=cfg.selection.buffer,
+        surface=surface,
+    )
     out = OutputDir(out_dir)
     try:
         out.path("trajectory.csv").write_text(trajectory_csv(result))

@@ -26,7 +26,9 @@ def _img(path: Path, alt: str) -> str:
 
 def _table(rows: list[list[Any]], head: list[str]) -> str:
     h = "".join(f"<th>{html.escape(str(c))}</th>" for c in head)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows
+    )
     return f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
 
 
@@ -57,8 +59,17 @@ def progress_png(rd: RunDir, out: Path) -> bool:
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(pts[done, 0], pts[done, 1], "o", color="#1a9850", label=f"done ({done.sum()})")
     todo = ~done & ~unreach
-    ax.plot(pts[todo, 0], pts[todo, 1], "o", mfc="none", color="#d73027", label=f"not done ({todo.sum()})")
-    ax.plot(pts[unreach, 0], pts[unreach, 1], "x", color="0.3", label=f"unreachable ({unreach.sum()})")
+    ax.plot(
+        pts[todo, 0],
+        pts[todo, 1],
+        "o",
+        mfc="none",
+        color="#d73027",
+        label=f"not done ({todo.sum()})",
+    )
+    ax.plot(
+        pts[unreach, 0], pts[unreach, 1], "x", color="0.3", label=f"unreachable ({unreach.sum()})"
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, base frame)")
     ax.set_ylabel("y (m)")
@@ -76,20 +87,51 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
     parts = [f"<h1>uvd run {html.escape(rd.run_id)}</h1>"]
     outcome = meta.get("outcome", "?")
     parts.append(f"<p class='outcome {html.escape(outcome.lower())}'>{html.escape(outcome)}</p>")
-    parts.append(_table([
-        ["mode", meta.get("mode")], ["prompt", meta.get("prompt")], ["site / robot", f"{meta.get('site')} / {meta.get('robot')}"],
-        ["config hash", meta.get("config_hash")], ["started", _when(meta.get("started"))], ["ended", _when(meta.get("ended"))],
-        ["attempts", meta.get("attempts")], ["cleaning points done", f"{meta.get('points_done', 0)} of {meta.get('points_planned', 0)}"],
-        ["injected faults", ", ".join(meta.get("inject") or []) or "none"],
-    ], ["", ""]))
+    parts.append(
+        _table(
+            [
+                ["mode", meta.get("mode")],
+                ["prompt", meta.get("prompt")],
+                ["site / robot", f"{meta.get('site')} / {meta.get('robot')}"],
+                ["config hash", meta.get("config_hash")],
+                ["started", _when(meta.get("started"))],
+                ["ended", _when(meta.get("ended"))],
+                ["attempts", meta.get("attempts")],
+                [
+                    "cleaning points done",
+                    f"{meta.get('points_done', 0)} of {meta.get('points_planned', 0)}",
+                ],
+                ["injected faults", ", ".join(meta.get("inject") or []) or "none"],
+            ],
+            ["", ""],
+        )
+    )
     faults = meta.get("faults") or []
     parts.append("<h2>Faults</h2>")
-    parts.append(_table([[_when(f["time"]), f["state"], f["kind"], f["detail"],
-                          "-" if f.get("t_reached_s") is None else f"{f['t_reached_s']:.2f} s"] for f in faults],
-                        ["time", "state", "kind", "detail", "trajectory time"]) if faults else "<p>none</p>")
+    parts.append(
+        _table(
+            [
+                [
+                    _when(f["time"]),
+                    f["state"],
+                    f["kind"],
+                    f["detail"],
+                    "-" if f.get("t_reached_s") is None else f"{f['t_reached_s']:.2f} s",
+                ]
+                for f in faults
+            ],
+            ["time", "state", "kind", "detail", "trajectory time"],
+        )
+        if faults
+        else "<p>none</p>"
+    )
     parts.append("<h2>Perception and cleaning points</h2>")
-    parts.append(_img(rd.path / "perception" / "overlay.png",
-                      "target (green tint), non-target (red), buffer zone (yellow), cleaning points (green dots), removed by the buffer (red crosses)"))
+    parts.append(
+        _img(
+            rd.path / "perception" / "overlay.png",
+            "target (green tint), non-target (red), buffer zone (yellow), cleaning points (green dots), removed by the buffer (red crosses)",
+        )
+    )
     if has_progress:
         parts.append(_img(tmp_png, "cleaning points done, not done, unreachable"))
     plans = sorted(p for p in rd.path.glob("plan*") if p.is_dir())
@@ -98,45 +140,134 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
         pj = p / "plan.json"
         if pj.is_file():
             d = json.loads(pj.read_text())
-            parts.append(_table([[len(d["waypoints"]), len(d["unreachable"]), d["strokes"], d["ordering"]["method"],
-                                  d["duration_s"], d["lamp_on_s"]]],
-                                ["waypoints", "unreachable", "strokes", "ordering", "duration (s)", "lamp on (s)"]))
+            parts.append(
+                _table(
+                    [
+                        [
+                            len(d["waypoints"]),
+                            len(d["unreachable"]),
+                            d["strokes"],
+                            d["ordering"]["method"],
+                            d["duration_s"],
+                            d["lamp_on_s"],
+                        ]
+                    ],
+                    [
+                        "waypoints",
+                        "unreachable",
+                        "strokes",
+                        "ordering",
+                        "duration (s)",
+                        "lamp on (s)",
+                    ],
+                )
+            )
             if d["unreachable"]:
-                parts.append(_table([[u["point_index"], u["reason"]] for u in d["unreachable"]], ["point", "why unreachable"]))
+                parts.append(
+                    _table(
+                        [[u["point_index"], u["reason"]] for u in d["unreachable"]],
+                        ["point", "why unreachable"],
+                    )
+                )
             if d.get("dose"):
                 dz = d["dose"]
                 parts.append("<h3>UV dose</h3>")
-                parts.append(_table([[dz["required_mJ_cm2"], dz["target_area_m2"], f"{100 * dz['covered_fraction']:.1f}%",
-                                      dz["overdose_mean"], dz["overdose_max"], dz["nontarget_max_mJ_cm2"],
-                                      dz["lamp_on_s"], dz["lower_bound_s"], dz["lamp_on_over_lower_bound"]]],
-                                    ["required (mJ/cm^2)", "target area (m^2)", "area at >= required", "overdose mean (x D)",
-                                     "overdose max (x D)", "non-target max (mJ/cm^2)", "lamp on (s)", "lower bound (s)",
-                                     "lamp on / bound"]))
-                parts.append(_img(p / "dose.png", "dose over the target surface as a multiple of the required dose"))
-            parts.append(_table([[k, v] for k, v in d["timings_ms"].items()], ["planning step", "ms"]))
-        parts.append(_img(p / "plan.png", "joints and speeds against their limits (lamp on shaded), lamp path from above"))
+                parts.append(
+                    _table(
+                        [
+                            [
+                                dz["required_mJ_cm2"],
+                                dz["target_area_m2"],
+                                f"{100 * dz['covered_fraction']:.1f}%",
+                                dz["overdose_mean"],
+                                dz["overdose_max"],
+                                dz["nontarget_max_mJ_cm2"],
+                                dz["lamp_on_s"],
+                                dz["lower_bound_s"],
+                                dz["lamp_on_over_lower_bound"],
+                            ]
+                        ],
+                        [
+                            "required (mJ/cm^2)",
+                            "target area (m^2)",
+                            "area at >= required",
+                            "overdose mean (x D)",
+                            "overdose max (x D)",
+                            "non-target max (mJ/cm^2)",
+                            "lamp on (s)",
+                            "lower bound (s)",
+                            "lamp on / bound",
+                        ],
+                    )
+                )
+                parts.append(
+                    _img(
+                        p / "dose.png",
+                        "dose over the target surface as a multiple of the required dose",
+                    )
+                )
+            parts.append(
+                _table([[k, v] for k, v in d["timings_ms"].items()], ["planning step", "ms"])
+            )
+        parts.append(
+            _img(
+                p / "plan.png",
+                "joints and speeds against their limits (lamp on shaded), lamp path from above",
+            )
+        )
     for h in meta.get("history", []):
-        parts.append(f"<h2>Attempt {h['attempt']}: {html.escape(h['outcome'])} in {h['wall_s']} s</h2>")
-        parts.append(_table([[k, v] for k, v in h.get("stages_s", {}).items()], ["state", "time in state (s)"]))
+        parts.append(
+            f"<h2>Attempt {h['attempt']}: {html.escape(h['outcome'])} in {h['wall_s']} s</h2>"
+        )
+        parts.append(
+            _table(
+                [[k, v] for k, v in h.get("stages_s", {}).items()], ["state", "time in state (s)"]
+            )
+        )
         if h.get("stage_ms"):
             parts.append(_table([[k, v] for k, v in h["stage_ms"].items()], ["stage", "ms"]))
         if h.get("stream"):
             s = h["stream"]
-            parts.append(_table([[s["cycles"], s["late_cycles"], round(s["period_ms_p50"], 3), round(s["period_ms_p99"], 3),
-                                  round(s["period_ms_max"], 3)]], ["servo cycles", "late (> 4 ms)", "period p50 (ms)", "p99", "max"]))
+            parts.append(
+                _table(
+                    [
+                        [
+                            s["cycles"],
+                            s["late_cycles"],
+                            round(s["period_ms_p50"], 3),
+                            round(s["period_ms_p99"], 3),
+                            round(s["period_ms_max"], 3),
+                        ]
+                    ],
+                    ["servo cycles", "late (> 4 ms)", "period p50 (ms)", "p99", "max"],
+                )
+            )
         if h.get("lamp_output_off_after") is not None:
-            parts.append(f"<p>lamp output at the end (read from the controller): {'off' if h['lamp_output_off_after'] else 'ON'}</p>")
-        parts.append(_table([[_when(t["time"]), t["src"], t["dst"], t["reason"]] for t in h.get("transitions", [])],
-                            ["time", "from", "to", "reason"]))
+            parts.append(
+                f"<p>lamp output at the end (read from the controller): {'off' if h['lamp_output_off_after'] else 'ON'}</p>"
+            )
+        parts.append(
+            _table(
+                [
+                    [_when(t["time"]), t["src"], t["dst"], t["reason"]]
+                    for t in h.get("transitions", [])
+                ],
+                ["time", "from", "to", "reason"],
+            )
+        )
     log = rd.path / "log.txt"
     if log.is_file():
         parts.append("<h2>Log</h2><pre>" + html.escape(log.read_text()[-20000:]) + "</pre>")
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}"
-             "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left;font-size:90%}img{max-width:100%}"
-             ".outcome{font-size:150%;font-weight:bold}.done{color:#1a9850}.fault,.aborted{color:#d73027}"
-             "pre{background:#f6f6f6;padding:8px;font-size:80%;overflow-x:auto}.missing{color:#888}")
-    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>uvd run {html.escape(rd.run_id)}</title>"
-            f"<style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}"
+        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left;font-size:90%}img{max-width:100%}"
+        ".outcome{font-size:150%;font-weight:bold}.done{color:#1a9850}.fault,.aborted{color:#d73027}"
+        "pre{background:#f6f6f6;padding:8px;font-size:80%;overflow-x:auto}.missing{color:#888}"
+    )
+    page = (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>uvd run {html.escape(rd.run_id)}</title>"
+        f"<style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
+    )
     out = rd.path / "report.html"
     atomic_write(out, page)
     tmp_png.unlink(missing_ok=True)

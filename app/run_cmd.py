@@ -28,7 +28,12 @@ from app.rundir import RunDir, new_run_id
 from app.status import StatusBus
 from uvd.errors import ConfigError, DriverError
 
-INJECTABLE = {"protective-stop": "protective_stop", "estop": "estop", "disconnect": "drop", "interlock": None}
+INJECTABLE = {
+    "protective-stop": "protective_stop",
+    "estop": "estop",
+    "disconnect": "drop",
+    "interlock": None,
+}
 EXIT = {State.DONE: 0, State.FAULT: 3, State.ABORTED: 4}
 
 
@@ -39,15 +44,21 @@ def parse_inject(spec: str | None, cfg: UvdConfig, dry: bool) -> tuple[str, floa
         raise ConfigError(f"--inject {spec}: faults are injected in dry runs only (add --dry-run)")
     kind, _, frac = spec.partition("@")
     if kind not in INJECTABLE:
-        raise ConfigError(f"--inject {spec}: unknown fault '{kind}' (allowed: {', '.join(INJECTABLE)})")
+        raise ConfigError(
+            f"--inject {spec}: unknown fault '{kind}' (allowed: {', '.join(INJECTABLE)})"
+        )
     try:
         f = float(frac)
     except ValueError:
-        raise ConfigError(f"--inject {spec}: FRACTION must be a number between 0 and 1, e.g. {kind}@0.5") from None
+        raise ConfigError(
+            f"--inject {spec}: FRACTION must be a number between 0 and 1, e.g. {kind}@0.5"
+        ) from None
     if not 0.0 < f < 1.0:
         raise ConfigError(f"--inject {spec}: FRACTION must be between 0 and 1 (exclusive)")
     if kind == "interlock" and cfg.robot.interlock_input is None:
-        raise ConfigError(f"--inject {spec}: robot.interlock_input is null; set the interlock's digital input")
+        raise ConfigError(
+            f"--inject {spec}: robot.interlock_input is null; set the interlock's digital input"
+        )
     return kind, f
 
 
@@ -86,9 +97,16 @@ class RunHooks(Hooks):
         out = OutputDir(self.rd.path / "perception")
         try:
             m = result.masks
-            img = perception_overlay(result.frame.color, m.target, m.nontarget, result.target_detections,
-                                     result.fine_detections + result.nontarget_detections)
-            write_perception(result, out, draw_selection(img, result, sel, self.cfg.selection.buffer))
+            img = perception_overlay(
+                result.frame.color,
+                m.target,
+                m.nontarget,
+                result.target_detections,
+                result.fine_detections + result.nontarget_detections,
+            )
+            write_perception(
+                result, out, draw_selection(img, result, sel, self.cfg.selection.buffer)
+            )
             out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
             s = summary(result, self._stack, self.cfg)
             s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
@@ -119,8 +137,13 @@ class RunHooks(Hooks):
         if dose_png(p, d / ".dose.png.tmp.png"):
             (d / ".dose.png.tmp.png").replace(d / "dose.png")
         if p.dose is not None:
-            np.savez_compressed(d / ".dose.npz.tmp.npz", samples=p.dose.samples, dose=p.dose.dose,
-                                reachable=p.dose.reachable, nontarget_dose=p.dose.nontarget_dose)
+            np.savez_compressed(
+                d / ".dose.npz.tmp.npz",
+                samples=p.dose.samples,
+                dose=p.dose.dose,
+                reachable=p.dose.reachable,
+                nontarget_dose=p.dose.nontarget_dose,
+            )
             (d / ".dose.npz.tmp.npz").replace(d / "dose.npz")
         (d / "plan.json").write_text(json.dumps(data, indent=2) + "\n")
 
@@ -167,14 +190,19 @@ class SimCameraSource:
         sc = cfg.sim.scene
         self.cfg = cfg
         self.cam = SimulatedCamera(
-            scene=hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects),
+            scene=hospital_table_scene(
+                sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects
+            ),
             intrinsics=d435_intrinsics(cfg.camera.width, cfg.camera.height),
-            noise=cfg.sim.camera_noise, seed=cfg.sim.seed,
+            noise=cfg.sim.camera_noise,
+            seed=cfg.sim.seed,
         )
 
     def capture(self, T: NDArray[np.float64] | None) -> Any:
         fixed = self.cfg.camera.transform()
-        self.cam.T_base_camera = np.asarray(T if T is not None else fixed if fixed is not None else self.cam.T_base_camera)
+        self.cam.T_base_camera = np.asarray(
+            T if T is not None else fixed if fixed is not None else self.cam.T_base_camera
+        )
         return self.cam.capture()
 
 
@@ -187,9 +215,14 @@ class RealCameraSource:
         if cfg.camera.source == "realsense":
             from drivers.realsense import RealSenseCamera, RealSenseConfig
 
-            self.rs = RealSenseCamera(RealSenseConfig(width=cfg.camera.width, height=cfg.camera.height,
-                                                      filters=cfg.camera.realsense_filters,
-                                                      serial=cfg.camera.realsense_serial))
+            self.rs = RealSenseCamera(
+                RealSenseConfig(
+                    width=cfg.camera.width,
+                    height=cfg.camera.height,
+                    filters=cfg.camera.realsense_filters,
+                    serial=cfg.camera.realsense_serial,
+                )
+            )
             self.rs.connect()
         elif cfg.camera.source == "file" and not cfg.camera.file:
             raise ConfigError("camera.file: camera.source is 'file' but no file is given")
@@ -214,7 +247,9 @@ def restore_work(rd: RunDir) -> Work:
 
     per = rd.path / "perception"
     if not (per / "cleaning_points.csv").is_file():
-        raise ConfigError(f"{rd.path}: the run faulted before its cleaning points were chosen; start a new run")
+        raise ConfigError(
+            f"{rd.path}: the run faulted before its cleaning points were chosen; start a new run"
+        )
     pts, nrm = read_points_csv(per / "cleaning_points.csv")
     prog = rd.read_json("progress.json")
     w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))
@@ -226,17 +261,23 @@ def restore_work(rd: RunDir) -> Work:
     w.unreachable = {int(k): v for k, v in prog.get("unreachable", {}).items()}
     w.plan_attempts = 0
     if any(i >= len(pts) for i in w.done):
-        raise ConfigError(f"{rd.path / 'progress.json'}: done points do not match cleaning_points.csv")
+        raise ConfigError(
+            f"{rd.path / 'progress.json'}: done points do not match cleaning_points.csv"
+        )
     return w
 
 
-def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool) -> int:
+def run(
+    config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool
+) -> int:
     say = (lambda _s: None) if quiet else (lambda s: print(s, flush=True))
     prior: dict[str, Any] = {}
     work: Work | None = None
     if resume is not None:
         if config_path is not None:
-            raise ConfigError("--resume RUN_DIR takes its config from the run folder; leave out --config")
+            raise ConfigError(
+                "--resume RUN_DIR takes its config from the run folder; leave out --config"
+            )
         rd = RunDir.open_existing(Path(resume))
         prior = rd.read_json("run.json")
         if prior.get("outcome") == "DONE":
@@ -252,26 +293,49 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
     inject = parse_inject(inject_spec, cfg, dry_run)
     if not dry_run and cfg.camera.source == "simulated":
         src = config_path if config_path is not None else rd.path / "config.yaml"
-        raise ConfigError(f"{src}: camera.source: 'simulated' is for dry runs; add --dry-run, or set "
-                          "camera.source to realsense or file for a real run")
+        raise ConfigError(
+            f"{src}: camera.source: 'simulated' is for dry runs; add --dry-run, or set "
+            "camera.source to realsense or file for a real run"
+        )
     mode = "dry" if dry_run else "real"
     if rd is None:
         rd = RunDir.create(resolve_path(cfg.run.runs_dir), new_run_id(cfg.run.robot_name))
         (rd.path / "config.yaml").write_text(
             "# the effective configuration of this run (every key); uvd run --resume reads it\n"
-            + yaml.safe_dump(config_as_dict(cfg), sort_keys=False))
+            + yaml.safe_dump(config_as_dict(cfg), sort_keys=False)
+        )
     jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")
     attempts = int(prior.get("attempts", 0)) + 1
     started = float(prior.get("started", time.time()))
-    meta = {"run_id": rd.run_id, "mode": mode, "prompt": cfg.run.prompt, "config_hash": config_hash(cfg),
-            "site": cfg.run.site, "robot": cfg.run.robot_name, "started": started, "attempts": attempts,
-            "inject": [*prior.get("inject", []), inject_spec] if inject_spec else prior.get("inject", []),
-            "outcome": "RUNNING", "history": prior.get("history", [])}
+    meta = {
+        "run_id": rd.run_id,
+        "mode": mode,
+        "prompt": cfg.run.prompt,
+        "config_hash": config_hash(cfg),
+        "site": cfg.run.site,
+        "robot": cfg.run.robot_name,
+        "started": started,
+        "attempts": attempts,
+        "inject": [*prior.get("inject", []), inject_spec]
+        if inject_spec
+        else prior.get("inject", []),
+        "outcome": "RUNNING",
+        "history": prior.get("history", []),
+    }
     rd.write_json("run.json", meta)
     if work is None:
         rd.write_json("progress.json", progress_json(Work()))
-    jobs.upsert(run_id=rd.run_id, config_hash=meta["config_hash"], prompt=cfg.run.prompt, mode=mode, started=started,
-                ended=None, outcome="RUNNING", run_dir=str(rd.path), attempts=attempts)
+    jobs.upsert(
+        run_id=rd.run_id,
+        config_hash=meta["config_hash"],
+        prompt=cfg.run.prompt,
+        mode=mode,
+        started=started,
+        ended=None,
+        outcome="RUNNING",
+        run_dir=str(rd.path),
+        attempts=attempts,
+    )
     rd.log(f"run {rd.run_id} attempt {attempts} ({mode}){' resume' if work else ''}")
 
     bus = StatusBus(cfg.status, cfg.run.site, cfg.run.robot_name, resolve_path)
@@ -287,25 +351,49 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
             from drivers.ursim.launch import SimulatorProcess
 
             il = cfg.robot.interlock_input
-            sim = SimulatorProcess(cfg.sim.host, cfg.sim.fault_port, initial_q=last_q,
-                                   inputs_high=() if il is None else (il,))
+            sim = SimulatorProcess(
+                cfg.sim.host,
+                cfg.sim.fault_port,
+                initial_q=last_q,
+                inputs_high=() if il is None else (il,),
+            )
             camera = SimCameraSource(cfg)
             host = cfg.sim.host
         else:
             camera = RealCameraSource(cfg)
             host = cfg.robot.host
-        stale, wd = (cfg.sim.stale_state_s, cfg.sim.watchdog_hz) if dry_run else (cfg.robot.stale_state_s,
-                                                                                 cfg.robot.watchdog_hz)
-        arm = UrRtdeArm(host, cfg.robot.lamp_output, cfg.robot.interlock_input, cfg.robot.servo_lookahead_s,
-                        cfg.robot.servo_gain, stale, wd)
+        stale, wd = (
+            (cfg.sim.stale_state_s, cfg.sim.watchdog_hz)
+            if dry_run
+            else (cfg.robot.stale_state_s, cfg.robot.watchdog_hz)
+        )
+        arm = UrRtdeArm(
+            host,
+            cfg.robot.lamp_output,
+            cfg.robot.interlock_input,
+            cfg.robot.servo_lookahead_s,
+            cfg.robot.servo_gain,
+            stale,
+            wd,
+        )
         hooks = RunHooks(cfg, rd, camera, sim)
 
         def log_line(line: str) -> None:
             rd.log(line)
             say(f"[{time.monotonic() - t_start:6.1f} s] {line}")
 
-        machine = Machine(cfg, arm, hooks, bus, rd.run_id, mode, log_line, resume=work, inject=inject,
-                          run_dir=str(rd.path))
+        machine = Machine(
+            cfg,
+            arm,
+            hooks,
+            bus,
+            rd.run_id,
+            mode,
+            log_line,
+            resume=work,
+            inject=inject,
+            run_dir=str(rd.path),
+        )
 
         def on_signal(signum: int, _frame: Any) -> None:
             machine.request_abort(f"stopped by {signal.Signals(signum).name}")
@@ -338,7 +426,9 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
             try:
                 sst = sim.state(brief=True)
                 lamp_after = not (int(sst["dout"]) >> cfg.robot.lamp_output & 1)
-                rd.write_json("simulator.json", sst)  # the controller's own record: output and fault times
+                rd.write_json(
+                    "simulator.json", sst
+                )  # the controller's own record: output and fault times
             except (OSError, ValueError, KeyError):
                 pass
             sim.stop()
@@ -350,39 +440,66 @@ def run(config_path: str | None, dry_run: bool, inject_spec: str | None, resume:
     summary = machine.summary() if machine is not None else {}
     summary["run_dir"] = str(rd.path)
     wall = time.monotonic() - t_start
-    meta["history"] = [*meta["history"], {
-        "attempt": attempts, "outcome": str(state), "wall_s": round(wall, 2),
-        "stages_s": summary.get("stages_s", {}), "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()},
-        "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
-        "faults": summary.get("faults", []), "lamp_output_off_after": lamp_after,
-        "stream": machine.work.stream if machine else None, "inject": inject_spec,
-    }]
-    meta.update(outcome=str(state), ended=time.time(), points_planned=summary.get("points_planned", 0),
-                points_done=summary.get("points_done", 0),
-                faults=[f for h in meta["history"] for f in h["faults"]])
+    meta["history"] = [
+        *meta["history"],
+        {
+            "attempt": attempts,
+            "outcome": str(state),
+            "wall_s": round(wall, 2),
+            "stages_s": summary.get("stages_s", {}),
+            "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()},
+            "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
+            "faults": summary.get("faults", []),
+            "lamp_output_off_after": lamp_after,
+            "stream": machine.work.stream if machine else None,
+            "inject": inject_spec,
+        },
+    ]
+    meta.update(
+        outcome=str(state),
+        ended=time.time(),
+        points_planned=summary.get("points_planned", 0),
+        points_done=summary.get("points_done", 0),
+        faults=[f for h in meta["history"] for f in h["faults"]],
+    )
     rd.write_json("run.json", meta)
     if machine is not None:
         rd.write_json("progress.json", progress_json(machine.work))
     from app.report import write_report
 
     write_report(rd, meta)
-    jobs.upsert(run_id=rd.run_id, config_hash=meta["config_hash"], prompt=cfg.run.prompt, mode=mode, started=started,
-                ended=meta["ended"], outcome=str(state), points_planned=meta["points_planned"],
-                points_done=meta["points_done"], faults=meta["faults"], run_dir=str(rd.path), attempts=attempts)
+    jobs.upsert(
+        run_id=rd.run_id,
+        config_hash=meta["config_hash"],
+        prompt=cfg.run.prompt,
+        mode=mode,
+        started=started,
+        ended=meta["ended"],
+        outcome=str(state),
+        points_planned=meta["points_planned"],
+        points_done=meta["points_done"],
+        faults=meta["faults"],
+        run_dir=str(rd.path),
+        attempts=attempts,
+    )
     bus.set_summary({**summary, "state": str(state)})
     bus.close()
     if not quiet:
         stages = ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("stages_s", {}).items())
-        print(f"{state}: {meta['points_done']} of {meta['points_planned']} points in {wall:.1f} s ({stages})")
+        print(
+            f"{state}: {meta['points_done']} of {meta['points_planned']} points in {wall:.1f} s ({stages})"
+        )
         if lamp_after is not None:
             print(f"lamp output at the end: {'off' if lamp_after else 'ON'}")
         for pj in sorted(rd.path.glob("plan*/plan.json")):
             dz = json.loads(pj.read_text()).get("dose")
             if dz:
-                print(f"dose ({pj.parent.name}): {100 * dz['covered_fraction']:.1f}% of {dz['target_area_m2']:.3f} m^2 "
-                      f"at >= {dz['required_mJ_cm2']:g} mJ/cm^2, overdose mean {dz['overdose_mean']:.2f}x max "
-                      f"{dz['overdose_max']:.2f}x, non-target max {dz['nontarget_max_mJ_cm2']:.2f} mJ/cm^2, lamp on "
-                      f"{dz['lamp_on_s']:.1f} s = {dz['lamp_on_over_lower_bound']:.2f}x the lower bound")
+                print(
+                    f"dose ({pj.parent.name}): {100 * dz['covered_fraction']:.1f}% of {dz['target_area_m2']:.3f} m^2 "
+                    f"at >= {dz['required_mJ_cm2']:g} mJ/cm^2, overdose mean {dz['overdose_mean']:.2f}x max "
+                    f"{dz['overdose_max']:.2f}x, non-target max {dz['nontarget_max_mJ_cm2']:.2f} mJ/cm^2, lamp on "
+                    f"{dz['lamp_on_s']:.1f} s = {dz['lamp_on_over_lower_bound']:.2f}x the lower bound"
+                )
         print(f"report: {rd.path / 'report.html'}")
     print(rd.path)
     return EXIT[state]

@@ -41,14 +41,20 @@ class ZenohConfig(Frozen):
     connect: tuple[str, ...] = ()  # e.g. ["tcp/10.0.0.2:7447"]: a fleet's router
     listen: tuple[str, ...] = ()
     multicast_scouting: bool = True
-    config_file: str | None = None  # a Zenoh JSON5 config (TLS, access control); the keys above override it
+    config_file: str | None = (
+        None  # a Zenoh JSON5 config (TLS, access control); the keys above override it
+    )
 
 
 class StatusConfig(Frozen):
     enabled: bool = True
     required: bool = False  # true: a run does not start without its status session
-    rate_hz: float = Field(20.0, ge=10.0, le=100.0, description="status messages per second during motion")
-    idle_rate_hz: float = Field(1.0, gt=0.0, le=10.0, description="otherwise (plus one per transition)")
+    rate_hz: float = Field(
+        20.0, ge=10.0, le=100.0, description="status messages per second during motion"
+    )
+    idle_rate_hz: float = Field(
+        1.0, gt=0.0, le=10.0, description="otherwise (plus one per transition)"
+    )
     zenoh: ZenohConfig = ZenohConfig()
 
 

@@ -52,13 +52,17 @@ class RunDir:
             d = parent / run_id
             d.mkdir()
         except OSError as e:
-            raise ConfigError(f"{parent}: run.runs_dir: cannot create a run folder there ({e.strerror})") from None
+            raise ConfigError(
+                f"{parent}: run.runs_dir: cannot create a run folder there ({e.strerror})"
+            ) from None
         return cls(d)
 
     @classmethod
     def open_existing(cls, path: Path) -> RunDir:
         if not (path / "run.json").is_file() or not (path / "config.yaml").is_file():
-            raise ConfigError(f"{path}: --resume takes a run folder written by 'uvd run' (run.json and config.yaml missing)")
+            raise ConfigError(
+                f"{path}: --resume takes a run folder written by 'uvd run' (run.json and config.yaml missing)"
+            )
         return cls(path)
 
     @property

@@ -43,7 +43,9 @@ def zenoh_config(zc: ZenohConfig, resolve: Callable[[str], Path] | None = None) 
         try:
             conf = zenoh.Config.from_file(str(path))
         except Exception as e:  # noqa: BLE001 - zenoh raises its own error type
-            raise ConfigError(f"{path}: status.zenoh.config_file: not a readable Zenoh config ({e})") from None
+            raise ConfigError(
+                f"{path}: status.zenoh.config_file: not a readable Zenoh config ({e})"
+            ) from None
     else:
         conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(zc.mode))
@@ -59,7 +61,9 @@ class StatusBus:
     """Publishes status and events; answers run-summary queries. ``enabled`` is False (and
     every call a no-op) when status is off or its session could not be opened."""
 
-    def __init__(self, cfg: StatusConfig, site: str, robot: str, resolve: Callable[[str], Path] | None = None):
+    def __init__(
+        self, cfg: StatusConfig, site: str, robot: str, resolve: Callable[[str], Path] | None = None
+    ):
         self.prefix = key_prefix(site, robot)
         self.enabled = False
         self.warning: str | None = None

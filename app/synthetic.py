@@ -69,5 +69,7 @@ def table_scene(width: int = 1280, height: int = 720, seed: int = 0) -> Syntheti
     color[labels == TABLE] = (235, 235, 230)
     color[labels == OBJECT] = (40, 60, 160)
     color[labels == BACKGROUND] = (90, 80, 70)
-    frame = RgbdFrame(color, noisy.astype(np.float32), k, source=f"synthetic table {width}x{height}")
+    frame = RgbdFrame(
+        color, noisy.astype(np.float32), k, source=f"synthetic table {width}x{height}"
+    )
     return SyntheticScene(frame=frame, labels=labels)

@@ -12,7 +12,9 @@ from numpy.typing import NDArray
 from uvd.errors import ConfigError
 
 
-def reference_path(points: NDArray[np.float64], first: int, seconds: float = 2.0) -> NDArray[np.int64]:
+def reference_path(
+    points: NDArray[np.float64], first: int, seconds: float = 2.0
+) -> NDArray[np.int64]:
     """An open path from ``first`` through every point, after ``seconds`` of local search."""
     try:
         from ortools.constraint_solver import pywrapcp, routing_enums_pb2
@@ -32,7 +34,9 @@ def reference_path(points: NDArray[np.float64], first: int, seconds: float = 2.0
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(cb))
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    )
     params.time_limit.FromMilliseconds(int(seconds * 1000))
     sol = routing.SolveWithParameters(params)
     if sol is None:

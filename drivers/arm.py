@@ -35,7 +35,14 @@ PERIOD_S = 0.002
 #: Time the driver may take to start a stream (control script upload) before its first report.
 STARTUP_S = 5.0
 #: Socket errors ur_rtde raises (boost.asio texts) when a call meets a link that just dropped.
-_LINK_ERRORS = ("already open", "broken pipe", "connection", "end of file", "reset by peer", "timed out")
+_LINK_ERRORS = (
+    "already open",
+    "broken pipe",
+    "connection",
+    "end of file",
+    "reset by peer",
+    "timed out",
+)
 #: After the last sample the driver holds it until the arm is within SETTLE_TOL_RAD of it on
 #: every joint, at most this long (s): servoJ's tracking lags, and a controller may stall.
 SETTLE_S = 1.0
@@ -53,7 +60,9 @@ class StreamFault(DriverError):
     """Streaming stopped on a fault; ``t_reached`` is the trajectory time last commanded."""
 
     def __init__(self, kind: str, t_reached: float, detail: str = ""):
-        super().__init__(f"streaming stopped: {kind} at t = {t_reached:.3f} s{': ' + detail if detail else ''}")
+        super().__init__(
+            f"streaming stopped: {kind} at t = {t_reached:.3f} s{': ' + detail if detail else ''}"
+        )
         self.kind, self.t_reached, self.detail = kind, t_reached, detail
 
 
@@ -90,10 +99,22 @@ class StreamResult:
     period_ms_max: float
 
 
-def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDArray[np.float64],
-                   lamp: NDArray[np.bool_], lamp_output: int, interlock_input: int | None, lookahead: float,
-                   gain: float, out: Any, stop: Any = None, stale_s: float = STALE_S,
-                   watchdog_hz: float = WATCHDOG_HZ) -> None:
+def _stream_worker(
+    host: str,
+    recv: Any,
+    io: Any,
+    t: NDArray[np.float64],
+    q: NDArray[np.float64],
+    lamp: NDArray[np.bool_],
+    lamp_output: int,
+    interlock_input: int | None,
+    lookahead: float,
+    gain: float,
+    out: Any,
+    stop: Any = None,
+    stale_s: float = STALE_S,
+    watchdog_hz: float = WATCHDOG_HZ,
+) -> None:
     """The streaming loop, in the driver process, with its receive and IO interfaces (an
     input field belongs to one RTDE connection: a second IO interface would be refused)."""
     import rtde_control
@@ -104,8 +125,9 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
     for th in _PENDING_DISCONNECT:
         th.join(5.0)
     try:
-        ctrl = rtde_control.RTDEControlInterface(host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT,
-                                                 50002, RT_PRIORITY)
+        ctrl = rtde_control.RTDEControlInterface(
+            host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002, RT_PRIORITY
+        )
     except RuntimeError as e:
         out.send(("fault", "connect", 0.0, str(e)))
         return
@@ -155,8 +177,15 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                     pass
                 time.sleep(0.005)
             else:
-                if kind == "program-stopped" and recent_gap[0] > 0 and t_fault - recent_gap[0] < 1.1:
-                    kind, detail = "stale-state", "controller state stalled; the script's watchdog stopped the program"
+                if (
+                    kind == "program-stopped"
+                    and recent_gap[0] > 0
+                    and t_fault - recent_gap[0] < 1.1
+                ):
+                    kind, detail = (
+                        "stale-state",
+                        "controller state stalled; the script's watchdog stopped the program",
+                    )
         out.send(("fault", kind, float(t[k_reached]), detail))
 
     import gc
@@ -208,7 +237,9 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
                     recent_gap[0] = now
                 stamp, stamp_seen = ts, now
             elif now - stamp_seen > stale_s:
-                return fault("stale-state", f"no controller state for {1000 * (now - stamp_seen):.0f} ms")
+                return fault(
+                    "stale-state", f"no controller state for {1000 * (now - stamp_seen):.0f} ms"
+                )
             if recv.isEmergencyStopped():
                 return fault("estop", "emergency stop")
             if recv.isProtectiveStopped():
@@ -234,7 +265,17 @@ def _stream_worker(host: str, recv: Any, io: Any, t: NDArray[np.float64], q: NDA
         lamp_off()
         ctrl.servoStop(10.0)
         p = np.asarray(periods) * 1e3 if periods else np.zeros(1)
-        out.send(("done", float(t[k_reached]), len(t), late, float(np.median(p)), float(np.percentile(p, 99)), float(p.max())))
+        out.send(
+            (
+                "done",
+                float(t[k_reached]),
+                len(t),
+                late,
+                float(np.median(p)),
+                float(np.percentile(p, 99)),
+                float(p.max()),
+            )
+        )
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
         what = str(e).splitlines()[0] if str(e) else type(e).__name__
         try:  # a call on a link that just dropped raises from ur_rtde's reconnect ("open: Already open")
@@ -278,8 +319,17 @@ def _quiet_disconnect(x: Any) -> None:
         pass
 
 
-def _driver_main(host: str, lamp_output: int, interlock_input: int | None, lookahead: float, gain: float,
-                 conn: Any, stop: Any = None, stale_s: float = STALE_S, watchdog_hz: float = WATCHDOG_HZ) -> None:
+def _driver_main(
+    host: str,
+    lamp_output: int,
+    interlock_input: int | None,
+    lookahead: float,
+    gain: float,
+    conn: Any,
+    stop: Any = None,
+    stale_s: float = STALE_S,
+    watchdog_hz: float = WATCHDOG_HZ,
+) -> None:
     """The driver process: it alone holds ur_rtde interfaces (a dropped link can abort a
     process from ur_rtde's receive thread; it must not be uvd's)."""
     import rtde_control
@@ -290,7 +340,9 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
 
     rt = realtime_priority(RT_PRIORITY)  # nothing else in uvd may delay a cycle
     try:
-        recv = rtde_receive.RTDEReceiveInterface(host, -1.0, [], False, False, RT_PRIORITY if rt else 0)
+        recv = rtde_receive.RTDEReceiveInterface(
+            host, -1.0, [], False, False, RT_PRIORITY if rt else 0
+        )
         io = rtde_io.RTDEIOInterface(host)
     except RuntimeError as e:
         conn.send(("error", f"{host}: cannot connect to the controller ({e})"))
@@ -305,10 +357,22 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
         op = req[0]
         try:
             if op == "state":
-                conn.send(("ok", (tuple(recv.getActualQ()), tuple(recv.getActualTCPPose()), recv.getRobotMode(),
-                                  recv.getSafetyMode(), recv.isProtectiveStopped(), recv.isEmergencyStopped(),
-                                  recv.getActualDigitalInputBits(), recv.getActualDigitalOutputBits(),
-                                  recv.isConnected())))
+                conn.send(
+                    (
+                        "ok",
+                        (
+                            tuple(recv.getActualQ()),
+                            tuple(recv.getActualTCPPose()),
+                            recv.getRobotMode(),
+                            recv.getSafetyMode(),
+                            recv.isProtectiveStopped(),
+                            recv.isEmergencyStopped(),
+                            recv.getActualDigitalInputBits(),
+                            recv.getActualDigitalOutputBits(),
+                            recv.isConnected(),
+                        ),
+                    )
+                )
             elif op == "lamp":
                 io.setStandardDigitalOut(lamp_output, bool(req[1]))
                 conn.send(("ok", None))
@@ -317,13 +381,34 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
                 if ctrl is None or not ctrl.isConnected():
                     ctrl = rtde_control.RTDEControlInterface(host)
                 ok = ctrl.moveJ([float(v) for v in req[1]], req[2], req[3])
-                conn.send(("ok", None) if ok else ("error", "moveJ refused or interrupted (protective stop, program stopped?)"))
+                conn.send(
+                    ("ok", None)
+                    if ok
+                    else (
+                        "error",
+                        "moveJ refused or interrupted (protective stop, program stopped?)",
+                    )
+                )
             elif op == "execute":
                 if ctrl is not None:
                     ctrl.disconnect()
                     ctrl = None
-                _stream_worker(host, recv, io, req[1], req[2], req[3], lamp_output, interlock_input, lookahead, gain,
-                               conn, stop, stale_s, watchdog_hz)
+                _stream_worker(
+                    host,
+                    recv,
+                    io,
+                    req[1],
+                    req[2],
+                    req[3],
+                    lamp_output,
+                    interlock_input,
+                    lookahead,
+                    gain,
+                    conn,
+                    stop,
+                    stale_s,
+                    watchdog_hz,
+                )
             elif op == "quit":
                 break
         except RuntimeError as e:
@@ -339,9 +424,16 @@ def _driver_main(host: str, lamp_output: int, interlock_input: int | None, looka
 class UrRtdeArm:
     """A UR arm (real or simulated) through ur_rtde 1.6.5, from a dedicated driver process."""
 
-    def __init__(self, host: str = "127.0.0.1", lamp_output: int = 0, interlock_input: int | None = None,
-                 lookahead_s: float = 0.1, gain: float = 300.0, stale_s: float = STALE_S,
-                 watchdog_hz: float = WATCHDOG_HZ):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        lamp_output: int = 0,
+        interlock_input: int | None = None,
+        lookahead_s: float = 0.1,
+        gain: float = 300.0,
+        stale_s: float = STALE_S,
+        watchdog_hz: float = WATCHDOG_HZ,
+    ):
         if not 0 <= lamp_output <= 7:
             raise DriverError(f"lamp_output {lamp_output}: a standard digital output is 0 to 7")
         if not 0.03 <= lookahead_s <= 0.2:
@@ -360,8 +452,17 @@ class UrRtdeArm:
         self._stop = ctx.Event()
         self._proc = ctx.Process(
             target=_driver_main,
-            args=(self.host, self.lamp_output, self.interlock_input, self.lookahead, self.gain, child, self._stop,
-                  self.stale_s, self.watchdog_hz),
+            args=(
+                self.host,
+                self.lamp_output,
+                self.interlock_input,
+                self.lookahead,
+                self.gain,
+                child,
+                self._stop,
+                self.stale_s,
+                self.watchdog_hz,
+            ),
             daemon=True,
         )
         self._proc.start()
@@ -410,8 +511,17 @@ class UrRtdeArm:
 
     def state(self) -> ArmState:
         v = self._call(("state",))
-        return ArmState(q=v[0], tcp_pose=v[1], robot_mode=v[2], safety_mode=v[3], protective_stop=v[4],
-                        emergency_stop=v[5], digital_in=v[6], digital_out=v[7], connected=v[8])
+        return ArmState(
+            q=v[0],
+            tcp_pose=v[1],
+            robot_mode=v[2],
+            safety_mode=v[3],
+            protective_stop=v[4],
+            emergency_stop=v[5],
+            digital_in=v[6],
+            digital_out=v[7],
+            connected=v[8],
+        )
 
     def lamp(self, on: bool) -> None:
         self._call(("lamp", bool(on)))
@@ -419,8 +529,13 @@ class UrRtdeArm:
     def move_j(self, q: NDArray[np.float64], speed: float = 0.5, acceleration: float = 1.0) -> None:
         self._call(("move_j", [float(v) for v in q], speed, acceleration), timeout_s=120.0)
 
-    def execute(self, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
-                timeout_s: float | None = None) -> StreamResult:
+    def execute(
+        self,
+        t: NDArray[np.float64],
+        q: NDArray[np.float64],
+        lamp: NDArray[np.bool_],
+        timeout_s: float | None = None,
+    ) -> StreamResult:
         """Stream a sampled trajectory (2 ms apart) from the driver process; blocks until done."""
         self.start_execute(t, q, lamp, timeout_s)
         while True:
@@ -428,8 +543,13 @@ class UrRtdeArm:
             if isinstance(r, StreamResult):
                 return r
 
-    def start_execute(self, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_],
-                      timeout_s: float | None = None) -> None:
+    def start_execute(
+        self,
+        t: NDArray[np.float64],
+        q: NDArray[np.float64],
+        lamp: NDArray[np.bool_],
+        timeout_s: float | None = None,
+    ) -> None:
         """Start streaming; follow it with :meth:`poll_execute` (the caller never blocks)."""
         if len(t) < 2 or not np.allclose(np.diff(t), 0.002, atol=1e-6):
             raise DriverError("the trajectory must be sampled every 2 ms (500 Hz)")
@@ -440,9 +560,17 @@ class UrRtdeArm:
         if self._stop is not None:
             self._stop.clear()
         self._conn.send(("execute", np.asarray(t), np.asarray(q), np.asarray(lamp, bool)))
-        deadline = time.monotonic() + (timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0)
-        self._stream = {"deadline": deadline, "t": float(t[0]), "q": tuple(float(v) for v in q[0]),
-                        "lamp": False, "seen": time.monotonic(), "started": False}
+        deadline = time.monotonic() + (
+            timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0
+        )
+        self._stream = {
+            "deadline": deadline,
+            "t": float(t[0]),
+            "q": tuple(float(v) for v in q[0]),
+            "lamp": False,
+            "seen": time.monotonic(),
+            "started": False,
+        }
 
     def poll_execute(self, wait_s: float = 0.0) -> StreamProgress | StreamResult:
         """Progress of the running stream, or its result when it ended; a fault raises
@@ -457,29 +585,45 @@ class UrRtdeArm:
                 msg = tuple(self._conn.recv()) if ready else None
             except (EOFError, OSError, BrokenPipeError):
                 self._stream = None
-                raise StreamFault("disconnect", st["t"], f"{self.host}: the driver process died") from None
+                raise StreamFault(
+                    "disconnect", st["t"], f"{self.host}: the driver process died"
+                ) from None
             if msg is None:
                 if time.monotonic() > st["deadline"]:
                     self._stream = None
-                    raise StreamFault("disconnect", st["t"], f"{self.host}: the stream ran past its deadline")
+                    raise StreamFault(
+                        "disconnect", st["t"], f"{self.host}: the stream ran past its deadline"
+                    )
                 age = time.monotonic() - st["seen"]
                 if "stopping" in st:  # the driver is stopping on a fault it already named
                     if age < STOPPING_S:
                         return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
                     kind, t_fault, detail = st["stopping"]
                     self.abandon_stream()
-                    raise StreamFault(kind, t_fault, f"{detail} (the driver did not finish stopping)")
+                    raise StreamFault(
+                        kind, t_fault, f"{detail} (the driver did not finish stopping)"
+                    )
                 if not st["started"]:  # the driver is still setting up the control script
                     age = 0.0 if age < STARTUP_S else age
                 return StreamProgress(st["t"], st["q"], st["lamp"], age)
             if msg[0] == "progress":
-                st.update(t=float(msg[1]), q=tuple(msg[2]), lamp=bool(msg[3]), seen=time.monotonic(), started=True)
+                st.update(
+                    t=float(msg[1]),
+                    q=tuple(msg[2]),
+                    lamp=bool(msg[3]),
+                    seen=time.monotonic(),
+                    started=True,
+                )
                 if not self._conn.poll(0):
                     return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
                 continue
             if msg[0] == "stopping":
-                st.update(stopping=(msg[1], float(msg[2]), msg[3]), t=float(msg[2]),
-                          seen=time.monotonic(), started=True)
+                st.update(
+                    stopping=(msg[1], float(msg[2]), msg[3]),
+                    t=float(msg[2]),
+                    seen=time.monotonic(),
+                    started=True,
+                )
                 continue
             self._stream = None
             if msg[0] == "fault":

@@ -30,7 +30,9 @@ from uvd.frame import CameraIntrinsics, RgbdFrame
 MAX_INTRINSICS_RMS_PX = 0.5
 
 
-def load_frame(path: str | os.PathLike[str], T_base_camera: NDArray[np.float64] | None = None) -> RgbdFrame:
+def load_frame(
+    path: str | os.PathLike[str], T_base_camera: NDArray[np.float64] | None = None
+) -> RgbdFrame:
     """Load a frame from ``path`` (a ``.pcd`` file or a frame folder)."""
     p = Path(path)
     if not p.exists():
@@ -39,7 +41,9 @@ def load_frame(path: str | os.PathLike[str], T_base_camera: NDArray[np.float64] 
         return load_frame_folder(p, T_base_camera)
     if p.suffix.lower() == ".pcd":
         return load_organized_pcd(p, T_base_camera)
-    raise FrameError(f"{p}: unsupported input (expected a .pcd file or a folder with color.png, depth.png, intrinsics.json)")
+    raise FrameError(
+        f"{p}: unsupported input (expected a .pcd file or a folder with color.png, depth.png, intrinsics.json)"
+    )
 
 
 def _pcd_header(p: Path) -> dict[str, str]:
@@ -78,7 +82,9 @@ def load_organized_pcd(p: Path, T_base_camera: NDArray[np.float64] | None = None
     except ValueError:
         raise FrameError(f"{p}: WIDTH/HEIGHT are not integers") from None
     if height <= 1:
-        raise FrameError(f"{p}: PCD is not organized (HEIGHT={height}); an image-shaped cloud is needed")
+        raise FrameError(
+            f"{p}: PCD is not organized (HEIGHT={height}); an image-shaped cloud is needed"
+        )
 
     import open3d as o3d  # local: a heavy import, needed only here
 
@@ -131,7 +137,9 @@ def recover_intrinsics(xyz: NDArray[np.float32], source: str = "points") -> Came
             f"{source}: the points are not a pinhole projection of the image grid "
             f"(fit fx={fx:.1f}, fy={fy:.1f}, RMS {rms:.2f} px > {MAX_INTRINSICS_RMS_PX} px)"
         )
-    return CameraIntrinsics(fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy), width=w, height=h)
+    return CameraIntrinsics(
+        fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy), width=w, height=h
+    )
 
 
 def _read_png(path: Path, flags: int) -> NDArray[np.generic]:
@@ -215,7 +223,13 @@ def save_frame_folder(frame: RgbdFrame, d: Path, depth_scale: float = 0.001) -> 
     cv2.imwrite(str(d / "color.png"), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(d / "depth.png"), np.clip(raw, 0, 65535).astype(np.uint16))
     k = frame.intrinsics
-    meta: dict[str, object] = {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "depth_scale": depth_scale}
+    meta: dict[str, object] = {
+        "fx": k.fx,
+        "fy": k.fy,
+        "cx": k.cx,
+        "cy": k.cy,
+        "depth_scale": depth_scale,
+    }
     if frame.T_base_camera is not None:
         meta["T_base_camera"] = np.asarray(frame.T_base_camera).tolist()
     (d / "intrinsics.json").write_text(json.dumps(meta, indent=2))

@@ -39,12 +39,16 @@ class RealSenseCamera:
 
     def __init__(self, cfg: RealSenseConfig, T_base_camera: NDArray[np.float64] | None = None):
         if (cfg.width, cfg.height) not in SUPPORTED:
-            raise DriverError(f"RealSense: {cfg.width}x{cfg.height} is not supported (allowed: 640x480, 1280x720)")
+            raise DriverError(
+                f"RealSense: {cfg.width}x{cfg.height} is not supported (allowed: 640x480, 1280x720)"
+            )
         if cfg.fps != 30:
             raise DriverError(f"RealSense: {cfg.fps} Hz is not supported (allowed: 30)")
         unknown = set(cfg.filters) - {"spatial", "temporal", "hole_filling"}
         if unknown:
-            raise DriverError(f"RealSense: unknown filters {sorted(unknown)} (allowed: spatial, temporal, hole_filling)")
+            raise DriverError(
+                f"RealSense: unknown filters {sorted(unknown)} (allowed: spatial, temporal, hole_filling)"
+            )
         self.cfg = cfg
         self.T_base_camera = T_base_camera
         self._pipe: Any = None
@@ -53,7 +57,9 @@ class RealSenseCamera:
         try:
             import pyrealsense2 as rs
         except ImportError as e:
-            raise DriverError(f"pyrealsense2 cannot be imported ({e}); install libusb-1.0-0 and pyrealsense2") from None
+            raise DriverError(
+                f"pyrealsense2 cannot be imported ({e}); install libusb-1.0-0 and pyrealsense2"
+            ) from None
         c = self.cfg
         cfg = rs.config()
         if c.recording is not None:
@@ -61,20 +67,30 @@ class RealSenseCamera:
         else:
             devices = rs.context().query_devices()
             if len(devices) == 0:
-                raise DriverError("RealSense: no device connected (check the USB cable and udev rules)")
+                raise DriverError(
+                    "RealSense: no device connected (check the USB cable and udev rules)"
+                )
             if c.serial is not None:
                 cfg.enable_device(c.serial)
             dev = devices[0]
-            usb = dev.get_info(rs.camera_info.usb_type_descriptor) if dev.supports(rs.camera_info.usb_type_descriptor) else "3"
+            usb = (
+                dev.get_info(rs.camera_info.usb_type_descriptor)
+                if dev.supports(rs.camera_info.usb_type_descriptor)
+                else "3"
+            )
             if usb.startswith("2"):
-                raise DriverError(f"RealSense: the camera is on USB {usb}; it needs a USB 3 port for depth + colour at 30 Hz")
+                raise DriverError(
+                    f"RealSense: the camera is on USB {usb}; it needs a USB 3 port for depth + colour at 30 Hz"
+                )
         cfg.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
         cfg.enable_stream(rs.stream.color, c.width, c.height, rs.format.rgb8, c.fps)
         pipe = rs.pipeline()
         try:
             profile = pipe.start(cfg)
         except RuntimeError as e:
-            raise DriverError(f"RealSense: cannot start {c.width}x{c.height} at {c.fps} Hz ({e})") from None
+            raise DriverError(
+                f"RealSense: cannot start {c.width}x{c.height} at {c.fps} Hz ({e})"
+            ) from None
         dev = profile.get_device()
         if c.recording is not None:
             dev.as_playback().set_real_time(False)
@@ -82,10 +98,18 @@ class RealSenseCamera:
         self._scale = float(dev.first_depth_sensor().get_depth_scale())
         self._align = rs.align(rs.stream.color)
         self._filters = [
-            {"spatial": rs.spatial_filter, "temporal": rs.temporal_filter, "hole_filling": rs.hole_filling_filter}[f]()
+            {
+                "spatial": rs.spatial_filter,
+                "temporal": rs.temporal_filter,
+                "hole_filling": rs.hole_filling_filter,
+            }[f]()
             for f in c.filters
         ]
-        self._serial = dev.get_info(rs.camera_info.serial_number) if dev.supports(rs.camera_info.serial_number) else ""
+        self._serial = (
+            dev.get_info(rs.camera_info.serial_number)
+            if dev.supports(rs.camera_info.serial_number)
+            else ""
+        )
         for _ in range(c.warmup_frames if c.recording is None else 0):
             pipe.wait_for_frames(c.timeout_ms)
 
@@ -96,7 +120,9 @@ class RealSenseCamera:
         try:
             fs = self._pipe.wait_for_frames(self.cfg.timeout_ms)
         except RuntimeError as e:
-            raise DriverError(f"RealSense: no frames within {self.cfg.timeout_ms} ms ({e})") from None
+            raise DriverError(
+                f"RealSense: no frames within {self.cfg.timeout_ms} ms ({e})"
+            ) from None
         aligned = self._align.process(fs)
         d, col = aligned.get_depth_frame(), aligned.get_color_frame()
         if not d or not col:

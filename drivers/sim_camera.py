@@ -56,7 +56,9 @@ def _box(size: tuple[float, float, float], center: tuple[float, float, float], y
     return m
 
 
-def _cylinder(r: float, h: float, center: tuple[float, float, float], axis: str = "z", yaw: float = 0.0):  # type: ignore[no-untyped-def]
+def _cylinder(
+    r: float, h: float, center: tuple[float, float, float], axis: str = "z", yaw: float = 0.0
+):  # type: ignore[no-untyped-def]
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh.create_cylinder(r, h, resolution=24)
@@ -77,22 +79,43 @@ def _obj(name: str, meshes: list, rgb: tuple[int, int, int], label: int, **kw: A
     return SceneObject(name, np.vstack(v), np.vstack(t).astype(np.int32), rgb, label, **kw)
 
 
-def hospital_table_scene(table_center: tuple[float, float] = (0.8, 0.0), table_top_z: float = 0.0,
-                         table_size: tuple[float, float] = (0.6, 1.2), objects: bool = True) -> list[SceneObject]:
+def hospital_table_scene(
+    table_center: tuple[float, float] = (0.8, 0.0),
+    table_top_z: float = 0.0,
+    table_size: tuple[float, float] = (0.6, 1.2),
+    objects: bool = True,
+) -> list[SceneObject]:
     """The default scene (base frame, metres): table top at ``table_top_z``. The objects keep
     their places relative to the table's centre, scaled into a smaller table."""
     cx, cy = table_center
     z = table_top_z
-    table = _obj("white table", [_box((table_size[0], table_size[1], 0.03), (cx, cy, z - 0.015))], (236, 236, 230), TARGET)
+    table = _obj(
+        "white table",
+        [_box((table_size[0], table_size[1], 0.03), (cx, cy, z - 0.015))],
+        (236, 236, 230),
+        TARGET,
+    )
     if not objects:
         return [table]
-    from drivers.sim_scenes import ear_thermometer, eyeglasses, mobile_phone  # the scene library's objects
+    from drivers.sim_scenes import (
+        ear_thermometer,
+        eyeglasses,
+        mobile_phone,
+    )  # the scene library's objects
 
     sx, sy = min(1.0, table_size[0] / 0.6), min(1.0, table_size[1] / 1.2)
-    thermo = _place(dataclasses.replace(ear_thermometer(), label=2), (cx - 0.12 * sx, cy + 0.25 * sy, z), yaw=0.4)
-    phone = _place(dataclasses.replace(mobile_phone(), label=3), (cx + 0.1 * sx, cy - 0.2 * sy, z), yaw=-0.3)
+    thermo = _place(
+        dataclasses.replace(ear_thermometer(), label=2),
+        (cx - 0.12 * sx, cy + 0.25 * sy, z),
+        yaw=0.4,
+    )
+    phone = _place(
+        dataclasses.replace(mobile_phone(), label=3), (cx + 0.1 * sx, cy - 0.2 * sy, z), yaw=-0.3
+    )
     # (x as the scenes and tests have always had it: 1.6 mm off the centre, whatever the table's size)
-    glasses = _place(dataclasses.replace(eyeglasses(), label=4), (cx - 0.0016, cy - 0.05 * sy, z), yaw=0.9)
+    glasses = _place(
+        dataclasses.replace(eyeglasses(), label=4), (cx - 0.0016, cy - 0.05 * sy, z), yaw=0.9
+    )
     return [table, thermo, phone, glasses]
 
 
@@ -107,7 +130,9 @@ def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
     return CameraIntrinsics(f, f, width / 2 - 0.5, height / 2 - 0.5, width, height)
 
 
-def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> NDArray[np.float64]:
+def look_at(
+    eye: tuple[float, float, float], target: tuple[float, float, float]
+) -> NDArray[np.float64]:
     """T_base_camera of an optical frame (z forward, y down) at ``eye`` looking at ``target``."""
     from planning.capture import look_at as _look_at
 
@@ -120,7 +145,9 @@ class SimulatedCamera:
 
     scene: list[SceneObject] = field(default_factory=hospital_table_scene)
     intrinsics: CameraIntrinsics = field(default_factory=d435_intrinsics)
-    T_base_camera: NDArray[np.float64] = field(default_factory=lambda: look_at((0.35, 0.0, 0.75), (0.85, 0.0, 0.0)))
+    T_base_camera: NDArray[np.float64] = field(
+        default_factory=lambda: look_at((0.35, 0.0, 0.75), (0.85, 0.0, 0.0))
+    )
     pose_source: Callable[[], NDArray[np.float64]] | None = None
     noise: bool = True
     seed: int = 0
@@ -135,7 +162,8 @@ class SimulatedCamera:
             rs, ids = o3d.t.geometry.RaycastingScene(), {}
             for i, o in objs:
                 gid = rs.add_triangles(
-                    o3d.core.Tensor(o.vertices.astype(np.float32)), o3d.core.Tensor(o.triangles.astype(np.uint32))
+                    o3d.core.Tensor(o.vertices.astype(np.float32)),
+                    o3d.core.Tensor(o.triangles.astype(np.uint32)),
                 )
                 ids[int(gid)] = i
             return rs, ids
@@ -147,8 +175,13 @@ class SimulatedCamera:
         self._behind = scene(opaque) if len(opaque) < len(every) else None
         self._rng = np.random.default_rng(self.seed)
 
-    def _shade(self, hit: dict[str, Any], ids: dict[int, int], d_base: NDArray[np.float64], origin: NDArray[np.float64]
-               ) -> tuple[NDArray[np.float64], NDArray[np.int32], NDArray[np.float64], NDArray[np.float64]]:
+    def _shade(
+        self,
+        hit: dict[str, Any],
+        ids: dict[int, int],
+        d_base: NDArray[np.float64],
+        origin: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.int32], NDArray[np.float64], NDArray[np.float64]]:
         """(depth, instance, colour, shade) of one ray cast."""
         t = hit["t_hit"].numpy().astype(np.float64)  # along d, whose camera z is 1: t is depth
         gid = hit["geometry_ids"].numpy().astype(np.int64)
@@ -166,7 +199,12 @@ class SimulatedCamera:
             c = np.asarray(o.rgb, np.float64) * (0.55 + 0.45 * shade[m, None])
             if o.texture == "wood":  # grain: stripes along the base x axis, a few mm apart
                 p = origin[m] + d_base[m] * t[m, None]
-                c = c * (0.85 + 0.15 * np.sin(p[:, 0] * 900.0 + 3.0 * np.sin(p[:, 1] * 40.0)))[:, None]
+                c = (
+                    c
+                    * (0.85 + 0.15 * np.sin(p[:, 0] * 900.0 + 3.0 * np.sin(p[:, 1] * 40.0)))[
+                        :, None
+                    ]
+                )
             color[m] = c
         return np.where(valid, t, np.nan), inst, color, shade
 
@@ -188,7 +226,9 @@ class SimulatedCamera:
             clear[1:] = [o.transparency for o in self.scene]
             a = clear[inst]
             if a.any():
-                d2, _, c2, _ = self._shade(self._behind[0].cast_rays(rays), self._behind[1], d_base, origin)
+                d2, _, c2, _ = self._shade(
+                    self._behind[0].cast_rays(rays), self._behind[1], d_base, origin
+                )
                 color = color * (1 - a[..., None]) + c2 * a[..., None]
                 # the stereo depth sees through a clear object where its own texture is too faint
                 through = (a > 0) & (self._rng.random(a.shape) < a)

@@ -69,7 +69,9 @@ def _tube(points: list[tuple[float, float, float]], r: float):  # type: ignore[n
         s = float(np.linalg.norm(axis))
         if s > 1e-9:
             ang = float(np.arctan2(s, np.dot(z, d / length)))
-            m.rotate(o3d.geometry.get_rotation_matrix_from_axis_angle(axis / s * ang), center=(0, 0, 0))
+            m.rotate(
+                o3d.geometry.get_rotation_matrix_from_axis_angle(axis / s * ang), center=(0, 0, 0)
+            )
         m.translate((a_ + b_) / 2)
         out.append(m)
     for p in points[1:-1]:
@@ -83,80 +85,190 @@ def _floor(z: float) -> SceneObject:
 
 # ----------------------------------------------------------------------------- targets
 def white_table() -> Target:
-    top = _obj("white tabletop", [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (236, 236, 230), TARGET)
-    legs = _obj("table legs", [_box((0.04, 0.04, 0.72), (0.85 + sx * 0.26, sy * 0.41, -0.39))
-                               for sx in (-1, 1) for sy in (-1, 1)], (160, 160, 165), CONTEXT)
-    return Target("white tabletop", "white table", (top, legs, _floor(-0.75)),
-                  (Support((0.85, 0.0, 0.0), (0.5, 0.8)),), TABLE_OBJECTS, (0.85, 0.0, 0.0))
+    top = _obj(
+        "white tabletop", [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (236, 236, 230), TARGET
+    )
+    legs = _obj(
+        "table legs",
+        [
+            _box((0.04, 0.04, 0.72), (0.85 + sx * 0.26, sy * 0.41, -0.39))
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        ],
+        (160, 160, 165),
+        CONTEXT,
+    )
+    return Target(
+        "white tabletop",
+        "white table",
+        (top, legs, _floor(-0.75)),
+        (Support((0.85, 0.0, 0.0), (0.5, 0.8)),),
+        TABLE_OBJECTS,
+        (0.85, 0.0, 0.0),
+    )
 
 
 def wooden_table() -> Target:
-    top = _obj("wooden tabletop", [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (150, 104, 62), TARGET,
-               texture="wood")
-    legs = _obj("table legs", [_box((0.05, 0.05, 0.72), (0.85 + sx * 0.25, sy * 0.4, -0.39))
-                               for sx in (-1, 1) for sy in (-1, 1)], (90, 62, 40), CONTEXT)
-    return Target("wooden tabletop", "wooden table", (top, legs, _floor(-0.75)),
-                  (Support((0.85, 0.0, 0.0), (0.5, 0.8)),), TABLE_OBJECTS, (0.85, 0.0, 0.0))
+    top = _obj(
+        "wooden tabletop",
+        [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))],
+        (150, 104, 62),
+        TARGET,
+        texture="wood",
+    )
+    legs = _obj(
+        "table legs",
+        [
+            _box((0.05, 0.05, 0.72), (0.85 + sx * 0.25, sy * 0.4, -0.39))
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        ],
+        (90, 62, 40),
+        CONTEXT,
+    )
+    return Target(
+        "wooden tabletop",
+        "wooden table",
+        (top, legs, _floor(-0.75)),
+        (Support((0.85, 0.0, 0.0), (0.5, 0.8)),),
+        TABLE_OBJECTS,
+        (0.85, 0.0, 0.0),
+    )
 
 
 def bed_railing() -> Target:
     # a hospital bed's side rail along the near side (two 30 x 40 mm bars on posts) and its
     # tailboard at the foot; the mattress behind them
     x0, z_top = 0.62, 0.05
-    bars = [_box((0.03, 1.1, 0.04), (x0, 0.05, z_top - 0.02)), _box((0.03, 1.1, 0.03), (x0, 0.05, z_top - 0.2))]
+    bars = [
+        _box((0.03, 1.1, 0.04), (x0, 0.05, z_top - 0.02)),
+        _box((0.03, 1.1, 0.03), (x0, 0.05, z_top - 0.2)),
+    ]
     posts = [_box((0.03, 0.03, 0.25), (x0, y, z_top - 0.14)) for y in (-0.45, 0.05, 0.55)]
     tail = [_box((0.5, 0.04, 0.35), (x0 + 0.28, -0.62, z_top - 0.12))]
     rail = _obj("bed railing", bars + posts + tail, (225, 228, 232), TARGET)
-    mattress = _obj("mattress", [_box((0.9, 2.0, 0.18), (x0 + 0.47, 0.4, z_top - 0.3))], (150, 185, 215), CONTEXT)
-    frame = _obj("bed frame", [_box((0.95, 2.05, 0.1), (x0 + 0.47, 0.4, z_top - 0.44))], (110, 110, 115), CONTEXT)
-    return Target("bed railing with tailboard", "railing", (rail, mattress, frame, _floor(-0.55)),
-                  (Support((x0, 0.05, z_top), (0.03, 0.9), drape=True),
-                   Support((x0 + 0.28, -0.62, z_top + 0.055), (0.42, 0.04), drape=True)),
-                  BED_OBJECTS, (x0 + 0.05, 0.0, z_top - 0.1))
+    mattress = _obj(
+        "mattress",
+        [_box((0.9, 2.0, 0.18), (x0 + 0.47, 0.4, z_top - 0.3))],
+        (150, 185, 215),
+        CONTEXT,
+    )
+    frame = _obj(
+        "bed frame",
+        [_box((0.95, 2.05, 0.1), (x0 + 0.47, 0.4, z_top - 0.44))],
+        (110, 110, 115),
+        CONTEXT,
+    )
+    return Target(
+        "bed railing with tailboard",
+        "railing",
+        (rail, mattress, frame, _floor(-0.55)),
+        (
+            Support((x0, 0.05, z_top), (0.03, 0.9), drape=True),
+            Support((x0 + 0.28, -0.62, z_top + 0.055), (0.42, 0.04), drape=True),
+        ),
+        BED_OBJECTS,
+        (x0 + 0.05, 0.0, z_top - 0.1),
+    )
 
 
 def black_chair() -> Target:
     cx, z_seat = 0.85, -0.25
-    seat = [_box((0.45, 0.45, 0.05), (cx, 0.0, z_seat - 0.025)), _box((0.05, 0.45, 0.5), (cx + 0.22, 0.0, z_seat + 0.25))]
+    seat = [
+        _box((0.45, 0.45, 0.05), (cx, 0.0, z_seat - 0.025)),
+        _box((0.05, 0.45, 0.5), (cx + 0.22, 0.0, z_seat + 0.25)),
+    ]
     chair = _obj("black high chair", seat, (32, 32, 35), TARGET)
-    legs = _obj("chair legs", [_box((0.03, 0.03, 0.45), (cx + sx * 0.2, sy * 0.2, z_seat - 0.27))
-                               for sx in (-1, 1) for sy in (-1, 1)], (60, 60, 62), CONTEXT)
-    return Target("black high chair", "black chair", (chair, legs, _floor(-0.5)),
-                  (Support((cx - 0.03, 0.0, z_seat), (0.36, 0.38)),), CHAIR_OBJECTS, (cx, 0.0, z_seat + 0.1))
+    legs = _obj(
+        "chair legs",
+        [
+            _box((0.03, 0.03, 0.45), (cx + sx * 0.2, sy * 0.2, z_seat - 0.27))
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        ],
+        (60, 60, 62),
+        CONTEXT,
+    )
+    return Target(
+        "black high chair",
+        "black chair",
+        (chair, legs, _floor(-0.5)),
+        (Support((cx - 0.03, 0.0, z_seat), (0.36, 0.38)),),
+        CHAIR_OBJECTS,
+        (cx, 0.0, z_seat + 0.1),
+    )
 
 
 def geriatric_chair() -> Target:
     cx, z_seat = 0.85, -0.2
-    seat = _obj("geriatric chair seat", [_box((0.5, 0.5, 0.1), (cx, 0.0, z_seat - 0.05))], (85, 110, 140), TARGET,
-                surface="seat")
-    arms = _obj("geriatric chair armrests", [_box((0.5, 0.1, 0.06), (cx, sy * 0.31, z_seat + 0.2)) for sy in (-1, 1)],
-                (85, 110, 140), TARGET, surface="armrests")
+    seat = _obj(
+        "geriatric chair seat",
+        [_box((0.5, 0.5, 0.1), (cx, 0.0, z_seat - 0.05))],
+        (85, 110, 140),
+        TARGET,
+        surface="seat",
+    )
+    arms = _obj(
+        "geriatric chair armrests",
+        [_box((0.5, 0.1, 0.06), (cx, sy * 0.31, z_seat + 0.2)) for sy in (-1, 1)],
+        (85, 110, 140),
+        TARGET,
+        surface="armrests",
+    )
     rest = [_box((0.1, 0.72, 0.7), (cx + 0.3, 0.0, z_seat + 0.25))]
-    rest += [_box((0.45, 0.06, 0.2), (cx, sy * 0.31, z_seat + 0.07)) for sy in (-1, 1)]  # arm panels
+    rest += [
+        _box((0.45, 0.06, 0.2), (cx, sy * 0.31, z_seat + 0.07)) for sy in (-1, 1)
+    ]  # arm panels
     rest += [_box((0.6, 0.7, 0.15), (cx + 0.02, 0.0, z_seat - 0.25))]  # base
     body = _obj("geriatric chair back and base", rest, (70, 72, 78), CONTEXT)
-    return Target("geriatric chair", "geriatric chair", (seat, arms, body, _floor(-0.45)),
-                  (Support((cx - 0.04, 0.0, z_seat), (0.38, 0.4)),
-                   Support((cx - 0.04, 0.31, z_seat + 0.23), (0.38, 0.06)),
-                   Support((cx - 0.04, -0.31, z_seat + 0.23), (0.38, 0.06))),
-                  CHAIR_OBJECTS, (cx, 0.0, z_seat + 0.05))
+    return Target(
+        "geriatric chair",
+        "geriatric chair",
+        (seat, arms, body, _floor(-0.45)),
+        (
+            Support((cx - 0.04, 0.0, z_seat), (0.38, 0.4)),
+            Support((cx - 0.04, 0.31, z_seat + 0.23), (0.38, 0.06)),
+            Support((cx - 0.04, -0.31, z_seat + 0.23), (0.38, 0.06)),
+        ),
+        CHAIR_OBJECTS,
+        (cx, 0.0, z_seat + 0.05),
+    )
 
 
 # ----------------------------------------------------------------------------- objects
 def ear_thermometer() -> SceneObject:
-    return _obj("ear thermometer", [_cylinder(0.018, 0.13, (0.0, 0.0, 0.018), axis="x"),
-                                    _cylinder(0.008, 0.025, (0.075, 0.0, 0.018), axis="x")], (245, 245, 250), 0)
+    return _obj(
+        "ear thermometer",
+        [
+            _cylinder(0.018, 0.13, (0.0, 0.0, 0.018), axis="x"),
+            _cylinder(0.008, 0.025, (0.075, 0.0, 0.018), axis="x"),
+        ],
+        (245, 245, 250),
+        0,
+    )
 
 
 def oximeter() -> SceneObject:
-    return _obj("oximeter", [_box((0.06, 0.035, 0.03), (0.0, 0.0, 0.015)), _box((0.025, 0.02, 0.003), (0.0, 0.0, 0.0315))],
-                (40, 90, 170), 0)
+    return _obj(
+        "oximeter",
+        [
+            _box((0.06, 0.035, 0.03), (0.0, 0.0, 0.015)),
+            _box((0.025, 0.02, 0.003), (0.0, 0.0, 0.0315)),
+        ],
+        (40, 90, 170),
+        0,
+    )
 
 
 def eyeglasses() -> SceneObject:
     rims = []
     for sx in (-0.032, 0.032):
-        for (w, h, dx, dy) in ((0.05, 0.003, 0, 0.02), (0.05, 0.003, 0, -0.02), (0.003, 0.04, 0.025, 0), (0.003, 0.04, -0.025, 0)):
+        for w, h, dx, dy in (
+            (0.05, 0.003, 0, 0.02),
+            (0.05, 0.003, 0, -0.02),
+            (0.003, 0.04, 0.025, 0),
+            (0.003, 0.04, -0.025, 0),
+        ):
             rims.append(_box((w, h, 0.004), (sx + dx, dy, 0.002)))
     rims.append(_box((0.014, 0.003, 0.004), (0.0, 0.01, 0.002)))
     rims.append(_box((0.13, 0.003, 0.004), (0.0, -0.03, 0.008)))
@@ -175,7 +287,9 @@ def water_bottle() -> SceneObject:
 
 
 def thin_orange_book() -> SceneObject:
-    return _obj("thin orange book", [_box((0.23, 0.16, 0.01), (0.0, 0.0, 0.005))], (235, 120, 30), 0)
+    return _obj(
+        "thin orange book", [_box((0.23, 0.16, 0.01), (0.0, 0.0, 0.005))], (235, 120, 30), 0
+    )
 
 
 def thick_black_book() -> SceneObject:
@@ -195,10 +309,18 @@ def disinfectant() -> SceneObject:
     return _obj("disinfectant with holder", [bottle, pump, *holder], (230, 235, 240), 0)
 
 
-def _draped(name: str, r: float, rgb: tuple[int, int, int], drop: float, **kw: float) -> SceneObject:
+def _draped(
+    name: str, r: float, rgb: tuple[int, int, int], drop: float, **kw: float
+) -> SceneObject:
     # over a 30 mm bar: down both sides by ``drop``, a loop on the near side
-    pts = [(-0.02 - 0.04, 0.03, -drop), (-0.02, 0.0, -drop / 3), (-0.02, 0.0, r), (0.02, 0.0, r),
-           (0.02, 0.0, -drop / 2), (0.05, -0.02, -drop)]
+    pts = [
+        (-0.02 - 0.04, 0.03, -drop),
+        (-0.02, 0.0, -drop / 3),
+        (-0.02, 0.0, r),
+        (0.02, 0.0, r),
+        (0.02, 0.0, -drop / 2),
+        (0.05, -0.02, -drop),
+    ]
     return _obj(name, _tube(pts, r), rgb, 0, **kw)
 
 
@@ -220,29 +342,69 @@ def drainage_tube() -> SceneObject:
 
 def jacket() -> SceneObject:
     # a folded jacket: a body with a collar roll and a sleeve lying across it
-    parts = [_box((0.32, 0.28, 0.04), (0.0, 0.0, 0.02)), _cylinder(0.025, 0.28, (-0.15, 0.0, 0.045), axis="x", yaw=np.pi / 2),
-             _cylinder(0.03, 0.3, (0.03, 0.02, 0.05), axis="x", yaw=0.5)]
+    parts = [
+        _box((0.32, 0.28, 0.04), (0.0, 0.0, 0.02)),
+        _cylinder(0.025, 0.28, (-0.15, 0.0, 0.045), axis="x", yaw=np.pi / 2),
+        _cylinder(0.03, 0.3, (0.03, 0.02, 0.05), axis="x", yaw=0.5),
+    ]
     return _obj("jacket", parts, (60, 80, 120), 0)
 
 
 OBJECTS: dict[str, Callable[[], SceneObject]] = {
-    "ear thermometer": ear_thermometer, "oximeter": oximeter, "eyeglasses": eyeglasses,
-    "mobile phone": mobile_phone, "water bottle": water_bottle, "thin orange book": thin_orange_book,
-    "thick black book": thick_black_book, "tissue pack": tissue_pack,
-    "disinfectant with holder": disinfectant, "thick oxygen tube": oxygen_tube_thick,
-    "clear oxygen tube": oxygen_tube_clear, "green oxygen tube": oxygen_tube_green,
-    "orange drainage tube": drainage_tube, "jacket": jacket,
+    "ear thermometer": ear_thermometer,
+    "oximeter": oximeter,
+    "eyeglasses": eyeglasses,
+    "mobile phone": mobile_phone,
+    "water bottle": water_bottle,
+    "thin orange book": thin_orange_book,
+    "thick black book": thick_black_book,
+    "tissue pack": tissue_pack,
+    "disinfectant with holder": disinfectant,
+    "thick oxygen tube": oxygen_tube_thick,
+    "clear oxygen tube": oxygen_tube_clear,
+    "green oxygen tube": oxygen_tube_green,
+    "orange drainage tube": drainage_tube,
+    "jacket": jacket,
 }
-TABLE_OBJECTS = ("ear thermometer", "oximeter", "eyeglasses", "mobile phone", "water bottle",
-                 "thin orange book", "thick black book", "tissue pack")
-BED_OBJECTS = ("disinfectant with holder", "thick oxygen tube", "clear oxygen tube", "green oxygen tube",
-               "orange drainage tube")
-CHAIR_OBJECTS = ("jacket", "eyeglasses", "mobile phone", "water bottle", "thin orange book", "thick black book")
-DRAPED = {"disinfectant with holder", "thick oxygen tube", "clear oxygen tube", "green oxygen tube", "orange drainage tube"}
+TABLE_OBJECTS = (
+    "ear thermometer",
+    "oximeter",
+    "eyeglasses",
+    "mobile phone",
+    "water bottle",
+    "thin orange book",
+    "thick black book",
+    "tissue pack",
+)
+BED_OBJECTS = (
+    "disinfectant with holder",
+    "thick oxygen tube",
+    "clear oxygen tube",
+    "green oxygen tube",
+    "orange drainage tube",
+)
+CHAIR_OBJECTS = (
+    "jacket",
+    "eyeglasses",
+    "mobile phone",
+    "water bottle",
+    "thin orange book",
+    "thick black book",
+)
+DRAPED = {
+    "disinfectant with holder",
+    "thick oxygen tube",
+    "clear oxygen tube",
+    "green oxygen tube",
+    "orange drainage tube",
+}
 
 TARGETS: dict[str, Callable[[], Target]] = {
-    "white tabletop": white_table, "wooden tabletop": wooden_table, "bed railing": bed_railing,
-    "black high chair": black_chair, "geriatric chair": geriatric_chair,
+    "white tabletop": white_table,
+    "wooden tabletop": wooden_table,
+    "bed railing": bed_railing,
+    "black high chair": black_chair,
+    "geriatric chair": geriatric_chair,
 }
 
 
@@ -251,8 +413,12 @@ def _footprint(o: SceneObject) -> float:
     return float(np.linalg.norm(xy - xy.mean(axis=0), axis=1).max())
 
 
-def place_objects(target: Target, names: list[str], rng: np.random.Generator,
-                  accept: Callable[[NDArray[np.float64]], bool] | None = None) -> list[SceneObject]:
+def place_objects(
+    target: Target,
+    names: list[str],
+    rng: np.random.Generator,
+    accept: Callable[[NDArray[np.float64]], bool] | None = None,
+) -> list[SceneObject]:
     """``names`` placed at random on the target's supports without overlapping (rejection
     sampling of position and yaw, footprints as circles; draped ones across a rail), each with
     its own label from ``OBJECT0`` on; ``accept(centre)`` may narrow where (e.g. in view)."""

@@ -43,7 +43,11 @@ class Detector(Protocol):
     name: str
 
     def detect(
-        self, frame: RgbdFrame, phrase: str, box_threshold: float, role: Literal["target", "fine", "nontarget"] = "target"
+        self,
+        frame: RgbdFrame,
+        phrase: str,
+        box_threshold: float,
+        role: Literal["target", "fine", "nontarget"] = "target",
     ) -> list[Detection]:
         """Boxes for one phrase with score >= ``box_threshold``, best first.
 

@@ -61,7 +61,9 @@ class SceneGeometry:
     objects: tuple[SceneObject, ...]
 
 
-def _fit_planes(points: NDArray[np.float64], cfg: GeometricDetectorConfig) -> list[NDArray[np.float64]]:
+def _fit_planes(
+    points: NDArray[np.float64], cfg: GeometricDetectorConfig
+) -> list[NDArray[np.float64]]:
     import open3d as o3d
 
     o3d.utility.random.seed(cfg.seed)
@@ -93,7 +95,9 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
     pts = frame.points_camera()
     valid = frame.valid_depth()
     if valid.sum() < 100:
-        raise PerceptionError(f"{frame.source or 'frame'}: fewer than 100 depth pixels; no surface can be found")
+        raise PerceptionError(
+            f"{frame.source or 'frame'}: fewer than 100 depth pixels; no surface can be found"
+        )
     planes = _fit_planes(pts[valid].astype(np.float64), cfg)
     if not planes:
         raise PerceptionError(f"{frame.source or 'frame'}: no plane found in the depth image")
@@ -116,13 +120,17 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
     closed = cv2.morphologyEx(inlier.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
     if n < 2:
-        raise PerceptionError(f"{frame.source or 'frame'}: the plane has no connected support region")
+        raise PerceptionError(
+            f"{frame.source or 'frame'}: the plane has no connected support region"
+        )
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     region = lab == best
     surface = region & inlier
 
     # the image hull of the support region: objects must stand inside it
-    contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    contours, _ = cv2.findContours(
+        region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    )
     hull = np.zeros(region.shape, np.uint8)
     cv2.fillPoly(hull, [cv2.convexHull(np.vstack(contours))], 1)
 
@@ -142,7 +150,9 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
         x, y, w, h = (int(v) for v in stats[i, :4])
         ys, xs = np.nonzero(m)
         (_, _), (rw, rh), _ = cv2.minAreaRect(np.stack([xs, ys], axis=1).astype(np.float32))
-        dt = cv2.distanceTransform(np.pad(m[y : y + h, x : x + w], 1).astype(np.uint8), cv2.DIST_L2, 3)
+        dt = cv2.distanceTransform(
+            np.pad(m[y : y + h, x : x + w], 1).astype(np.uint8), cv2.DIST_L2, 3
+        )
         iy, ix = np.unravel_index(int(np.argmax(dt)), dt.shape)
         objects.append(
             SceneObject(
@@ -158,8 +168,12 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
     return SceneGeometry(plane=plane, surface=surface, height_m=height, objects=tuple(objects))
 
 
-def color_outliers(color: NDArray[np.uint8], surface: NDArray[np.bool_], hull: NDArray[np.bool_],
-                   cfg: GeometricDetectorConfig) -> NDArray[np.bool_]:
+def color_outliers(
+    color: NDArray[np.uint8],
+    surface: NDArray[np.bool_],
+    hull: NDArray[np.bool_],
+    cfg: GeometricDetectorConfig,
+) -> NDArray[np.bool_]:
     """Pixels inside ``hull`` whose colour is unlike the support surface's: CIELAB distance
     to the surface's median colour above max(color_min_delta, median + k x 1.4826 MAD)."""
     if surface.sum() < 100:
@@ -174,7 +188,9 @@ def color_outliers(color: NDArray[np.uint8], surface: NDArray[np.bool_], hull: N
     mad = float(np.median(np.abs(ds - med))) * 1.4826
     tau = max(cfg.color_min_delta, med + cfg.color_mad_k * mad)
     out = (d > tau) & hull
-    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
+    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(
+        bool
+    )
 
 
 def _surface_points(
@@ -200,7 +216,9 @@ def _surface_points(
         for c in range(cols):
             cx = x0 + (c + 0.5) * (x1 - x0) / cols
             cy = y0 + (r + 0.5) * (y1 - y0) / rows
-            sel = (np.abs(xs - cx) < 0.5 * (x1 - x0) / cols) & (np.abs(ys - cy) < 0.5 * (y1 - y0) / rows)
+            sel = (np.abs(xs - cx) < 0.5 * (x1 - x0) / cols) & (
+                np.abs(ys - cy) < 0.5 * (y1 - y0) / rows
+            )
             if sel.sum() < 0.25 * ((x1 - x0) / cols) * ((y1 - y0) / rows):
                 continue  # a cell mostly off the surface gives no prompt
             k = int(np.argmin((xs[sel] - cx) ** 2 + (ys[sel] - cy) ** 2))
@@ -224,7 +242,11 @@ class GeometricDetector:
         return self._cache[1]
 
     def detect(
-        self, frame: RgbdFrame, phrase: str, box_threshold: float, role: Literal["target", "fine", "nontarget"] = "target"
+        self,
+        frame: RgbdFrame,
+        phrase: str,
+        box_threshold: float,
+        role: Literal["target", "fine", "nontarget"] = "target",
     ) -> list[Detection]:
         g = self.scene(frame)
         if role == "target":
@@ -240,14 +262,18 @@ class GeometricDetector:
             objects = np.zeros(g.surface.shape, bool)
             for o in g.objects:
                 objects |= o.mask
-            pos = _surface_points(g.surface, self.cfg.surface_prompt_points, objects, self.cfg.object_box_pad_px)
+            pos = _surface_points(
+                g.surface, self.cfg.surface_prompt_points, objects, self.cfg.object_box_pad_px
+            )
             neg = np.asarray([o.inner_xy for o in g.objects], np.float32).reshape(-1, 2)
             det = Detection(
                 box_xyxy=box,
                 score=min(1.0, score),
                 phrase=phrase,
                 points_xy=np.concatenate([pos, neg]).astype(np.float32),
-                point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(np.float32),
+                point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(
+                    np.float32
+                ),
             )
             return [det] if det.score >= box_threshold else []
         # the paper's fixed phrases pick their kind; any other fine phrase gets both kinds;
@@ -266,6 +292,11 @@ class GeometricDetector:
             if score >= box_threshold:
                 pad = self.cfg.object_box_pad_px
                 x0, y0, x1, y1 = o.box_xyxy
-                box = (max(0.0, x0 - pad), max(0.0, y0 - pad), min(frame.width, x1 + pad), min(frame.height, y1 + pad))
+                box = (
+                    max(0.0, x0 - pad),
+                    max(0.0, y0 - pad),
+                    min(frame.width, x1 + pad),
+                    min(frame.height, y1 + pad),
+                )
                 out.append(Detection(box_xyxy=box, score=score, phrase=phrase))
         return sorted(out, key=lambda d: -d.score)

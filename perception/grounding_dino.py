@@ -87,9 +87,13 @@ class GroundingDinoDetector:
         if cfg.num_threads > 0:
             opts.intra_op_num_threads = cfg.num_threads
         try:
-            self._sess = ort.InferenceSession(str(self.model_path), sess_options=opts, providers=["CPUExecutionProvider"])
+            self._sess = ort.InferenceSession(
+                str(self.model_path), sess_options=opts, providers=["CPUExecutionProvider"]
+            )
         except Exception as e:
-            raise ModelFileError(f"{self.model_path}: not a loadable ONNX model ({str(e).splitlines()[0]})") from None
+            raise ModelFileError(
+                f"{self.model_path}: not a loadable ONNX model ({str(e).splitlines()[0]})"
+            ) from None
         names = {i.name for i in self._sess.get_inputs()}
         missing = [n for n in INPUT_NAMES if n not in names]
         if missing:
@@ -108,14 +112,20 @@ class GroundingDinoDetector:
                 f"prompt '{phrase}' is {len(ids)} tokens; at most {self.cfg.max_text_tokens} are allowed"
             )
         if len(ids) < 3 or ids[0] != CLS_ID or ids[-1] != SEP_ID:
-            raise ModelFileError(f"{self.vocab_path}: does not give [CLS]=101 / [SEP]=102; not bert-base-uncased")
+            raise ModelFileError(
+                f"{self.vocab_path}: does not give [CLS]=101 / [SEP]=102; not bert-base-uncased"
+            )
         pos = np.nonzero((ids != CLS_ID) & (ids != SEP_ID) & (ids != DOT_ID))[0]
         if len(pos) == 0:
             raise PerceptionError(f"prompt '{phrase}' has no words")
         return Tokens(ids=ids[None], phrase_positions=pos.astype(np.int64))
 
     def detect(
-        self, frame: RgbdFrame, phrase: str, box_threshold: float, role: Literal["target", "fine", "nontarget"] = "target"
+        self,
+        frame: RgbdFrame,
+        phrase: str,
+        box_threshold: float,
+        role: Literal["target", "fine", "nontarget"] = "target",
     ) -> list[Detection]:
         del role  # a text detector reads the words
         tokens = self.tokenize(phrase)
@@ -131,8 +141,12 @@ class GroundingDinoDetector:
         try:
             logits, boxes = self._sess.run(["logits", "pred_boxes"], feeds)
         except Exception as e:
-            raise PerceptionError(f"Grounding DINO failed on '{phrase}': {str(e).splitlines()[0]}") from None
-        return self.postprocess(logits, boxes, tokens, frame.width, frame.height, phrase, box_threshold)
+            raise PerceptionError(
+                f"Grounding DINO failed on '{phrase}': {str(e).splitlines()[0]}"
+            ) from None
+        return self.postprocess(
+            logits, boxes, tokens, frame.width, frame.height, phrase, box_threshold
+        )
 
     def postprocess(
         self,
@@ -145,8 +159,15 @@ class GroundingDinoDetector:
         box_threshold: float,
     ) -> list[Detection]:
         """Sigmoid, phrase score = max over its tokens, both thresholds, boxes to pixel corners."""
-        if logits.ndim != 3 or boxes.ndim != 3 or boxes.shape[-1] != 4 or logits.shape[1] != boxes.shape[1]:
-            raise PerceptionError(f"Grounding DINO outputs of shapes {logits.shape}, {boxes.shape} break the contract")
+        if (
+            logits.ndim != 3
+            or boxes.ndim != 3
+            or boxes.shape[-1] != 4
+            or logits.shape[1] != boxes.shape[1]
+        ):
+            raise PerceptionError(
+                f"Grounding DINO outputs of shapes {logits.shape}, {boxes.shape} break the contract"
+            )
         pos = tokens.phrase_positions[tokens.phrase_positions < logits.shape[2]]
         prob = 1.0 / (1.0 + np.exp(-logits[0].astype(np.float64)))
         score = prob[:, pos].max(axis=1)
@@ -160,5 +181,11 @@ class GroundingDinoDetector:
             y1 = np.clip((cy + bh / 2) * height, 0, height)
             if x1 - x0 < 1 or y1 - y0 < 1:
                 continue
-            out.append(Detection(box_xyxy=(float(x0), float(y0), float(x1), float(y1)), score=float(score[q]), phrase=phrase))
+            out.append(
+                Detection(
+                    box_xyxy=(float(x0), float(y0), float(x1), float(y1)),
+                    score=float(score[q]),
+                    phrase=phrase,
+                )
+            )
         return sorted(out, key=lambda d: -d.score)

@@ -38,9 +38,13 @@ def _session(path: Path, what: str, num_threads: int):  # type: ignore[no-untype
         opts.intra_op_num_threads = num_threads
     opts.log_severity_level = 3
     try:
-        return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(
+            str(path), sess_options=opts, providers=["CPUExecutionProvider"]
+        )
     except Exception as e:  # onnxruntime raises its own untyped errors for bad files
-        raise ModelFileError(f"{path}: not a loadable ONNX model ({str(e).splitlines()[0]})") from None
+        raise ModelFileError(
+            f"{path}: not a loadable ONNX model ({str(e).splitlines()[0]})"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -69,14 +73,26 @@ def preprocess(image_rgb: NDArray[np.uint8]) -> tuple[NDArray[np.float32], float
 class SamSegmenter:
     """SAM-contract encoder/decoder pair through ONNX Runtime."""
 
-    def __init__(self, encoder_path: str | os.PathLike[str], decoder_path: str | os.PathLike[str], num_threads: int = 0):
+    def __init__(
+        self,
+        encoder_path: str | os.PathLike[str],
+        decoder_path: str | os.PathLike[str],
+        num_threads: int = 0,
+    ):
         self.encoder_path = Path(encoder_path)
         self.decoder_path = Path(decoder_path)
         self._enc = _session(self.encoder_path, "encoder", num_threads)
         self._dec = _session(self.decoder_path, "decoder", num_threads)
         self._enc_input = self._enc.get_inputs()[0].name
         names = {i.name for i in self._dec.get_inputs()}
-        needed = {"image_embeddings", "point_coords", "point_labels", "mask_input", "has_mask_input", "orig_im_size"}
+        needed = {
+            "image_embeddings",
+            "point_coords",
+            "point_labels",
+            "mask_input",
+            "has_mask_input",
+            "orig_im_size",
+        }
         if not needed <= names:
             raise ModelFileError(
                 f"{self.decoder_path}: not a SAM-contract decoder (inputs {sorted(names)}, "
@@ -90,7 +106,9 @@ class SamSegmenter:
         except Exception as e:
             raise PerceptionError(f"segmenter encoder failed: {str(e).splitlines()[0]}") from None
         if emb.shape[1:] != (256, 64, 64):
-            raise PerceptionError(f"{self.encoder_path}: encoder output {emb.shape}, expected (1, 256, 64, 64)")
+            raise PerceptionError(
+                f"{self.encoder_path}: encoder output {emb.shape}, expected (1, 256, 64, 64)"
+            )
         h, w = image_rgb.shape[:2]
         return ImageEmbedding(np.ascontiguousarray(emb[:1], dtype=np.float32), scale, h, w)
 
@@ -118,5 +136,7 @@ class SamSegmenter:
             raise PerceptionError(f"segmenter decoder failed: {str(e).splitlines()[0]}") from None
         m = masks[0, 0] if masks.ndim == 4 else masks[0]
         if m.shape != (emb.height, emb.width):
-            raise PerceptionError(f"{self.decoder_path}: mask of shape {m.shape}, expected {(emb.height, emb.width)}")
+            raise PerceptionError(
+                f"{self.decoder_path}: mask of shape {m.shape}, expected {(emb.height, emb.width)}"
+            )
         return np.asarray(m > 0.0)

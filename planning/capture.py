@@ -11,8 +11,11 @@ from planning.robot import ArmModel
 from uvd.errors import PlanningError
 
 
-def look_at(eye: NDArray[np.float64] | tuple[float, ...], target: NDArray[np.float64] | tuple[float, ...],
-            roll_rad: float = 0.0) -> NDArray[np.float64]:
+def look_at(
+    eye: NDArray[np.float64] | tuple[float, ...],
+    target: NDArray[np.float64] | tuple[float, ...],
+    roll_rad: float = 0.0,
+) -> NDArray[np.float64]:
     """The pose (base <- optical frame: z forward, y down) of a camera at ``eye`` looking at
     ``target``, turned by ``roll_rad`` about its optical axis."""
     e, t = np.asarray(eye, float), np.asarray(target, float)
@@ -31,8 +34,13 @@ def look_at(eye: NDArray[np.float64] | tuple[float, ...], target: NDArray[np.flo
     return m
 
 
-def capture_configuration(arm: ArmModel, world: CollisionWorld, eye: tuple[float, float, float],
-                          target: tuple[float, float, float], home: NDArray[np.float64]) -> NDArray[np.float64]:
+def capture_configuration(
+    arm: ArmModel,
+    world: CollisionWorld,
+    eye: tuple[float, float, float],
+    target: tuple[float, float, float],
+    home: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """A collision-free configuration with the camera at ``eye`` looking at ``target``: the
     roll about the optical axis is free (the masks do not care); of the solutions from
     several seeds and rolls, the one nearest ``home`` in joint space (wrist moves weigh
@@ -51,6 +59,8 @@ def capture_configuration(arm: ArmModel, world: CollisionWorld, eye: tuple[float
             if cost < best_cost:
                 best, best_cost = r.q, cost
     if best is None:
-        raise PlanningError(f"capture: no collision-free arm configuration puts the camera at {list(eye)} "
-                            f"looking at {list(target)} (run.capture.look_from_m / look_at_m)")
+        raise PlanningError(
+            f"capture: no collision-free arm configuration puts the camera at {list(eye)} "
+            f"looking at {list(target)} (run.capture.look_from_m / look_at_m)"
+        )
     return best

@@ -52,14 +52,18 @@ class CollisionWorld:
         for b in boxes:
             t = np.asarray(b.T_base_box, np.float64)
             place = pin.SE3(t[:3, :3].copy(), t[:3, 3].copy())
-            scene.append(g.addGeometryObject(pin.GeometryObject(b.name, 0, place, coal.Box(*b.size_m))))
+            scene.append(
+                g.addGeometryObject(pin.GeometryObject(b.name, 0, place, coal.Box(*b.size_m)))
+            )
         self.boxes = list(boxes)
         self.cloud = None if cloud is None else np.asarray(cloud, np.float64)
         self._cloud_tree = None
         self.has_cloud = cloud is not None and len(cloud) > 0
         if self.has_cloud:
             octree = coal.makeOctree(np.ascontiguousarray(cloud, np.float64), resolution_m)
-            scene.append(g.addGeometryObject(pin.GeometryObject("cloud", 0, pin.SE3.Identity(), octree)))
+            scene.append(
+                g.addGeometryObject(pin.GeometryObject("cloud", 0, pin.SE3.Identity(), octree))
+            )
         names = [o.name for o in g.geometryObjects]
         for i in range(n_robot):
             for j in scene:
@@ -74,21 +78,37 @@ class CollisionWorld:
         import pinocchio as pin
 
         return bool(
-            pin.computeCollisions(self.arm.model, self.arm.data, self.geom, self.geom_data, np.asarray(q, np.float64), True)
+            pin.computeCollisions(
+                self.arm.model,
+                self.arm.data,
+                self.geom,
+                self.geom_data,
+                np.asarray(q, np.float64),
+                True,
+            )
         )
 
     def colliding_pair(self, q: NDArray[np.float64]) -> tuple[str, str] | None:
         """The first colliding pair's names, for error messages."""
         import pinocchio as pin
 
-        pin.computeCollisions(self.arm.model, self.arm.data, self.geom, self.geom_data, np.asarray(q, np.float64), False)
+        pin.computeCollisions(
+            self.arm.model,
+            self.arm.data,
+            self.geom,
+            self.geom_data,
+            np.asarray(q, np.float64),
+            False,
+        )
         for k, res in enumerate(self.geom_data.collisionResults):
             if res.isCollision():
                 p = self.geom.collisionPairs[k]
                 return self.names[p.first], self.names[p.second]
         return None
 
-    def segment_free(self, qa: NDArray[np.float64], qb: NDArray[np.float64], max_step_rad: float = 0.01) -> bool:
+    def segment_free(
+        self, qa: NDArray[np.float64], qb: NDArray[np.float64], max_step_rad: float = 0.01
+    ) -> bool:
         """True when the straight joint-space segment qa -> qb is free at every step."""
         n = max(2, int(np.ceil(np.abs(qb - qa).max() / max_step_rad)) + 1)
         for s in np.linspace(0.0, 1.0, n):

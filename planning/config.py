@@ -50,9 +50,13 @@ class DoseConfig(Frozen):
 
     enabled: bool = True
     required_mJ_cm2: float = Field(10.0, gt=0.0, le=10000.0)
-    irradiance_mW_cm2: float = Field(4.0, gt=0.0, le=10000.0)  # on the lamp's axis at reference_distance_m
+    irradiance_mW_cm2: float = Field(
+        4.0, gt=0.0, le=10000.0
+    )  # on the lamp's axis at reference_distance_m
     reference_distance_m: float = Field(0.038, gt=0.0, le=2.0)
-    sample_spacing_m: float = Field(0.01, ge=0.002, le=0.05)  # target surface samples of the dose map
+    sample_spacing_m: float = Field(
+        0.01, ge=0.002, le=0.05
+    )  # target surface samples of the dose map
     time_step_s: float = Field(0.04, ge=0.002, le=0.2)  # trajectory samples of the dose map
     margin: float = Field(1.01, ge=1.0, le=2.0)  # aim this much over the required dose
     max_iterations: int = Field(6, ge=0, le=20)  # speed corrections after the first dose map
@@ -77,7 +81,14 @@ class PlanningConfig(Frozen):
     stroke_max_gap_m: float | None = Field(None, gt=0.0, le=1.0)  # None: 1.6 x the points' spacing
     stroke_max_joint_step_rad: float = Field(0.6, gt=0.0, le=6.3)
     retreat_m: float = Field(0.08, ge=0.0, le=0.5)
-    home_q: tuple[float, float, float, float, float, float] = (3.1416, -1.3, 1.6, -1.87, -1.5708, 0.0)
+    home_q: tuple[float, float, float, float, float, float] = (
+        3.1416,
+        -1.3,
+        1.6,
+        -1.87,
+        -1.5708,
+        0.0,
+    )
     collision_resolution_m: float = Field(0.01, gt=0.0, le=0.2)
     check_step_rad: float = Field(0.01, gt=0.0, le=0.2)
     ompl_time_s: float = Field(1.0, gt=0.0, le=60.0)
@@ -92,6 +103,10 @@ class PlanningConfig(Frozen):
     @classmethod
     def _rigid(cls, v: Matrix4) -> Matrix4:
         t = np.asarray(v, np.float64)
-        if t.shape != (4, 4) or not np.allclose(t[3], [0, 0, 0, 1]) or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6):
+        if (
+            t.shape != (4, 4)
+            or not np.allclose(t[3], [0, 0, 0, 1])
+            or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6)
+        ):
             raise ValueError("must be a 4x4 rigid transform")
         return v

@@ -41,7 +41,9 @@ class LampModel:
     radiance: float  # L, mW/cm^2 per steradian
 
     @classmethod
-    def from_reference(cls, diameter_m: float, irradiance_mw_cm2: float, distance_m: float) -> LampModel:
+    def from_reference(
+        cls, diameter_m: float, irradiance_mw_cm2: float, distance_m: float
+    ) -> LampModel:
         r = diameter_m / 2
         return cls(r, irradiance_mw_cm2 * (distance_m**2 + r**2) / (np.pi * r**2))
 
@@ -55,7 +57,9 @@ class LampModel:
         h = np.asarray(h, np.float64)
         return np.pi * self.radiance * self.radius_m**2 / (h**2 + self.radius_m**2)
 
-    def parallel(self, h: NDArray[np.float64] | float, rho: NDArray[np.float64] | float) -> NDArray[np.float64]:
+    def parallel(
+        self, h: NDArray[np.float64] | float, rho: NDArray[np.float64] | float
+    ) -> NDArray[np.float64]:
         """Closed form for a point facing the disc on a plane parallel to it, at height h and
         lateral offset rho from the axis (configuration factor of a differential element to
         a parallel disc)."""
@@ -70,12 +74,16 @@ class LampModel:
         u = (g + 1) / 2 * self.radius_m**2  # r^2: dA = (1/2) du dtheta
         r = np.sqrt(u)
         th = 2 * np.pi * (np.arange(SECTORS) + 0.5) / SECTORS
-        x, y = (r[:, None] * np.cos(th)[None, :]).ravel(), (r[:, None] * np.sin(th)[None, :]).ravel()
+        x, y = (
+            (r[:, None] * np.cos(th)[None, :]).ravel(),
+            (r[:, None] * np.sin(th)[None, :]).ravel(),
+        )
         w = np.repeat(wg * self.radius_m**2 / 2 / 2, SECTORS) * (2 * np.pi / SECTORS)
         return x, y, w
 
-    def irradiance(self, points: NDArray[np.float64], normals: NDArray[np.float64],
-                   pose: NDArray[np.float64]) -> NDArray[np.float64]:
+    def irradiance(
+        self, points: NDArray[np.float64], normals: NDArray[np.float64], pose: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """mW/cm^2 at each point (N, 3) with unit normal (N, 3) from the lamp at ``pose``
         (4x4: origin the disc's centre, z its axis, the direction it emits)."""
         p = np.asarray(points, np.float64)
@@ -91,9 +99,9 @@ class LampModel:
         contrib = np.clip(cos_s, 0, None) * np.clip(cos_r, 0, None) / d2
         return self.radiance * (contrib * da[None, :]).sum(axis=1)
 
-
-    def irradiance_fast(self, points: NDArray[np.float64], normals: NDArray[np.float64],
-                        poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    def irradiance_fast(
+        self, points: NDArray[np.float64], normals: NDArray[np.float64], poses: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """(K, N) mW/cm^2 from each of K poses at N points, in closed form: the disc's light
         vector (its component along the axis is the parallel configuration factor, its radial
         component the perpendicular one) dotted with the point's normal. Exact while the
@@ -118,12 +126,20 @@ class LampModel:
         n_ax = -(n @ ez.T)  # (N, K)
         n_dot_rel = (n * p).sum(axis=1)[:, None] - n @ c.T  # n . (p - c)
         n_in = -(n_dot_rel - n_ax * -h) / np.maximum(rho, 1e-9)  # n . (-(rel - h ez) / rho)
-        e = f32(np.pi * self.radiance) * np.clip(f_par * n_ax + np.where(rho > 1e-6, f_perp * n_in, 0.0), 0.0, None)
+        e = f32(np.pi * self.radiance) * np.clip(
+            f_par * n_ax + np.where(rho > 1e-6, f_perp * n_in, 0.0), 0.0, None
+        )
         return np.where((h > 1e-6) & (np.sqrt(d2) <= CUTOFF_M), e, 0.0).T.astype(np.float64)
 
 
-def dose_map(lamp: LampModel, poses: NDArray[np.float64], dt: NDArray[np.float64] | float,
-             points: NDArray[np.float64], normals: NDArray[np.float64], chunk: int = 24) -> NDArray[np.float64]:
+def dose_map(
+    lamp: LampModel,
+    poses: NDArray[np.float64],
+    dt: NDArray[np.float64] | float,
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    chunk: int = 24,
+) -> NDArray[np.float64]:
     """mJ/cm^2 at each point from the lamp resting ``dt`` s at each pose (K, 4, 4), summed:
     the dose of a lamp-on trajectory sampled at poses (additive over poses, tested)."""
     pts = np.asarray(points, np.float64)
@@ -152,14 +168,17 @@ def sweep_speed(lamp: LampModel, standoff_m: float, spacing_m: float, dose_mj_cm
     x = np.linspace(-CUTOFF_M, CUTOFF_M, 1201)
     worst = np.inf
     for y in np.linspace(0.0, spacing_m / 2, 11):
-        g = sum(float(np.trapezoid(lamp.parallel(standoff_m, np.hypot(x, y - k * spacing_m)), x))
-                for k in range(-int(CUTOFF_M / spacing_m) - 1, int(CUTOFF_M / spacing_m) + 2))
+        g = sum(
+            float(np.trapezoid(lamp.parallel(standoff_m, np.hypot(x, y - k * spacing_m)), x))
+            for k in range(-int(CUTOFF_M / spacing_m) - 1, int(CUTOFF_M / spacing_m) + 2)
+        )
         worst = min(worst, g)
     return worst / dose_mj_cm2
 
 
-def tangent_samples(points: NDArray[np.float64], normals: NDArray[np.float64], half_m: float,
-                    spacing_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def tangent_samples(
+    points: NDArray[np.float64], normals: NDArray[np.float64], half_m: float, spacing_m: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Without a perceived surface: samples on the square each cleaning point stands for
     (side 2 half_m, in its tangent plane), deduplicated on a ``spacing_m`` grid."""
     from selection.voxels import voxel_nearest_to_centroid
@@ -189,7 +208,9 @@ class DoseReport:
     samples: NDArray[np.float64]  # (N, 3) target surface samples
     normals: NDArray[np.float64]  # (N, 3) their unit normals
     dose: NDArray[np.float64]  # (N,) at each
-    reachable: NDArray[np.bool_]  # (N,) the samples the cleaning points stand for (buffer zone excluded)
+    reachable: NDArray[
+        np.bool_
+    ]  # (N,) the samples the cleaning points stand for (buffer zone excluded)
     sample_area_m2: float  # area per sample
     nontarget_dose: NDArray[np.float64]  # (M,) at the non-target samples
     lower_bound_s: float
@@ -216,17 +237,26 @@ class DoseReport:
             "covered_fraction": round(self.covered_fraction, 4),
             "overdose_mean": round(float(ratio.mean()), 3),
             "overdose_max": round(float(ratio.max()), 3),
-            "nontarget_max_mJ_cm2": round(float(self.nontarget_dose.max()) if len(self.nontarget_dose) else 0.0, 4),
+            "nontarget_max_mJ_cm2": round(
+                float(self.nontarget_dose.max()) if len(self.nontarget_dose) else 0.0, 4
+            ),
             "lower_bound_s": round(self.lower_bound_s, 2),
             "lamp_on_s": round(self.lamp_on_s, 2),
-            "lamp_on_over_lower_bound": round(self.lamp_on_s / self.lower_bound_s, 3) if self.lower_bound_s > 0 else 0.0,
+            "lamp_on_over_lower_bound": round(self.lamp_on_s / self.lower_bound_s, 3)
+            if self.lower_bound_s > 0
+            else 0.0,
             "iterations": self.iterations,
             "solver": self.solver,
         }
 
 
-def dose_map_compiled(lamp: LampModel, poses: NDArray[np.float64], dt: NDArray[np.float64] | float,
-                      points: NDArray[np.float64], normals: NDArray[np.float64]) -> NDArray[np.float64]:
+def dose_map_compiled(
+    lamp: LampModel,
+    poses: NDArray[np.float64],
+    dt: NDArray[np.float64] | float,
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """:func:`dose_map` by a compiled loop: each point sums the closed-form irradiance of the
     poses within ``CUTOFF_M`` of it (found through a cell grid of the poses), in float64.
     The same model as :meth:`LampModel.irradiance_fast`; tested against :func:`dose_map`."""
@@ -239,5 +269,13 @@ def dose_map_compiled(lamp: LampModel, poses: NDArray[np.float64], dt: NDArray[n
     dts = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, np.float64), (len(poses),)))
     c = np.ascontiguousarray(poses[:, :3, 3], np.float64)
     ez = np.ascontiguousarray(poses[:, :3, 2], np.float64)
-    return dose_from_poses(pts, np.ascontiguousarray(normals, np.float64), c, ez, dts, float(lamp.radius_m),
-                           float(np.pi * lamp.radiance), CUTOFF_M)
+    return dose_from_poses(
+        pts,
+        np.ascontiguousarray(normals, np.float64),
+        c,
+        ez,
+        dts,
+        float(lamp.radius_m),
+        float(np.pi * lamp.radiance),
+        CUTOFF_M,
+    )

@@ -17,8 +17,19 @@ from selection.kernels import _grid_build, bounds  # (this import also sets numb
 
 
 @nb.njit(cache=True, inline="always")
-def _disc(rx: float, ry: float, rz: float, ex: float, ey: float, ez: float, nx: float, ny: float, nz: float,
-          r2: float, cut2: float) -> float:
+def _disc(
+    rx: float,
+    ry: float,
+    rz: float,
+    ex: float,
+    ey: float,
+    ez: float,
+    nx: float,
+    ny: float,
+    nz: float,
+    r2: float,
+    cut2: float,
+) -> float:
     """The disc's irradiance factor (times pi L: mW/cm^2) at offset r from its centre, the
     disc emitting along e, the surface normal n; 0 beyond the cut-off or behind the disc
     (negative where the surface faces away: the callers keep only e > 0)."""
@@ -44,8 +55,9 @@ def _disc(rx: float, ry: float, rz: float, ex: float, ey: float, ez: float, nx: 
 
 
 @nb.njit(cache=True, nogil=True)
-def _pose_grid(c: NDArray[np.float64], cutoff: float) -> tuple[NDArray[np.float64], NDArray[np.int64],
-                                                              NDArray[np.int64], NDArray[np.int64]]:
+def _pose_grid(
+    c: NDArray[np.float64], cutoff: float
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """The poses' cell grid of both kernels: cubic cells of the cut-off over the poses'
     bounding box (corner, dims, cell starts, pose order). Each kernel then walks the 27 cells
     around a point, column by column (:func:`_column`)."""
@@ -58,15 +70,21 @@ def _pose_grid(c: NDArray[np.float64], cutoff: float) -> tuple[NDArray[np.float6
 
 
 @nb.njit(cache=True, inline="always")
-def _cell_of(px: float, py: float, pz: float, lo: NDArray[np.float64], cutoff: float) -> tuple[int, int, int]:
+def _cell_of(
+    px: float, py: float, pz: float, lo: NDArray[np.float64], cutoff: float
+) -> tuple[int, int, int]:
     """The pose grid's cell of a point (may lie outside the grid)."""
-    return (int(np.floor((px - lo[0]) / cutoff)), int(np.floor((py - lo[1]) / cutoff)),
-            int(np.floor((pz - lo[2]) / cutoff)))
+    return (
+        int(np.floor((px - lo[0]) / cutoff)),
+        int(np.floor((py - lo[1]) / cutoff)),
+        int(np.floor((pz - lo[2]) / cutoff)),
+    )
 
 
 @nb.njit(cache=True, inline="always")
-def _column(ia: int, ib: int, ic: int, col: int, dims: NDArray[np.int64],
-            start: NDArray[np.int64]) -> tuple[int, int]:
+def _column(
+    ia: int, ib: int, ic: int, col: int, dims: NDArray[np.int64], start: NDArray[np.int64]
+) -> tuple[int, int]:
     """Column ``col`` (0..8, a outer, b inner) of the 27 cells around cell (ia, ib, ic): the
     slice of the pose order holding its up to three cells along z (empty outside the grid).
     The walk both kernels share: for col in range(9), then the slice."""
@@ -79,16 +97,36 @@ def _column(ia: int, ib: int, ic: int, col: int, dims: NDArray[np.int64],
 
 
 @nb.njit(cache=True, inline="always")
-def _pose_irradiance(k: int, c: NDArray[np.float64], ez: NDArray[np.float64], px: float, py: float, pz: float,
-                     nx: float, ny: float, nz: float, r2: float, cut2: float) -> tuple[int, float]:
+def _pose_irradiance(
+    k: int,
+    c: NDArray[np.float64],
+    ez: NDArray[np.float64],
+    px: float,
+    py: float,
+    pz: float,
+    nx: float,
+    ny: float,
+    nz: float,
+    r2: float,
+    cut2: float,
+) -> tuple[int, float]:
     """(k, the irradiance factor of pose k's disc at the point), 0 where it does not reach."""
-    return k, _disc(px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz, r2, cut2)
+    return k, _disc(
+        px - c[k, 0], py - c[k, 1], pz - c[k, 2], ez[k, 0], ez[k, 1], ez[k, 2], nx, ny, nz, r2, cut2
+    )
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
-                    ez: NDArray[np.float64], dt: NDArray[np.float64], radius: float, pi_l: float,
-                    cutoff: float) -> NDArray[np.float64]:
+def dose_from_poses(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    c: NDArray[np.float64],
+    ez: NDArray[np.float64],
+    dt: NDArray[np.float64],
+    radius: float,
+    pi_l: float,
+    cutoff: float,
+) -> NDArray[np.float64]:
     """mJ/cm^2 at each point: sum over poses k of dt[k] * E_k(point), E_k the irradiance of
     the disc centred at c[k] emitting along ez[k], where the point is in front of the disc
     (h > 1e-6) and within ``cutoff`` of its centre."""
@@ -113,10 +151,20 @@ def dose_from_poses(points: NDArray[np.float64], normals: NDArray[np.float64], c
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def dose_matrix(points: NDArray[np.float64], normals: NDArray[np.float64], c: NDArray[np.float64],
-                ez: NDArray[np.float64], dt: NDArray[np.float64], group: NDArray[np.int64],
-                group_b: NDArray[np.int64], frac_b: NDArray[np.float64], radius: float,
-                pi_l: float, cutoff: float, width: int) -> tuple[NDArray[np.int64], NDArray[np.float64], int]:
+def dose_matrix(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    c: NDArray[np.float64],
+    ez: NDArray[np.float64],
+    dt: NDArray[np.float64],
+    group: NDArray[np.int64],
+    group_b: NDArray[np.int64],
+    frac_b: NDArray[np.float64],
+    radius: float,
+    pi_l: float,
+    cutoff: float,
+    width: int,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], int]:
     """The dose map split by group: each pose k shares its dose between two groups,
     ``1 - frac_b[k]`` of it to ``group[k]`` and ``frac_b[k]`` to ``group_b[k]``; for each
     point, up to ``width`` (group, mJ/cm^2) pairs, summed over the poses within ``cutoff``

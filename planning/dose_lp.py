@@ -49,10 +49,21 @@ class LpResult:
     lamp_s_model: float  # T . w, the model's lamp time
 
 
-def lp_time_scales(points: NDArray[np.float64], normals: NDArray[np.float64], poses: NDArray[np.float64],
-                   dt: NDArray[np.float64], group: NDArray[np.int64], group_b: NDArray[np.int64], frac_b: NDArray[np.float64],
-                   n_groups: int, w_lo: NDArray[np.float64],
-                   w_hi: NDArray[np.float64], radius_m: float, radiance: float, required: float) -> LpResult | None:
+def lp_time_scales(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    poses: NDArray[np.float64],
+    dt: NDArray[np.float64],
+    group: NDArray[np.int64],
+    group_b: NDArray[np.int64],
+    frac_b: NDArray[np.float64],
+    n_groups: int,
+    w_lo: NDArray[np.float64],
+    w_hi: NDArray[np.float64],
+    radius_m: float,
+    radiance: float,
+    required: float,
+) -> LpResult | None:
     """Time multipliers per group, or None when HiGHS finds no solution (the caller keeps
     the reference timing and its correction loop). ``dt`` per pose: the time it stands for
     at the reference pace."""
@@ -66,10 +77,20 @@ def lp_time_scales(points: NDArray[np.float64], normals: NDArray[np.float64], po
         return None
     c = np.ascontiguousarray(poses[:, :3, 3], np.float64)
     ez = np.ascontiguousarray(poses[:, :3, 2], np.float64)
-    cols, vals, lost = dose_matrix(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(normals, np.float64),
-                                   c, ez, np.ascontiguousarray(dt, np.float64), np.ascontiguousarray(group, np.int64),
-                                   np.ascontiguousarray(group_b, np.int64), np.ascontiguousarray(frac_b, np.float64),
-                                   float(radius_m), float(np.pi * radiance), LP_CUTOFF_M, LP_WIDTH)
+    cols, vals, lost = dose_matrix(
+        np.ascontiguousarray(points, np.float64),
+        np.ascontiguousarray(normals, np.float64),
+        c,
+        ez,
+        np.ascontiguousarray(dt, np.float64),
+        np.ascontiguousarray(group, np.int64),
+        np.ascontiguousarray(group_b, np.int64),
+        np.ascontiguousarray(frac_b, np.float64),
+        float(radius_m),
+        float(np.pi * radiance),
+        LP_CUTOFF_M,
+        LP_WIDTH,
+    )
     used = cols >= 0
     rows_idx = np.repeat(np.arange(len(points)), used.sum(axis=1))
     a = csr_matrix((vals[used], (rows_idx, cols[used])), shape=(len(points), n_groups))
@@ -80,16 +101,36 @@ def lp_time_scales(points: NDArray[np.float64], normals: NDArray[np.float64], po
     # halves the solve (what it misses, the planner's dose map and corrections catch)
     rows = np.flatnonzero(ok)[::ROW_STRIDE]
     a = a[rows]
-    t_group = (np.bincount(group, (1.0 - frac_b) * dt, minlength=n_groups)
-               + np.bincount(group_b, frac_b * dt, minlength=n_groups))
+    t_group = np.bincount(group, (1.0 - frac_b) * dt, minlength=n_groups) + np.bincount(
+        group_b, frac_b * dt, minlength=n_groups
+    )
     if a.shape[0] == 0:
-        return LpResult(np.clip(np.ones(n_groups), w_lo, w_hi), 0, int((~ok).sum()), 0, int(lost),
-                        (time.perf_counter() - t0) * 1e3, float(t_group @ np.clip(np.ones(n_groups), w_lo, w_hi)))
-    res = linprog(t_group, A_ub=-a, b_ub=-np.full(a.shape[0], required), bounds=np.stack([w_lo, w_hi], axis=1),
-                  method="highs")
+        return LpResult(
+            np.clip(np.ones(n_groups), w_lo, w_hi),
+            0,
+            int((~ok).sum()),
+            0,
+            int(lost),
+            (time.perf_counter() - t0) * 1e3,
+            float(t_group @ np.clip(np.ones(n_groups), w_lo, w_hi)),
+        )
+    res = linprog(
+        t_group,
+        A_ub=-a,
+        b_ub=-np.full(a.shape[0], required),
+        bounds=np.stack([w_lo, w_hi], axis=1),
+        method="highs",
+    )
     if res.status != 0 or res.x is None:
         return None
     w = np.clip(np.asarray(res.x, np.float64), w_lo, w_hi)
     w[t_group == 0] = w_lo[t_group == 0]  # no lamp-on time (the lamp off there): as fast as allowed
-    return LpResult(w, int(a.shape[0]), int((~ok).sum()), int(a.nnz), int(lost), (time.perf_counter() - t0) * 1e3,
-                    float(t_group @ w))
+    return LpResult(
+        w,
+        int(a.shape[0]),
+        int((~ok).sum()),
+        int(a.nnz),
+        int(lost),
+        (time.perf_counter() - t0) * 1e3,
+        float(t_group @ w),
+    )

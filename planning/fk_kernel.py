@@ -13,8 +13,13 @@ import selection.kernels  # noqa: F401 - sets numba's threading layer before the
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def dh_chain(q: NDArray[np.float64], a: NDArray[np.float64], d: NDArray[np.float64],
-             alpha: NDArray[np.float64], tail: NDArray[np.float64]) -> NDArray[np.float64]:
+def dh_chain(
+    q: NDArray[np.float64],
+    a: NDArray[np.float64],
+    d: NDArray[np.float64],
+    alpha: NDArray[np.float64],
+    tail: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """(N, 6) -> (N, 4, 4): base -> flange by the DH parameters, times ``tail`` (4x4)."""
     n = q.shape[0]
     out = np.empty((n, 4, 4))
@@ -30,11 +35,26 @@ def dh_chain(q: NDArray[np.float64], a: NDArray[np.float64], d: NDArray[np.float
             m10, m11, m12 = st, ct * ca[i], -ct * sa[i]
             m20, m21, m22 = 0.0, sa[i], ca[i]
             tx, ty, tz = a[i] * ct, a[i] * st, d[i]
-            px, py, pz = (r00 * tx + r01 * ty + r02 * tz + px, r10 * tx + r11 * ty + r12 * tz + py,
-                          r20 * tx + r21 * ty + r22 * tz + pz)
-            r00, r01, r02 = r00 * m00 + r01 * m10 + r02 * m20, r00 * m01 + r01 * m11 + r02 * m21, r00 * m02 + r01 * m12 + r02 * m22
-            r10, r11, r12 = r10 * m00 + r11 * m10 + r12 * m20, r10 * m01 + r11 * m11 + r12 * m21, r10 * m02 + r11 * m12 + r12 * m22
-            r20, r21, r22 = r20 * m00 + r21 * m10 + r22 * m20, r20 * m01 + r21 * m11 + r22 * m21, r20 * m02 + r21 * m12 + r22 * m22
+            px, py, pz = (
+                r00 * tx + r01 * ty + r02 * tz + px,
+                r10 * tx + r11 * ty + r12 * tz + py,
+                r20 * tx + r21 * ty + r22 * tz + pz,
+            )
+            r00, r01, r02 = (
+                r00 * m00 + r01 * m10 + r02 * m20,
+                r00 * m01 + r01 * m11 + r02 * m21,
+                r00 * m02 + r01 * m12 + r02 * m22,
+            )
+            r10, r11, r12 = (
+                r10 * m00 + r11 * m10 + r12 * m20,
+                r10 * m01 + r11 * m11 + r12 * m21,
+                r10 * m02 + r11 * m12 + r12 * m22,
+            )
+            r20, r21, r22 = (
+                r20 * m00 + r21 * m10 + r22 * m20,
+                r20 * m01 + r21 * m11 + r22 * m21,
+                r20 * m02 + r21 * m12 + r22 * m22,
+            )
         for v in range(4):  # times the tail
             tx, ty, tz, tw = tail[0, v], tail[1, v], tail[2, v], tail[3, v]
             out[k, 0, v] = r00 * tx + r01 * ty + r02 * tz + px * tw

@@ -42,7 +42,9 @@ class LampIk:
         self.tol_p, self.tol_a = tol_position_m, tol_angle_rad
         self.max_iter, self.damping = max_iterations, damping
 
-    def solve(self, position: NDArray[np.float64], axis: NDArray[np.float64], seed: NDArray[np.float64]) -> IkResult:
+    def solve(
+        self, position: NDArray[np.float64], axis: NDArray[np.float64], seed: NDArray[np.float64]
+    ) -> IkResult:
         import pinocchio as pin
 
         arm = self.arm
@@ -103,13 +105,21 @@ def canonical_seeds(position: NDArray[np.float64]) -> list[NDArray[np.float64]]:
     return out
 
 
-def solve_flange_pose(arm: ArmModel, T_target: NDArray[np.float64], seed: NDArray[np.float64],
-                      max_iterations: int = 50, tol: float = 1e-6) -> IkResult:
+def solve_flange_pose(
+    arm: ArmModel,
+    T_target: NDArray[np.float64],
+    seed: NDArray[np.float64],
+    max_iterations: int = 50,
+    tol: float = 1e-6,
+) -> IkResult:
     """Full 6-D IK of the flange (for Cartesian moves of the controller simulator)."""
     import pinocchio as pin
 
     m, d, fid = arm.model, arm.data, arm.flange_frame
-    target = pin.SE3(np.asarray(T_target[:3, :3], np.float64).copy(), np.asarray(T_target[:3, 3], np.float64).copy())
+    target = pin.SE3(
+        np.asarray(T_target[:3, :3], np.float64).copy(),
+        np.asarray(T_target[:3, 3], np.float64).copy(),
+    )
     q = np.clip(np.asarray(seed, np.float64).copy(), arm.lower, arm.upper)
     err = np.full(6, np.inf)
     for it in range(1, max_iterations + 1):
@@ -117,9 +127,17 @@ def solve_flange_pose(arm: ArmModel, T_target: NDArray[np.float64], seed: NDArra
         cur = d.oMf[fid]
         err = pin.log6(cur.actInv(target)).vector  # in the frame: (v, w)
         if np.linalg.norm(err) < tol:
-            return IkResult(q, True, it, float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:])))
+            return IkResult(
+                q, True, it, float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+            )
         J = pin.computeFrameJacobian(m, d, q, fid, pin.ReferenceFrame.LOCAL)
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(6), err)
         q = np.clip(q + dq, arm.lower, arm.upper)
-    return IkResult(q, False, max_iterations, float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:])),
-                    "no IK solution for the flange pose")
+    return IkResult(
+        q,
+        False,
+        max_iterations,
+        float(np.linalg.norm(err[:3])),
+        float(np.linalg.norm(err[3:])),
+        "no IK solution for the flange pose",
+    )

@@ -27,7 +27,9 @@ def path_length(points: NDArray[np.float64], order: NDArray[np.int64]) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def zigzag(points: NDArray[np.float64], row_spacing_m: float, start: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
+def zigzag(
+    points: NDArray[np.float64], row_spacing_m: float, start: NDArray[np.float64] | None = None
+) -> NDArray[np.int64]:
     """Boustrophedon rows along the surface's main axis, ``row_spacing_m`` apart.
 
     The main axis is the direction of largest spread of the points (PCA); rows are bins
@@ -48,7 +50,9 @@ def zigzag(points: NDArray[np.float64], row_spacing_m: float, start: NDArray[np.
         order.extend(idx.tolist())
         forward = not forward
     out = np.asarray(order, np.int64)
-    if start is not None and np.linalg.norm(points[out[-1]] - start) < np.linalg.norm(points[out[0]] - start):
+    if start is not None and np.linalg.norm(points[out[-1]] - start) < np.linalg.norm(
+        points[out[0]] - start
+    ):
         out = out[::-1].copy()
     return out
 
@@ -67,7 +71,9 @@ def _nearest_neighbour(d: NDArray[np.float64], first: int) -> NDArray[np.int64]:
     return order
 
 
-def _two_opt(d: NDArray[np.float64], order: NDArray[np.int64], max_rounds: int) -> NDArray[np.int64]:
+def _two_opt(
+    d: NDArray[np.float64], order: NDArray[np.int64], max_rounds: int
+) -> NDArray[np.int64]:
     """Best-improvement 2-opt on an open path whose first node stays first."""
     n = len(order)
     for _ in range(max_rounds):
@@ -103,15 +109,29 @@ def _or_opt(d: NDArray[np.float64], order: NDArray[np.int64], max_rounds: int) -
             nxt = e + 1  # may be n (run at the end)
             has_next = nxt < n
             nxt_c = np.minimum(nxt, n - 1)
-            removed = p[prev, s] + np.where(has_next, p[e, nxt_c], 0.0) - np.where(has_next, p[prev, nxt_c], 0.0)
+            removed = (
+                p[prev, s]
+                + np.where(has_next, p[e, nxt_c], 0.0)
+                - np.where(has_next, p[prev, nxt_c], 0.0)
+            )
             # insert between t and t+1 (t+1 may be n: append at the end)
             t = np.arange(n)
             tn = np.minimum(t + 1, n - 1)
             t_has = (t + 1) < n
             old = np.where(t_has, p[t, tn], 0.0)  # (n,)
-            fwd = p[t[None, :], s[:, None]] + np.where(t_has[None, :], p[e[:, None], tn[None, :]], 0.0) - old[None, :]
-            rev = p[t[None, :], e[:, None]] + np.where(t_has[None, :], p[s[:, None], tn[None, :]], 0.0) - old[None, :]
-            bad = (t[None, :] >= prev[:, None]) & (t[None, :] <= e[:, None])  # inside or next to the run
+            fwd = (
+                p[t[None, :], s[:, None]]
+                + np.where(t_has[None, :], p[e[:, None], tn[None, :]], 0.0)
+                - old[None, :]
+            )
+            rev = (
+                p[t[None, :], e[:, None]]
+                + np.where(t_has[None, :], p[s[:, None], tn[None, :]], 0.0)
+                - old[None, :]
+            )
+            bad = (t[None, :] >= prev[:, None]) & (
+                t[None, :] <= e[:, None]
+            )  # inside or next to the run
             fwd[bad] = np.inf
             rev[bad] = np.inf
             for arr, flip in ((fwd, False), (rev, True)):
@@ -132,7 +152,9 @@ def _or_opt(d: NDArray[np.float64], order: NDArray[np.int64], max_rounds: int) -
     return order
 
 
-def tsp(points: NDArray[np.float64], start: NDArray[np.float64] | None = None, max_rounds: int = 10_000) -> NDArray[np.int64]:
+def tsp(
+    points: NDArray[np.float64], start: NDArray[np.float64] | None = None, max_rounds: int = 10_000
+) -> NDArray[np.int64]:
     """An open travelling-salesman path over ``points`` from the one nearest ``start``."""
     n = len(points)
     if n <= 2:

@@ -18,16 +18,29 @@ from uvd.errors import PlanningError
 
 
 def joint_path(
-    world: CollisionWorld, qa: NDArray[np.float64], qb: NDArray[np.float64], time_s: float, step_rad: float,
-    seed: int, where: str,
+    world: CollisionWorld,
+    qa: NDArray[np.float64],
+    qb: NDArray[np.float64],
+    time_s: float,
+    step_rad: float,
+    seed: int,
+    where: str,
 ) -> list[NDArray[np.float64]]:
     """Waypoints from qa to qb whose straight joint segments are all collision-free."""
     if world.in_collision(qa):
         pair = world.colliding_pair(qa)
-        raise PlanningError(f"{where}: the start configuration is in collision ({pair[0]} with {pair[1]})" if pair else f"{where}: start in collision")
+        raise PlanningError(
+            f"{where}: the start configuration is in collision ({pair[0]} with {pair[1]})"
+            if pair
+            else f"{where}: start in collision"
+        )
     if world.in_collision(qb):
         pair = world.colliding_pair(qb)
-        raise PlanningError(f"{where}: the goal configuration is in collision ({pair[0]} with {pair[1]})" if pair else f"{where}: goal in collision")
+        raise PlanningError(
+            f"{where}: the goal configuration is in collision ({pair[0]} with {pair[1]})"
+            if pair
+            else f"{where}: goal in collision"
+        )
     if world.segment_free(qa, qb, step_rad):
         return [qa, qb]
     from ompl import base as ob
@@ -58,11 +71,15 @@ def joint_path(
     ss.setPlanner(og.RRTConnect(si))
     solved = ss.solve(time_s)
     if not solved or not ss.haveExactSolutionPath():
-        raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path in {time_s:.1f} s")
+        raise PlanningError(
+            f"{where}: OMPL (RRTConnect) found no collision-free path in {time_s:.1f} s"
+        )
     ss.simplifySolution(min(0.5, time_s))
     path = ss.getSolutionPath()
     out = [np.array([path.getState(k)[i] for i in range(6)]) for k in range(path.getStateCount())]
     for a, b in zip(out[:-1], out[1:], strict=True):  # every segment, re-checked at our resolution
         if not world.segment_free(a, b, step_rad):
-            raise PlanningError(f"{where}: the simplified OMPL path failed the dense collision check")
+            raise PlanningError(
+                f"{where}: the simplified OMPL path failed the dense collision check"
+            )
     return out

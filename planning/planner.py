@@ -84,14 +84,21 @@ def build_arm(cfg: PlanningConfig) -> ArmModel:
     )
 
 
-def build_world(arm: ArmModel, cfg: PlanningConfig, cloud: NDArray[np.float64] | None) -> CollisionWorld:
+def build_world(
+    arm: ArmModel, cfg: PlanningConfig, cloud: NDArray[np.float64] | None
+) -> CollisionWorld:
     boxes = [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles]
     return CollisionWorld(arm, boxes, cloud, cfg.collision_resolution_m)
 
 
 def lamp_on_mask(
-    arm: ArmModel, q: NDArray[np.float64], targets: list[LampTarget], cfg: PlanningConfig, lateral_m: float = 0.1,
-    keep_out: NDArray[np.float64] | None = None, keep_out_m: float = 0.0,
+    arm: ArmModel,
+    q: NDArray[np.float64],
+    targets: list[LampTarget],
+    cfg: PlanningConfig,
+    lateral_m: float = 0.1,
+    keep_out: NDArray[np.float64] | None = None,
+    keep_out_m: float = 0.0,
 ) -> NDArray[np.bool_]:
     """True where the lamp is over a target point's surface at the standoff (within the
     tolerance) and facing it (within the angle), for each configuration in ``q``, and its
@@ -163,12 +170,19 @@ def plan(
     home = np.asarray(cfg.home_q, np.float64)
     if world.in_collision(home):
         pair = world.colliding_pair(home)
-        raise PlanningError(f"home_q is in collision ({pair[0]} with {pair[1]})" if pair else "home_q is in collision")
+        raise PlanningError(
+            f"home_q is in collision ({pair[0]} with {pair[1]})"
+            if pair
+            else "home_q is in collision"
+        )
     start = home if start_q is None else np.asarray(start_q, np.float64).reshape(6)
     if start_q is not None and world.in_collision(start):
         pair = world.colliding_pair(start)
-        raise PlanningError(f"the start configuration is in collision ({pair[0]} with {pair[1]})" if pair
-                            else "the start configuration is in collision")
+        raise PlanningError(
+            f"the start configuration is in collision ({pair[0]} with {pair[1]})"
+            if pair
+            else "the start configuration is in collision"
+        )
     targets = lamp_targets(points, normals, cfg.standoff_m)
     home_lamp = arm.pose(start, "lamp")[:3, 3]
     lamp_pos = np.array([t.position for t in targets]).reshape(-1, 3)
@@ -216,9 +230,15 @@ def plan(
             ok = [r for r in tried if r.ok]
             if ok:
                 pair = world.colliding_pair(ok[0].q)
-                why = f"every IK solution collides ({pair[0]} with {pair[1]})" if pair else "every IK solution collides"
+                why = (
+                    f"every IK solution collides ({pair[0]} with {pair[1]})"
+                    if pair
+                    else "every IK solution collides"
+                )
             else:
-                reach = float(np.linalg.norm(tg.position - np.array([0.0, 0.0, arm.spec.dh["d"][0]])))
+                reach = float(
+                    np.linalg.norm(tg.position - np.array([0.0, 0.0, arm.spec.dh["d"][0]]))
+                )
                 why = f"no IK solution (lamp {reach:.2f} m from the shoulder); {tried[0].reason}"
             unreachable.append((int(i), why))
     lap("ik")
@@ -248,8 +268,12 @@ def plan(
     if dc.enabled:
         from planning.dose import LampModel, sweep_speed
 
-        lamp_model = LampModel.from_reference(cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m)
-        v0 = min(v0, sweep_speed(lamp_model, cfg.standoff_m, spacing, dc.required_mJ_cm2 * dc.margin))
+        lamp_model = LampModel.from_reference(
+            cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m
+        )
+        v0 = min(
+            v0, sweep_speed(lamp_model, cfg.standoff_m, spacing, dc.required_mJ_cm2 * dc.margin)
+        )
     where_q = start
     if start_q is not None:
         off = back_off_q(arm, ik, world, start, cfg)
@@ -277,7 +301,11 @@ def plan(
         if np.abs(first.q - above).max() > 1e-9:
             if not world.segment_free(above, first.q, cfg.check_step_rad):
                 raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
-            pieces.append(move_piece(above, first.q, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: approach"))
+            pieces.append(
+                move_piece(
+                    above, first.q, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: approach"
+                )
+            )
         stroke_piece_at.append(len(pieces))
         if len(stroke) > 1:
             qs = stroke_knots([waypoints[k] for k in stroke], ik)
@@ -292,7 +320,9 @@ def plan(
         if np.abs(up - last.q).max() > 1e-9:
             if not world.segment_free(last.q, up, cfg.check_step_rad):
                 raise PlanningError(f"stroke {si + 1}: the retreat along the normal collides")
-            pieces.append(move_piece(last.q, up, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: retreat"))
+            pieces.append(
+                move_piece(last.q, up, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: retreat")
+            )
         where_q = up
     travel(where_q, home, "return home")
     lap("paths_and_timing")
@@ -306,7 +336,9 @@ def plan(
             # geometry, other times), so later schedules pass through the checked paths
             check_stroke_samples(world, tr, pieces, cfg)
             checked[0] = True
-        on = lamp_on_mask(arm, tr.q[tr.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m)
+        on = lamp_on_mask(
+            arm, tr.q[tr.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m
+        )
         lamp = tr.lamp.copy()
         lamp[np.flatnonzero(tr.lamp)[~on]] = False
         return Trajectory(tr.t, tr.q, tr.qd, tr.qdd, lamp)
@@ -318,12 +350,31 @@ def plan(
         from planning.dose import tangent_samples
 
         if surface is None:
-            surface = tangent_samples(np.array([w.target.point for w in waypoints]),
-                                      np.array([w.target.normal for w in waypoints]), spacing / 2, dc.sample_spacing_m)
+            surface = tangent_samples(
+                np.array([w.target.point for w in waypoints]),
+                np.array([w.target.normal for w in waypoints]),
+                spacing / 2,
+                dc.sample_spacing_m,
+            )
         traj, dose_report = dose_timing(
-            traj, schedule, pieces, stroke_piece_at, stroke_qs, stroke_speed, strokes, waypoints, arm, lamp_model,
-            surface, nontarget_samples if nontarget_samples is not None else keep_out, keep_out, keep_out_m, spacing,
-            cfg, vel, acc,
+            traj,
+            schedule,
+            pieces,
+            stroke_piece_at,
+            stroke_qs,
+            stroke_speed,
+            strokes,
+            waypoints,
+            arm,
+            lamp_model,
+            surface,
+            nontarget_samples if nontarget_samples is not None else keep_out,
+            keep_out,
+            keep_out_m,
+            spacing,
+            cfg,
+            vel,
+            acc,
         )
         lap("dose")
     done_t = waypoint_done_times(traj, pieces, stroke_piece_at, strokes, waypoints)
@@ -342,12 +393,26 @@ def plan(
     )
 
 
-def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_piece_at: list[int],
-                stroke_qs: list[NDArray[np.float64] | None], stroke_speed: list[NDArray[np.float64]],
-                strokes: list[list[int]], waypoints: list[Waypoint], arm: ArmModel, lamp: Any,
-                surface: tuple[NDArray[np.float64], NDArray[np.float64]], nontarget: NDArray[np.float64] | None,
-                keep_out: NDArray[np.float64] | None, keep_out_m: float, spacing: float, cfg: PlanningConfig,
-                vel: NDArray[np.float64], acc: NDArray[np.float64]) -> tuple[Trajectory, Any]:
+def dose_timing(
+    traj: Trajectory,
+    schedule: Any,
+    pieces: list[Piece],
+    stroke_piece_at: list[int],
+    stroke_qs: list[NDArray[np.float64] | None],
+    stroke_speed: list[NDArray[np.float64]],
+    strokes: list[list[int]],
+    waypoints: list[Waypoint],
+    arm: ArmModel,
+    lamp: Any,
+    surface: tuple[NDArray[np.float64], NDArray[np.float64]],
+    nontarget: NDArray[np.float64] | None,
+    keep_out: NDArray[np.float64] | None,
+    keep_out_m: float,
+    spacing: float,
+    cfg: PlanningConfig,
+    vel: NDArray[np.float64],
+    acc: NDArray[np.float64],
+) -> tuple[Trajectory, Any]:
     """Dose-constrained timing: the strokes start at the sweep speed that doses the rows'
     worst point (``sweep_speed``); then, from the dose map of the whole lamp-on trajectory,
     every target sample still under the dose slows the knots of the stroke that passes
@@ -378,12 +443,34 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
     stride = max(1, int(round(dc.time_step_s * cfg.sample_hz)))
     dt = stride / cfg.sample_hz
     # per stroke sample: which stroke it belongs to (its time within the pieces)
-    v_start = float(max((sp.max() for q_, sp in zip(stroke_qs, stroke_speed, strict=True) if q_ is not None),
-                        default=spacing / max(float(stroke_speed[0][0]), 1e-9)))
+    v_start = float(
+        max(
+            (sp.max() for q_, sp in zip(stroke_qs, stroke_speed, strict=True) if q_ is not None),
+            default=spacing / max(float(stroke_speed[0][0]), 1e-9),
+        )
+    )
     lp = None
     if dc.speed_solver == "lp":
-        lp = lp_speeds(traj, pieces, stroke_piece_at, stroke_qs, stroke_speed, strokes, waypoints, arm, lamp,
-                       pts[reach], nrm[reach], stride, dt, spacing, v_start, cfg, vel, acc)
+        lp = lp_speeds(
+            traj,
+            pieces,
+            stroke_piece_at,
+            stroke_qs,
+            stroke_speed,
+            strokes,
+            waypoints,
+            arm,
+            lamp,
+            pts[reach],
+            nrm[reach],
+            stride,
+            dt,
+            spacing,
+            v_start,
+            cfg,
+            vel,
+            acc,
+        )
         if lp is not None:
             traj = schedule()
     # a correction slows the knots near a short sample by the shortfall to this power. After
@@ -415,7 +502,9 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
             # the lamp doses a point over the stretch of pass within its radius of it: slow the
             # nearest knot and its neighbours (knots are a quarter spacing apart)
             n_k = 1 if qs is None else len(qs)
-            reach_k = 1  # (measured on the benchmark table: 1 knot each side wastes the least lamp time)
+            reach_k = (
+                1  # (measured on the benchmark table: 1 knot each side wastes the least lamp time)
+            )
             for kk in range(max(0, knot - reach_k), min(n_k, knot + reach_k + 1)):
                 factor[(si, kk)] = max(factor.get((si, kk), 1.0), f)
         if not factor:
@@ -437,24 +526,39 @@ def dose_timing(traj: Trajectory, schedule: Any, pieces: list[Piece], stroke_pie
             if qs is None:
                 pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
             else:
-                pieces[k] = stroke_piece(qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale)
+                pieces[k] = stroke_piece(
+                    qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale
+                )
         if not touched:
             break
         traj = schedule()
     # every way out of the loop leaves ``poses`` and ``dose`` of the final trajectory
-    nt_dose = dose_map(lamp, poses, dt, nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1))) if len(nt) else np.zeros(0)
+    nt_dose = (
+        dose_map(lamp, poses, dt, nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1)))
+        if len(nt)
+        else np.zeros(0)
+    )
     area = dc.sample_spacing_m**2
     report = DoseReport(
-        required=D, samples=pts, normals=nrm, dose=dose, reachable=reach, sample_area_m2=area, nontarget_dose=nt_dose,
+        required=D,
+        samples=pts,
+        normals=nrm,
+        dose=dose,
+        reachable=reach,
+        sample_area_m2=area,
+        nontarget_dose=nt_dose,
         lower_bound_s=D * float(reach.sum()) * area / lamp.power_on_plane,
-        lamp_on_s=float(traj.lamp.sum()) / cfg.sample_hz, iterations=it,
-        solver="lp" if lp is not None else "iterative", lp_ms=lp.solve_ms if lp is not None else 0.0,
+        lamp_on_s=float(traj.lamp.sum()) / cfg.sample_hz,
+        iterations=it,
+        solver="lp" if lp is not None else "iterative",
+        lp_ms=lp.solve_ms if lp is not None else 0.0,
     )
     return traj, report
 
 
-def knot_share(qs: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64],
-                                                                         NDArray[np.float64]]:
+def knot_share(
+    qs: NDArray[np.float64], q: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
     """For configurations ``q`` on the joint path through the knots ``qs``: the knots before
     and after each (k0, k1 = k0 + 1, or both the end knot) and the fraction f of the way
     from k0 to k1, by projection on the nearer of the two segments at the nearest knot."""
@@ -479,11 +583,26 @@ def knot_share(qs: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray
     return k0, np.minimum(k0 + 1, n - 1), f
 
 
-def lp_speeds(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
-              stroke_qs: list[NDArray[np.float64] | None], stroke_speed: list[NDArray[np.float64]],
-              strokes: list[list[int]], waypoints: list[Waypoint], arm: ArmModel, lamp: Any,
-              pts: NDArray[np.float64], nrm: NDArray[np.float64], stride: int, dt: float, spacing: float,
-              v_start: float, cfg: PlanningConfig, vel: NDArray[np.float64], acc: NDArray[np.float64]) -> Any:
+def lp_speeds(
+    traj: Trajectory,
+    pieces: list[Piece],
+    stroke_piece_at: list[int],
+    stroke_qs: list[NDArray[np.float64] | None],
+    stroke_speed: list[NDArray[np.float64]],
+    strokes: list[list[int]],
+    waypoints: list[Waypoint],
+    arm: ArmModel,
+    lamp: Any,
+    pts: NDArray[np.float64],
+    nrm: NDArray[np.float64],
+    stride: int,
+    dt: float,
+    spacing: float,
+    v_start: float,
+    cfg: PlanningConfig,
+    vel: NDArray[np.float64],
+    acc: NDArray[np.float64],
+) -> Any:
     """Every knot's lamp speed (and every lone point's dwell) at once from the linear
     programme of ``planning.dose_lp``, then the strokes re-timed with them (in place: the
     pieces and ``stroke_speed``). The same bounds as the correction loop: no faster than
@@ -503,7 +622,10 @@ def lp_speeds(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
     # (speeding up and slowing down at a stroke's ends) the model takes the cap's time, so it
     # never counts on time that a faster cap would not keep
     nxt = np.minimum(idx + 1, len(traj.q) - 1)
-    speed = np.linalg.norm(arm.poses(traj.q[nxt], "lamp")[:, :3, 3] - poses[:, :3, 3], axis=1) * cfg.sample_hz
+    speed = (
+        np.linalg.norm(arm.poses(traj.q[nxt], "lamp")[:, :3, 3] - poses[:, :3, 3], axis=1)
+        * cfg.sample_hz
+    )
     dts = np.full(len(idx), dt)
     first, lo, hi = [], [], []
     n = 0
@@ -520,16 +642,30 @@ def lp_speeds(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
         if len(sel):
             k0, k1, f = knot_share(qs, traj.q[idx[sel]])
             group[sel], group_b[sel], frac_b[sel] = n + k0, n + k1, f
-            cap = MARGIN / ((1.0 - f) / v_ref[k0] + f / v_ref[k1])  # TOPPRA's cap there (pace linear)
+            cap = MARGIN / (
+                (1.0 - f) / v_ref[k0] + f / v_ref[k1]
+            )  # TOPPRA's cap there (pace linear)
             dts[sel] = dt * np.minimum(1.0, speed[sel] / cap)
         lo.append(v_ref / cfg.max_lamp_speed_m_s)
         hi.append(v_ref / (v_start / 10.0))
         n += len(qs)
     keep = group >= 0
     w_lo, w_hi = np.concatenate(lo), np.concatenate(hi)
-    res = lp_time_scales(pts, nrm, poses[keep], dts[keep], group[keep], group_b[keep], frac_b[keep], n,
-                         np.minimum(w_lo, w_hi), w_hi, lamp.radius_m,
-                         lamp.radiance, cfg.dose.required_mJ_cm2 * cfg.dose.margin)
+    res = lp_time_scales(
+        pts,
+        nrm,
+        poses[keep],
+        dts[keep],
+        group[keep],
+        group_b[keep],
+        frac_b[keep],
+        n,
+        np.minimum(w_lo, w_hi),
+        w_hi,
+        lamp.radius_m,
+        lamp.radiance,
+        cfg.dose.required_mJ_cm2 * cfg.dose.margin,
+    )
     if res is None:
         return None
     for si, qs in enumerate(stroke_qs):
@@ -538,13 +674,20 @@ def lp_speeds(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
             stroke_speed[si][0] = float(stroke_speed[si][0]) * res.scale[g]
             pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
         else:
-            stroke_speed[si][:] = stroke_speed[si] / res.scale[g:g + len(qs)]
-            pieces[k] = stroke_piece(qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale)
+            stroke_speed[si][:] = stroke_speed[si] / res.scale[g : g + len(qs)]
+            pieces[k] = stroke_piece(
+                qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale
+            )
     return res
 
 
-def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: list[int],
-                        strokes: list[list[int]], waypoints: list[Waypoint]) -> NDArray[np.float64]:
+def waypoint_done_times(
+    traj: Trajectory,
+    pieces: list[Piece],
+    stroke_piece_at: list[int],
+    strokes: list[list[int]],
+    waypoints: list[Waypoint],
+) -> NDArray[np.float64]:
     """When each waypoint's dose is complete: half-way (in time) from its arrival to the next
     waypoint of the stroke; the end of the stroke's lamp piece for the last (and lone) one."""
     from scipy.spatial import cKDTree
@@ -578,13 +721,17 @@ def waypoint_done_times(traj: Trajectory, pieces: list[Piece], stroke_piece_at: 
     return out
 
 
-def back_off_q(arm: ArmModel, ik: LampIk, world: CollisionWorld, q: NDArray[np.float64],
-               cfg: PlanningConfig) -> NDArray[np.float64] | None:
+def back_off_q(
+    arm: ArmModel, ik: LampIk, world: CollisionWorld, q: NDArray[np.float64], cfg: PlanningConfig
+) -> NDArray[np.float64] | None:
     """A configuration with the lamp ``retreat_m`` back along its own axis (away from the
     surface it may be facing), reachable by a free straight joint segment; None if the
     lamp is not near anything, or there is no room."""
     pose = arm.pose(q, "lamp")
-    if cfg.retreat_m <= 0 or world.point_clearance(pose[:3, 3]) > cfg.retreat_m + cfg.lamp_diameter_m / 2:
+    if (
+        cfg.retreat_m <= 0
+        or world.point_clearance(pose[:3, 3]) > cfg.retreat_m + cfg.lamp_diameter_m / 2
+    ):
         return None
     up = pose[:3, 3] - cfg.retreat_m * pose[:3, 2]
     r = ik.solve(up, pose[:3, 2], q)
@@ -593,8 +740,13 @@ def back_off_q(arm: ArmModel, ik: LampIk, world: CollisionWorld, q: NDArray[np.f
     return r.q
 
 
-def plan_transfer(q_from: NDArray[np.float64], q_to: NDArray[np.float64], cfg: PlanningConfig,
-                  cloud: NDArray[np.float64] | None = None, arm: ArmModel | None = None) -> Trajectory:
+def plan_transfer(
+    q_from: NDArray[np.float64],
+    q_to: NDArray[np.float64],
+    cfg: PlanningConfig,
+    cloud: NDArray[np.float64] | None = None,
+    arm: ArmModel | None = None,
+) -> Trajectory:
     """A lamp-off move between two configurations: back off along the lamp axis when near a
     surface, then a collision-free joint path (straight or OMPL), each segment a Ruckig move,
     sampled at ``sample_hz``. Used for the moves to the capture pose and home."""
@@ -652,7 +804,10 @@ def stop_and_go_duration(p: Plan, cfg: PlanningConfig) -> float:
         ws = [p.waypoints[k] for k in stroke]
         for a, b in zip(ws[:-1], ws[1:], strict=True):
             hop = move_piece(a.q, b.q, vel, acc, cfg.max_jerk_rad_s3, "baseline")
-            dwell = float(np.linalg.norm(b.target.position - a.target.position)) / cfg.max_lamp_speed_m_s
+            dwell = (
+                float(np.linalg.norm(b.target.position - a.target.position))
+                / cfg.max_lamp_speed_m_s
+            )
             total += hop.duration + dwell
     # the transitions (approach, retreat, travel, home) are the same pieces in both
     return total + p.transition_s
@@ -666,13 +821,19 @@ def stop_and_go_dose_duration(p: Plan, cfg: PlanningConfig) -> dict[str, float]:
     from planning.dose import LampModel, dose_map_compiled
 
     if p.dose is None or not p.waypoints:
-        raise PlanningError("the dose baseline needs a plan made with the dose model (dose.enabled)")
+        raise PlanningError(
+            "the dose baseline needs a plan made with the dose model (dose.enabled)"
+        )
     dc = cfg.dose
     arm = p.arm
-    lamp = LampModel.from_reference(cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m)
+    lamp = LampModel.from_reference(
+        cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m
+    )
     poses = arm.poses(np.array([w.q for w in p.waypoints]), "lamp")
     reach = p.dose.reachable
-    unit = dose_map_compiled(lamp, poses, 1.0, p.dose.samples[reach], p.dose.normals[reach])  # per second of dwell
+    unit = dose_map_compiled(
+        lamp, poses, 1.0, p.dose.samples[reach], p.dose.normals[reach]
+    )  # per second of dwell
     if len(unit) == 0 or unit.max() <= 0:
         raise PlanningError("the dose baseline: no surface sample is under any waypoint's lamp")
     covered = p.dose.covered_fraction
@@ -685,8 +846,13 @@ def stop_and_go_dose_duration(p: Plan, cfg: PlanningConfig) -> dict[str, float]:
         for a, b in zip(ws[:-1], ws[1:], strict=True):
             hops += move_piece(a.q, b.q, vel, acc, cfg.max_jerk_rad_s3, "baseline").duration
     n = len(p.waypoints)
-    return {"duration_s": hops + n * dwell + p.transition_s, "dwell_s": dwell, "hops_s": hops,
-            "lamp_on_s": n * dwell, "covered_fraction": covered}
+    return {
+        "duration_s": hops + n * dwell + p.transition_s,
+        "dwell_s": dwell,
+        "hops_s": hops,
+        "lamp_on_s": n * dwell,
+        "covered_fraction": covered,
+    }
 
 
 def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> Trajectory:
@@ -710,17 +876,16 @@ def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> 
     return Trajectory(grid, q, qd, qdd, lamp)
 
 
-def check_stroke_samples(world: CollisionWorld, traj: Trajectory, pieces: list[Piece], cfg: PlanningConfig) -> None:
+def check_stroke_samples(
+    world: CollisionWorld, traj: Trajectory, pieces: list[Piece], cfg: PlanningConfig
+) -> None:
     """The splines of strokes leave the checked straight segments slightly: check them."""
     idx = np.flatnonzero(traj.lamp)
     for k in idx[:: max(1, int(cfg.sample_hz // 50))]:
         if world.in_collision(traj.q[k]):
             pair = world.colliding_pair(traj.q[k])
-            raise PlanningError(f"stroke spline at t={traj.t[k]:.2f} s collides ({pair[0]} with {pair[1]})" if pair else "stroke collides")
-
-
-
-
-
-
-
+            raise PlanningError(
+                f"stroke spline at t={traj.t[k]:.2f} s collides ({pair[0]} with {pair[1]})"
+                if pair
+                else "stroke collides"
+            )

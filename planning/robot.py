@@ -57,7 +57,9 @@ def dh_transform(a: float, d: float, alpha: float, theta: float) -> NDArray[np.f
     )
 
 
-def dh_forward(q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH) -> NDArray[np.float64]:
+def dh_forward(
+    q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH
+) -> NDArray[np.float64]:
     """Base -> flange by chaining the DH matrices (an independent check of the model)."""
     t = np.eye(4)
     for i in range(6):
@@ -104,7 +106,9 @@ def ur10_urdf() -> tuple[str, str]:
 def _se3(t: NDArray[np.float64]):  # type: ignore[no-untyped-def]
     import pinocchio as pin
 
-    return pin.SE3(np.asarray(t[:3, :3], np.float64).copy(), np.asarray(t[:3, 3], np.float64).copy())
+    return pin.SE3(
+        np.asarray(t[:3, :3], np.float64).copy(), np.asarray(t[:3, 3], np.float64).copy()
+    )
 
 
 def _fixed_dh(a: float, d: float, alpha: float) -> NDArray[np.float64]:
@@ -141,23 +145,34 @@ class ArmModel:
         joint_ids = []
         for i in range(6):
             jid = m.addJoint(
-                parent, pin.JointModelRZ(), placement, JOINT_NAMES[i],
-                np.array([330.0]), np.array([spec.max_vel[i]]),
-                np.array([spec.lower[i]]), np.array([spec.upper[i]]),
+                parent,
+                pin.JointModelRZ(),
+                placement,
+                JOINT_NAMES[i],
+                np.array([330.0]),
+                np.array([spec.max_vel[i]]),
+                np.array([spec.lower[i]]),
+                np.array([spec.upper[i]]),
             )
             # kinematics only: a small inertia keeps the model well formed
             m.appendBodyToJoint(jid, pin.Inertia.FromSphere(1.0, 0.05), pin.SE3.Identity())
             joint_ids.append(jid)
             placement = _se3(_fixed_dh(dh["a"][i], dh["d"][i], dh["alpha"][i]))
             parent = jid
-        self.flange_frame = m.addFrame(pin.Frame("flange", parent, placement, pin.FrameType.OP_FRAME))
+        self.flange_frame = m.addFrame(
+            pin.Frame("flange", parent, placement, pin.FrameType.OP_FRAME)
+        )
         T_fl = np.asarray(T_flange_lamp, np.float64)
         T_fc = np.asarray(T_flange_camera, np.float64)
         self.T_flange_lamp = T_fl
         self.T_flange_camera = T_fc
         flange = placement
-        self.lamp_frame = m.addFrame(pin.Frame("lamp", parent, flange * _se3(T_fl), pin.FrameType.OP_FRAME))
-        self.camera_frame = m.addFrame(pin.Frame("camera", parent, flange * _se3(T_fc), pin.FrameType.OP_FRAME))
+        self.lamp_frame = m.addFrame(
+            pin.Frame("lamp", parent, flange * _se3(T_fl), pin.FrameType.OP_FRAME)
+        )
+        self.camera_frame = m.addFrame(
+            pin.Frame("camera", parent, flange * _se3(T_fc), pin.FrameType.OP_FRAME)
+        )
         self.model = m
         self.data = m.createData()
         self.lower = np.asarray(spec.lower, np.float64)
@@ -185,15 +200,25 @@ class ArmModel:
                 axis = (p1 - p0) / length
                 rot = _rotation_z_to(axis)
                 place = pin.SE3(rot, (p0 + p1) / 2)
-                obj = pin.GeometryObject(f"link{i + 1}_{s_i}", jid, place, coal.Capsule(r[i], length))
+                obj = pin.GeometryObject(
+                    f"link{i + 1}_{s_i}", jid, place, coal.Capsule(r[i], length)
+                )
                 g.addGeometryObject(obj)
                 link_of.append(i)
         # the lamp housing: a cylinder behind the lamp's disc, along tool z
-        lamp_place = flange * _se3(T_fl) * pin.SE3(np.eye(3), np.array([0.0, 0.0, -lamp_length_m / 2]))
-        g.addGeometryObject(pin.GeometryObject("lamp", joint_ids[5], lamp_place, coal.Cylinder(lamp_diameter_m / 2, lamp_length_m)))
+        lamp_place = (
+            flange * _se3(T_fl) * pin.SE3(np.eye(3), np.array([0.0, 0.0, -lamp_length_m / 2]))
+        )
+        g.addGeometryObject(
+            pin.GeometryObject(
+                "lamp", joint_ids[5], lamp_place, coal.Cylinder(lamp_diameter_m / 2, lamp_length_m)
+            )
+        )
         link_of.append(6)
         cam_place = flange * _se3(T_fc) * pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.0125]))
-        g.addGeometryObject(pin.GeometryObject("camera", joint_ids[5], cam_place, coal.Box(0.09, 0.025, 0.025)))
+        g.addGeometryObject(
+            pin.GeometryObject("camera", joint_ids[5], cam_place, coal.Box(0.09, 0.025, 0.025))
+        )
         link_of.append(7)
         self.geom = g
         self.link_of = tuple(link_of)  # 0..5 links, 6 lamp, 7 camera
@@ -251,12 +276,19 @@ class ArmModel:
         tail = {"lamp": self.T_flange_lamp, "camera": self.T_flange_camera}.get(frame, np.eye(4))
         dh = self.spec.dh
         qq = np.ascontiguousarray(np.atleast_2d(np.asarray(q, np.float64)))
-        return dh_chain(qq, np.asarray(dh["a"], np.float64), np.asarray(dh["d"], np.float64),
-                        np.asarray(dh["alpha"], np.float64), np.ascontiguousarray(tail, np.float64))
+        return dh_chain(
+            qq,
+            np.asarray(dh["a"], np.float64),
+            np.asarray(dh["d"], np.float64),
+            np.asarray(dh["alpha"], np.float64),
+            np.ascontiguousarray(tail, np.float64),
+        )
 
     def pose(self, q: NDArray[np.float64], frame: str = "lamp") -> NDArray[np.float64]:
         """4x4 pose of ``frame`` ('flange', 'lamp' or 'camera') in the base frame."""
-        fid = {"flange": self.flange_frame, "lamp": self.lamp_frame, "camera": self.camera_frame}[frame]
+        fid = {"flange": self.flange_frame, "lamp": self.lamp_frame, "camera": self.camera_frame}[
+            frame
+        ]
         self.forward(q)
         return self.data.oMf[fid].homogeneous.copy()
 
@@ -272,7 +304,9 @@ def _rotation_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))
 
 
-def dh_forward_batch(q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH) -> NDArray[np.float64]:
+def dh_forward_batch(
+    q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH
+) -> NDArray[np.float64]:
     """Base -> flange for many configurations at once: (N, 6) -> (N, 4, 4)."""
     q = np.atleast_2d(np.asarray(q, np.float64))
     n = len(q)

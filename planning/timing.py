@@ -29,14 +29,23 @@ class Piece:
     """A timed joint path: ``sample(t)`` gives (q, qd, qdd) for t in [0, duration], shape (len(t), 6)."""
 
     duration: float
-    sample: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
+    sample: Callable[
+        [NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    ]
     kind: str  # 'stroke' (lamp may be on) or 'move'
-    accel_scale: float = 1.0  # a stroke's acceleration bound as TOPPRA got it, over the margin (tightened < 1)
+    accel_scale: float = (
+        1.0  # a stroke's acceleration bound as TOPPRA got it, over the margin (tightened < 1)
+    )
 
 
 def stroke_piece(
-    qs: NDArray[np.float64], arm: ArmModel, max_lamp_speed: float | NDArray[np.float64], vel: NDArray[np.float64],
-    acc: NDArray[np.float64], where: str, accel_scale: float = 1.0,
+    qs: NDArray[np.float64],
+    arm: ArmModel,
+    max_lamp_speed: float | NDArray[np.float64],
+    vel: NDArray[np.float64],
+    acc: NDArray[np.float64],
+    where: str,
+    accel_scale: float = 1.0,
 ) -> Piece:
     """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline), the
     lamp no faster than ``max_lamp_speed``: one number, or one per knot of ``qs`` (m/s,
@@ -67,12 +76,16 @@ def stroke_piece(
     # between knots the pace (s/m, the inverse of the speed) is linear: the time the lamp
     # spends on a knot interval is then the mean of its ends' paces times its length, and the
     # dose it gives grows with each knot's pace alone (what planning.dose_lp models)
-    cap = 1.0 / np.interp(grid, ss, 1.0 / np.broadcast_to(np.asarray(max_lamp_speed, np.float64), (len(qs),)))
+    cap = 1.0 / np.interp(
+        grid, ss, 1.0 / np.broadcast_to(np.asarray(max_lamp_speed, np.float64), (len(qs),))
+    )
 
     # the joint speed limits at every grid point, once (TOPPRA asks for them point by point)
     lim = np.repeat(vmax[None, :], len(grid), axis=0)
     moving = lamp_per_sd > 1e-9
-    lim[moving] = np.minimum(lim[moving], dq_grid[moving] * (cap[moving] * MARGIN / lamp_per_sd[moving])[:, None] + 1e-9)
+    lim[moving] = np.minimum(
+        lim[moving], dq_grid[moving] * (cap[moving] * MARGIN / lamp_per_sd[moving])[:, None] + 1e-9
+    )
     table = np.stack([-lim, lim], axis=2)  # (grid, 6, 2)
 
     def vlim(s: float) -> NDArray[np.float64]:
@@ -82,7 +95,9 @@ def stroke_piece(
     for _attempt in range(6):
         cons = [
             constraint.JointVelocityConstraintVarying(vlim),
-            constraint.JointAccelerationConstraint(np.stack([-acc * MARGIN * scale, acc * MARGIN * scale], axis=1)),
+            constraint.JointAccelerationConstraint(
+                np.stack([-acc * MARGIN * scale, acc * MARGIN * scale], axis=1)
+            ),
         ]
         inst = algo.TOPPRA(cons, path, parametrizer="ParametrizeSpline", gridpoints=grid)
         traj = inst.compute_trajectory(0.0, 0.0)
@@ -97,10 +112,14 @@ def stroke_piece(
             break
         scale *= 0.95 / max(over, 1.0)
     else:
-        raise PlanningError(f"{where}: the stroke's accelerations stay over the limits after tightening")
+        raise PlanningError(
+            f"{where}: the stroke's accelerations stay over the limits after tightening"
+        )
     dur = float(traj.duration)
 
-    def sample(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def sample(
+        t: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         tt = np.clip(t, 0.0, dur)
         return np.atleast_2d(traj(tt)), np.atleast_2d(traj(tt, 1)), np.atleast_2d(traj(tt, 2))
 
@@ -111,7 +130,9 @@ def dwell_piece(q: NDArray[np.float64], duration: float) -> Piece:
     """The arm at rest at ``q`` (a lone waypoint's exposure)."""
     qq = np.asarray(q, np.float64)
 
-    def sample(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def sample(
+        t: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         n = len(np.atleast_1d(t))
         return np.tile(qq, (n, 1)), np.zeros((n, 6)), np.zeros((n, 6))
 
@@ -119,8 +140,12 @@ def dwell_piece(q: NDArray[np.float64], duration: float) -> Piece:
 
 
 def move_piece(
-    qa: NDArray[np.float64], qb: NDArray[np.float64], vel: NDArray[np.float64], acc: NDArray[np.float64],
-    jerk: float, where: str,
+    qa: NDArray[np.float64],
+    qb: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    acc: NDArray[np.float64],
+    jerk: float,
+    where: str,
 ) -> Piece:
     """A rest-to-rest, jerk-limited move along the straight joint segment.
 
@@ -136,7 +161,11 @@ def move_piece(
     span = np.abs(dq)
     moving = span > 1e-12
     if not moving.any():
-        return Piece(0.0, lambda t: (np.tile(qa, (len(t), 1)), np.zeros((len(t), 6)), np.zeros((len(t), 6))), "move")
+        return Piece(
+            0.0,
+            lambda t: (np.tile(qa, (len(t), 1)), np.zeros((len(t), 6)), np.zeros((len(t), 6))),
+            "move",
+        )
     v = float(np.min(vel[moving] / span[moving]))
     a = float(np.min(acc[moving] / span[moving]))
     j = float(np.min(jerk / span[moving]))
@@ -152,7 +181,9 @@ def move_piece(
         raise PlanningError(f"{where}: Ruckig failed ({res.name})")
     dur = float(traj.duration)
 
-    def sample(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def sample(
+        t: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         st = np.array([traj.at_time(float(x)) for x in np.clip(t, 0.0, dur)]).reshape(-1, 3)
         return qa + st[:, :1] * dq, st[:, 1:2] * dq, st[:, 2:3] * dq
 

@@ -28,7 +28,9 @@ class LampTarget:
     normal: NDArray[np.float64]
 
 
-def lamp_targets(points: NDArray[np.float64], normals: NDArray[np.float64], standoff_m: float) -> list[LampTarget]:
+def lamp_targets(
+    points: NDArray[np.float64], normals: NDArray[np.float64], standoff_m: float
+) -> list[LampTarget]:
     """One target per point: ``point + standoff * normal``, tool z = ``-normal``."""
     n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     return [
@@ -37,7 +39,9 @@ def lamp_targets(points: NDArray[np.float64], normals: NDArray[np.float64], stan
     ]
 
 
-def pose_from_axis(position: NDArray[np.float64], axis: NDArray[np.float64], x_hint: NDArray[np.float64]) -> NDArray[np.float64]:
+def pose_from_axis(
+    position: NDArray[np.float64], axis: NDArray[np.float64], x_hint: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """A 4x4 pose with z = ``axis`` and x as close as possible to ``x_hint``."""
     z = axis / np.linalg.norm(axis)
     x = x_hint - (x_hint @ z) * z

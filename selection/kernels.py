@@ -52,7 +52,9 @@ def _within(points: NDArray[np.float64], i: int, origin: NDArray[np.float64], r2
 
 
 @nb.njit(**_JIT)
-def finite_within(points: NDArray[np.float64], origin: NDArray[np.float64], reach_m: float) -> NDArray[np.int64]:
+def finite_within(
+    points: NDArray[np.float64], origin: NDArray[np.float64], reach_m: float
+) -> NDArray[np.int64]:
     """Indices of the finite points at most ``reach_m`` from ``origin``, ascending."""
     out = np.empty(len(points), np.int64)
     m = 0
@@ -116,8 +118,9 @@ def _labels(key: NDArray[np.int64], n_keys: int) -> tuple[NDArray[np.int64], int
 
 
 @nb.njit(parallel=True, **_JIT)
-def _voxel_cells(points: NDArray[np.float64], idx: NDArray[np.int64], lo: NDArray[np.float64],
-                 voxel_m: float) -> NDArray[np.int64]:
+def _voxel_cells(
+    points: NDArray[np.float64], idx: NDArray[np.int64], lo: NDArray[np.float64], voxel_m: float
+) -> NDArray[np.int64]:
     """The integer voxel of each ``points[idx[t]]`` (floor((p - lo) / v), as Open3D's grid),
     in parallel: the floors are most of a voxel pass's time."""
     cell = np.empty((len(idx), 3), np.int64)
@@ -129,8 +132,9 @@ def _voxel_cells(points: NDArray[np.float64], idx: NDArray[np.int64], lo: NDArra
 
 
 @nb.njit(parallel=True, **_JIT)  # parallel like its callee: see window_sums
-def voxel_winners_masked(points: NDArray[np.float64], mask: NDArray[np.bool_], lo: NDArray[np.float64],
-                         voxel_m: float) -> NDArray[np.int64]:
+def voxel_winners_masked(
+    points: NDArray[np.float64], mask: NDArray[np.bool_], lo: NDArray[np.float64], voxel_m: float
+) -> NDArray[np.int64]:
     """Among the points whose ``mask`` is set, the index (into ``points``) of the one nearest
     each occupied voxel's centroid (ties: the lowest index), ascending; voxel (i, j, k)
     holds [lo + i v, lo + (i + 1) v) x ... No copy of the points: their voxels, a label per
@@ -157,7 +161,9 @@ def voxel_winners_masked(points: NDArray[np.float64], mask: NDArray[np.bool_], l
     d0, d1, d2 = cmax[0] - cmin[0] + 1, cmax[1] - cmin[1] + 1, cmax[2] - cmin[2] + 1
     key = np.empty(c, np.int64)
     for t in range(c):
-        key[t] = ((cell[t, 0] - cmin[0]) * d1 + (cell[t, 1] - cmin[1])) * d2 + (cell[t, 2] - cmin[2])
+        key[t] = ((cell[t, 0] - cmin[0]) * d1 + (cell[t, 1] - cmin[1])) * d2 + (
+            cell[t, 2] - cmin[2]
+        )
     inv, m = _labels(key, d0 * d1 * d2)
     acc = np.zeros((m, 3))
     cnt = np.zeros(m)
@@ -188,7 +194,9 @@ def voxel_winners_masked(points: NDArray[np.float64], mask: NDArray[np.bool_], l
 
 
 @nb.njit(parallel=True, **_JIT)
-def voxel_winners(points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
+def voxel_winners(
+    points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m: float
+) -> NDArray[np.int64]:
     """:func:`voxel_winners_masked` over all the points."""
     return voxel_winners_masked(points, np.ones(len(points), np.bool_), lo, voxel_m)
 
@@ -246,8 +254,12 @@ def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArra
 
 
 @nb.njit(parallel=True, **_JIT)
-def take_within(points: NDArray[np.float64], pixel_index: NDArray[np.int64], origin: NDArray[np.float64],
-                reach_m: float) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+def take_within(
+    points: NDArray[np.float64],
+    pixel_index: NDArray[np.int64],
+    origin: NDArray[np.float64],
+    reach_m: float,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
     """:func:`finite_within` and the points and pixels it keeps, in two parallel passes
     over blocks (count, then write at each block's offset): the order is kept."""
     n = len(points)
@@ -283,7 +295,9 @@ def take_within(points: NDArray[np.float64], pixel_index: NDArray[np.int64], ori
 
 
 @nb.njit(parallel=True, **_JIT)
-def _integral(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int) -> NDArray[np.float64]:
+def _integral(
+    points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int
+) -> NDArray[np.float64]:
     """Integral images of (x, y, z, |p|^2, count), channel last: (h + 1, w + 1, 5). Rows are
     summed in parallel, then columns in parallel blocks; every element is written once by
     the row pass (no separate zeroing of the 12 MB a 640x480 frame takes)."""
@@ -321,8 +335,9 @@ def _integral(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: in
 
 
 @nb.njit(parallel=True, **_JIT)
-def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int,
-                r: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def window_sums(
+    points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per point, the sums of (x, y, z, |p|^2) (N, 4) and the count (N,) of the points whose
     pixels lie in the (2r+1)^2 window around its pixel (clipped at the image border).
 
@@ -343,8 +358,9 @@ def window_sums(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: 
 
 
 @nb.njit(parallel=True, **_JIT)
-def window_estimate(points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int,
-                    k: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def window_estimate(
+    points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int, k: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The SOR estimate of every point in one pass over the window sums: the RMS distance
     to the n target points of its (2r+1)^2 window, times sqrt(k / n) (the radius that would
     hold k points at that density; ``selection.outliers``); and n.
@@ -371,8 +387,13 @@ def window_estimate(points: NDArray[np.float64], pixel_index: NDArray[np.int64],
 
 
 @nb.njit(parallel=True, **_JIT)
-def calibrated_means(est: NDArray[np.float64], points: NDArray[np.float64], origin: NDArray[np.float64],
-                     centres: NDArray[np.float64], gains: NDArray[np.float64]) -> NDArray[np.float64]:
+def calibrated_means(
+    est: NDArray[np.float64],
+    points: NDArray[np.float64],
+    origin: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    gains: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """The SOR estimate times a gain interpolated on the range from ``origin`` (``centres``
     ascending, ``gains``; constant beyond either end, as ``np.interp``)."""
     n = len(est)
@@ -391,14 +412,20 @@ def calibrated_means(est: NDArray[np.float64], points: NDArray[np.float64], orig
             j = 1
             while centres[j] < r:
                 j += 1
-            f = (r - centres[j - 1]) / (centres[j] - centres[j - 1]) if centres[j] > centres[j - 1] else 1.0
+            f = (
+                (r - centres[j - 1]) / (centres[j] - centres[j - 1])
+                if centres[j] > centres[j - 1]
+                else 1.0
+            )
             g = gains[j - 1] + f * (gains[j] - gains[j - 1])
         means[i] = est[i] * g
     return means
 
 
 @nb.njit(**_JIT)
-def between(values: NDArray[np.float64], lo: float, hi: float, skip: NDArray[np.bool_]) -> NDArray[np.int64]:
+def between(
+    values: NDArray[np.float64], lo: float, hi: float, skip: NDArray[np.bool_]
+) -> NDArray[np.int64]:
     """Indices, ascending, of the values strictly between lo and hi whose ``skip`` is False."""
     out = np.empty(len(values), np.int64)
     c = 0
@@ -424,8 +451,9 @@ def sor_threshold(means: NDArray[np.float64], std_ratio: float) -> float:
 
 
 @nb.njit(**_JIT)
-def _grid_keys(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
-               dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _grid_keys(
+    points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Each point's cell (clamped into the grid) and the cells' starts (n_cells + 1,) of a
     counting sort."""
     n_cells = dims[0] * dims[1] * dims[2]
@@ -443,8 +471,9 @@ def _grid_keys(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: flo
 
 
 @nb.njit(**_JIT)
-def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
-                dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _grid_build(
+    points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Counting sort of the points into cells: (start (n_cells + 1,), the point indices cell
     by cell). Also used by ``planning.dose_kernel``."""
     key, start = _grid_keys(points, lo, cell_m, dims)
@@ -457,8 +486,9 @@ def _grid_build(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: fl
 
 
 @nb.njit(**_JIT)
-def _grid_build_sorted(points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float,
-                       dims: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+def _grid_build_sorted(
+    points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """As :func:`_grid_build`, with the points themselves copied cell by cell."""
     key, start = _grid_keys(points, lo, cell_m, dims)
     fill = start[:-1].copy()
@@ -482,7 +512,7 @@ class CellGrid:
         cell_m = max(cell_m, float(np.cbrt(np.prod(ext) / max_cells)))  # bounded memory
         self.cell_m = cell_m
         self.lo = lo
-        self.dims = (np.floor(ext / cell_m).astype(np.int64) + 1)
+        self.dims = np.floor(ext / cell_m).astype(np.int64) + 1
         # cell by cell: a search streams through memory
         self.start, self.sorted = _grid_build_sorted(pts, lo, cell_m, self.dims)
 
@@ -508,8 +538,14 @@ GROW_MIN, GROW_MAX = 1.25, 1.4
 
 
 @nb.njit(**_JIT)
-def _sum_k_smallest(buf: NDArray[np.float64], n: int, k: int, top: float, counts: NDArray[np.int64],
-                    spare: NDArray[np.float64]) -> float:
+def _sum_k_smallest(
+    buf: NDArray[np.float64],
+    n: int,
+    k: int,
+    top: float,
+    counts: NDArray[np.int64],
+    spare: NDArray[np.float64],
+) -> float:
     """Sum of the square roots of the k smallest of buf[:n], all in [0, top].
 
     The values are squared distances within a ball: on a surface they spread evenly over
@@ -543,9 +579,18 @@ def _sum_k_smallest(buf: NDArray[np.float64], n: int, k: int, top: float, counts
 
 
 @nb.njit(**_JIT)
-def _gather_ball(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np.float64], cell_m: float,
-                 dims: NDArray[np.int64], px: float, py: float, pz: float, r: float,
-                 buf: NDArray[np.float64]) -> int:
+def _gather_ball(
+    pts: NDArray[np.float64],
+    start: NDArray[np.int64],
+    lo: NDArray[np.float64],
+    cell_m: float,
+    dims: NDArray[np.int64],
+    px: float,
+    py: float,
+    pz: float,
+    r: float,
+    buf: NDArray[np.float64],
+) -> int:
     """Write to buf the squared distances of every grid point within ``r`` of (px, py, pz);
     return how many. Only the cells the ball reaches are read: per column of cells (a, b)
     the run of cells along z that the ball's chord crosses, one contiguous slice."""
@@ -583,17 +628,29 @@ def _gather_ball(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray
 
 
 @nb.njit(parallel=True, **_JIT)
-def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np.float64], cell_m: float,
-              dims: NDArray[np.int64], queries: NDArray[np.float64], radius: NDArray[np.float64], k: int,
-              n_threads: int) -> NDArray[np.float64]:
+def _knn_mean(
+    pts: NDArray[np.float64],
+    start: NDArray[np.int64],
+    lo: NDArray[np.float64],
+    cell_m: float,
+    dims: NDArray[np.int64],
+    queries: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    k: int,
+    n_threads: int,
+) -> NDArray[np.float64]:
     out = np.full(len(queries), np.nan)
     kk = min(k, len(pts))
     # a ball this large holds the whole grid's box, wherever its centre
     lo_q, hi_q = bounds(queries)
     span = 0.0
     for a in range(3):
-        far = max(abs(lo[a] + dims[a] * cell_m - lo_q[a]), abs(hi_q[a] - lo[a]), abs(lo_q[a] - lo[a]),
-                  abs(lo[a] + dims[a] * cell_m - hi_q[a]))
+        far = max(
+            abs(lo[a] + dims[a] * cell_m - lo_q[a]),
+            abs(hi_q[a] - lo[a]),
+            abs(lo_q[a] - lo[a]),
+            abs(lo[a] + dims[a] * cell_m - hi_q[a]),
+        )
         span += far * far
     span = np.sqrt(span)
     for t in nb.prange(n_threads):
@@ -618,8 +675,9 @@ def _knn_mean(pts: NDArray[np.float64], start: NDArray[np.int64], lo: NDArray[np
     return out
 
 
-def knn_mean(grid: CellGrid, queries: NDArray[np.float64], k: int,
-             radius: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+def knn_mean(
+    grid: CellGrid, queries: NDArray[np.float64], k: int, radius: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """Exact mean distance from each query to its k nearest grid points (a query that is a
     grid point counts itself, at 0).
 
@@ -633,13 +691,21 @@ def knn_mean(grid: CellGrid, queries: NDArray[np.float64], k: int,
     r = np.full(len(q), grid.cell_m) if radius is None else np.ascontiguousarray(radius, np.float64)
     if r.shape != (len(q),):
         raise ValueError(f"radius must have one entry per query, got {r.shape} for {len(q)}")
-    return _knn_mean(grid.sorted, grid.start, grid.lo, grid.cell_m, grid.dims, q, r, int(k), nb.get_num_threads())
+    return _knn_mean(
+        grid.sorted, grid.start, grid.lo, grid.cell_m, grid.dims, q, r, int(k), nb.get_num_threads()
+    )
 
 
 @nb.njit(**_JIT)
-def _any_within(points: NDArray[np.float64], start: NDArray[np.int64],
-                lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64], queries: NDArray[np.float64],
-                dist: float) -> NDArray[np.bool_]:
+def _any_within(
+    points: NDArray[np.float64],
+    start: NDArray[np.int64],
+    lo: NDArray[np.float64],
+    cell_m: float,
+    dims: NDArray[np.int64],
+    queries: NDArray[np.float64],
+    dist: float,
+) -> NDArray[np.bool_]:
     out = np.zeros(len(queries), np.bool_)
     ring = int(np.ceil(dist / cell_m))
     d2 = dist * dist
@@ -681,7 +747,9 @@ def any_within(grid: CellGrid, queries: NDArray[np.float64], dist: float) -> NDA
 
 
 @nb.njit(**_JIT)
-def pixel_lut(pixel_index: NDArray[np.int64], mask: NDArray[np.bool_], size: int) -> NDArray[np.int64]:
+def pixel_lut(
+    pixel_index: NDArray[np.int64], mask: NDArray[np.bool_], size: int
+) -> NDArray[np.int64]:
     """Per pixel, the index of the masked point there, or -1."""
     lut = np.full(size, -1, np.int64)
     for i in range(len(pixel_index)):
@@ -691,9 +759,17 @@ def pixel_lut(pixel_index: NDArray[np.int64], mask: NDArray[np.bool_], size: int
 
 
 @nb.njit(parallel=True, **_JIT)
-def window_normals(points: NDArray[np.float64], lut: NDArray[np.int64], h: int, w: int, at: NDArray[np.int64],
-                   pix: NDArray[np.int64], r_px: NDArray[np.int64], radius_m: float,
-                   fallback: NDArray[np.float64]) -> NDArray[np.float64]:
+def window_normals(
+    points: NDArray[np.float64],
+    lut: NDArray[np.int64],
+    h: int,
+    w: int,
+    at: NDArray[np.int64],
+    pix: NDArray[np.int64],
+    r_px: NDArray[np.int64],
+    radius_m: float,
+    fallback: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """Least-variance direction of the points within ``radius_m`` of each ``points[at[i]]``
     among the pixels of a window of half-size ``r_px[i]`` around its pixel ``pix[i]``
     (sampled every max(1, r // 10) pixels: about 21 x 21 samples, enough for PCA);
@@ -736,4 +812,3 @@ def window_normals(points: NDArray[np.float64], lut: NDArray[np.int64], h: int, 
         _, vecs = np.linalg.eigh(cov)
         out[i] = vecs[:, 0]
     return out
-

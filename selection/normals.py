@@ -40,10 +40,20 @@ def normals_at(
     view = camera_origin[None, :] - p
     view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
     rng = np.linalg.norm(p - camera_origin, axis=1)
-    r_px = np.clip(np.ceil(radius_m * focal_px / np.maximum(rng, 1e-3)).astype(int), 1, max_window_px)
-    out = window_normals(np.ascontiguousarray(points, np.float64), lut, h, w, np.asarray(at, np.int64),
-                         np.asarray(pixel_index[at], np.int64), r_px.astype(np.int64), float(radius_m),
-                         np.ascontiguousarray(view))
+    r_px = np.clip(
+        np.ceil(radius_m * focal_px / np.maximum(rng, 1e-3)).astype(int), 1, max_window_px
+    )
+    out = window_normals(
+        np.ascontiguousarray(points, np.float64),
+        lut,
+        h,
+        w,
+        np.asarray(at, np.int64),
+        np.asarray(pixel_index[at], np.int64),
+        r_px.astype(np.int64),
+        float(radius_m),
+        np.ascontiguousarray(view),
+    )
     flip = (out * view).sum(axis=1) < 0
     out[flip] *= -1.0
     return out / np.linalg.norm(out, axis=1, keepdims=True)

@@ -86,16 +86,28 @@ SAMPLE_GAIN = 0.9
 
 
 def _window_estimate(
-    points: NDArray[np.float64], pixel_index: NDArray[np.int64], shape: tuple[int, int], k: int, radius_px: int
+    points: NDArray[np.float64],
+    pixel_index: NDArray[np.int64],
+    shape: tuple[int, int],
+    k: int,
+    radius_px: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(the estimate, the window's point count) per point; see :func:`selection.kernels.window_estimate`."""
     from selection.kernels import window_estimate
 
     h, w = shape
     if len(pixel_index) and (pixel_index.min() < 0 or pixel_index.max() >= h * w):
-        raise ValueError(f"pixel_index out of the {w}x{h} frame")  # the compiled loop does not check
-    return window_estimate(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(pixel_index, np.int64),
-                           h, w, radius_px, k)
+        raise ValueError(
+            f"pixel_index out of the {w}x{h} frame"
+        )  # the compiled loop does not check
+    return window_estimate(
+        np.ascontiguousarray(points, np.float64),
+        np.ascontiguousarray(pixel_index, np.int64),
+        h,
+        w,
+        radius_px,
+        k,
+    )
 
 
 def sor_image(
@@ -182,8 +194,9 @@ def sor_image(
     return (means > 0) & (means < thr)
 
 
-def _range_gains(rng_m: NDArray[np.float64],
-                 ratio: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _range_gains(
+    rng_m: NDArray[np.float64], ratio: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Exact / estimate per range bin of the sample (8 bins of equal count): the bins'
     median ranges (ascending) and median ratios."""
     edges = np.unique(np.quantile(rng_m, np.linspace(0.0, 1.0, 9)))
@@ -196,8 +209,14 @@ def _range_gains(rng_m: NDArray[np.float64],
     return np.asarray(centres, np.float64), np.asarray(gains, np.float64)
 
 
-def _tail_rescale(means: NDArray[np.float64], rest: NDArray[np.int64], some: NDArray[np.int64],
-                  got: NDArray[np.float64], std_ratio: float, band: float) -> bool:
+def _tail_rescale(
+    means: NDArray[np.float64],
+    rest: NDArray[np.int64],
+    some: NDArray[np.int64],
+    got: NDArray[np.float64],
+    std_ratio: float,
+    band: float,
+) -> bool:
     """Rescale the tail's estimates ``means[rest]`` in place by the sample ``some`` of it
     (exact values ``got``): by sqrt of the ratio of sums of squares, so that the tail's sum of
     squares, which sets the std and so the threshold, is a ratio estimate. Return whether the threshold's standard error from that

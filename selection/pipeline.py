@@ -34,7 +34,9 @@ class CloudIn:
         if p.ndim != 2 or p.shape[1] != 3:
             raise SelectionError(f"a cloud must be N x 3, got shape {p.shape}")
         if i.shape != (p.shape[0],):
-            raise SelectionError(f"pixel_index must have one entry per point, got {i.shape} for {p.shape[0]} points")
+            raise SelectionError(
+                f"pixel_index must have one entry per point, got {i.shape} for {p.shape[0]} points"
+            )
         object.__setattr__(self, "points", p.astype(np.float64, copy=False))
         object.__setattr__(self, "pixel_index", i.astype(np.int64, copy=False))
 
@@ -83,29 +85,50 @@ def select_cleaning_points(
     h, w = shape
     for name, c in (("target", target), ("nontarget", nontarget)):
         if len(c.pixel_index) and (c.pixel_index.min() < 0 or c.pixel_index.max() >= h * w):
-            raise SelectionError(f"{name} pixel_index out of the {w}x{h} frame (allowed 0 to {h * w - 1})")
+            raise SelectionError(
+                f"{name} pixel_index out of the {w}x{h} frame (allowed 0 to {h * w - 1})"
+            )
     origin = np.asarray(cfg.reach_origin_m, np.float64)
     # finite and within reach; non-target points count up to reach + buffer: an object just
     # out of reach still keeps cleaning points a buffer away (the paper's reach filter on
     # both clouds would drop it)
     t_idx, tp, tpix = take_within(target.points, target.pixel_index, origin, cfg.max_reach_m)
-    _, nt_pts, _ = take_within(nontarget.points, nontarget.pixel_index, origin, cfg.max_reach_m + cfg.buffer)
-    counts = {"target_in": len(target.points), "nontarget_in": len(nontarget.points),
-              "target_in_reach": len(t_idx), "nontarget_in_reach": len(nt_pts)}
-    nt_down = nt_pts[voxel_nearest_to_centroid(nt_pts, cfg.voxel_nontarget_m)] if len(nt_pts) else np.zeros((0, 3))
+    _, nt_pts, _ = take_within(
+        nontarget.points, nontarget.pixel_index, origin, cfg.max_reach_m + cfg.buffer
+    )
+    counts = {
+        "target_in": len(target.points),
+        "nontarget_in": len(nontarget.points),
+        "target_in_reach": len(t_idx),
+        "nontarget_in_reach": len(nt_pts),
+    }
+    nt_down = (
+        nt_pts[voxel_nearest_to_centroid(nt_pts, cfg.voxel_nontarget_m)]
+        if len(nt_pts)
+        else np.zeros((0, 3))
+    )
     counts["nontarget_down"] = len(nt_down)
     if len(t_idx) == 0:
         counts.update(target_inliers=0, target_down=0, cleaning_points=0)
         return _empty(nt_down, counts)
 
-    grid_lo = voxel_anchor(tp, cfg.voxel_target_m)  # before outlier removal: one grid for both paths
+    grid_lo = voxel_anchor(
+        tp, cfg.voxel_target_m
+    )  # before outlier removal: one grid for both paths
     if cfg.sor_method == "exact":
         inl = sor_decide(sor_exact_means(tp, cfg.sor_nb_neighbors), cfg.sor_std_ratio)
     else:
         inl = sor_image(
-            tp, tpix, shape, cfg.sor_nb_neighbors, cfg.sor_std_ratio, camera_origin,
-            radius_px=cfg.sor_window_px, refine_band=cfg.sor_refine_band,
-            calib_samples=cfg.sor_calib_samples, seed=cfg.seed,
+            tp,
+            tpix,
+            shape,
+            cfg.sor_nb_neighbors,
+            cfg.sor_std_ratio,
+            camera_origin,
+            radius_px=cfg.sor_window_px,
+            refine_band=cfg.sor_refine_band,
+            calib_samples=cfg.sor_calib_samples,
+            seed=cfg.seed,
         )
     counts["target_inliers"] = int(np.count_nonzero(inl))
     if counts["target_inliers"] == 0:
@@ -118,8 +141,15 @@ def select_cleaning_points(
     chosen = down[ok]
     counts["cleaning_points"] = len(chosen)
     normals = normals_at(
-        tp, tpix, shape, chosen, cfg.normal_radius_m, focal_px,
-        np.asarray(camera_origin, np.float64), cfg.normal_max_window_px, mask=inl,
+        tp,
+        tpix,
+        shape,
+        chosen,
+        cfg.normal_radius_m,
+        focal_px,
+        np.asarray(camera_origin, np.float64),
+        cfg.normal_max_window_px,
+        mask=inl,
     )
     return Selection(
         points=tp[chosen],
@@ -151,14 +181,21 @@ def select_open3d(
         ok = np.isfinite(c.points).all(axis=1) & (r <= cfg.max_reach_m + margin)
         return np.flatnonzero(ok)
 
-    def down_nearest(pcd: o3d.geometry.PointCloud, v: float, lo: NDArray[np.float64]) -> NDArray[np.int64]:
+    def down_nearest(
+        pcd: o3d.geometry.PointCloud, v: float, lo: NDArray[np.float64]
+    ) -> NDArray[np.int64]:
         # uvd's grid corner (see selection.voxels), given to Open3D's own call
-        _, _, traces = pcd.voxel_down_sample_and_trace(v, lo, np.asarray(pcd.get_max_bound()) + v, False)
+        _, _, traces = pcd.voxel_down_sample_and_trace(
+            v, lo, np.asarray(pcd.get_max_bound()) + v, False
+        )
         pts = np.asarray(pcd.points)
         members = [np.asarray(t) for t in traces]
         flat = np.concatenate(members)
         owner = np.repeat(np.arange(len(members)), [len(m) for m in members])
-        cent = np.stack([np.bincount(owner, pts[flat, c]) for c in range(3)], 1) / np.bincount(owner)[:, None]
+        cent = (
+            np.stack([np.bincount(owner, pts[flat, c]) for c in range(3)], 1)
+            / np.bincount(owner)[:, None]
+        )
         d = ((pts[flat] - cent[owner]) ** 2).sum(axis=1)
         order = np.lexsort((flat, d, owner))
         first = np.r_[True, owner[order][1:] != owner[order][:-1]]
@@ -168,20 +205,31 @@ def select_open3d(
     if len(t_idx) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3))
     tp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.points[t_idx]))
-    _, inl = tp.remove_statistical_outlier(nb_neighbors=cfg.sor_nb_neighbors, std_ratio=cfg.sor_std_ratio)
+    _, inl = tp.remove_statistical_outlier(
+        nb_neighbors=cfg.sor_nb_neighbors, std_ratio=cfg.sor_std_ratio
+    )
     inl = np.asarray(inl, np.int64)
     tin = tp.select_by_index(inl)
-    down = down_nearest(tin, cfg.voxel_target_m, voxel_anchor(target.points[t_idx], cfg.voxel_target_m))
+    down = down_nearest(
+        tin, cfg.voxel_target_m, voxel_anchor(target.points[t_idx], cfg.voxel_target_m)
+    )
     tdown = tin.select_by_index(down)
     if len(nt_idx):
         ntp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(nontarget.points[nt_idx]))
-        ntdown = ntp.select_by_index(down_nearest(ntp, cfg.voxel_nontarget_m,
-                                                  voxel_anchor(nontarget.points[nt_idx], cfg.voxel_nontarget_m)))
+        ntdown = ntp.select_by_index(
+            down_nearest(
+                ntp,
+                cfg.voxel_nontarget_m,
+                voxel_anchor(nontarget.points[nt_idx], cfg.voxel_nontarget_m),
+            )
+        )
         dist = np.asarray(tdown.compute_point_cloud_distance(ntdown))
         ok = np.flatnonzero(dist >= cfg.buffer)
     else:
         ok = np.arange(len(down))
-    tin.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_m, max_nn=300))
+    tin.estimate_normals(
+        o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_m, max_nn=300)
+    )
     tin.orient_normals_towards_camera_location(np.asarray(camera_origin, np.float64))
     chosen = down[ok]
     return t_idx[inl[chosen]], np.asarray(tin.normals)[chosen]

@@ -42,7 +42,9 @@ def voxel_anchor(points: NDArray[np.float64], voxel_m: float) -> NDArray[np.floa
     return percentile_every(pts, step, ANCHOR_PERCENTILE) - voxel_m / 2
 
 
-def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.float64] | None = None) -> NDArray[np.int64]:
+def voxel_cells(
+    points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.float64] | None = None
+) -> NDArray[np.int64]:
     """Integer voxel coordinates (N, 3): voxel (i, j, k) holds [lo + i v, lo + (i + 1) v) x ...
 
     The corner ``lo`` comes from the cloud (default :func:`voxel_anchor`): half a voxel below
@@ -57,9 +59,12 @@ def voxel_cells(points: NDArray[np.float64], voxel_m: float, lo: NDArray[np.floa
     return np.floor((points - lo) / voxel_m).astype(np.int64)
 
 
-def voxel_nearest_to_centroid(points: NDArray[np.float64], voxel_m: float,
-                              lo: NDArray[np.float64] | None = None,
-                              mask: NDArray[np.bool_] | None = None) -> NDArray[np.int64]:
+def voxel_nearest_to_centroid(
+    points: NDArray[np.float64],
+    voxel_m: float,
+    lo: NDArray[np.float64] | None = None,
+    mask: NDArray[np.bool_] | None = None,
+) -> NDArray[np.int64]:
     """For each occupied voxel (grid corner ``lo``, see :func:`voxel_cells`), the index of
     the real point nearest the voxel's centroid (ties: the lowest index), in ascending
     order; with ``mask``, of the masked points only (indices still into ``points``). Three

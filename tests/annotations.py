@@ -41,7 +41,9 @@ def load(name: str, shape: tuple[int, int] = (480, 640)) -> Annotation:
     )
 
 
-def scores(ann: Annotation, target: NDArray[np.bool_], nontarget: NDArray[np.bool_]) -> dict[str, float]:
+def scores(
+    ann: Annotation, target: NDArray[np.bool_], nontarget: NDArray[np.bool_]
+) -> dict[str, float]:
     """Per object: share outside the target and share inside the non-target mask; and the
     share of the visible surface (outside object neighbourhoods, off its edge) in the target."""
     out: dict[str, float] = {}
@@ -52,7 +54,9 @@ def scores(ann: Annotation, target: NDArray[np.bool_], nontarget: NDArray[np.boo
         out[f"{name}: outside target"] = float((m & ~target).sum() / n)
         out[f"{name}: inside non-target"] = float((m & nontarget).sum() / n)
         near |= cv2.dilate(m.astype(np.uint8), k).astype(bool)
-    inner = cv2.erode(ann.surface.astype(np.uint8), np.ones((2 * EDGE_PX + 1,) * 2, np.uint8)).astype(bool)
+    inner = cv2.erode(
+        ann.surface.astype(np.uint8), np.ones((2 * EDGE_PX + 1,) * 2, np.uint8)
+    ).astype(bool)
     free = inner & ~near
     out["surface in target"] = float((free & target).sum() / max(1, free.sum()))
     return out
@@ -63,7 +67,9 @@ def scores(ann: Annotation, target: NDArray[np.bool_], nontarget: NDArray[np.boo
 OBJECT_MIN_HEIGHT_M = 0.005
 
 
-def object_points(ann: Annotation, points_hw3: NDArray[np.float32], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+def object_points(
+    ann: Annotation, points_hw3: NDArray[np.float32], valid: NDArray[np.bool_]
+) -> NDArray[np.float64]:
     """3-D points of the annotated objects, in the frame of ``points_hw3`` (H, W, 3)."""
     objs = np.zeros(valid.shape, bool)
     for m in ann.objects.values():

@@ -1,4 +1,4 @@
-"""Shared fixtures: the real frames of shared/data/pcl and the perception stack."""
+"""Shared fixtures: the real frames of tests/data/pcl and the perception stack."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from app.config import SHARED_FRAMES, load_config, project_home, shared_frames_d
 def _frame_path(name: str) -> Path:
     p = shared_frames_dir() / name
     if not p.is_file():
-        pytest.fail(f"{p} missing: the tests need shared/ beside the repository (or UVD_SHARED)")
+        pytest.fail(f"{p} missing: the frames ship in tests/data/pcl (git checkout it again)")
     return p
 
 
@@ -43,4 +43,6 @@ def perceived(frames, stack):  # type: ignore[no-untyped-def]
     from app.perceive import perceive
 
     cfg = load_config()
-    return {name: perceive(f, SHARED_FRAMES[name + ".pcd"], stack, cfg) for name, f in frames.items()}
+    return {
+        name: perceive(f, SHARED_FRAMES[name + ".pcd"], stack, cfg) for name, f in frames.items()
+    }

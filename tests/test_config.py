@@ -19,7 +19,11 @@ def write(tmp_path: Path, text: str) -> Path:
 def test_defaults_are_the_papers_numbers() -> None:
     m = load_config().perception.masks
     assert (m.target_box_threshold, m.target_erode_px, m.inverse_erode_px) == (0.35, 10, 20)
-    assert (m.fine_prompt, m.fine_box_threshold, m.fine_max_area_px) == ("string. accessories", 0.2, 20000)
+    assert (m.fine_prompt, m.fine_box_threshold, m.fine_max_area_px) == (
+        "string. accessories",
+        0.2,
+        20000,
+    )
 
 
 def test_overlay_changes_only_given_keys(tmp_path: Path) -> None:
@@ -37,16 +41,30 @@ def test_config_is_frozen() -> None:
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("perception:\n  masks:\n    erode: 3\n", ["c.yaml", "perception.masks.erode", "unknown key", "target_erode_px"]),
-        ("perception:\n  masks:\n    target_erode_px: ten\n", ["c.yaml", "perception.masks.target_erode_px", "integer"]),
-        ("perception:\n  masks:\n    target_box_threshold: 1.5\n", ["c.yaml", "target_box_threshold", "<= 1"]),
-        ("perception:\n  detector:\n    backend: yolo\n", ["c.yaml", "perception.detector.backend", "geometric", "grounding-dino"]),
+        (
+            "perception:\n  masks:\n    erode: 3\n",
+            ["c.yaml", "perception.masks.erode", "unknown key", "target_erode_px"],
+        ),
+        (
+            "perception:\n  masks:\n    target_erode_px: ten\n",
+            ["c.yaml", "perception.masks.target_erode_px", "integer"],
+        ),
+        (
+            "perception:\n  masks:\n    target_box_threshold: 1.5\n",
+            ["c.yaml", "target_box_threshold", "<= 1"],
+        ),
+        (
+            "perception:\n  detector:\n    backend: yolo\n",
+            ["c.yaml", "perception.detector.backend", "geometric", "grounding-dino"],
+        ),
         ("perception: [1, 2\n", ["c.yaml", "YAML syntax error", "line"]),
         ("- 1\n- 2\n", ["c.yaml", "mapping"]),
         ("camera:\n  T_base_camera: [[1, 0], [0, 1]]\n", ["c.yaml", "camera.T_base_camera", "4x4"]),
     ],
 )
-def test_bad_configs_name_file_key_and_what_is_allowed(tmp_path: Path, text: str, expected: list[str]) -> None:
+def test_bad_configs_name_file_key_and_what_is_allowed(
+    tmp_path: Path, text: str, expected: list[str]
+) -> None:
     with pytest.raises(ConfigError) as e:
         load_config(write(tmp_path, text))
     msg = str(e.value)
@@ -81,8 +99,21 @@ def test_default_file_lists_every_key() -> None:
 def test_cli_bad_config_exits_2_with_one_line(tmp_path: Path) -> None:
     p = write(tmp_path, "perception:\n  masks:\n    bogus: 1\n")
     r = subprocess.run(
-        [sys.executable, "-m", "app", "perceive", "x.pcd", "--prompt", "t", "--out", str(tmp_path / "o"), "--config", str(p)],
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "perceive",
+            "x.pcd",
+            "--prompt",
+            "t",
+            "--out",
+            str(tmp_path / "o"),
+            "--config",
+            str(p),
+        ],
+        capture_output=True,
+        text=True,
     )
     assert r.returncode == 2
     assert "Traceback" not in r.stderr

@@ -10,7 +10,9 @@ import pytest
 import uvd.jitcache as jc
 
 
-def test_cache_folder_changes_with_any_kernel_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_cache_folder_changes_with_any_kernel_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     for name in jc.KERNEL_FILES:
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(Path(jc.__file__).resolve().parents[1] / name, tmp_path / name)

@@ -89,7 +89,9 @@ class RgbdFrame:
                 raise FrameError(f"{self.source or 'frame'}: T_base_camera must be a 4x4 transform")
             r = t[:3, :3]
             if not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
-                raise FrameError(f"{self.source or 'frame'}: T_base_camera rotation is not orthonormal")
+                raise FrameError(
+                    f"{self.source or 'frame'}: T_base_camera rotation is not orthonormal"
+                )
             object.__setattr__(self, "T_base_camera", t)
         for a in (c, d):
             a.setflags(write=False)

@@ -17,22 +17,49 @@ from uvd.errors import DriverError
 class SimulatorProcess:
     """``uvd sim-robot`` on ``host``; ``fault(...)`` sends fault-channel commands."""
 
-    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT, start_timeout_s: float = 15.0,
-                 initial_q: Sequence[float] | None = None, inputs_high: Sequence[int] = ()):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        fault_port: int = FAULT_PORT,
+        start_timeout_s: float = 15.0,
+        initial_q: Sequence[float] | None = None,
+        inputs_high: Sequence[int] = (),
+    ):
         if not host.startswith("127."):
-            raise DriverError(f"{host}: the simulator listens on loopback addresses only (127.x.y.z)")
+            raise DriverError(
+                f"{host}: the simulator listens on loopback addresses only (127.x.y.z)"
+            )
         self.host, self.fault_port = host, fault_port
-        extra = ["--initial-q", ",".join(f"{float(v):.9f}" for v in initial_q)] if initial_q is not None else []
+        extra = (
+            ["--initial-q", ",".join(f"{float(v):.9f}" for v in initial_q)]
+            if initial_q is not None
+            else []
+        )
         for n in inputs_high:
             extra += ["--input-high", str(int(n))]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app", "sim-robot", "--host", host, "--fault-port", str(fault_port), *extra],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            [
+                sys.executable,
+                "-m",
+                "app",
+                "sim-robot",
+                "--host",
+                host,
+                "--fault-port",
+                str(fault_port),
+                *extra,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
         )
         deadline = time.monotonic() + start_timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                err = (self.proc.stderr.read().decode() if self.proc.stderr else "").strip().splitlines()
+                err = (
+                    (self.proc.stderr.read().decode() if self.proc.stderr else "")
+                    .strip()
+                    .splitlines()
+                )
                 raise DriverError(f"simulator on {host} exited: {err[-1] if err else 'no output'}")
             try:
                 with socket.create_connection((host, RTDE_PORT), timeout=0.2):
@@ -46,7 +73,9 @@ class SimulatorProcess:
             except OSError:
                 time.sleep(0.05)
         self.stop()
-        raise DriverError(f"simulator on {host} did not open its ports within {start_timeout_s:.0f} s")
+        raise DriverError(
+            f"simulator on {host} did not open its ports within {start_timeout_s:.0f} s"
+        )
 
     def fault(self, command: str) -> str:
         with socket.create_connection((self.host, self.fault_port), timeout=5.0) as s:

@@ -115,7 +115,11 @@ _INPUTS = {
 
 
 def _register_type(name: str) -> str | None:
-    for prefix, kind in (("int_register_", "INT32"), ("double_register_", "DOUBLE"), ("bit_register_", "BOOL")):
+    for prefix, kind in (
+        ("int_register_", "INT32"),
+        ("double_register_", "DOUBLE"),
+        ("bit_register_", "BOOL"),
+    ):
         for side in ("input_", "output_"):
             if name.startswith(side + prefix):
                 idx = name[len(side + prefix) :]

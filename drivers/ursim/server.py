@@ -65,10 +65,14 @@ REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 class State:
     """The controller's state; every field is guarded by ``Sim.lock``."""
 
-    q: np.ndarray = field(default_factory=lambda: np.array([np.pi, -1.3, 1.6, -1.87, -np.pi / 2, 0.0]))
+    q: np.ndarray = field(
+        default_factory=lambda: np.array([np.pi, -1.3, 1.6, -1.87, -np.pi / 2, 0.0])
+    )
     qd: np.ndarray = field(default_factory=lambda: np.zeros(6))
     qdd: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    target: np.ndarray = field(default_factory=lambda: np.array([np.pi, -1.3, 1.6, -1.87, -np.pi / 2, 0.0]))
+    target: np.ndarray = field(
+        default_factory=lambda: np.array([np.pi, -1.3, 1.6, -1.87, -np.pi / 2, 0.0])
+    )
     robot_mode: int = ROBOT_MODE_RUNNING
     safety_mode: int = SAFETY_NORMAL
     runtime_state: int = RUNTIME_STOPPED
@@ -94,10 +98,16 @@ class State:
     watchdog_hz: float = 0.0
     executing: bool = False
     last_input: float = 0.0
-    servo_log: list[float] = field(default_factory=list)  # sim time of every cycle that served a new servoJ command
-    arrival_log: list[float] = field(default_factory=list)  # sim time each servoJ command was read off the socket
+    servo_log: list[float] = field(
+        default_factory=list
+    )  # sim time of every cycle that served a new servoJ command
+    arrival_log: list[float] = field(
+        default_factory=list
+    )  # sim time each servoJ command was read off the socket
     servo_err_max: float = 0.0  # largest |target - q| while servoing, rad
-    output_gaps: list[tuple[float, float]] = field(default_factory=list)  # (sim time, ms) of RTDE output gaps > 20 ms
+    output_gaps: list[tuple[float, float]] = field(
+        default_factory=list
+    )  # (sim time, ms) of RTDE output gaps > 20 ms
 
 
 class _RtdeClient:
@@ -160,8 +170,13 @@ class _RtdeClient:
 class Sim:
     """The simulated controller: state, 500 Hz motion loop and the four servers."""
 
-    def __init__(self, host: str = "127.0.0.1", fault_port: int = FAULT_PORT,
-                 initial_q: list[float] | None = None, din: int = 0):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        fault_port: int = FAULT_PORT,
+        initial_q: list[float] | None = None,
+        din: int = 0,
+    ):
         from planning.robot import UR10E_MAX_ACC, UR10E_MAX_VEL, dh_forward
 
         self.host, self.fault_port = host, fault_port
@@ -177,9 +192,14 @@ class Sim:
         self.stopping = threading.Event()
         self.clients: list[socket.socket] = []
         self.input_owner: dict[str, int] = {}
-        self._tcp_cache: tuple[object, list[float]] = (None, [])  # input field -> id of the connection that set it up
+        self._tcp_cache: tuple[object, list[float]] = (
+            None,
+            [],
+        )  # input field -> id of the connection that set it up
         self.threads: list[threading.Thread] = []
-        self._new_rtde: list[socket.socket] = []  # accepted RTDE connections, for the real-time loop
+        self._new_rtde: list[
+            socket.socket
+        ] = []  # accepted RTDE connections, for the real-time loop
 
     # ------------------------------------------------------------------ clock and state
     def now(self) -> float:
@@ -205,7 +225,9 @@ class Sim:
 
     def _safety_stop(self, mode: int) -> None:
         self.s.safety_mode = mode
-        self.s.fault_log.append((self.now(), "protective stop" if mode == SAFETY_PROTECTIVE_STOP else "emergency stop"))
+        self.s.fault_log.append(
+            (self.now(), "protective stop" if mode == SAFETY_PROTECTIVE_STOP else "emergency stop")
+        )
         self._program_stop("safety stop")
 
     def tcp_pose(self, q: np.ndarray) -> list[float]:
@@ -220,7 +242,11 @@ class Sim:
             axis = r[:, k] + np.eye(3)[k]
             rv = axis / np.linalg.norm(axis) * ang
         else:
-            rv = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) * ang / (2 * np.sin(ang))
+            rv = (
+                np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+                * ang
+                / (2 * np.sin(ang))
+            )
         return [*t[:3, 3].tolist(), *rv.tolist()]
 
     # ------------------------------------------------------------------ motion
@@ -243,7 +269,11 @@ class Sim:
                 direction = err / max(vnorm, 1e-12)
                 speed = float(np.linalg.norm(s.qd))
                 allowed = min(v, np.sqrt(2 * a * vnorm))
-                speed = min(allowed, speed + a * dt) if speed < allowed else max(allowed, speed - a * dt)
+                speed = (
+                    min(allowed, speed + a * dt)
+                    if speed < allowed
+                    else max(allowed, speed - a * dt)
+                )
                 step = min(speed * dt, vnorm)
                 s.q = s.q + direction * step
                 s.qd = direction * (step / dt)
@@ -293,9 +323,18 @@ class Sim:
         import pinocchio as pin
 
         rel = pin.log3(start[:3, :3].T @ goal[:3, :3])  # the rotation, as one axis-angle, slerped
-        self._lin = {"start": start, "goal": goal, "len": float(np.linalg.norm(goal[:3, 3] - start[:3, 3])),
-                     "s": 0.0, "v": 0.0, "speed": speed, "acc": acc, "ik": solve_flange_pose, "rel": rel,
-                     "exp": pin.exp3}
+        self._lin = {
+            "start": start,
+            "goal": goal,
+            "len": float(np.linalg.norm(goal[:3, 3] - start[:3, 3])),
+            "s": 0.0,
+            "v": 0.0,
+            "speed": speed,
+            "acc": acc,
+            "ik": solve_flange_pose,
+            "rel": rel,
+            "exp": pin.exp3,
+        }
         self.s.mode = "movel"
 
     @staticmethod
@@ -416,7 +455,11 @@ class Sim:
                 # not stall): the client's commands may be waiting in the socket, so that time
                 # is not the client's silence and does not count toward the RTDE watchdog
                 s.last_input = min(s.last_input + stalled, self.now())
-            if s.watchdog_hz > 0 and s.runtime_state == RUNTIME_PLAYING and self.now() - s.last_input > 1.0 / s.watchdog_hz:
+            if (
+                s.watchdog_hz > 0
+                and s.runtime_state == RUNTIME_PLAYING
+                and self.now() - s.last_input > 1.0 / s.watchdog_hz
+            ):
                 self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
             self._script()
             self._step(dt)
@@ -440,8 +483,9 @@ class Sim:
             delay = nxt - time.monotonic()
             if delay > 0:
                 try:
-                    rd, wr, _ = select.select([c.sock for c in clients], [c.sock for c in clients if c.wbuf],
-                                              [], delay)
+                    rd, wr, _ = select.select(
+                        [c.sock for c in clients], [c.sock for c in clients if c.wbuf], [], delay
+                    )
                 except (OSError, ValueError):  # a socket closed meanwhile: find it below
                     rd, wr = [c.sock for c in clients], []
                 for c in [c for c in clients if c.sock in rd]:
@@ -450,7 +494,9 @@ class Sim:
                     c.flush()
             else:
                 now = time.monotonic()
-                dt = min(max(now - last, 1e-4), 0.02)  # motion follows the wall clock, even when late
+                dt = min(
+                    max(now - last, 1e-4), 0.02
+                )  # motion follows the wall clock, even when late
                 stalled = now - last - PERIOD_S
                 last = now
                 self._tick(dt, stalled)
@@ -562,9 +608,15 @@ class Sim:
             if low.startswith("load "):
                 return f"Loading program: {cmd[5:]}"
             if low == "programstate":
-                return "PLAYING rtde_control" if s.runtime_state == RUNTIME_PLAYING else "STOPPED <unnamed>"
+                return (
+                    "PLAYING rtde_control"
+                    if s.runtime_state == RUNTIME_PLAYING
+                    else "STOPPED <unnamed>"
+                )
             if low == "running":
-                return f"Program running: {'true' if s.runtime_state == RUNTIME_PLAYING else 'false'}"
+                return (
+                    f"Program running: {'true' if s.runtime_state == RUNTIME_PLAYING else 'false'}"
+                )
             if low == "restart safety":
                 s.safety_mode = SAFETY_NORMAL
                 return "Restarting safety"
@@ -580,7 +632,10 @@ class Sim:
                 return
             buf += chunk
             self.last_script = buf
-            if b"def rtde_control():" in buf and b"\nend" in buf[buf.index(b"def rtde_control():") :]:
+            if (
+                b"def rtde_control():" in buf
+                and b"\nend" in buf[buf.index(b"def rtde_control():") :]
+            ):
                 with self.lock:
                     if self.s.safety_mode == SAFETY_NORMAL:
                         self.s.runtime_state = RUNTIME_PLAYING
@@ -625,11 +680,18 @@ class Sim:
             types = [output_type(n) or "NOT_FOUND" for n in names]
             rid = 1 + len(c.outputs)
             if "NOT_FOUND" in types:
-                log.warning("unknown RTDE outputs: %s", [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"])
+                log.warning(
+                    "unknown RTDE outputs: %s",
+                    [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"],
+                )
                 c.reply(b"O", b"\x00" + ",".join(types).encode())
             else:
                 getters = [self._output_getter(n) for n in names]
-                c.outputs[rid] = (getters, struct.Struct(">HBB" + "".join(FORMATS[t] for t in types)), freq)
+                c.outputs[rid] = (
+                    getters,
+                    struct.Struct(">HBB" + "".join(FORMATS[t] for t in types)),
+                    freq,
+                )
                 c.reply(b"O", bytes([rid]) + ",".join(types).encode())
         elif k == "I":
             names = [n for n in body.decode().split(",") if n]
@@ -637,7 +699,9 @@ class Sim:
             with self.lock:
                 busy = [n for n in names if self.input_owner.get(n, id(c)) != id(c)]
                 if busy and "NOT_FOUND" not in types:
-                    types = ["IN_USE" if n in busy else tp for n, tp in zip(names, types, strict=True)]
+                    types = [
+                        "IN_USE" if n in busy else tp for n, tp in zip(names, types, strict=True)
+                    ]
                     c.reply(b"I", b"\x00" + ",".join(types).encode())
                     return
                 for n in names:
@@ -689,7 +753,11 @@ class Sim:
                     else:
                         flat.append(get())
                 c.write(fmt.pack(fmt.size, ord("U"), rid, *flat))
-        if c.last_sent is not None and 0.02 < now - c.last_sent < 1.0 and now > self.s.freeze_until + 0.01:
+        if (
+            c.last_sent is not None
+            and 0.02 < now - c.last_sent < 1.0
+            and now > self.s.freeze_until + 0.01
+        ):
             with self.lock:
                 self.s.output_gaps.append((self.now(), round((now - c.last_sent) * 1e3, 1)))
                 del self.s.output_gaps[:-50]
@@ -740,9 +808,17 @@ class Sim:
         if name.startswith("output_double_register_"):
             i = int(name.rsplit("_", 1)[1]) % 48
             return False, lambda: s.out_double[i]
-        if name in ("timestamp", "robot_mode", "safety_mode", "safety_status", "runtime_state", "robot_status_bits",
-                    "safety_status_bits", "actual_digital_input_bits", "actual_digital_output_bits") \
-                or name.startswith(("input_int_register_", "input_double_register_")):
+        if name in (
+            "timestamp",
+            "robot_mode",
+            "safety_mode",
+            "safety_status",
+            "runtime_state",
+            "robot_status_bits",
+            "safety_status_bits",
+            "actual_digital_input_bits",
+            "actual_digital_output_bits",
+        ) or name.startswith(("input_int_register_", "input_double_register_")):
             return False, lambda: self._output_value(name)
         const = self._output_value(name)  # the fields the simulator holds constant
         if isinstance(const, list):
@@ -805,8 +881,14 @@ class Sim:
         if name == "actual_robot_voltage":
             return 48.0
         t = output_type(name) or "DOUBLE"
-        zero = {"VECTOR6D": [0.0] * 6, "VECTOR3D": [0.0] * 3, "VECTOR6INT32": [0] * 6, "VECTOR6UINT32": [0] * 6,
-                "DOUBLE": 0.0, "BOOL": False}
+        zero = {
+            "VECTOR6D": [0.0] * 6,
+            "VECTOR3D": [0.0] * 3,
+            "VECTOR6INT32": [0] * 6,
+            "VECTOR6UINT32": [0] * 6,
+            "DOUBLE": 0.0,
+            "BOOL": False,
+        }
         return zero.get(t, 0)
 
     def _faults(self, conn: socket.socket) -> None:
@@ -843,10 +925,17 @@ class Sim:
                 elif w == "state":  # "state brief": without the servo log
                     s = self.s
                     st = {
-                        "t": self.now(), "q": s.q.tolist(), "safety_mode": s.safety_mode,
-                        "runtime_state": s.runtime_state, "dout": s.dout, "din": s.din,
-                        "dout_log": s.dout_log[-200:], "fault_log": s.fault_log[-50:], "servo_count": len(s.servo_log),
-                        "servo_err_max": s.servo_err_max, "output_gaps_ms": s.output_gaps[-50:],
+                        "t": self.now(),
+                        "q": s.q.tolist(),
+                        "safety_mode": s.safety_mode,
+                        "runtime_state": s.runtime_state,
+                        "dout": s.dout,
+                        "din": s.din,
+                        "dout_log": s.dout_log[-200:],
+                        "fault_log": s.fault_log[-50:],
+                        "servo_count": len(s.servo_log),
+                        "servo_err_max": s.servo_err_max,
+                        "output_gaps_ms": s.output_gaps[-50:],
                     }
                     if words[1:] != ["brief"]:
                         st["servo_log"] = s.servo_log[-100000:]
@@ -879,12 +968,18 @@ class Sim:
             pass
 
 
-def main(host: str = "127.0.0.1", fault_port: int = FAULT_PORT, initial_q: list[float] | None = None,
-         din: int = 0) -> int:
+def main(
+    host: str = "127.0.0.1",
+    fault_port: int = FAULT_PORT,
+    initial_q: list[float] | None = None,
+    din: int = 0,
+) -> int:
     # above the driver's 80: the simulator stands in for a controller on its own machine,
     # which the client's threads (ur_rtde's receive threads wake on each package) cannot delay
     if not realtime_priority(90):
-        log.warning("no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load")
+        log.warning(
+            "no real-time priority (needs root or CAP_SYS_NICE): cycle timing may suffer under load"
+        )
     import gc
     import sys
 

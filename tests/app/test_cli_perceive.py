@@ -13,7 +13,9 @@ import numpy as np
 
 
 def uvd(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack) -> None:  # type: ignore[no-untyped-def]
@@ -22,8 +24,15 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
     r = uvd("perceive", str(src), "--prompt", "table", "--out", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
     names = {p.name for p in out.iterdir()}
-    assert names == {"overlay.png", "target_mask.png", "nontarget_mask.png", "target_points.npy",
-                     "nontarget_points.npy", "summary.json", "cleaning_points.csv"}
+    assert names == {
+        "overlay.png",
+        "target_mask.png",
+        "nontarget_mask.png",
+        "target_points.npy",
+        "nontarget_points.npy",
+        "summary.json",
+        "cleaning_points.csv",
+    }
     for m in ("target_mask.png", "nontarget_mask.png"):
         img = cv2.imread(str(out / m), cv2.IMREAD_UNCHANGED)
         assert img.shape == (480, 640) and img.dtype == np.uint8 and set(np.unique(img)) <= {0, 255}
@@ -32,8 +41,12 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
     pts = np.load(out / "target_points.npy")
     assert pts.shape == (s["counts"]["target_points"], 3)
     assert np.load(out / "nontarget_points.npy").shape[0] == s["counts"]["nontarget_points"]
-    assert s["counts"]["target_mask_px"] == int((cv2.imread(str(out / "target_mask.png"), 0) > 0).sum())
-    assert {"detect_target", "encode", "decode_target", "masks", "clouds", "total"} <= set(s["timings_ms"])
+    assert s["counts"]["target_mask_px"] == int(
+        (cv2.imread(str(out / "target_mask.png"), 0) > 0).sum()
+    )
+    assert {"detect_target", "encode", "decode_target", "masks", "clouds", "total"} <= set(
+        s["timings_ms"]
+    )
     assert s["model_files"]["segmenter_encoder"]["sha256"].startswith("18348d14")
     assert s["parameters"]["perception"]["masks"]["target_box_threshold"] == 0.35
     rows = (out / "cleaning_points.csv").read_text().splitlines()
@@ -49,7 +62,9 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
 
 
 def test_perceive_user_errors_are_one_line_exit_2(tmp_path: Path) -> None:
-    r = uvd("perceive", str(tmp_path / "none.pcd"), "--prompt", "table", "--out", str(tmp_path / "o"))
+    r = uvd(
+        "perceive", str(tmp_path / "none.pcd"), "--prompt", "table", "--out", str(tmp_path / "o")
+    )
     assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
     r = uvd("perceive", "x.pcd", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "--prompt" in r.stderr
@@ -60,7 +75,17 @@ def test_missing_model_is_a_clear_error(tmp_path: Path, shared_frame_paths) -> N
     c = tmp_path / "c.yaml"
     c.write_text(f"perception:\n  segmenter:\n    encoder_path: {tmp_path}/nope.onnx\n")
     src = shared_frame_paths["table_scene_mug_stereo_textured.pcd"]
-    r = uvd("perceive", str(src), "--prompt", "table", "--out", str(tmp_path / "o"), "--config", str(c), "--quiet")
+    r = uvd(
+        "perceive",
+        str(src),
+        "--prompt",
+        "table",
+        "--out",
+        str(tmp_path / "o"),
+        "--config",
+        str(c),
+        "--quiet",
+    )
     assert r.returncode == 2 and "encoder model missing" in r.stderr and "make models" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
@@ -81,7 +106,11 @@ def test_bench_selection_json(stack) -> None:  # type: ignore[no-untyped-def]
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
     names = [c["name"] for c in res["cases"]]
-    assert names == ["table_scene_mug_stereo_textured", "milk_cartoon_all_small_clorox", "synthetic_table_1280x720"]
+    assert names == [
+        "table_scene_mug_stereo_textured",
+        "milk_cartoon_all_small_clorox",
+        "synthetic_table_1280x720",
+    ]
     for c in res["cases"]:
         assert c["points_in"] > 100_000 and c["ours_ms"] > 0 and c["open3d_ms"] > 0
         assert c["speedup"] == pytest.approx(c["open3d_ms"] / c["ours_ms"], rel=0.05)

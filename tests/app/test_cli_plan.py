@@ -13,7 +13,9 @@ from app.bench import bench_table_points
 
 
 def uvd(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 def write_points(path: Path, pts: np.ndarray) -> Path:
@@ -28,14 +30,30 @@ def test_plan_writes_trajectory_plan_and_picture(tmp_path: Path) -> None:
     out = tmp_path / "o"
     r = uvd("plan", "--points", str(csv), "--out", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
-    assert {p.name for p in out.iterdir()} == {"trajectory.csv", "plan.json", "plan.png", "dose.png"}
+    assert {p.name for p in out.iterdir()} == {
+        "trajectory.csv",
+        "plan.json",
+        "plan.png",
+        "dose.png",
+    }
     head = (out / "trajectory.csv").read_text().splitlines()[0]
-    assert head == "t," + ",".join(f"q{i}" for i in range(1, 7)) + "," + ",".join(f"qd{i}" for i in range(1, 7)) + ",lamp"
+    assert (
+        head
+        == "t,"
+        + ",".join(f"q{i}" for i in range(1, 7))
+        + ","
+        + ",".join(f"qd{i}" for i in range(1, 7))
+        + ",lamp"
+    )
     tr = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert np.allclose(np.diff(tr[:, 0]), 0.002, atol=1e-4)
     assert set(np.unique(tr[:, 13])) == {0.0, 1.0}
     plan = json.loads((out / "plan.json").read_text())
-    assert plan["robot"] == "ur10e" and len(plan["T_flange_lamp"]) == 16 and plan["standoff_m"] == 0.038
+    assert (
+        plan["robot"] == "ur10e"
+        and len(plan["T_flange_lamp"]) == 16
+        and plan["standoff_m"] == 0.038
+    )
     assert len(plan["waypoints"]) + len(plan["unreachable"]) == len(pts)
     assert plan["ordering"]["method"] == "tsp" and plan["ordering"]["tour_length_m"] > 0
     assert abs(plan["duration_s"] - tr[-1, 0]) < 0.003
@@ -43,8 +61,15 @@ def test_plan_writes_trajectory_plan_and_picture(tmp_path: Path) -> None:
     assert len(w["pose"]) == 16 and w["ik"] == "ok" and len(w["source_point"]) == 3
     assert {"ordering", "ik", "paths_and_timing", "sampling", "dose"} <= set(plan["timings_ms"])
     d = plan["dose"]
-    assert set(d) >= {"required_mJ_cm2", "target_area_m2", "covered_fraction", "overdose_mean", "overdose_max",
-                      "nontarget_max_mJ_cm2", "lower_bound_s"}
+    assert set(d) >= {
+        "required_mJ_cm2",
+        "target_area_m2",
+        "covered_fraction",
+        "overdose_mean",
+        "overdose_max",
+        "nontarget_max_mJ_cm2",
+        "lower_bound_s",
+    }
     assert d["covered_fraction"] >= 0.99 and d["overdose_max"] >= d["overdose_mean"] >= 1.0
     assert d["target_area_m2"] > 0 and 0 < d["lower_bound_s"] <= d["lamp_on_s"]
 
@@ -61,7 +86,11 @@ def test_plan_bad_points_file(tmp_path: Path) -> None:
         bad.write_text(text)
         r = uvd("plan", "--points", str(bad), "--out", str(tmp_path / "o"))
         assert r.returncode == 2, (text, r.stderr)
-        assert msg in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+        assert (
+            msg in r.stderr
+            and "Traceback" not in r.stderr
+            and len(r.stderr.strip().splitlines()) == 1
+        )
     r = uvd("plan", "--points", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "no such points file" in r.stderr
     assert not (tmp_path / "o").exists()
@@ -75,6 +104,8 @@ def test_bench_planning_json() -> None:
     assert res["plan_ms"] > 0 and res["ik_us_per_waypoint"] > 0
     assert res["duration_s"] > 0
     assert all(sp["stop_and_go_s"] > sp["duration_s"] for sp in res["lamp_speeds"])
-    d = res["dose"]  # the benchmark table's dose: the whole table covered, lamp on within 1.5x the bound
+    d = res[
+        "dose"
+    ]  # the benchmark table's dose: the whole table covered, lamp on within 1.5x the bound
     assert d["covered_fraction"] >= 0.99 and d["lamp_on_s"] <= 1.5 * d["lower_bound_s"]
     assert res["tsp_200"]["gap_to_reference_max"] <= 0.03

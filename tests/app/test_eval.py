@@ -13,7 +13,9 @@ from app.evaluate import GroundTruthBoxes, Rendered, judged_pixels, protocol, sc
 
 
 def uvd(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 def test_the_full_protocol_is_the_papers_and_reproducible() -> None:
@@ -24,10 +26,15 @@ def test_the_full_protocol_is_the_papers_and_reproducible() -> None:
     for s in specs:
         by_target.setdefault(s.target, set()).add(s.pose)
         assert len(set(s.objects)) == len(s.objects)
-        assert np.linalg.norm(s.T_base_camera[:3, 3]) <= 1.15  # the wrist camera within the arm's reach
+        assert (
+            np.linalg.norm(s.T_base_camera[:3, 3]) <= 1.15
+        )  # the wrist camera within the arm's reach
     assert len(by_target) == 5 and all(len(p) == 20 for p in by_target.values())
     again = protocol(seed=0)
-    assert all(np.array_equal(a.T_base_camera, b.T_base_camera) and a.objects == b.objects for a, b in zip(specs, again))
+    assert all(
+        np.array_equal(a.T_base_camera, b.T_base_camera) and a.objects == b.objects
+        for a, b in zip(specs, again)
+    )
     other = protocol(seed=1)
     assert any(not np.array_equal(a.T_base_camera, b.T_base_camera) for a, b in zip(specs, other))
     quick = protocol(seed=0, quick=True)
@@ -66,15 +73,19 @@ def test_NT_ignores_a_rim_pixel_but_not_a_lit_object() -> None:
     rim = target | _rect(20, 21, 20, 50)  # the mask one pixel into the phone's edge
     _, _, nt, _ = score(r, rim, rim)
     assert nt == {"phone": True, "glasses": True}
-    lit = target | _rect(28, 32, 30, 34) | _rect(10, 11, 30, 40)  # 16 core pixels of the phone, 10 of the glasses
+    lit = (
+        target | _rect(28, 32, 30, 34) | _rect(10, 11, 30, 40)
+    )  # 16 core pixels of the phone, 10 of the glasses
     _, _, nt_with, nt_without = score(r, target, lit)
     assert nt_with == {"phone": True, "glasses": True}
     assert nt_without == {"phone": False, "glasses": False}
 
 
 def test_ground_truth_boxes_answer_each_pass() -> None:
-    r = _rendered({"seat": _rect(0, 30, 0, 80), "armrests": _rect(40, 45, 0, 10) | _rect(40, 45, 70, 80)},
-                  {"phone": _rect(20, 40, 20, 50), "speck": _rect(0, 2, 0, 2)})
+    r = _rendered(
+        {"seat": _rect(0, 30, 0, 80), "armrests": _rect(40, 45, 0, 10) | _rect(40, 45, 70, 80)},
+        {"phone": _rect(20, 40, 20, 50), "speck": _rect(0, 2, 0, 2)},
+    )
     gt = GroundTruthBoxes(r)
     boxes = sorted(d.box_xyxy for d in gt.detect(None, "x", 0.35, role="target"))  # type: ignore[arg-type]
     assert boxes == [(0.0, 0.0, 80.0, 30.0), (0.0, 40.0, 10.0, 45.0), (70.0, 40.0, 80.0, 45.0)]
@@ -100,7 +111,12 @@ def test_uvd_eval_quick_writes_the_table_and_prints_json(tmp_path: Path, stack) 
     # with boxes from ground truth, segmenter and mask algebra find the tables
     rows = {(x["target"], x["backend"]): x for x in res["rows"]}
     assert rows[("white tabletop", "gt-boxes")]["T"] == 1.0
-    assert {p.name for p in out.iterdir()} == {"table.md", "results.json", "samples_geometric.png", "samples_gt-boxes.png"}
+    assert {p.name for p in out.iterdir()} == {
+        "table.md",
+        "results.json",
+        "samples_geometric.png",
+        "samples_gt-boxes.png",
+    }
     md = (out / "table.md").read_text()
     assert "| **overall** |" in md and "paper" in md
     full = json.loads((out / "results.json").read_text())
@@ -109,7 +125,11 @@ def test_uvd_eval_quick_writes_the_table_and_prints_json(tmp_path: Path, stack) 
 
 def test_uvd_eval_bad_input_is_one_line(tmp_path: Path) -> None:
     r = uvd("eval", "--quick", "--backends", "grounding-dino", "--out", str(tmp_path / "x"))
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "allowed geometric, gt-boxes" in r.stderr
+    assert (
+        r.returncode == 2
+        and r.stderr.count("\n") == 1
+        and "allowed geometric, gt-boxes" in r.stderr
+    )
     f = tmp_path / "file"
     f.write_text("x")
     r = uvd("eval", "--quick", "--out", str(f))
@@ -126,4 +146,8 @@ def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, sta
     sel = [x for x in res["rows"] if x["bench"] == "selection"]
     assert len(sel) == 3
     for x in sel:  # ours and the Open3D reference, side by side, and their ratio
-        assert x["ours"] > 0 and x["alternative"] > 0 and abs(x["ratio"] - x["alternative"] / x["ours"]) < 0.1 * x["ratio"]
+        assert (
+            x["ours"] > 0
+            and x["alternative"] > 0
+            and abs(x["ratio"] - x["alternative"] / x["ours"]) < 0.1 * x["ratio"]
+        )

@@ -21,7 +21,18 @@ import yaml
 
 from app.status import SCHEMA_PATH
 
-ORDER = ["IDLE", "CONNECT", "HOME", "CAPTURE", "PERCEIVE", "SELECT", "PLAN", "EXECUTE", "VERIFY", "DONE"]
+ORDER = [
+    "IDLE",
+    "CONNECT",
+    "HOME",
+    "CAPTURE",
+    "PERCEIVE",
+    "SELECT",
+    "PLAN",
+    "EXECUTE",
+    "VERIFY",
+    "DONE",
+]
 
 
 def free_port() -> int:
@@ -47,10 +58,19 @@ class Router:
         self.events: list[dict[str, Any]] = []
         self.live: list[tuple[float, str, str]] = []
         self._subs = [
-            self.session.declare_subscriber("uvd/*/*/status", lambda s: self._add(self.status, (time.time(), json.loads(s.payload.to_string())))),
-            self.session.declare_subscriber("uvd/*/*/events", lambda s: self._add(self.events, json.loads(s.payload.to_string()))),
+            self.session.declare_subscriber(
+                "uvd/*/*/status",
+                lambda s: self._add(self.status, (time.time(), json.loads(s.payload.to_string()))),
+            ),
+            self.session.declare_subscriber(
+                "uvd/*/*/events",
+                lambda s: self._add(self.events, json.loads(s.payload.to_string())),
+            ),
             self.session.liveliness().declare_subscriber(
-                "uvd/*/*/alive", lambda s: self._add(self.live, (time.time(), str(s.key_expr), str(s.kind))), history=True),
+                "uvd/*/*/alive",
+                lambda s: self._add(self.live, (time.time(), str(s.key_expr), str(s.kind))),
+                history=True,
+            ),
         ]
 
     def _add(self, where: list[Any], item: Any) -> None:
@@ -73,13 +93,25 @@ def router():  # type: ignore[no-untyped-def]
 
 def run_config(tmp_path: Path, router: Router | None, host: str, **over: Any) -> Path:
     cfg: dict[str, Any] = {
-        "run": {"site": "test", "robot_name": "r1", "runs_dir": str(tmp_path / "runs"),
-                "capture": {"look_from_m": [0.45, 0.0, 0.8], "look_at_m": [0.78, 0.0, 0.0]}},
+        "run": {
+            "site": "test",
+            "robot_name": "r1",
+            "runs_dir": str(tmp_path / "runs"),
+            "capture": {"look_from_m": [0.45, 0.0, 0.8], "look_at_m": [0.78, 0.0, 0.0]},
+        },
         "robot": {"interlock_input": 0},
-        "sim": {"host": host, "scene": {"table_size_m": [0.45, 0.55], "table_center_m": [0.78, 0.0]}},
-        "status": {"enabled": router is not None,
-                   "zenoh": {"mode": "client", "multicast_scouting": False,
-                             "connect": [router.endpoint()] if router else []}},
+        "sim": {
+            "host": host,
+            "scene": {"table_size_m": [0.45, 0.55], "table_center_m": [0.78, 0.0]},
+        },
+        "status": {
+            "enabled": router is not None,
+            "zenoh": {
+                "mode": "client",
+                "multicast_scouting": False,
+                "connect": [router.endpoint()] if router else [],
+            },
+        },
     }
     for k, v in over.items():
         cfg.setdefault(k, {}).update(v)
@@ -89,7 +121,9 @@ def run_config(tmp_path: Path, router: Router | None, host: str, **over: Any) ->
 
 
 def uvd(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def validator():  # type: ignore[no-untyped-def]
@@ -100,13 +134,28 @@ def validator():  # type: ignore[no-untyped-def]
 
 def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) -> None:
     cfg = run_config(tmp_path, router, "127.0.0.21")
-    proc = subprocess.Popen([sys.executable, "-m", "app", "run", "--config", str(cfg), "--dry-run"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app", "run", "--config", str(cfg), "--dry-run"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     # while it runs: the run's summary answers a query, and the monitor lists the robot
     summary, monitor = None, None
     mon_cfg = tmp_path / "monitor.yaml"
-    mon_cfg.write_text(yaml.safe_dump({"status": {"zenoh": {"mode": "client", "multicast_scouting": False,
-                                                             "connect": [router.endpoint()]}}}))
+    mon_cfg.write_text(
+        yaml.safe_dump(
+            {
+                "status": {
+                    "zenoh": {
+                        "mode": "client",
+                        "multicast_scouting": False,
+                        "connect": [router.endpoint()],
+                    }
+                }
+            }
+        )
+    )
     deadline = time.time() + 200
     while time.time() < deadline and proc.poll() is None:
         with router.lock:
@@ -114,7 +163,9 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
         if executing and summary is None:
             replies = list(router.session.get("uvd/test/r1/run", timeout=5.0))
             summary = json.loads(replies[0].ok.payload.to_string())
-            mon = uvd("monitor", "--once", "--json", "--wait", "1.5", "--config", str(mon_cfg), timeout=60)
+            mon = uvd(
+                "monitor", "--once", "--json", "--wait", "1.5", "--config", str(mon_cfg), timeout=60
+            )
             assert mon.returncode == 0, mon.stderr
             monitor = json.loads(mon.stdout.strip().splitlines()[-1])
         time.sleep(0.1)
@@ -153,7 +204,9 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
     assert any(m["lamp"] for _, m in status if m["state"] == "EXECUTE")
     assert not any(m["lamp"] for _, m in status if m["state"] != "EXECUTE")
     # the queryable answered during the run; the monitor saw the robot online in EXECUTE
-    assert summary is not None and summary["state"] == "EXECUTE" and summary["run_dir"] == str(run_dir)
+    assert (
+        summary is not None and summary["state"] == "EXECUTE" and summary["run_dir"] == str(run_dir)
+    )
     v.validate(summary)
     assert monitor is not None
     (robot,) = [r for r in monitor["robots"] if r["robot"] == "r1"]
@@ -165,8 +218,16 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
     assert kinds[0][0].endswith("PUT") and kinds[-1][0].endswith("DELETE")
     assert kinds[-1][1] - t_exit < 2.0
     # the run folder: outputs of every stage, a job record, the lamp off at the end
-    for f in ("capture/color.png", "perception/overlay.png", "perception/cleaning_points.csv", "plan/plan.json",
-              "plan/trajectory.npz", "log.txt", "config.yaml", "simulator.json"):
+    for f in (
+        "capture/color.png",
+        "perception/overlay.png",
+        "perception/cleaning_points.csv",
+        "plan/plan.json",
+        "plan/trajectory.npz",
+        "log.txt",
+        "config.yaml",
+        "simulator.json",
+    ):
         assert (run_dir / f).is_file(), f
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0
@@ -176,16 +237,24 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
     # (a small scene cut up by its objects: samples beside the stroke ends next to the buffer
     # zone stay short of D, 96% measured; the benchmark table reaches 99.96%)
     assert dose["covered_fraction"] >= 0.9 and dose["lamp_on_s"] >= dose["lower_bound_s"] > 0
-    assert (run_dir / "plan" / "dose.png").is_file() and "UV dose" in (run_dir / "report.html").read_text()
+    assert (run_dir / "plan" / "dose.png").is_file() and "UV dose" in (
+        run_dir / "report.html"
+    ).read_text()
     assert "dose (plan):" in out
     meta = json.loads((run_dir / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] > 0
     jobs = uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json", timeout=60)
     (job,) = json.loads(jobs.stdout)
-    assert job["run_id"] == run_dir.name and job["outcome"] == "DONE" and job["points_done"] == meta["points_done"]
+    assert (
+        job["run_id"] == run_dir.name
+        and job["outcome"] == "DONE"
+        and job["points_done"] == meta["points_done"]
+    )
 
 
-def test_protective_stop_faults_with_lamp_off_and_resume_completes(tmp_path: Path, router: Router) -> None:
+def test_protective_stop_faults_with_lamp_off_and_resume_completes(
+    tmp_path: Path, router: Router
+) -> None:
     cfg = run_config(tmp_path, router, "127.0.0.22")
     r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", "protective-stop@0.5")
     assert r.returncode == 3, r.stdout + r.stderr
@@ -228,7 +297,9 @@ def test_protective_stop_faults_with_lamp_off_and_resume_completes(tmp_path: Pat
     # the resumed run skipped capture and perception, and went straight to planning
     trans = meta2["history"][-1]["transitions"]
     assert [t["dst"] for t in trans] == ["CONNECT", "PLAN", "EXECUTE", "VERIFY", "DONE"]
-    jobs = json.loads(uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json", timeout=60).stdout)
+    jobs = json.loads(
+        uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json", timeout=60).stdout
+    )
     assert jobs[0]["outcome"] == "DONE" and jobs[0]["attempts"] == 2
 
 
@@ -241,36 +312,54 @@ def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) 
     run_dir = Path(r.stdout.strip().splitlines()[-1])
     meta = json.loads((run_dir / "run.json").read_text())
     assert meta["outcome"] == "FAULT"
-    expected = {"estop": {"estop"}, "interlock": {"interlock"}, "disconnect": {"disconnect", "program-stopped", "stale-state"}}
+    expected = {
+        "estop": {"estop"},
+        "interlock": {"interlock"},
+        "disconnect": {"disconnect", "program-stopped", "stale-state"},
+    }
     assert meta["faults"][0]["kind"] in expected[kind], meta["faults"]
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--inject", "protective-stop@0.5"], "dry runs only"),
-    (["--dry-run", "--inject", "meteor@0.5"], "unknown fault 'meteor'"),
-    (["--dry-run", "--inject", "estop@1.5"], "between 0 and 1"),
-    (["--dry-run", "--inject", "estop@half"], "must be a number"),
-    ([], "'simulated' is for dry runs"),
-])
-def test_bad_run_arguments_are_one_line_errors(tmp_path: Path, args: list[str], needle: str) -> None:
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--inject", "protective-stop@0.5"], "dry runs only"),
+        (["--dry-run", "--inject", "meteor@0.5"], "unknown fault 'meteor'"),
+        (["--dry-run", "--inject", "estop@1.5"], "between 0 and 1"),
+        (["--dry-run", "--inject", "estop@half"], "must be a number"),
+        ([], "'simulated' is for dry runs"),
+    ],
+)
+def test_bad_run_arguments_are_one_line_errors(
+    tmp_path: Path, args: list[str], needle: str
+) -> None:
     cfg = run_config(tmp_path, None, "127.0.0.26")
     r = uvd("run", "--config", str(cfg), *args, timeout=60)
     assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr and "Traceback" not in r.stderr
+    assert (
+        len(r.stderr.strip().splitlines()) == 1
+        and needle in r.stderr
+        and "Traceback" not in r.stderr
+    )
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
-@pytest.mark.parametrize("over, needle", [
-    ({"run": {"site": "ward 3/a"}}, "run.site"),
-    ({"run": {"speed": 3}}, "run.speed: unknown key"),
-    ({"sim": {"host": "10.0.0.5"}}, "loopback"),
-    ({"status": {"rate_hz": 2}}, "status.rate_hz"),
-    ({"camera": {"width": 800}}, "camera.height"),
-    ({"robot": {"lamp_output": 9}}, "robot.lamp_output"),
-])
-def test_bad_configs_exit_2_with_one_line(tmp_path: Path, over: dict[str, Any], needle: str) -> None:
+@pytest.mark.parametrize(
+    "over, needle",
+    [
+        ({"run": {"site": "ward 3/a"}}, "run.site"),
+        ({"run": {"speed": 3}}, "run.speed: unknown key"),
+        ({"sim": {"host": "10.0.0.5"}}, "loopback"),
+        ({"status": {"rate_hz": 2}}, "status.rate_hz"),
+        ({"camera": {"width": 800}}, "camera.height"),
+        ({"robot": {"lamp_output": 9}}, "robot.lamp_output"),
+    ],
+)
+def test_bad_configs_exit_2_with_one_line(
+    tmp_path: Path, over: dict[str, Any], needle: str
+) -> None:
     cfg = run_config(tmp_path, None, "127.0.0.26", **over)
     r = uvd("run", "--config", str(cfg), "--dry-run", timeout=60)
     assert r.returncode == 2, r.stderr
@@ -279,7 +368,9 @@ def test_bad_configs_exit_2_with_one_line(tmp_path: Path, over: dict[str, Any], 
 
 def test_resume_needs_a_run_folder(tmp_path: Path) -> None:
     r = uvd("run", "--resume", str(tmp_path), timeout=60)
-    assert r.returncode == 2 and "run folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert (
+        r.returncode == 2 and "run folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    )
     r = uvd("run", timeout=60)
     assert r.returncode == 2 and "--config" in r.stderr
 
@@ -294,8 +385,13 @@ def test_shipped_configs_load_and_their_capture_pose_is_reachable(name: str) -> 
     arm = build_arm(cfg.planning)
     world = build_world(arm, cfg.planning, None)
     assert not world.in_collision(np.asarray(cfg.planning.home_q))
-    q = capture_configuration(arm, world, cfg.run.capture.look_from_m, cfg.run.capture.look_at_m,
-                              np.asarray(cfg.planning.home_q))
+    q = capture_configuration(
+        arm,
+        world,
+        cfg.run.capture.look_from_m,
+        cfg.run.capture.look_at_m,
+        np.asarray(cfg.planning.home_q),
+    )
     cam = arm.pose(q, "camera")
     assert np.allclose(cam[:3, 3], cfg.run.capture.look_from_m, atol=1e-5)
     look = np.asarray(cfg.run.capture.look_at_m) - cam[:3, 3]

@@ -14,8 +14,13 @@ from uvd.frame import CameraIntrinsics, RgbdFrame
 
 def test_pcd_intrinsics_recovered_by_least_squares(frames) -> None:  # type: ignore[no-untyped-def]
     carpet = frames["milk_cartoon_all_small_clorox"].intrinsics
-    assert carpet.fx == pytest.approx(525.0, abs=0.01) and carpet.fy == pytest.approx(525.0, abs=0.01)
-    assert (carpet.cx, carpet.cy) == (pytest.approx(319.5, abs=0.01), pytest.approx(239.5, abs=0.01))
+    assert carpet.fx == pytest.approx(525.0, abs=0.01) and carpet.fy == pytest.approx(
+        525.0, abs=0.01
+    )
+    assert (carpet.cx, carpet.cy) == (
+        pytest.approx(319.5, abs=0.01),
+        pytest.approx(239.5, abs=0.01),
+    )
     mug = frames["table_scene_mug_stereo_textured"].intrinsics
     assert mug.fx == pytest.approx(964.4, abs=0.5) and mug.cx == pytest.approx(319.8, abs=0.5)
     assert mug.cy == pytest.approx(223.4, abs=0.5)
@@ -52,12 +57,18 @@ def test_folder_round_trip(tmp_path: Path, frames) -> None:  # type: ignore[no-u
     assert np.allclose(h.T_base_camera, T)  # type: ignore[arg-type]
 
 
-def _folder(tmp: Path, w: int = 8, h: int = 6, depth: np.ndarray | None = None, meta: dict | None = None) -> Path:
+def _folder(
+    tmp: Path, w: int = 8, h: int = 6, depth: np.ndarray | None = None, meta: dict | None = None
+) -> Path:
     d = tmp / "f"
     d.mkdir(exist_ok=True)
     cv2.imwrite(str(d / "color.png"), np.zeros((h, w, 3), np.uint8))
-    cv2.imwrite(str(d / "depth.png"), depth if depth is not None else np.full((h, w), 1000, np.uint16))
-    (d / "intrinsics.json").write_text(json.dumps(meta or {"fx": 5, "fy": 5, "cx": 4, "cy": 3, "depth_scale": 0.001}))
+    cv2.imwrite(
+        str(d / "depth.png"), depth if depth is not None else np.full((h, w), 1000, np.uint16)
+    )
+    (d / "intrinsics.json").write_text(
+        json.dumps(meta or {"fx": 5, "fy": 5, "cx": 4, "cy": 3, "depth_scale": 0.001})
+    )
     return d
 
 
@@ -125,7 +136,9 @@ def test_frame_type_validates() -> None:
     with pytest.raises(FrameError, match="no valid depth"):
         RgbdFrame(np.zeros((3, 4, 3), np.uint8), np.full((3, 4), np.nan, np.float32), k)
     with pytest.raises(FrameError, match="4x4"):
-        RgbdFrame(np.zeros((3, 4, 3), np.uint8), np.ones((3, 4), np.float32), k, T_base_camera=np.eye(3))
+        RgbdFrame(
+            np.zeros((3, 4, 3), np.uint8), np.ones((3, 4), np.float32), k, T_base_camera=np.eye(3)
+        )
     f = RgbdFrame(np.zeros((3, 4, 3), np.uint8), np.ones((3, 4), np.float32), k)
     with pytest.raises(ValueError):
         f.depth_m[0, 0] = 2.0  # frames are immutable

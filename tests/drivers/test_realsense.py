@@ -25,9 +25,22 @@ def record(path: Path, frames: int = 5) -> None:
     intr.width, intr.height, intr.ppx, intr.ppy, intr.fx, intr.fy = W, H, 318.0, 242.0, 615.0, 616.0
     intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
     profiles = []
-    for sensor, kind, fmt, bpp, uid in ((depth_s, rs.stream.depth, rs.format.z16, 2, 0), (color_s, rs.stream.color, rs.format.rgb8, 3, 1)):
+    for sensor, kind, fmt, bpp, uid in (
+        (depth_s, rs.stream.depth, rs.format.z16, 2, 0),
+        (color_s, rs.stream.color, rs.format.rgb8, 3, 1),
+    ):
         vs = rs.video_stream()
-        vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt, vs.intrinsics = kind, 0, uid, W, H, 30, bpp, fmt, intr
+        vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt, vs.intrinsics = (
+            kind,
+            0,
+            uid,
+            W,
+            H,
+            30,
+            bpp,
+            fmt,
+            intr,
+        )
         profiles.append(sensor.add_video_stream(vs))
     depth_s.add_read_only_option(rs.option.depth_units, 0.001)
     sd.register_info(rs.camera_info.name, "Intel RealSense D435I")
@@ -43,10 +56,17 @@ def record(path: Path, frames: int = 5) -> None:
     color = np.zeros((H, W, 3), np.uint8)
     color[..., 0] = 200
     for k in range(frames):
-        for sensor, prof, data, bpp in ((depth_s, profiles[0], depth, 2), (color_s, profiles[1], color, 3)):
+        for sensor, prof, data, bpp in (
+            (depth_s, profiles[0], depth, 2),
+            (color_s, profiles[1], color, 3),
+        ):
             f = rs.software_video_frame()
             f.pixels, f.bpp, f.stride, f.timestamp = data, bpp, bpp * W, k * 1000.0 / 30
-            f.domain, f.frame_number, f.profile = rs.timestamp_domain.hardware_clock, k, prof.as_video_stream_profile()
+            f.domain, f.frame_number, f.profile = (
+                rs.timestamp_domain.hardware_clock,
+                k,
+                prof.as_video_stream_profile(),
+            )
             sensor.on_video_frame(f)
         time.sleep(0.01)
     for s in sensors:
@@ -58,7 +78,9 @@ def record(path: Path, frames: int = 5) -> None:
 def test_playback_gives_aligned_frames(tmp_path: Path) -> None:
     path = tmp_path / "d435.db3"
     record(path)
-    cam = RealSenseCamera(RealSenseConfig(recording=str(path), filters=("spatial",)), T_base_camera=np.eye(4))
+    cam = RealSenseCamera(
+        RealSenseConfig(recording=str(path), filters=("spatial",)), T_base_camera=np.eye(4)
+    )
     cam.connect()
     f = cam.capture()
     cam.disconnect()

@@ -18,8 +18,11 @@ def test_every_target_renders_its_surface_and_objects_in_view(name: str) -> None
     objs = place_objects(t, list(t.objects[:3]), rng)
     assert [o.label for o in objs] == [OBJECT0, OBJECT0 + 1, OBJECT0 + 2]
     la = np.asarray(t.look_at)
-    cam = SimulatedCamera(scene=[*t.parts, *objs], T_base_camera=look_at(tuple(la + [-0.45, 0.05, 0.5]), tuple(la)),
-                          noise=False)
+    cam = SimulatedCamera(
+        scene=[*t.parts, *objs],
+        T_base_camera=look_at(tuple(la + [-0.45, 0.05, 0.5]), tuple(la)),
+        noise=False,
+    )
     cam.capture()
     inst, labels = cam.last_instances, cam.last_labels
     assert inst is not None and labels is not None
@@ -32,7 +35,9 @@ def test_every_target_renders_its_surface_and_objects_in_view(name: str) -> None
 def test_objects_rest_on_their_support_without_overlapping() -> None:
     t = TARGETS["white tabletop"]()
     for seed in range(5):
-        objs = place_objects(t, ["thick black book", "tissue pack", "mobile phone"], np.random.default_rng(seed))
+        objs = place_objects(
+            t, ["thick black book", "tissue pack", "mobile phone"], np.random.default_rng(seed)
+        )
         for o in objs:
             assert abs(o.vertices[:, 2].min() - 0.0) < 1e-6  # on the table top (z = 0)
         c = [o.vertices[:, :2].mean(axis=0) for o in objs]

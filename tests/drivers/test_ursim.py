@@ -34,12 +34,16 @@ def test_unmodified_ur_rtde_interfaces_work(sim) -> None:  # type: ignore[no-unt
     from pathlib import Path
 
     probe = Path(__file__).with_name("ur_rtde_probe.py")
-    r = subprocess.run([sys.executable, str(probe), HOST], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, str(probe), HOST], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["dash_connected"] and "RUNNING" in out["robotmode"]
     t = dh_forward(np.array(out["q"]))
-    assert np.allclose(out["tcp"][:3], [-t[0, 3], -t[1, 3], t[2, 3]], atol=1e-9)  # UR's base: DH turned by pi
+    assert np.allclose(
+        out["tcp"][:3], [-t[0, 3], -t[1, 3], t[2, 3]], atol=1e-9
+    )  # UR's base: DH turned by pi
     assert out["robot_mode"] == 7 and out["safety_mode"] == 1
     assert out["dout3"] and out["din1"] and out["program_running"]
     assert out["movej_ok"] and out["movej_error"] < 1e-4
@@ -59,7 +63,9 @@ def test_stream_and_lamp_schedule(sim) -> None:  # type: ignore[no-untyped-def]
     q = q0 + np.outer(0.1 * np.sin(2 * t), [1, 0, 0, 0, 0, 0])
     lamp = (t > 0.5) & (t < 1.5)
     res = arm.execute(t, q, lamp)
-    assert res.cycles == len(t) and res.t_reached == pytest.approx(t[-1])  # periods: uvd bench streaming
+    assert res.cycles == len(t) and res.t_reached == pytest.approx(
+        t[-1]
+    )  # periods: uvd bench streaming
     log = sim.state()["dout_log"]
     ons = [e for e in log if e[1] & 1]
     offs = [e for e in log if not e[1] & 1 and e[0] > ons[0][0]]
@@ -69,8 +75,13 @@ def test_stream_and_lamp_schedule(sim) -> None:  # type: ignore[no-untyped-def]
 
 @pytest.mark.parametrize(
     ("fault", "kind"),
-    [("protective_stop", "protective-stop"), ("estop", "estop"), (f"di {INTERLOCK} 0", "interlock"),
-     ("drop", "disconnect"), ("freeze 200", "stale-state")],
+    [
+        ("protective_stop", "protective-stop"),
+        ("estop", "estop"),
+        (f"di {INTERLOCK} 0", "interlock"),
+        ("drop", "disconnect"),
+        ("freeze 200", "stale-state"),
+    ],
 )
 def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None:  # type: ignore[no-untyped-def]
     arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
@@ -90,8 +101,13 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
         assert e.value.kind == kind
     assert 0.0 < e.value.t_reached < 3.0
     st = sim.state()
-    label = {"protective-stop": "protective stop", "estop": "emergency stop", "interlock": f"digital input {INTERLOCK} = 0",
-             "disconnect": "connections dropped", "stale-state": "output frozen"}[kind]
+    label = {
+        "protective-stop": "protective stop",
+        "estop": "emergency stop",
+        "interlock": f"digital input {INTERLOCK} = 0",
+        "disconnect": "connections dropped",
+        "stale-state": "output frozen",
+    }[kind]
     t_fault = [f[0] for f in st["fault_log"] if f[1] == label][-1]
     # a lost link: the 25 Hz script watchdog; frozen state: the driver's 50 ms stale-state guard
     limit = 0.010 + {"disconnect": 0.042, "stale-state": 0.052}.get(kind, 0.0)
@@ -107,8 +123,23 @@ def test_bench_streaming_json() -> None:
     import sys
 
     # the JSON contract; the figures under load are the benchmark's business, not a test's
-    r = subprocess.run([sys.executable, "-m", "app", "bench", "streaming", "--json", "--runs", "1", "--load", "none"],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "bench",
+            "streaming",
+            "--json",
+            "--runs",
+            "1",
+            "--load",
+            "none",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
     # servoJ commands as the simulator's 500 Hz loop saw them (one per loop tick while servoing)
@@ -131,7 +162,9 @@ def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:  
     def package(kind: bytes, body: bytes) -> bytes:
         return struct.pack(">HB", 3 + len(body), kind[0]) + body
 
-    raw.sendall(package(b"O", struct.pack(">d", 500.0) + b"timestamp,actual_q,actual_qd,actual_TCP_pose"))
+    raw.sendall(
+        package(b"O", struct.pack(">d", 500.0) + b"timestamp,actual_q,actual_qd,actual_TCP_pose")
+    )
     raw.sendall(package(b"S", b""))
     try:
         arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
@@ -146,7 +179,9 @@ def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:  
         raw.close()
     assert res.cycles == len(t)
     # every command was read off the socket once, and served by one controller cycle
-    assert len(st["arrival_log"]) >= len(t) and abs(len(st["servo_log"]) - len(st["arrival_log"])) < 50
+    assert (
+        len(st["arrival_log"]) >= len(t) and abs(len(st["servo_log"]) - len(st["arrival_log"])) < 50
+    )
 
 
 def test_reconnect_after_a_controller_restart() -> None:

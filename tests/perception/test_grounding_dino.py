@@ -25,7 +25,13 @@ WORDS = {"white": 2000, "table": 2001, "string": 2002, "access": 2003, "##ories"
 
 def write_vocab(path: Path) -> None:
     vocab = [f"[unused{i}]" for i in range(2100)]
-    vocab[0], vocab[100], vocab[101], vocab[102], vocab[103] = "[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"
+    vocab[0], vocab[100], vocab[101], vocab[102], vocab[103] = (
+        "[PAD]",
+        "[UNK]",
+        "[CLS]",
+        "[SEP]",
+        "[MASK]",
+    )
     vocab[1012] = "."
     for w, i in WORDS.items():
         vocab[i] = w
@@ -117,7 +123,8 @@ def detector(tmp_path_factory) -> GroundingDinoDetector:  # type: ignore[no-unty
 def frame() -> RgbdFrame:
     rng = np.random.default_rng(0)
     return RgbdFrame(
-        rng.integers(0, 255, (480, 640, 3), dtype=np.uint8), np.ones((480, 640), np.float32),
+        rng.integers(0, 255, (480, 640, 3), dtype=np.uint8),
+        np.ones((480, 640), np.float32),
         CameraIntrinsics(500, 500, 320, 240, 640, 480),
     )
 
@@ -130,7 +137,9 @@ def test_tokens_are_wordpiece_with_cls_sep_and_dot(detector: GroundingDinoDetect
     assert t.ids.tolist() == [[101, 2003, 2004, 1012, 102]]
 
 
-def test_target_pass_scores_boxes_and_thresholds(detector: GroundingDinoDetector, frame: RgbdFrame) -> None:
+def test_target_pass_scores_boxes_and_thresholds(
+    detector: GroundingDinoDetector, frame: RgbdFrame
+) -> None:
     dets = detector.detect(frame, "white table", 0.35)
     assert [round(d.score, 3) for d in dets] == [round(1 / (1 + np.exp(-3.0)), 3), 0.5]
     assert dets[0].box_xyxy == pytest.approx((160.0, 120.0, 480.0, 360.0))
@@ -138,7 +147,9 @@ def test_target_pass_scores_boxes_and_thresholds(detector: GroundingDinoDetector
     assert all(d.phrase == "white table" for d in dets)
 
 
-def test_fine_phrases_one_per_pass_with_text_threshold(detector: GroundingDinoDetector, frame: RgbdFrame) -> None:
+def test_fine_phrases_one_per_pass_with_text_threshold(
+    detector: GroundingDinoDetector, frame: RgbdFrame
+) -> None:
     s = detector.detect(frame, "string", 0.2)
     assert len(s) == 1 and s[0].score == pytest.approx(1 / (1 + np.exp(-1.0)))
     assert s[0].box_xyxy == pytest.approx((448.0, 336.0, 640.0, 480.0))  # clipped at the border

@@ -77,7 +77,9 @@ def test_nontarget_is_inverse_or_fine_and_target_excludes_it() -> None:
     assert np.array_equal(ms.nontarget, ms.inverse_eroded | cup)
     assert not (ms.target & cup).any()
     assert np.array_equal(ms.target, ms.target_eroded & ~ms.nontarget)
-    paper = combine_masks((H, W), [table], [0.9], [cup], [0.5], MaskConfig(subtract_nontarget=False))
+    paper = combine_masks(
+        (H, W), [table], [0.9], [cup], [0.5], MaskConfig(subtract_nontarget=False)
+    )
     assert np.array_equal(paper.target, paper.target_eroded)  # "without NTM"
 
 

@@ -22,10 +22,17 @@ def run_kiosk(color_outliers: bool = True):  # type: ignore[no-untyped-def]
     if not color_outliers:
         g = cfg.perception.detector.geometric.model_copy(update={"color_outliers": False})
         det = cfg.perception.detector.model_copy(update={"geometric": g})
-        cfg = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"detector": det})})
+        cfg = cfg.model_copy(
+            update={"perception": cfg.perception.model_copy(update={"detector": det})}
+        )
     arm = build_arm(cfg.planning)
-    q = capture_configuration(arm, build_world(arm, cfg.planning, None), cfg.run.capture.look_from_m,
-                              cfg.run.capture.look_at_m, np.asarray(cfg.planning.home_q))
+    q = capture_configuration(
+        arm,
+        build_world(arm, cfg.planning, None),
+        cfg.run.capture.look_from_m,
+        cfg.run.capture.look_at_m,
+        np.asarray(cfg.planning.home_q),
+    )
     cam = SimCameraSource(cfg)
     frame = cam.capture(arm.pose(q, "camera"))
     labels = cam.cam.last_labels

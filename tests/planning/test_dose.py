@@ -17,7 +17,9 @@ def facing_down(x: float, y: float, z: float, tilt_rad: float = 0.0) -> np.ndarr
     """A lamp pose at (x, y, z) shining down (-z), tilted about y."""
     c, s = np.cos(tilt_rad), np.sin(tilt_rad)
     pose = np.eye(4)
-    pose[:3, :3] = np.array([[c, 0, -s], [0, -1, 0], [-s, 0, -c]])  # columns: x, y, z (z down, tilted)
+    pose[:3, :3] = np.array(
+        [[c, 0, -s], [0, -1, 0], [-s, 0, -c]]
+    )  # columns: x, y, z (z down, tilted)
     pose[:3, 3] = (x, y, z)
     return pose
 
@@ -48,9 +50,20 @@ def test_far_point_is_inverse_square_with_both_cosines(rho: float, tilt_deg: flo
     assert LAMP.irradiance(p, UP, pose)[0] == pytest.approx(expected, rel=5e-3)
 
 
-@pytest.mark.parametrize("h, rho, tilt_deg", [(0.038, 0.0, 0), (0.038, 0.05, 0), (0.025, 0.09, 0), (0.038, 0.05, 10),
-                                              (0.05, 0.03, 20), (0.2, 0.15, 15)])
-def test_closed_form_light_vector_equals_the_quadrature(h: float, rho: float, tilt_deg: float) -> None:
+@pytest.mark.parametrize(
+    "h, rho, tilt_deg",
+    [
+        (0.038, 0.0, 0),
+        (0.038, 0.05, 0),
+        (0.025, 0.09, 0),
+        (0.038, 0.05, 10),
+        (0.05, 0.03, 20),
+        (0.2, 0.15, 15),
+    ],
+)
+def test_closed_form_light_vector_equals_the_quadrature(
+    h: float, rho: float, tilt_deg: float
+) -> None:
     t = np.radians(tilt_deg)
     n = np.array([[np.sin(t), 0.0, np.cos(t)]])  # a tilted surface
     p = np.array([[rho, 0.0, 0.0]])
@@ -113,11 +126,17 @@ def test_plan_delivers_the_dose_on_a_small_table() -> None:
     assert s["target_area_m2"] == pytest.approx(len(pts) * 0.07**2, rel=0.05)
     assert s["nontarget_max_mJ_cm2"] == 0.0
     # a stronger lamp gets there faster; without the dose model the speed cap alone times it
-    strong = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
-                  cfg.model_copy(update={"dose": DoseConfig(irradiance_mW_cm2=8.0)}))
+    strong = plan(
+        pts,
+        np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
+        cfg.model_copy(update={"dose": DoseConfig(irradiance_mW_cm2=8.0)}),
+    )
     assert strong.dose.lamp_on_s < 0.8 * p.dose.lamp_on_s and strong.dose.covered_fraction >= 0.99
-    off = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
-               cfg.model_copy(update={"dose": DoseConfig(enabled=False)}))
+    off = plan(
+        pts,
+        np.tile([0.0, 0.0, 1.0], (len(pts), 1)),
+        cfg.model_copy(update={"dose": DoseConfig(enabled=False)}),
+    )
     assert off.dose is None
     # the stop-and-go baseline with the same dose goal: its one dwell per waypoint, lamp at
     # rest, doses at least the share of the table this plan doses, and a shorter one does not
@@ -125,7 +144,9 @@ def test_plan_delivers_the_dose_on_a_small_table() -> None:
     from planning.planner import stop_and_go_dose_duration
 
     sg = stop_and_go_dose_duration(p, cfg)
-    lamp = LampModel.from_reference(cfg.lamp_diameter_m, cfg.dose.irradiance_mW_cm2, cfg.dose.reference_distance_m)
+    lamp = LampModel.from_reference(
+        cfg.lamp_diameter_m, cfg.dose.irradiance_mW_cm2, cfg.dose.reference_distance_m
+    )
     poses = p.arm.poses(np.array([w.q for w in p.waypoints]), "lamp")
     r = p.dose.reachable
 
@@ -135,7 +156,9 @@ def test_plan_delivers_the_dose_on_a_small_table() -> None:
 
     assert covered(sg["dwell_s"]) >= p.dose.covered_fraction - 1e-9
     assert covered(0.95 * sg["dwell_s"]) < p.dose.covered_fraction
-    assert sg["duration_s"] == pytest.approx(sg["hops_s"] + len(p.waypoints) * sg["dwell_s"] + p.transition_s)
+    assert sg["duration_s"] == pytest.approx(
+        sg["hops_s"] + len(p.waypoints) * sg["dwell_s"] + p.transition_s
+    )
     with pytest.raises(PlanningError):
         stop_and_go_dose_duration(off, cfg)
 
@@ -156,7 +179,11 @@ def test_the_compiled_dose_map_equals_the_numpy_one() -> None:
         t = k / 400
         pose = np.eye(4)
         tilt = np.radians(rng.uniform(-20, 20)) if k % 50 else np.pi  # every 50th faces up, away
-        pose[:3, :3] = [[1, 0, 0], [0, np.cos(tilt + np.pi), -np.sin(tilt + np.pi)], [0, np.sin(tilt + np.pi), np.cos(tilt + np.pi)]]
+        pose[:3, :3] = [
+            [1, 0, 0],
+            [0, np.cos(tilt + np.pi), -np.sin(tilt + np.pi)],
+            [0, np.sin(tilt + np.pi), np.cos(tilt + np.pi)],
+        ]
         pose[:3, 3] = [0.6 * np.sin(2 * np.pi * t), -0.45 + 0.9 * t, 0.038 + 0.02 * rng.random()]
         poses.append(pose)
     poses = np.array(poses)
@@ -190,11 +217,15 @@ def test_the_dose_matrix_splits_the_dose_map_by_group() -> None:
     cols, vals, lost = dose_matrix(pts, nrm, c, ez, dt, g0, g1, f, *args, 64)
     assert lost == 0 and (cols >= -1).all()
     # every row sums to the dose map; each group's column is the map of its share of the poses
-    assert np.allclose(vals.sum(axis=1), dose_from_poses(pts, nrm, c, ez, dt, *args), rtol=1e-12, atol=1e-12)
+    assert np.allclose(
+        vals.sum(axis=1), dose_from_poses(pts, nrm, c, ez, dt, *args), rtol=1e-12, atol=1e-12
+    )
     for g in (0, 7, 39):
         share = dt * ((1 - f) * (g0 == g) + f * (g1 == g))
         col = np.where(cols == g, vals, 0.0).sum(axis=1)
-        assert np.allclose(col, dose_from_poses(pts, nrm, c, ez, share, *args), rtol=1e-12, atol=1e-12)
+        assert np.allclose(
+            col, dose_from_poses(pts, nrm, c, ez, share, *args), rtol=1e-12, atol=1e-12
+        )
     # too few columns: the dose is under-stated, never over
     cols2, vals2, lost2 = dose_matrix(pts, nrm, c, ez, dt, g0, g1, f, *args, 3)
     assert lost2 > 0 and (vals2.sum(axis=1) <= vals.sum(axis=1) + 1e-12).all()
@@ -203,7 +234,9 @@ def test_the_dose_matrix_splits_the_dose_map_by_group() -> None:
 def test_knot_share_places_configurations_between_their_knots() -> None:
     from planning.planner import knot_share
 
-    qs = np.cumsum(np.r_[np.zeros((1, 6)), np.random.default_rng(2).uniform(0.01, 0.05, (9, 6))], axis=0)
+    qs = np.cumsum(
+        np.r_[np.zeros((1, 6)), np.random.default_rng(2).uniform(0.01, 0.05, (9, 6))], axis=0
+    )
     k = np.array([0, 3, 3, 8, 8])
     f = np.array([0.0, 0.25, 0.9, 0.5, 1.0])
     q = qs[k] + f[:, None] * (qs[k + 1] - qs[k])
@@ -220,7 +253,9 @@ def test_the_linear_programme_doses_with_less_lamp_time_than_the_iterative_loop(
     nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
     runs = {}
     for solver in ("lp", "iterative"):
-        cfg = PlanningConfig(obstacles=(table,), ordering="zigzag", dose=DoseConfig(speed_solver=solver))
+        cfg = PlanningConfig(
+            obstacles=(table,), ordering="zigzag", dose=DoseConfig(speed_solver=solver)
+        )
         runs[solver] = plan(pts, nrm, cfg).dose
     lp, it = runs["lp"], runs["iterative"]
     assert lp.solver == "lp" and it.solver == "iterative" and lp.lp_ms > 0

@@ -14,7 +14,9 @@ from uvd.errors import PlanningError
 TABLE = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
 
 
-def table_points(spacing: float = 0.07, x0: float = 0.5, depth: float = 0.6, width: float = 1.2) -> np.ndarray:
+def table_points(
+    spacing: float = 0.07, x0: float = 0.5, depth: float = 0.6, width: float = 1.2
+) -> np.ndarray:
     xs = np.arange(x0 + spacing / 2, x0 + depth, spacing)
     ys = np.arange(-width / 2 + spacing / 2, width / 2, spacing)
     x, y = np.meshgrid(xs, ys)
@@ -63,7 +65,11 @@ def test_lamp_on_only_at_standoff_facing_the_target(planned) -> None:  # type: i
     assert (np.abs(height - cfg.standoff_m) <= 0.005).all()
     assert (-poses[:, 2, 2] >= np.cos(np.radians(5.0))).all()
     xy = poses[:, :2, 3]
-    assert (xy[:, 0] > 0.5 - 0.01).all() and (xy[:, 0] < 1.1 + 0.01).all() and (np.abs(xy[:, 1]) < 0.61).all()
+    assert (
+        (xy[:, 0] > 0.5 - 0.01).all()
+        and (xy[:, 0] < 1.1 + 0.01).all()
+        and (np.abs(xy[:, 1]) < 0.61).all()
+    )
 
 
 def test_waypoint_poses_within_1mm_and_1deg(planned) -> None:  # type: ignore[no-untyped-def]
@@ -84,8 +90,14 @@ def test_ik_round_trips_and_seeds() -> None:
         r = ik.solve(t[:3, 3], t[:3, 2], q + rng.normal(0, 0.05, 6))
         assert r.ok
         back = arm.pose(r.q, "lamp")
-        assert np.linalg.norm(back[:3, 3] - t[:3, 3]) < 1e-4 and back[:3, 2] @ t[:3, 2] > np.cos(1e-3)
-    far = ik.solve(np.array([2.5, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]), canonical_seeds(np.array([2.5, 0, 0]))[0])
+        assert np.linalg.norm(back[:3, 3] - t[:3, 3]) < 1e-4 and back[:3, 2] @ t[:3, 2] > np.cos(
+            1e-3
+        )
+    far = ik.solve(
+        np.array([2.5, 0.0, 0.0]),
+        np.array([0.0, 0.0, -1.0]),
+        canonical_seeds(np.array([2.5, 0, 0]))[0],
+    )
     assert not far.ok and "no IK solution" in far.reason
 
 
@@ -104,7 +116,9 @@ def test_bad_inputs() -> None:
         plan(np.array([[np.nan, 0, 0]]), np.array([[0, 0, 1.0]]), cfg)
     with pytest.raises(PlanningError, match="length zero"):
         plan(np.array([[0.8, 0, 0]]), np.array([[0, 0, 0.0]]), cfg)
-    blocked = PlanningConfig(obstacles=(BoxObstacle(name="wall", size_m=(3, 3, 3), center_m=(0, 0, 0)),))
+    blocked = PlanningConfig(
+        obstacles=(BoxObstacle(name="wall", size_m=(3, 3, 3), center_m=(0, 0, 0)),)
+    )
     with pytest.raises(PlanningError, match="home_q is in collision"):
         plan(np.array([[0.8, 0, 0]]), np.array([[0, 0, 1.0]]), blocked)
 
@@ -119,7 +133,11 @@ def test_lamp_mask_rejects_wrong_height() -> None:
     q_ok = ik.solve(tg[0].position, tg[0].axis, canonical_seeds(tg[0].position)[0]).q
     q_high = ik.solve(tg[0].position + [0, 0, 0.01], tg[0].axis, q_ok).q
     q_tilt = ik.solve(tg[0].position, np.array([np.sin(0.2), 0, -np.cos(0.2)]), q_ok).q
-    assert lamp_on_mask(arm, np.array([q_ok, q_high, q_tilt]), tg, cfg).tolist() == [True, False, False]
+    assert lamp_on_mask(arm, np.array([q_ok, q_high, q_tilt]), tg, cfg).tolist() == [
+        True,
+        False,
+        False,
+    ]
 
 
 def test_ur10_plans_too() -> None:
@@ -135,7 +153,9 @@ def test_ur10_plans_too() -> None:
 def test_perceived_scene_is_an_obstacle() -> None:
     """A box-shaped object cloud next to the points: no sample of the lamp or arm enters it."""
     pts = table_points(0.07, x0=0.6, depth=0.3, width=0.4)
-    xs, ys, zs = np.meshgrid(np.linspace(0.7, 0.76, 7), np.linspace(-0.03, 0.03, 7), np.linspace(0.0, 0.12, 13))
+    xs, ys, zs = np.meshgrid(
+        np.linspace(0.7, 0.76, 7), np.linspace(-0.03, 0.03, 7), np.linspace(0.0, 0.12, 13)
+    )
     obj = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
     keep = np.min(np.linalg.norm(pts[:, None, :2] - obj[None, :, :2], axis=2), axis=1) > 0.1
     cfg = PlanningConfig(obstacles=(TABLE,))
@@ -162,7 +182,9 @@ def test_lamp_stays_off_over_keep_out_points_and_waypoint_times_are_ordered() ->
     foot = foot[:, :3, 3] + cfg.standoff_m * foot[:, :3, 2]
     assert np.linalg.norm(foot - obj, axis=1).min() >= 0.07
     assert 0 < kept.trajectory.lamp.sum() < free.trajectory.lamp.sum()
-    assert np.array_equal(free.trajectory.q, kept.trajectory.q)  # same motion, only the lamp differs
+    assert np.array_equal(
+        free.trajectory.q, kept.trajectory.q
+    )  # same motion, only the lamp differs
     # a waypoint's dose is complete in order along its stroke, and before the trajectory ends
     d = kept.waypoint_done_t
     assert len(d) == len(kept.waypoints) and (np.diff(d) > 0).all() and d[-1] <= tr.duration_s

@@ -29,7 +29,11 @@ def test_batched_poses_equal_the_numpy_chain_and_pinocchio() -> None:
     a = arm()
     q = np.random.default_rng(3).uniform(-2 * np.pi, 2 * np.pi, (500, 6))
     ref = dh_forward_batch(q)
-    for frame, tail in (("flange", np.eye(4)), ("lamp", a.T_flange_lamp), ("camera", a.T_flange_camera)):
+    for frame, tail in (
+        ("flange", np.eye(4)),
+        ("lamp", a.T_flange_lamp),
+        ("camera", a.T_flange_camera),
+    ):
         got = a.poses(q, frame)
         assert got.shape == (500, 4, 4) and np.abs(got - ref @ tail).max() < 1e-12
         assert np.abs(got[17] - a.pose(q[17], frame)).max() < 1e-9

@@ -94,7 +94,9 @@ def test_voxel_winners_are_the_points_nearest_each_centroid(seed: int, n: int, v
 
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 3000), st.floats(0.005, 0.2), st.floats(0.0, 1.0))
-def test_masked_voxel_winners_are_those_of_the_masked_points(seed: int, n: int, v: float, share: float) -> None:
+def test_masked_voxel_winners_are_those_of_the_masked_points(
+    seed: int, n: int, v: float, share: float
+) -> None:
     p = _clouds(seed, n)
     mask = np.random.default_rng(seed).uniform(size=n) < share
     lo = p.min(axis=0) - 0.001
@@ -108,7 +110,9 @@ def test_masked_voxel_winners_are_those_of_the_masked_points(seed: int, n: int, 
 def test_percentile_every_is_numpys(seed: int, n: int, step: int, q: float) -> None:
     p = np.random.default_rng(seed).normal(size=(n, 3))
     p[: n // 3] = np.round(p[: n // 3], 1)  # ties
-    np.testing.assert_allclose(percentile_every(p, step, q), np.percentile(p[::step], q, axis=0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        percentile_every(p, step, q), np.percentile(p[::step], q, axis=0), rtol=0, atol=1e-12
+    )
 
 
 def test_calibration_threshold_and_selection_kernels_match_numpy() -> None:
@@ -119,11 +123,18 @@ def test_calibration_threshold_and_selection_kernels_match_numpy() -> None:
     centres = np.array([0.5, 1.0, 1.0, 1.7, 2.5])  # ascending, one repeated
     gains = np.array([0.8, 0.9, 0.95, 1.1, 1.0])
     rng_m = np.linalg.norm(pts - origin, axis=1)
-    np.testing.assert_allclose(calibrated_means(est, pts, origin, centres, gains),
-                               est * np.interp(rng_m, centres, gains), rtol=1e-12)
-    np.testing.assert_allclose(sor_threshold(est, 2.0), est.mean() + 2.0 * est.std(ddof=1), rtol=1e-12)
+    np.testing.assert_allclose(
+        calibrated_means(est, pts, origin, centres, gains),
+        est * np.interp(rng_m, centres, gains),
+        rtol=1e-12,
+    )
+    np.testing.assert_allclose(
+        sor_threshold(est, 2.0), est.mean() + 2.0 * est.std(ddof=1), rtol=1e-12
+    )
     skip = rng.uniform(size=5000) < 0.3
-    assert np.array_equal(between(est, 0.01, 0.02, skip), np.flatnonzero((est > 0.01) & (est < 0.02) & ~skip))
+    assert np.array_equal(
+        between(est, 0.01, 0.02, skip), np.flatnonzero((est > 0.01) & (est < 0.02) & ~skip)
+    )
     pix = rng.choice(100 * 80, 5000, replace=False)
     lut = pixel_lut(pix, ~skip, 100 * 80)
     assert np.array_equal(np.flatnonzero(lut >= 0), np.sort(pix[~skip]))
@@ -137,7 +148,11 @@ def test_take_within_is_finite_within_and_a_gather() -> None:
     pix = rng.permutation(3000) * 3
     idx, pts, got_pix = take_within(p, pix, np.array([0.2, 0.0, 0.1]), 1.5)
     want = finite_within(p, np.array([0.2, 0.0, 0.1]), 1.5)
-    assert np.array_equal(idx, want) and np.array_equal(pts, p[want]) and np.array_equal(got_pix, pix[want])
+    assert (
+        np.array_equal(idx, want)
+        and np.array_equal(pts, p[want])
+        and np.array_equal(got_pix, pix[want])
+    )
 
 
 def test_window_estimate_is_the_rms_of_the_window_scaled() -> None:
@@ -182,7 +197,10 @@ def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None: 
         "print(ws, vw, len(s.points), round(float(knn_mean(g, p[:50], 30).sum()), 9),\n"
         "      int(any_within(g, p[:50] + 0.01, 0.02).sum()))\n"
     )
-    runs = [subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300) for _ in range(2)]
+    runs = [
+        subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+        for _ in range(2)
+    ]
     for r in runs:
         assert r.returncode == 0, r.stderr[-2000:]
     assert runs[0].stdout == runs[1].stdout and runs[0].stdout.strip()
@@ -217,4 +235,11 @@ def test_pixel_indices_outside_the_frame_are_an_error_not_a_crash() -> None:
     p = np.random.default_rng(0).uniform(0.5, 0.6, (50, 3))
     bad = CloudIn(p, np.arange(50) + 10_000)
     with pytest.raises(SelectionError, match="pixel_index out of the 100x100 frame"):
-        select_cleaning_points(bad, CloudIn(p[:0], np.zeros(0, np.int64)), (100, 100), np.zeros(3), 100.0, SelectionConfig())
+        select_cleaning_points(
+            bad,
+            CloudIn(p[:0], np.zeros(0, np.int64)),
+            (100, 100),
+            np.zeros(3),
+            100.0,
+            SelectionConfig(),
+        )

@@ -47,15 +47,18 @@ def _agreement(perceived, frames, ref, name, **kw) -> float:  # type: ignore[no-
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_image_path_agrees_with_exact_on_shared_frames(perceived, frames, open3d_inliers, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_image_path_agrees_with_exact_on_shared_frames(
+    perceived, frames, open3d_inliers, name: str
+) -> None:  # type: ignore[no-untyped-def]
     for seed in (0, 1):  # the calibration sample is seeded; any seed must agree
         agreement = _agreement(perceived, frames, open3d_inliers, name, seed=seed)
         assert agreement >= 0.99, (seed, agreement)
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_sampled_tail_and_its_fallback_agree_too(perceived, frames, open3d_inliers, name: str,
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+def test_sampled_tail_and_its_fallback_agree_too(
+    perceived, frames, open3d_inliers, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[no-untyped-def]
     # the mug frame's tail is small enough to be computed whole; force the sampled branch,
     # then its fallback (no standard error accepted: the whole tail computed after all)
     monkeypatch.setattr(sor, "TAIL_EXACT_MAX", 0)
@@ -100,7 +103,9 @@ def test_isolated_flying_pixels_are_outliers() -> None:
     for v in range(15, h - 15, 23):
         for u in range(15, w - 15, 23):
             i = v * w + u
-            keep[(np.abs(np.arange(h * w) // w - v) <= 10) & (np.abs(np.arange(h * w) % w - u) <= 10)] = False
+            keep[
+                (np.abs(np.arange(h * w) // w - v) <= 10) & (np.abs(np.arange(h * w) % w - u) <= 10)
+            ] = False
             keep[i] = True
             pts[i] *= rng.uniform(0.6, 0.8)
             lone.append(i)

@@ -20,12 +20,17 @@ CFG = SelectionConfig()
 
 def clouds(perceived, name):  # type: ignore[no-untyped-def]
     r = perceived[name]
-    return (CloudIn(r.target_cloud.points, r.target_cloud.pixel_index),
-            CloudIn(r.nontarget_cloud.points, r.nontarget_cloud.pixel_index),
-            (r.frame.height, r.frame.width), r.frame.intrinsics.fx)
+    return (
+        CloudIn(r.target_cloud.points, r.target_cloud.pixel_index),
+        CloudIn(r.nontarget_cloud.points, r.nontarget_cloud.pixel_index),
+        (r.frame.height, r.frame.width),
+        r.frame.intrinsics.fx,
+    )
 
 
-def check_properties(sel: Selection, target: CloudIn, nontarget: CloudIn, cfg: SelectionConfig) -> None:
+def check_properties(
+    sel: Selection, target: CloudIn, nontarget: CloudIn, cfg: SelectionConfig
+) -> None:
     """What every result must satisfy, whatever the input."""
     # every cleaning point is a point of the input target cloud, with its pixel
     assert np.array_equal(sel.points, target.points[sel.target_index])
@@ -36,7 +41,9 @@ def check_properties(sel: Selection, target: CloudIn, nontarget: CloudIn, cfg: S
         assert d.min() >= cfg.buffer
     # ...and the down-sampled non-target points are real non-target points
     if len(sel.nontarget_down):
-        d, _ = cKDTree(nontarget.points[np.isfinite(nontarget.points).all(axis=1)]).query(sel.nontarget_down)
+        d, _ = cKDTree(nontarget.points[np.isfinite(nontarget.points).all(axis=1)]).query(
+            sel.nontarget_down
+        )
         assert d.max() == 0.0
     # no two share a v_t voxel; nothing beyond reach
     cells = {tuple(c) for c in voxel_cells(sel.points, cfg.voxel_target_m, sel.target_grid_lo)}
@@ -75,7 +82,9 @@ def test_image_path_properties_and_closeness_to_open3d(perceived, name: str) -> 
     # chosen point falls on the other side of the 70 mm rule; the buffer itself is checked
     # above (never weaker than exact)
     mine = {tuple(c) for c in voxel_cells(ours.points, CFG.voxel_target_m, ours.target_grid_lo)}
-    theirs = {tuple(c) for c in voxel_cells(t.points[ref_idx], CFG.voxel_target_m, ours.target_grid_lo)}
+    theirs = {
+        tuple(c) for c in voxel_cells(t.points[ref_idx], CFG.voxel_target_m, ours.target_grid_lo)
+    }
     assert len(mine & theirs) / len(mine | theirs) >= 0.9
     d, _ = cKDTree(t.points[ref_idx]).query(ours.points)
     # and almost every cleaning point has the reference's within a voxel (carpet: 130 of 132;
@@ -114,12 +123,22 @@ def organized(seed: int, h: int = 36, w: int = 48) -> tuple[CloudIn, CloudIn]:
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 100_000), method=st.sampled_from(["image", "exact"]),
-       vt=st.floats(0.01, 0.1), reach=st.floats(0.3, 1.5))
+@given(
+    seed=st.integers(0, 100_000),
+    method=st.sampled_from(["image", "exact"]),
+    vt=st.floats(0.01, 0.1),
+    reach=st.floats(0.3, 1.5),
+)
 def test_properties_on_random_clouds(seed: int, method: str, vt: float, reach: float) -> None:
     t, nt = organized(seed)
-    cfg = SelectionConfig(sor_method=method, voxel_target_m=vt, voxel_nontarget_m=min(0.01, vt),
-                          max_reach_m=reach, sor_nb_neighbors=30, sor_calib_samples=50)
+    cfg = SelectionConfig(
+        sor_method=method,
+        voxel_target_m=vt,
+        voxel_nontarget_m=min(0.01, vt),
+        max_reach_m=reach,
+        sor_nb_neighbors=30,
+        sor_calib_samples=50,
+    )
     sel = select_cleaning_points(t, nt, (36, 48), np.zeros(3), 60.0, cfg)
     check_properties(sel, t, nt, cfg)
 
@@ -135,7 +154,9 @@ def test_degenerate_inputs() -> None:
     s = select_cleaning_points(t, none, (36, 48), np.zeros(3), 60.0, CFG)  # nothing to avoid
     assert len(s.points) > 0 and len(s.nontarget_down) == 0
     with_nan = CloudIn(np.vstack([t.points, [[np.nan, 0, 0]]]), np.append(t.pixel_index, 0))
-    check_properties(select_cleaning_points(with_nan, nt, (36, 48), np.zeros(3), 60.0, CFG), with_nan, nt, CFG)
+    check_properties(
+        select_cleaning_points(with_nan, nt, (36, 48), np.zeros(3), 60.0, CFG), with_nan, nt, CFG
+    )
     with pytest.raises(SelectionError, match="N x 3"):
         CloudIn(np.zeros((4, 2)), np.zeros(4, np.int64))
     with pytest.raises(SelectionError, match="one entry per point"):
