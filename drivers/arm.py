@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.rt import realtime_priority, wait_until
 from uvd.errors import DriverError
 
 
@@ -295,18 +296,6 @@ def _stream_worker(
         _PENDING_DISCONNECT[:] = [th]
 
 
-def wait_until(deadline: float) -> None:
-    """Sleep to ``deadline`` (monotonic), spinning only for its last 0.25 ms. ur_rtde's
-    ``waitPeriod`` spins for the whole remainder of the period: with SCHED_FIFO that keeps a
-    core busy, and the kernel's real-time throttling (95% of each second by default) then
-    stops every real-time thread on it for up to 50 ms, which the watchdogs see as a stall."""
-    rest = deadline - time.monotonic()
-    if rest > 0.00025:
-        time.sleep(rest - 0.00025)
-    while time.monotonic() < deadline:
-        pass
-
-
 #: the last stream's control interface, still disconnecting (the next stream waits for it:
 #: its stopScript would stop the new script)
 _PENDING_DISCONNECT: list[threading.Thread] = []
@@ -335,8 +324,6 @@ def _driver_main(
     import rtde_control
     import rtde_io
     import rtde_receive
-
-    from drivers.rt import realtime_priority
 
     rt = realtime_priority(RT_PRIORITY)  # nothing else in uvd may delay a cycle
     try:

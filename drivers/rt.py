@@ -1,8 +1,10 @@
-"""Real-time scheduling for the processes that run 500 Hz loops."""
+"""Real-time scheduling for the processes that run 500 Hz loops: the priority and the wait
+on absolute deadlines (the arm's streaming loop and the timer-floor probe use both)."""
 
 from __future__ import annotations
 
 import os
+import time
 from typing import Any
 
 
@@ -15,15 +17,23 @@ def realtime_priority(priority: int) -> bool:
         return False
 
 
+def wait_until(deadline: float) -> None:
+    """Sleep to ``deadline`` (monotonic), spinning only for its last 0.25 ms. ur_rtde's
+    ``waitPeriod`` spins for the whole remainder of the period: with SCHED_FIFO that keeps a
+    core busy, and the kernel's real-time throttling (95% of each second by default) then
+    stops every real-time thread on it for up to 50 ms, which the watchdogs see as a stall."""
+    rest = deadline - time.monotonic()
+    if rest > 0.00025:
+        time.sleep(rest - 0.00025)
+    while time.monotonic() < deadline:
+        pass
+
+
 def timer_floor(seconds: float, period_s: float, priority: int, out: Any) -> None:
-    """The platform's floor for a periodic loop: the driver's own wait (``drivers.arm.wait_until``)
+    """The platform's floor for a periodic loop: the driver's own wait (:func:`wait_until`)
     on absolute deadlines with no work at all, at the driver's priority. What it misses is
     what the machine (scheduler, hypervisor, the rest of the load) takes, whatever the code.
     Sends (late cycles over two periods, the largest lateness in ms) on ``out``."""
-    import time
-
-    from drivers.arm import wait_until
-
     realtime_priority(priority)
     n = int(seconds / period_s)
     nxt = time.monotonic()
