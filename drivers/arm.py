@@ -136,7 +136,7 @@ def _stream_worker(
     def lamp_off() -> None:
         try:
             io.setStandardDigitalOut(lamp_output, False)
-        except Exception:  # noqa: BLE001 - the connection may be gone; the controller's safety I/O then takes over
+        except Exception:  # noqa: BLE001 - the link may be gone: the controller's safety I/O acts
             pass
 
     def fault(kind: str, detail: str = "") -> None:
@@ -147,7 +147,7 @@ def _stream_worker(
         lamp_off()
         try:
             ctrl.servoStop(10.0)
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - the link may be gone: the script's watchdog stops
             pass
         if kind == "disconnect":
             # ur_rtde reconnects within milliseconds, and a reconnected link's inputs satisfy
@@ -279,9 +279,11 @@ def _stream_worker(
         )
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
         what = str(e).splitlines()[0] if str(e) else type(e).__name__
-        try:  # a call on a link that just dropped raises from ur_rtde's reconnect ("open: Already open")
+        # a call on a link that just dropped raises from ur_rtde's reconnect ("open: Already
+        # open")
+        try:
             linked = ctrl.isConnected() and recv.isConnected() and io is not None
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - any failure to ask means the link is down
             linked = False
         if not linked or any(m in what.lower() for m in _LINK_ERRORS):
             fault("disconnect", f"RTDE connection lost ({what})")
@@ -304,7 +306,7 @@ _PENDING_DISCONNECT: list[threading.Thread] = []
 def _quiet_disconnect(x: Any) -> None:
     try:
         x.disconnect()
-    except Exception:  # noqa: BLE001
+    except Exception:  # noqa: BLE001 - a disconnect of a dead link may raise anything: done
         pass
 
 
@@ -404,7 +406,7 @@ def _driver_main(
         try:
             if x is not None:
                 x.disconnect()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - a disconnect of a dead link may raise anything: done
             pass
 
 
