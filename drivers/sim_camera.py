@@ -21,62 +21,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.meshes import BACKGROUND, TARGET, SceneObject, box, place, scene_object
+from drivers.sim_scenes import ear_thermometer, eyeglasses, mobile_phone
 from uvd.frame import CameraIntrinsics, RgbdFrame
+from uvd.geometry import look_at as _look_at
 
-BACKGROUND, TARGET = 0, 1
-
-
-@dataclass(frozen=True)
-class SceneObject:
-    """A mesh with a colour and a label (TARGET for surfaces to clean, >= 2 for objects).
-
-    ``transparency`` (0 to 1): the share of the colour and of the depth pixels that come from
-    what lies behind (clear plastic: a stereo camera's depth mostly sees through it);
-    ``texture``: '' (plain) or 'wood' (grain stripes); ``surface``: a name for a target's
-    part that is scored on its own (the geriatric chair's seat and armrests), else ''.
-    """
-
-    name: str
-    vertices: NDArray[np.float64]
-    triangles: NDArray[np.int32]
-    rgb: tuple[int, int, int]
-    label: int
-    transparency: float = 0.0
-    texture: str = ""
-    surface: str = ""
-
-
-def _box(size: tuple[float, float, float], center: tuple[float, float, float], yaw: float = 0.0):  # type: ignore[no-untyped-def]
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_box(*size)
-    m.translate(-np.asarray(size) / 2)
-    m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, 0, yaw)), center=(0, 0, 0))
-    m.translate(center)
-    return m
-
-
-def _cylinder(
-    r: float, h: float, center: tuple[float, float, float], axis: str = "z", yaw: float = 0.0
-):  # type: ignore[no-untyped-def]
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_cylinder(r, h, resolution=24)
-    if axis == "x":
-        m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, np.pi / 2, 0)), center=(0, 0, 0))
-    m.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, 0, yaw)), center=(0, 0, 0))
-    m.translate(center)
-    return m
-
-
-def _obj(name: str, meshes: list, rgb: tuple[int, int, int], label: int, **kw: Any) -> SceneObject:  # type: ignore[type-arg]
-    v, t, off = [], [], 0
-    for m in meshes:
-        vv, tt = np.asarray(m.vertices), np.asarray(m.triangles)
-        v.append(vv)
-        t.append(tt + off)
-        off += len(vv)
-    return SceneObject(name, np.vstack(v), np.vstack(t).astype(np.int32), rgb, label, **kw)
+__all__ = [
+    "BACKGROUND",
+    "TARGET",
+    "SceneObject",
+    "SimulatedCamera",
+    "d435_intrinsics",
+    "hospital_table_scene",
+    "look_at",
+]
 
 
 def hospital_table_scene(
@@ -89,40 +47,30 @@ def hospital_table_scene(
     their places relative to the table's centre, scaled into a smaller table."""
     cx, cy = table_center
     z = table_top_z
-    table = _obj(
+    table = scene_object(
         "white table",
-        [_box((table_size[0], table_size[1], 0.03), (cx, cy, z - 0.015))],
+        [box((table_size[0], table_size[1], 0.03), (cx, cy, z - 0.015))],
         (236, 236, 230),
         TARGET,
     )
     if not objects:
         return [table]
-    from drivers.sim_scenes import (
-        ear_thermometer,
-        eyeglasses,
-        mobile_phone,
-    )  # the scene library's objects
-
+    # the scene library's objects
     sx, sy = min(1.0, table_size[0] / 0.6), min(1.0, table_size[1] / 1.2)
-    thermo = _place(
+    thermo = place(
         dataclasses.replace(ear_thermometer(), label=2),
         (cx - 0.12 * sx, cy + 0.25 * sy, z),
         yaw=0.4,
     )
-    phone = _place(
+    phone = place(
         dataclasses.replace(mobile_phone(), label=3), (cx + 0.1 * sx, cy - 0.2 * sy, z), yaw=-0.3
     )
-    # (x as the scenes and tests have always had it: 1.6 mm off the centre, whatever the table's size)
-    glasses = _place(
+    # (x as the scenes and tests have always had it: 1.6 mm off the centre, whatever the
+    # table's size)
+    glasses = place(
         dataclasses.replace(eyeglasses(), label=4), (cx - 0.0016, cy - 0.05 * sy, z), yaw=0.9
     )
     return [table, thermo, phone, glasses]
-
-
-def _place(o: SceneObject, at: tuple[float, float, float], yaw: float) -> SceneObject:
-    c, s = np.cos(yaw), np.sin(yaw)
-    r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    return dataclasses.replace(o, vertices=o.vertices @ r.T + np.asarray(at))
 
 
 def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
@@ -134,8 +82,6 @@ def look_at(
     eye: tuple[float, float, float], target: tuple[float, float, float]
 ) -> NDArray[np.float64]:
     """T_base_camera of an optical frame (z forward, y down) at ``eye`` looking at ``target``."""
-    from planning.capture import look_at as _look_at
-
     return _look_at(eye, target)
 
 
@@ -152,18 +98,21 @@ class SimulatedCamera:
     noise: bool = True
     seed: int = 0
     last_labels: NDArray[np.uint8] | None = None
-    #: (H, W) int32 of the last capture: 1 + the index into ``scene`` of what each pixel shows, 0 for none
+    #: (H, W) int32 of the last capture: 1 + the index into ``scene`` of what each pixel
+    #: shows, 0 for none
     last_instances: NDArray[np.int32] | None = None
 
     def __post_init__(self) -> None:
         import open3d as o3d
 
+        cpu = o3d.core.Device("CPU:0")  # (the dtypes and device Tensor would infer)
+
         def scene(objs: list[tuple[int, SceneObject]]) -> tuple[Any, dict[int, int]]:
             rs, ids = o3d.t.geometry.RaycastingScene(), {}
             for i, o in objs:
                 gid = rs.add_triangles(
-                    o3d.core.Tensor(o.vertices.astype(np.float32)),
-                    o3d.core.Tensor(o.triangles.astype(np.uint32)),
+                    o3d.core.Tensor(o.vertices.astype(np.float32), o3d.core.float32, cpu),
+                    o3d.core.Tensor(o.triangles.astype(np.uint32), o3d.core.uint32, cpu),
                 )
                 ids[int(gid)] = i
             return rs, ids
@@ -219,7 +168,11 @@ class SimulatedCamera:
         d_cam = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=2)
         d_base = d_cam @ pose[:3, :3].T
         origin = np.broadcast_to(pose[:3, 3], d_base.shape)
-        rays = o3d.core.Tensor(np.concatenate([origin, d_base], axis=2).astype(np.float32))
+        rays = o3d.core.Tensor(
+            np.concatenate([origin, d_base], axis=2).astype(np.float32),
+            o3d.core.float32,
+            o3d.core.Device("CPU:0"),
+        )
         depth, inst, color, shade = self._shade(self._rs.cast_rays(rays), self._ids, d_base, origin)
         if self._behind is not None:
             clear = np.zeros(len(self.scene) + 1)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.sim_camera import TARGET, SceneObject, _box, _cylinder, _obj, _place
+from drivers.meshes import TARGET, SceneObject, box, cylinder, place, scene_object, tube
 
 #: label of furniture parts that are neither target nor object (legs, mattress, floor)
 CONTEXT = 9
@@ -54,44 +54,21 @@ class Target:
         return tuple(dict.fromkeys(p.surface for p in self.parts if p.label == TARGET))
 
 
-def _tube(points: list[tuple[float, float, float]], r: float):  # type: ignore[no-untyped-def]
-    """Cylinders along a polyline (tubing, cables), with a sphere at each joint."""
-    import open3d as o3d
-
-    out = []
-    for a, b in zip(points[:-1], points[1:], strict=True):
-        a_, b_ = np.asarray(a, float), np.asarray(b, float)
-        d = b_ - a_
-        length = float(np.linalg.norm(d))
-        m = o3d.geometry.TriangleMesh.create_cylinder(r, length, resolution=12)
-        z = np.array([0.0, 0.0, 1.0])
-        axis = np.cross(z, d / length)
-        s = float(np.linalg.norm(axis))
-        if s > 1e-9:
-            ang = float(np.arctan2(s, np.dot(z, d / length)))
-            m.rotate(
-                o3d.geometry.get_rotation_matrix_from_axis_angle(axis / s * ang), center=(0, 0, 0)
-            )
-        m.translate((a_ + b_) / 2)
-        out.append(m)
-    for p in points[1:-1]:
-        out.append(o3d.geometry.TriangleMesh.create_sphere(r, resolution=8).translate(p))
-    return out
-
-
 def _floor(z: float) -> SceneObject:
-    return _obj("floor", [_box((4.0, 4.0, 0.02), (0.8, 0.0, z - 0.01))], (120, 118, 112), CONTEXT)
+    return scene_object(
+        "floor", [box((4.0, 4.0, 0.02), (0.8, 0.0, z - 0.01))], (120, 118, 112), CONTEXT
+    )
 
 
 # ----------------------------------------------------------------------------- targets
 def white_table() -> Target:
-    top = _obj(
-        "white tabletop", [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (236, 236, 230), TARGET
+    top = scene_object(
+        "white tabletop", [box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))], (236, 236, 230), TARGET
     )
-    legs = _obj(
+    legs = scene_object(
         "table legs",
         [
-            _box((0.04, 0.04, 0.72), (0.85 + sx * 0.26, sy * 0.41, -0.39))
+            box((0.04, 0.04, 0.72), (0.85 + sx * 0.26, sy * 0.41, -0.39))
             for sx in (-1, 1)
             for sy in (-1, 1)
         ],
@@ -109,17 +86,17 @@ def white_table() -> Target:
 
 
 def wooden_table() -> Target:
-    top = _obj(
+    top = scene_object(
         "wooden tabletop",
-        [_box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))],
+        [box((0.6, 0.9, 0.03), (0.85, 0.0, -0.015))],
         (150, 104, 62),
         TARGET,
         texture="wood",
     )
-    legs = _obj(
+    legs = scene_object(
         "table legs",
         [
-            _box((0.05, 0.05, 0.72), (0.85 + sx * 0.25, sy * 0.4, -0.39))
+            box((0.05, 0.05, 0.72), (0.85 + sx * 0.25, sy * 0.4, -0.39))
             for sx in (-1, 1)
             for sy in (-1, 1)
         ],
@@ -141,21 +118,21 @@ def bed_railing() -> Target:
     # tailboard at the foot; the mattress behind them
     x0, z_top = 0.62, 0.05
     bars = [
-        _box((0.03, 1.1, 0.04), (x0, 0.05, z_top - 0.02)),
-        _box((0.03, 1.1, 0.03), (x0, 0.05, z_top - 0.2)),
+        box((0.03, 1.1, 0.04), (x0, 0.05, z_top - 0.02)),
+        box((0.03, 1.1, 0.03), (x0, 0.05, z_top - 0.2)),
     ]
-    posts = [_box((0.03, 0.03, 0.25), (x0, y, z_top - 0.14)) for y in (-0.45, 0.05, 0.55)]
-    tail = [_box((0.5, 0.04, 0.35), (x0 + 0.28, -0.62, z_top - 0.12))]
-    rail = _obj("bed railing", bars + posts + tail, (225, 228, 232), TARGET)
-    mattress = _obj(
+    posts = [box((0.03, 0.03, 0.25), (x0, y, z_top - 0.14)) for y in (-0.45, 0.05, 0.55)]
+    tail = [box((0.5, 0.04, 0.35), (x0 + 0.28, -0.62, z_top - 0.12))]
+    rail = scene_object("bed railing", bars + posts + tail, (225, 228, 232), TARGET)
+    mattress = scene_object(
         "mattress",
-        [_box((0.9, 2.0, 0.18), (x0 + 0.47, 0.4, z_top - 0.3))],
+        [box((0.9, 2.0, 0.18), (x0 + 0.47, 0.4, z_top - 0.3))],
         (150, 185, 215),
         CONTEXT,
     )
-    frame = _obj(
+    frame = scene_object(
         "bed frame",
-        [_box((0.95, 2.05, 0.1), (x0 + 0.47, 0.4, z_top - 0.44))],
+        [box((0.95, 2.05, 0.1), (x0 + 0.47, 0.4, z_top - 0.44))],
         (110, 110, 115),
         CONTEXT,
     )
@@ -175,14 +152,14 @@ def bed_railing() -> Target:
 def black_chair() -> Target:
     cx, z_seat = 0.85, -0.25
     seat = [
-        _box((0.45, 0.45, 0.05), (cx, 0.0, z_seat - 0.025)),
-        _box((0.05, 0.45, 0.5), (cx + 0.22, 0.0, z_seat + 0.25)),
+        box((0.45, 0.45, 0.05), (cx, 0.0, z_seat - 0.025)),
+        box((0.05, 0.45, 0.5), (cx + 0.22, 0.0, z_seat + 0.25)),
     ]
-    chair = _obj("black high chair", seat, (32, 32, 35), TARGET)
-    legs = _obj(
+    chair = scene_object("black high chair", seat, (32, 32, 35), TARGET)
+    legs = scene_object(
         "chair legs",
         [
-            _box((0.03, 0.03, 0.45), (cx + sx * 0.2, sy * 0.2, z_seat - 0.27))
+            box((0.03, 0.03, 0.45), (cx + sx * 0.2, sy * 0.2, z_seat - 0.27))
             for sx in (-1, 1)
             for sy in (-1, 1)
         ],
@@ -201,26 +178,24 @@ def black_chair() -> Target:
 
 def geriatric_chair() -> Target:
     cx, z_seat = 0.85, -0.2
-    seat = _obj(
+    seat = scene_object(
         "geriatric chair seat",
-        [_box((0.5, 0.5, 0.1), (cx, 0.0, z_seat - 0.05))],
+        [box((0.5, 0.5, 0.1), (cx, 0.0, z_seat - 0.05))],
         (85, 110, 140),
         TARGET,
         surface="seat",
     )
-    arms = _obj(
+    arms = scene_object(
         "geriatric chair armrests",
-        [_box((0.5, 0.1, 0.06), (cx, sy * 0.31, z_seat + 0.2)) for sy in (-1, 1)],
+        [box((0.5, 0.1, 0.06), (cx, sy * 0.31, z_seat + 0.2)) for sy in (-1, 1)],
         (85, 110, 140),
         TARGET,
         surface="armrests",
     )
-    rest = [_box((0.1, 0.72, 0.7), (cx + 0.3, 0.0, z_seat + 0.25))]
-    rest += [
-        _box((0.45, 0.06, 0.2), (cx, sy * 0.31, z_seat + 0.07)) for sy in (-1, 1)
-    ]  # arm panels
-    rest += [_box((0.6, 0.7, 0.15), (cx + 0.02, 0.0, z_seat - 0.25))]  # base
-    body = _obj("geriatric chair back and base", rest, (70, 72, 78), CONTEXT)
+    rest = [box((0.1, 0.72, 0.7), (cx + 0.3, 0.0, z_seat + 0.25))]
+    rest += [box((0.45, 0.06, 0.2), (cx, sy * 0.31, z_seat + 0.07)) for sy in (-1, 1)]  # arm panels
+    rest += [box((0.6, 0.7, 0.15), (cx + 0.02, 0.0, z_seat - 0.25))]  # base
+    body = scene_object("geriatric chair back and base", rest, (70, 72, 78), CONTEXT)
     return Target(
         "geriatric chair",
         "geriatric chair",
@@ -237,11 +212,11 @@ def geriatric_chair() -> Target:
 
 # ----------------------------------------------------------------------------- objects
 def ear_thermometer() -> SceneObject:
-    return _obj(
+    return scene_object(
         "ear thermometer",
         [
-            _cylinder(0.018, 0.13, (0.0, 0.0, 0.018), axis="x"),
-            _cylinder(0.008, 0.025, (0.075, 0.0, 0.018), axis="x"),
+            cylinder(0.018, 0.13, (0.0, 0.0, 0.018), axis="x"),
+            cylinder(0.008, 0.025, (0.075, 0.0, 0.018), axis="x"),
         ],
         (245, 245, 250),
         0,
@@ -249,11 +224,11 @@ def ear_thermometer() -> SceneObject:
 
 
 def oximeter() -> SceneObject:
-    return _obj(
+    return scene_object(
         "oximeter",
         [
-            _box((0.06, 0.035, 0.03), (0.0, 0.0, 0.015)),
-            _box((0.025, 0.02, 0.003), (0.0, 0.0, 0.0315)),
+            box((0.06, 0.035, 0.03), (0.0, 0.0, 0.015)),
+            box((0.025, 0.02, 0.003), (0.0, 0.0, 0.0315)),
         ],
         (40, 90, 170),
         0,
@@ -269,44 +244,50 @@ def eyeglasses() -> SceneObject:
             (0.003, 0.04, 0.025, 0),
             (0.003, 0.04, -0.025, 0),
         ):
-            rims.append(_box((w, h, 0.004), (sx + dx, dy, 0.002)))
-    rims.append(_box((0.014, 0.003, 0.004), (0.0, 0.01, 0.002)))
-    rims.append(_box((0.13, 0.003, 0.004), (0.0, -0.03, 0.008)))
-    return _obj("eyeglasses", rims, (40, 30, 25), 0)
+            rims.append(box((w, h, 0.004), (sx + dx, dy, 0.002)))
+    rims.append(box((0.014, 0.003, 0.004), (0.0, 0.01, 0.002)))
+    rims.append(box((0.13, 0.003, 0.004), (0.0, -0.03, 0.008)))
+    return scene_object("eyeglasses", rims, (40, 30, 25), 0)
 
 
 def mobile_phone() -> SceneObject:
-    return _obj("mobile phone", [_box((0.150, 0.072, 0.008), (0.0, 0.0, 0.004))], (25, 25, 30), 0)
+    return scene_object(
+        "mobile phone", [box((0.150, 0.072, 0.008), (0.0, 0.0, 0.004))], (25, 25, 30), 0
+    )
 
 
 def water_bottle() -> SceneObject:
     # a 0.5 l bottle lying on its side: clear plastic, a blue cap
-    body = _cylinder(0.033, 0.2, (0.0, 0.0, 0.033), axis="x")
-    cap = _cylinder(0.015, 0.02, (0.11, 0.0, 0.033), axis="x")
-    return _obj("water bottle", [body, cap], (200, 215, 230), 0, transparency=0.7)
+    body = cylinder(0.033, 0.2, (0.0, 0.0, 0.033), axis="x")
+    cap = cylinder(0.015, 0.02, (0.11, 0.0, 0.033), axis="x")
+    return scene_object("water bottle", [body, cap], (200, 215, 230), 0, transparency=0.7)
 
 
 def thin_orange_book() -> SceneObject:
-    return _obj(
-        "thin orange book", [_box((0.23, 0.16, 0.01), (0.0, 0.0, 0.005))], (235, 120, 30), 0
+    return scene_object(
+        "thin orange book", [box((0.23, 0.16, 0.01), (0.0, 0.0, 0.005))], (235, 120, 30), 0
     )
 
 
 def thick_black_book() -> SceneObject:
-    return _obj("thick black book", [_box((0.24, 0.17, 0.05), (0.0, 0.0, 0.025))], (28, 28, 30), 0)
+    return scene_object(
+        "thick black book", [box((0.24, 0.17, 0.05), (0.0, 0.0, 0.025))], (28, 28, 30), 0
+    )
 
 
 def tissue_pack() -> SceneObject:
-    return _obj("tissue pack", [_box((0.11, 0.055, 0.03), (0.0, 0.0, 0.015))], (250, 250, 248), 0)
+    return scene_object(
+        "tissue pack", [box((0.11, 0.055, 0.03), (0.0, 0.0, 0.015))], (250, 250, 248), 0
+    )
 
 
 def disinfectant() -> SceneObject:
     # a 0.5 l bottle in a wire holder hooked over the rail: hangs on the far... near side
-    bottle = _cylinder(0.035, 0.2, (-0.06, 0.0, -0.14), axis="z")
-    pump = _cylinder(0.01, 0.04, (-0.06, 0.0, -0.02), axis="z")
-    holder = _tube([(-0.02, 0.0, 0.01), (0.02, 0.0, 0.01), (0.02, 0.0, -0.03)], 0.003)
-    holder += _tube([(-0.02, 0.0, 0.01), (-0.02, 0.0, -0.06), (-0.1, 0.0, -0.06)], 0.003)
-    return _obj("disinfectant with holder", [bottle, pump, *holder], (230, 235, 240), 0)
+    bottle = cylinder(0.035, 0.2, (-0.06, 0.0, -0.14), axis="z")
+    pump = cylinder(0.01, 0.04, (-0.06, 0.0, -0.02), axis="z")
+    holder = tube([(-0.02, 0.0, 0.01), (0.02, 0.0, 0.01), (0.02, 0.0, -0.03)], 0.003)
+    holder += tube([(-0.02, 0.0, 0.01), (-0.02, 0.0, -0.06), (-0.1, 0.0, -0.06)], 0.003)
+    return scene_object("disinfectant with holder", [bottle, pump, *holder], (230, 235, 240), 0)
 
 
 def _draped(
@@ -321,7 +302,7 @@ def _draped(
         (0.02, 0.0, -drop / 2),
         (0.05, -0.02, -drop),
     ]
-    return _obj(name, _tube(pts, r), rgb, 0, **kw)
+    return scene_object(name, tube(pts, r), rgb, 0, **kw)
 
 
 def oxygen_tube_thick() -> SceneObject:
@@ -343,11 +324,11 @@ def drainage_tube() -> SceneObject:
 def jacket() -> SceneObject:
     # a folded jacket: a body with a collar roll and a sleeve lying across it
     parts = [
-        _box((0.32, 0.28, 0.04), (0.0, 0.0, 0.02)),
-        _cylinder(0.025, 0.28, (-0.15, 0.0, 0.045), axis="x", yaw=np.pi / 2),
-        _cylinder(0.03, 0.3, (0.03, 0.02, 0.05), axis="x", yaw=0.5),
+        box((0.32, 0.28, 0.04), (0.0, 0.0, 0.02)),
+        cylinder(0.025, 0.28, (-0.15, 0.0, 0.045), axis="x", yaw=np.pi / 2),
+        cylinder(0.03, 0.3, (0.03, 0.02, 0.05), axis="x", yaw=0.5),
     ]
-    return _obj("jacket", parts, (60, 80, 120), 0)
+    return scene_object("jacket", parts, (60, 80, 120), 0)
 
 
 OBJECTS: dict[str, Callable[[], SceneObject]] = {
@@ -447,5 +428,5 @@ def place_objects(
             if (free and (accept is None or accept(at))) or attempt == 199:
                 break
         placed.append((at, r_eff))
-        out.append(dataclasses.replace(_place(o, tuple(at), yaw), label=OBJECT0 + i))
+        out.append(dataclasses.replace(place(o, tuple(at), yaw), label=OBJECT0 + i))
     return out

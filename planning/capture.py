@@ -1,4 +1,6 @@
-"""The arm configuration that puts the wrist camera at a viewpoint for the capture."""
+"""The arm configuration that puts the wrist camera at a viewpoint for the capture.
+
+The camera's pose comes from :func:`uvd.geometry.look_at` (also importable from here)."""
 
 from __future__ import annotations
 
@@ -9,29 +11,9 @@ from planning.collision import CollisionWorld
 from planning.ik import canonical_seeds, solve_flange_pose
 from planning.robot import ArmModel
 from uvd.errors import PlanningError
+from uvd.geometry import look_at
 
-
-def look_at(
-    eye: NDArray[np.float64] | tuple[float, ...],
-    target: NDArray[np.float64] | tuple[float, ...],
-    roll_rad: float = 0.0,
-) -> NDArray[np.float64]:
-    """The pose (base <- optical frame: z forward, y down) of a camera at ``eye`` looking at
-    ``target``, turned by ``roll_rad`` about its optical axis."""
-    e, t = np.asarray(eye, float), np.asarray(target, float)
-    if np.linalg.norm(t - e) < 1e-6:
-        raise PlanningError("capture: look_from_m and look_at_m are the same point")
-    z = (t - e) / np.linalg.norm(t - e)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    if np.linalg.norm(x) < 1e-6:
-        x = np.array([0.0, -1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    c, s = np.cos(roll_rad), np.sin(roll_rad)
-    x, y = c * x + s * y, -s * x + c * y
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, e
-    return m
+__all__ = ["capture_configuration", "look_at"]
 
 
 def capture_configuration(
