@@ -1,10 +1,10 @@
 """The compiled loop of the dose map (numba): the closed-form disc irradiance of
 :meth:`planning.dose.LampModel.irradiance_fast`, summed over the poses near each point.
 
-The poses are counting-sorted into cubic cells of the cut-off distance (selection's cell
-grid builder), so each point visits
-the 27 cells around it; points run in parallel (each writes only its own sum). Compiled on
-first use and cached on disk (see :mod:`uvd.jitcache`).
+The poses are counting-sorted into cubic cells of the cut-off distance (the shared cell
+grid of :mod:`uvd.cellgrid`), so each point visits the 27 cells around it; points run in
+parallel (each writes only its own sum). Compiled on first use and cached on disk (see
+:mod:`uvd.jitcache`).
 """
 
 from __future__ import annotations
@@ -13,10 +13,11 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from selection.kernels import _grid_build, bounds  # (this import also sets numba's threading layer)
+from uvd.cellgrid import bounds, grid_build
+from uvd.jit import njit  # (first: numba's cache folder and threading layer)
 
 
-@nb.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _disc(
     rx: float,
     ry: float,
@@ -45,7 +46,7 @@ def _disc(
     root = np.sqrt(max((aa + r2) ** 2 - 4.0 * r2 * rho2, 1e-30))
     f_par = 0.5 * (1.0 - (aa - r2) / root)
     n_ax = -(nx * ex + ny * ey + nz * ez)
-    e = f_par * n_ax
+    e: float = f_par * n_ax
     if rho > 1e-6:
         f_perp = h / (2.0 * max(rho, 1e-9)) * ((aa + r2) / root - 1.0)
         n_dot_rel = nx * rx + ny * ry + nz * rz
@@ -54,7 +55,7 @@ def _disc(
     return e
 
 
-@nb.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _pose_grid(
     c: NDArray[np.float64], cutoff: float
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
@@ -65,11 +66,11 @@ def _pose_grid(
     dims = np.empty(3, np.int64)
     for a in range(3):
         dims[a] = int((hi[a] - lo[a]) / cutoff) + 1
-    start, order = _grid_build(c, lo, cutoff, dims)
+    start, order = grid_build(c, lo, cutoff, dims)
     return lo, dims, start, order
 
 
-@nb.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _cell_of(
     px: float, py: float, pz: float, lo: NDArray[np.float64], cutoff: float
 ) -> tuple[int, int, int]:
@@ -81,7 +82,7 @@ def _cell_of(
     )
 
 
-@nb.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _column(
     ia: int, ib: int, ic: int, col: int, dims: NDArray[np.int64], start: NDArray[np.int64]
 ) -> tuple[int, int]:
@@ -96,7 +97,7 @@ def _column(
     return start[base + c0], start[base + c1]
 
 
-@nb.njit(cache=True, inline="always")
+@njit(cache=True, inline="always")
 def _pose_irradiance(
     k: int,
     c: NDArray[np.float64],
@@ -116,7 +117,7 @@ def _pose_irradiance(
     )
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def dose_from_poses(
     points: NDArray[np.float64],
     normals: NDArray[np.float64],
@@ -150,7 +151,7 @@ def dose_from_poses(
     return out
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def dose_matrix(
     points: NDArray[np.float64],
     normals: NDArray[np.float64],

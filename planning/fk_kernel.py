@@ -9,10 +9,10 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-import selection.kernels  # noqa: F401 - sets numba's threading layer before the first parallel call
+from uvd.jit import njit  # (first: numba's cache folder and threading layer)
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def dh_chain(
     q: NDArray[np.float64],
     a: NDArray[np.float64],

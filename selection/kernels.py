@@ -13,7 +13,8 @@ install, or after a kernel changed, takes a few seconds more.
   over the pixel grid and the (2R+1)^2 window sums at each point, or straight the SOR
   estimate from them, O(H W + N); :func:`calibrated_means`, :func:`sor_threshold`,
   :func:`between`: the rest of the fast SOR's passes over all points.
-* :class:`CellGrid` / :func:`knn_mean`: a counting-sorted 3-D cell grid and the exact mean
+* :func:`knn_mean` over a :class:`uvd.cellgrid.CellGrid` (the counting-sorted 3-D cell grid
+  that planning's dose kernel shares): the exact mean
   distance to the k nearest neighbours of chosen points: the points within a ball sized
   from a hint, gathered column by column of cells, the ball grown while it holds fewer
   than k, the k smallest summed through equal buckets of the squared distances.
@@ -29,29 +30,25 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from uvd.jitcache import configure as _configure_cache
+from uvd.cellgrid import CellGrid as CellGrid
+from uvd.cellgrid import bounds as bounds
+from uvd.jit import njit  # (first: numba's cache folder and threading layer)
 
-# one cache folder per version of all kernel files (numba's own keys miss a change in a
-# callee's file); before any kernel here or in planning/ is decorated
-_configure_cache()
-
-# OpenMP first: thread-safe (selection may run in a worker thread) and no warning about an
-# old TBB another package ships
-nb.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 _JIT = {"cache": True, "nogil": True}
 
 
-@nb.njit(inline="always", **_JIT)
+@njit(inline="always", **_JIT)
 def _within(points: NDArray[np.float64], i: int, origin: NDArray[np.float64], r2: float) -> bool:
     """The reach rule: point i is finite and at most sqrt(r2) from ``origin``."""
     x, y, z = points[i, 0], points[i, 1], points[i, 2]
     if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
         return False
     dx, dy, dz = x - origin[0], y - origin[1], z - origin[2]
-    return dx * dx + dy * dy + dz * dz <= r2
+    inside: bool = dx * dx + dy * dy + dz * dz <= r2
+    return inside
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def finite_within(
     points: NDArray[np.float64], origin: NDArray[np.float64], reach_m: float
 ) -> NDArray[np.int64]:
@@ -66,23 +63,7 @@ def finite_within(
     return out[:m]
 
 
-@nb.njit(**_JIT)
-def bounds(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Per-axis (min, max) of an (N, 3) array in one pass (numpy's axis-0 reductions over
-    (N, 3) rows are several times slower)."""
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    for i in range(len(points)):
-        for a in range(3):
-            v = points[i, a]
-            if v < lo[a]:
-                lo[a] = v
-            if v > hi[a]:
-                hi[a] = v
-    return lo, hi
-
-
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def _labels(key: NDArray[np.int64], n_keys: int) -> tuple[NDArray[np.int64], int]:
     """Dense labels 0..m-1 of the distinct keys (each in [0, n_keys)), in the order of first
     appearance. A direct table when the key range is small (a coarse grid: it stays in
@@ -117,7 +98,7 @@ def _labels(key: NDArray[np.int64], n_keys: int) -> tuple[NDArray[np.int64], int
     return inv, m
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def _voxel_cells(
     points: NDArray[np.float64], idx: NDArray[np.int64], lo: NDArray[np.float64], voxel_m: float
 ) -> NDArray[np.int64]:
@@ -131,7 +112,7 @@ def _voxel_cells(
     return cell
 
 
-@nb.njit(parallel=True, **_JIT)  # parallel like its callee: see window_sums
+@njit(parallel=True, **_JIT)  # parallel like its callee: see window_sums
 def voxel_winners_masked(
     points: NDArray[np.float64], mask: NDArray[np.bool_], lo: NDArray[np.float64], voxel_m: float
 ) -> NDArray[np.int64]:
@@ -193,7 +174,7 @@ def voxel_winners_masked(
     return np.sort(win)
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def voxel_winners(
     points: NDArray[np.float64], lo: NDArray[np.float64], voxel_m: float
 ) -> NDArray[np.int64]:
@@ -201,7 +182,7 @@ def voxel_winners(
     return voxel_winners_masked(points, np.ones(len(points), np.bool_), lo, voxel_m)
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def _kth(buf: NDArray[np.float64], n: int, kk: int) -> float:
     """The kk-th smallest (0-based) of buf[:n] by an in-place quickselect (buf[:n] is
     reordered: after it, buf[:kk] holds the kk smallest and buf[kk + 1:n] the rest)."""
@@ -227,10 +208,11 @@ def _kth(buf: NDArray[np.float64], n: int, kk: int) -> float:
             lo = i
         else:
             break
-    return buf[kk]
+    kth: float = buf[kk]
+    return kth
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArray[np.float64]:
     """Per axis, the q-th percentile of points[::step] with numpy's default (linear)
     interpolation, by a quickselect instead of a sort."""
@@ -253,7 +235,7 @@ def percentile_every(points: NDArray[np.float64], step: int, q: float) -> NDArra
     return out
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def take_within(
     points: NDArray[np.float64],
     pixel_index: NDArray[np.int64],
@@ -294,7 +276,7 @@ def take_within(
     return idx, pts, pix
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def _integral(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int
 ) -> NDArray[np.float64]:
@@ -334,7 +316,7 @@ def _integral(
     return s
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def window_sums(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -357,7 +339,7 @@ def window_sums(
     return sums, cnt
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def window_estimate(
     points: NDArray[np.float64], pixel_index: NDArray[np.int64], h: int, w: int, r: int, k: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -386,7 +368,7 @@ def window_estimate(
     return out, count
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def calibrated_means(
     est: NDArray[np.float64],
     points: NDArray[np.float64],
@@ -422,7 +404,7 @@ def calibrated_means(
     return means
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def between(
     values: NDArray[np.float64], lo: float, hi: float, skip: NDArray[np.bool_]
 ) -> NDArray[np.int64]:
@@ -436,7 +418,7 @@ def between(
     return out[:c]
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def sor_threshold(means: NDArray[np.float64], std_ratio: float) -> float:
     """mean + std_ratio * sample std of the means (two passes: no cancellation)."""
     n = len(means)
@@ -447,77 +429,11 @@ def sor_threshold(means: NDArray[np.float64], std_ratio: float) -> float:
     ss = 0.0
     for i in nb.prange(n):
         ss += (means[i] - mu) ** 2
-    return mu + std_ratio * np.sqrt(ss / max(n - 1, 1))
+    threshold: float = mu + std_ratio * np.sqrt(ss / max(n - 1, 1))
+    return threshold
 
 
-@nb.njit(**_JIT)
-def _grid_keys(
-    points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Each point's cell (clamped into the grid) and the cells' starts (n_cells + 1,) of a
-    counting sort."""
-    n_cells = dims[0] * dims[1] * dims[2]
-    start = np.zeros(n_cells + 1, np.int64)
-    key = np.empty(len(points), np.int64)
-    for i in range(len(points)):
-        a = min(max(int((points[i, 0] - lo[0]) / cell_m), 0), dims[0] - 1)
-        b = min(max(int((points[i, 1] - lo[1]) / cell_m), 0), dims[1] - 1)
-        c = min(max(int((points[i, 2] - lo[2]) / cell_m), 0), dims[2] - 1)
-        key[i] = (a * dims[1] + b) * dims[2] + c
-        start[key[i] + 1] += 1
-    for j in range(n_cells):
-        start[j + 1] += start[j]
-    return key, start
-
-
-@nb.njit(**_JIT)
-def _grid_build(
-    points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Counting sort of the points into cells: (start (n_cells + 1,), the point indices cell
-    by cell). Also used by ``planning.dose_kernel``."""
-    key, start = _grid_keys(points, lo, cell_m, dims)
-    fill = start[:-1].copy()
-    order = np.empty(len(points), np.int64)
-    for i in range(len(points)):
-        order[fill[key[i]]] = i
-        fill[key[i]] += 1
-    return start, order
-
-
-@nb.njit(**_JIT)
-def _grid_build_sorted(
-    points: NDArray[np.float64], lo: NDArray[np.float64], cell_m: float, dims: NDArray[np.int64]
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """As :func:`_grid_build`, with the points themselves copied cell by cell."""
-    key, start = _grid_keys(points, lo, cell_m, dims)
-    fill = start[:-1].copy()
-    out = np.empty((len(points), 3))
-    for i in range(len(points)):
-        j = fill[key[i]]
-        out[j, 0] = points[i, 0]
-        out[j, 1] = points[i, 1]
-        out[j, 2] = points[i, 2]
-        fill[key[i]] = j + 1
-    return start, out
-
-
-class CellGrid:
-    """Points counting-sorted into cubic cells of ``cell_m`` over their bounding box."""
-
-    def __init__(self, points: NDArray[np.float64], cell_m: float, max_cells: int = 2_000_000):
-        pts = np.ascontiguousarray(points, np.float64)
-        lo, hi = bounds(pts)
-        ext = np.maximum(hi - lo, 1e-9)
-        cell_m = max(cell_m, float(np.cbrt(np.prod(ext) / max_cells)))  # bounded memory
-        self.cell_m = cell_m
-        self.lo = lo
-        self.dims = np.floor(ext / cell_m).astype(np.int64) + 1
-        # cell by cell: a search streams through memory
-        self.start, self.sorted = _grid_build_sorted(pts, lo, cell_m, self.dims)
-
-
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def _sum_smallest(buf: NDArray[np.float64], n: int, k: int) -> tuple[float, float]:
     """(sum of sqrt of the k smallest of buf[:n], the k-th smallest), by an in-place
     quickselect (buf[:n] is reordered)."""
@@ -537,7 +453,7 @@ _BUCKETS = 128
 GROW_MIN, GROW_MAX = 1.25, 1.4
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def _sum_k_smallest(
     buf: NDArray[np.float64],
     n: int,
@@ -578,7 +494,7 @@ def _sum_k_smallest(
     return acc
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def _gather_ball(
     pts: NDArray[np.float64],
     start: NDArray[np.int64],
@@ -627,7 +543,7 @@ def _gather_ball(
     return n
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def _knn_mean(
     pts: NDArray[np.float64],
     start: NDArray[np.int64],
@@ -696,7 +612,7 @@ def knn_mean(
     )
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def _any_within(
     points: NDArray[np.float64],
     start: NDArray[np.int64],
@@ -746,7 +662,7 @@ def any_within(grid: CellGrid, queries: NDArray[np.float64], dist: float) -> NDA
     return _any_within(grid.sorted, grid.start, grid.lo, grid.cell_m, grid.dims, q, float(dist))
 
 
-@nb.njit(**_JIT)
+@njit(**_JIT)
 def pixel_lut(
     pixel_index: NDArray[np.int64], mask: NDArray[np.bool_], size: int
 ) -> NDArray[np.int64]:
@@ -758,7 +674,7 @@ def pixel_lut(
     return lut
 
 
-@nb.njit(parallel=True, **_JIT)
+@njit(parallel=True, **_JIT)
 def window_normals(
     points: NDArray[np.float64],
     lut: NDArray[np.int64],

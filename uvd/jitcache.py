@@ -1,7 +1,8 @@
 """Where numba keeps the compiled kernels: one folder per version of the kernels' sources.
 
 numba keys its disk cache by each function's own file, so a kernel that calls one defined in
-another file (the dose kernel calls selection's grid builder) keeps stale machine code when
+another file (the dose kernel and selection's kernels call the cell grid of
+:mod:`uvd.cellgrid`) keeps stale machine code when
 only the callee's file changes: after such a change a developer's machine ran the old code
 while a fresh clone compiled the new one (and failed). Here the cache folder is named by a
 digest of every kernel file and numba's version, so any change to any of them starts a
@@ -15,9 +16,16 @@ import hashlib
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
-#: every file with numba kernels, relative to the project root
-KERNEL_FILES = ("selection/kernels.py", "planning/fk_kernel.py", "planning/dose_kernel.py")
+#: every file with numba kernels (and the decorator's), relative to the project root
+KERNEL_FILES = (
+    "uvd/jit.py",
+    "uvd/cellgrid.py",
+    "selection/kernels.py",
+    "planning/fk_kernel.py",
+    "planning/dose_kernel.py",
+)
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,13 +43,15 @@ def cache_dir() -> Path:
 
 
 def configure() -> None:
-    """Point numba's cache at :func:`cache_dir` (call before any kernel is decorated)."""
+    """Point numba's cache at :func:`cache_dir` (call before any kernel is decorated:
+    :mod:`uvd.jit` does, on import)."""
     import numba
 
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
     d = cache_dir()
-    numba.config.CACHE_DIR = str(d)
+    config: Any = numba.config  # (numba's config module sets its attributes at run time)
+    config.CACHE_DIR = str(d)
     if d.parent.is_dir():
         for old in d.parent.iterdir():
             if old.is_dir() and old.name != d.name:
