@@ -24,6 +24,7 @@ area A needing dose D is T_lb = D A / P.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,7 +98,8 @@ class LampModel:
         cos_s = np.einsum("nmk,k->nm", w, ez) / d
         cos_r = -np.einsum("nmk,nk->nm", w, n) / d
         contrib = np.clip(cos_s, 0, None) * np.clip(cos_r, 0, None) / d2
-        return self.radiance * (contrib * da[None, :]).sum(axis=1)
+        out: NDArray[np.float64] = self.radiance * (contrib * da[None, :]).sum(axis=1)
+        return out
 
     def irradiance_fast(
         self, points: NDArray[np.float64], normals: NDArray[np.float64], poses: NDArray[np.float64]
@@ -228,7 +230,7 @@ class DoseReport:
         r = self.dose[self.reachable]
         return float((r >= self.required * (1 - 1e-9)).mean()) if len(r) else 0.0
 
-    def summary(self) -> dict[str, float]:
+    def summary(self) -> dict[str, Any]:
         r = self.dose[self.reachable]
         ratio = r / self.required if len(r) else np.zeros(1)
         return {

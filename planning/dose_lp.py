@@ -8,8 +8,9 @@ a lamp-on sample between knots k and k+1, a fraction f of the way, counts 1 - f 
 k and f toward k+1 (a lone point's dwell is a group of its own). Stretching knot g's pace by
 w_g (w = v_ref / v) stretches its share of the dose by w_g (dose is irradiance integrated
 over time along the same path), so the dose map is A w, A the map split by knot at the
-reference timing (``planning.dose_kernel.dose_matrix``), and the lamp time is T . w. Minimising T . w under A w >= D (bounds from the speed cap and a slowest
-speed) is a linear programme; HiGHS (through scipy) solves it. It is exact for the model up
+reference timing (``planning.dose_kernel.dose_matrix``), and the lamp time is T . w.
+Minimising T . w under A w >= D (bounds from the speed cap and a slowest speed) is a linear
+programme; HiGHS (through scipy) solves it. It is exact for the model up
 to two things the planner then corrects with its dose map loop: the speed cap is linear
 between knots in TOPPRA (a group's time is not exactly scaled by its own w), and TOPPRA's
 acceleration limits round the changes of speed. Contributions beyond ``cutoff`` are left
