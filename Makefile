@@ -1,7 +1,11 @@
 # uvd: two commands do everything on a fresh machine.
 #   make demo   set-up, then the main job
-#   make test   set-up, then the tests
-# Set-up is idempotent: a second run checks and downloads nothing.
+#   make test   set-up, then every test (what CI runs, after make lint)
+# For the edit-test loop:
+#   make check  set-up, lint and types, then the fast tier (under 2 minutes)
+#   make lint   ruff check, ruff format --check, mypy
+# Set-up is idempotent: a second run checks and downloads nothing. Test tiers (pytest markers
+# fast, slow, timing): tests/conftest.py.
 
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -9,7 +13,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.uvd-installed
 
-.PHONY: setup sysdeps venv models demo test clean
+.PHONY: setup sysdeps venv models demo test check lint clean
 
 setup: sysdeps venv models
 
@@ -40,6 +44,15 @@ demo: setup
 
 test: setup
 	@$(BIN)/python -m pytest -q
+
+lint: venv
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+# the fast tier: unit tests in-process (no uvd subprocess, no simulator, no benchmark)
+check: setup lint
+	@$(BIN)/python -m pytest -q -m "not slow"
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache

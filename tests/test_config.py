@@ -9,6 +9,8 @@ import pytest
 from app.config import DEFAULT_CONFIG, load_config
 from uvd.errors import ConfigError
 
+pytestmark = pytest.mark.fast
+
 
 def write(tmp_path: Path, text: str) -> Path:
     p = tmp_path / "c.yaml"
@@ -33,9 +35,12 @@ def test_overlay_changes_only_given_keys(tmp_path: Path) -> None:
 
 
 def test_config_is_frozen() -> None:
+    import pydantic
+
     cfg = load_config()
-    with pytest.raises(Exception):
-        cfg.perception.masks.target_erode_px = 3  # type: ignore[misc]
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
+        cfg.perception.masks.target_erode_px = 3  # type: ignore[misc]  # the frozen field
+    assert cfg.perception.masks.target_erode_px == 10
 
 
 @pytest.mark.parametrize(
@@ -80,22 +85,29 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_default_file_lists_every_key() -> None:
     """Every key of the schema appears in config/default.yaml, so the file documents them."""
+    import pydantic
     import yaml
 
     from app.config import UvdConfig
 
     data = yaml.safe_load(DEFAULT_CONFIG.read_text())
 
-    def walk(model: type, d: dict, path: str) -> None:
-        for name, field in model.model_fields.items():  # type: ignore[attr-defined]
+    walked = []
+
+    def walk(model: type[pydantic.BaseModel], d: dict, path: str) -> None:
+        walked.append(path)
+        for name, field in model.model_fields.items():
             assert name in d, f"{path}{name} missing from default.yaml"
             ann = field.annotation
-            if isinstance(ann, type) and hasattr(ann, "model_fields"):
+            if isinstance(ann, type) and issubclass(ann, pydantic.BaseModel):
                 walk(ann, d[name], f"{path}{name}.")
 
     walk(UvdConfig, data, "")
+    # the walk went into the nested sections (perception.masks, planning, run.capture, ...)
+    assert {"perception.", "perception.masks.", "run.capture."} <= set(walked), walked
 
 
+@pytest.mark.slow  # uvd in a subprocess
 def test_cli_bad_config_exits_2_with_one_line(tmp_path: Path) -> None:
     p = write(tmp_path, "perception:\n  masks:\n    bogus: 1\n")
     r = subprocess.run(

@@ -9,6 +9,8 @@ import pytest
 
 import uvd.jitcache as jc
 
+pytestmark = pytest.mark.fast
+
 
 def test_cache_folder_changes_with_any_kernel_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch

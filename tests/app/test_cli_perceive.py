@@ -11,6 +11,8 @@ import cv2
 import pytest
 import numpy as np
 
+pytestmark = pytest.mark.slow
+
 
 def uvd(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
@@ -18,7 +20,7 @@ def uvd(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack) -> None:  # type: ignore[no-untyped-def]
+def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack) -> None:
     src = shared_frame_paths["table_scene_mug_stereo_textured.pcd"]
     out = tmp_path / "o"
     r = uvd("perceive", str(src), "--prompt", "table", "--out", str(out), "--quiet")
@@ -71,7 +73,7 @@ def test_perceive_user_errors_are_one_line_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()  # nothing written for bad input
 
 
-def test_missing_model_is_a_clear_error(tmp_path: Path, shared_frame_paths) -> None:  # type: ignore[no-untyped-def]
+def test_missing_model_is_a_clear_error(tmp_path: Path, shared_frame_paths) -> None:
     c = tmp_path / "c.yaml"
     c.write_text(f"perception:\n  segmenter:\n    encoder_path: {tmp_path}/nope.onnx\n")
     src = shared_frame_paths["table_scene_mug_stereo_textured.pcd"]
@@ -90,7 +92,7 @@ def test_missing_model_is_a_clear_error(tmp_path: Path, shared_frame_paths) -> N
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-def test_bench_perception_json(stack) -> None:  # type: ignore[no-untyped-def]
+def test_bench_perception_json(stack) -> None:
     r = uvd("bench", "perception", "--json", "--runs", "1")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -101,7 +103,7 @@ def test_bench_perception_json(stack) -> None:  # type: ignore[no-untyped-def]
         assert {"encode", "decode_target", "masks", "clouds"} <= set(c["stages_ms"])
 
 
-def test_bench_selection_json(stack) -> None:  # type: ignore[no-untyped-def]
+def test_bench_selection_json(stack) -> None:
     r = uvd("bench", "selection", "--json", "--runs", "1")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])

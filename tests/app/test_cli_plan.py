@@ -8,8 +8,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from app.bench import bench_table_points
+
+pytestmark = pytest.mark.slow
 
 
 def uvd(*args: str) -> subprocess.CompletedProcess[str]:

@@ -85,7 +85,7 @@ class Router:
 
 
 @pytest.fixture
-def router():  # type: ignore[no-untyped-def]
+def router():
     r = Router()
     yield r
     r.close()
@@ -126,12 +126,14 @@ def uvd(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
     )
 
 
-def validator():  # type: ignore[no-untyped-def]
+def validator():
     import jsonschema
 
     return jsonschema.Draft202012Validator(json.loads(SCHEMA_PATH.read_text()))
 
 
+@pytest.mark.slow
+@pytest.mark.timing  # status at 10 Hz; streams in real time
 def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) -> None:
     cfg = run_config(tmp_path, router, "127.0.0.21")
     proc = subprocess.Popen(
@@ -252,6 +254,8 @@ def test_dry_run_publishes_every_state_in_order(tmp_path: Path, router: Router) 
     )
 
 
+@pytest.mark.slow
+@pytest.mark.timing  # the lamp off within a controller cycle
 def test_protective_stop_faults_with_lamp_off_and_resume_completes(
     tmp_path: Path, router: Router
 ) -> None:
@@ -303,6 +307,8 @@ def test_protective_stop_faults_with_lamp_off_and_resume_completes(
     assert jobs[0]["outcome"] == "DONE" and jobs[0]["attempts"] == 2
 
 
+@pytest.mark.slow
+@pytest.mark.timing  # streams in real time on the controller simulator
 @pytest.mark.parametrize("kind", ["estop", "interlock", "disconnect"])
 def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) -> None:
     host = {"estop": "127.0.0.23", "interlock": "127.0.0.24", "disconnect": "127.0.0.25"}[kind]
@@ -312,16 +318,13 @@ def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) 
     run_dir = Path(r.stdout.strip().splitlines()[-1])
     meta = json.loads((run_dir / "run.json").read_text())
     assert meta["outcome"] == "FAULT"
-    expected = {
-        "estop": {"estop"},
-        "interlock": {"interlock"},
-        "disconnect": {"disconnect", "program-stopped", "stale-state"},
-    }
-    assert meta["faults"][0]["kind"] in expected[kind], meta["faults"]
+    assert meta["faults"][0]["kind"] == kind, meta["faults"]
+    assert meta["faults"][0]["state"] == "EXECUTE"
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -346,6 +349,7 @@ def test_bad_run_arguments_are_one_line_errors(
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "over, needle",
     [
@@ -366,6 +370,7 @@ def test_bad_configs_exit_2_with_one_line(
     assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr and str(cfg) in r.stderr
 
 
+@pytest.mark.slow
 def test_resume_needs_a_run_folder(tmp_path: Path) -> None:
     r = uvd("run", "--resume", str(tmp_path), timeout=60)
     assert (
@@ -375,6 +380,7 @@ def test_resume_needs_a_run_folder(tmp_path: Path) -> None:
     assert r.returncode == 2 and "--config" in r.stderr
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("name", ["kiosk", "mobile"])
 def test_shipped_configs_load_and_their_capture_pose_is_reachable(name: str) -> None:
     from app.config import PROJECT_HOME, load_config
@@ -398,6 +404,8 @@ def test_shipped_configs_load_and_their_capture_pose_is_reachable(name: str) -> 
     assert np.dot(cam[:3, 2], look / np.linalg.norm(look)) > 0.9999
 
 
+@pytest.mark.slow
+@pytest.mark.timing  # streams in real time on the controller simulator
 def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     from app.config import PROJECT_HOME
 

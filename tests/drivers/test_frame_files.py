@@ -11,8 +11,10 @@ from drivers.frame_files import load_frame, recover_intrinsics, save_frame_folde
 from uvd.errors import FrameError
 from uvd.frame import CameraIntrinsics, RgbdFrame
 
+pytestmark = pytest.mark.fast
 
-def test_pcd_intrinsics_recovered_by_least_squares(frames) -> None:  # type: ignore[no-untyped-def]
+
+def test_pcd_intrinsics_recovered_by_least_squares(frames) -> None:
     carpet = frames["milk_cartoon_all_small_clorox"].intrinsics
     assert carpet.fx == pytest.approx(525.0, abs=0.01) and carpet.fy == pytest.approx(
         525.0, abs=0.01
@@ -26,7 +28,7 @@ def test_pcd_intrinsics_recovered_by_least_squares(frames) -> None:  # type: ign
     assert mug.cy == pytest.approx(223.4, abs=0.5)
 
 
-def test_pcd_frame_matches_its_points(frames) -> None:  # type: ignore[no-untyped-def]
+def test_pcd_frame_matches_its_points(frames) -> None:
     import open3d as o3d
 
     from app.config import shared_frames_dir
@@ -42,7 +44,7 @@ def test_pcd_frame_matches_its_points(frames) -> None:  # type: ignore[no-untype
     assert ok.sum() == 241407
 
 
-def test_folder_round_trip(tmp_path: Path, frames) -> None:  # type: ignore[no-untyped-def]
+def test_folder_round_trip(tmp_path: Path, frames) -> None:
     f = frames["table_scene_mug_stereo_textured"]
     T = np.eye(4)
     T[:3, 3] = [0.1, 0.2, 0.3]
@@ -54,7 +56,7 @@ def test_folder_round_trip(tmp_path: Path, frames) -> None:  # type: ignore[no-u
     ok = np.isfinite(f.depth_m)
     assert np.abs(h.depth_m[ok] - f.depth_m[ok]).max() <= 0.0005 + 1e-6
     assert h.intrinsics == f.intrinsics
-    assert np.allclose(h.T_base_camera, T)  # type: ignore[arg-type]
+    assert h.T_base_camera is not None and np.allclose(h.T_base_camera, T)
 
 
 def _folder(
@@ -114,7 +116,7 @@ def test_folder_errors(tmp_path: Path, breakage: str, message: str) -> None:
         load_frame(d)
 
 
-def test_pcd_errors(tmp_path: Path, shared_frame_paths) -> None:  # type: ignore[no-untyped-def]
+def test_pcd_errors(tmp_path: Path, shared_frame_paths) -> None:
     with pytest.raises(FrameError, match="no such file"):
         load_frame(tmp_path / "missing.pcd")
     (tmp_path / "junk.pcd").write_bytes(b"hello")

@@ -11,6 +11,8 @@ import pytest
 from drivers.realsense import RealSenseCamera, RealSenseConfig
 from uvd.errors import DriverError
 
+pytestmark = pytest.mark.fast
+
 W, H = 640, 480
 
 
@@ -91,7 +93,7 @@ def test_playback_gives_aligned_frames(tmp_path: Path) -> None:
     assert "000111222" in f.source and f.T_base_camera is not None
 
 
-def test_clear_errors() -> None:
+def test_clear_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(DriverError, match="not supported"):
         RealSenseCamera(RealSenseConfig(width=800, height=600))
     with pytest.raises(DriverError, match="unknown filters"):
@@ -99,6 +101,10 @@ def test_clear_errors() -> None:
     cam = RealSenseCamera(RealSenseConfig())
     import pyrealsense2 as rs
 
-    if len(rs.context().query_devices()) == 0:
-        with pytest.raises(DriverError, match="no device connected"):
-            cam.connect()
+    class NoDevices:  # librealsense's context with nothing on the USB bus, camera or not
+        def query_devices(self) -> list[object]:
+            return []
+
+    monkeypatch.setattr(rs, "context", NoDevices)
+    with pytest.raises(DriverError, match="no device connected"):
+        cam.connect()

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from drivers.sim_camera import TARGET, SimulatedCamera, look_at
 from perception.clouds import mask_to_cloud
 from perception.config import CloudConfig
+
+pytestmark = pytest.mark.fast
 
 
 def test_depth_is_the_scene_seen_through_the_intrinsics() -> None:

@@ -8,6 +8,8 @@ import pytest
 from drivers.sim_camera import TARGET, SimulatedCamera, look_at
 from drivers.sim_scenes import CONTEXT, OBJECT0, OBJECTS, TARGETS, place_objects
 
+pytestmark = pytest.mark.fast
+
 
 @pytest.mark.parametrize("name", list(TARGETS))
 def test_every_target_renders_its_surface_and_objects_in_view(name: str) -> None:

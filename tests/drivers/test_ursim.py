@@ -16,18 +16,21 @@ from drivers.arm import StreamFault, UrRtdeArm
 from drivers.ursim.launch import SimulatorProcess
 from planning.robot import dh_forward
 
+pytestmark = pytest.mark.slow
+
 HOST = "127.0.0.7"
 LAMP, INTERLOCK = 0, 1
 
 
 @pytest.fixture()
-def sim():  # type: ignore[no-untyped-def]
+def sim():
     with SimulatorProcess(HOST) as s:
         s.fault(f"di {INTERLOCK} 1")  # the door is closed
         yield s
 
 
-def test_unmodified_ur_rtde_interfaces_work(sim) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.timing  # servoJ tracking in real time
+def test_unmodified_ur_rtde_interfaces_work(sim) -> None:
     import json
     import subprocess
     import sys
@@ -55,7 +58,8 @@ def test_unmodified_ur_rtde_interfaces_work(sim) -> None:  # type: ignore[no-unt
     assert out["estop_seen"] and out["trigger_pstop"]
 
 
-def test_stream_and_lamp_schedule(sim) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.timing  # the lamp's schedule on the simulator's clock
+def test_stream_and_lamp_schedule(sim) -> None:
     arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
     arm.connect()
     q0 = np.array(arm.state().q)
@@ -73,6 +77,7 @@ def test_stream_and_lamp_schedule(sim) -> None:  # type: ignore[no-untyped-def]
     arm.disconnect()
 
 
+@pytest.mark.timing  # the lamp off within a cycle or a watchdog period
 @pytest.mark.parametrize(
     ("fault", "kind"),
     [
@@ -83,7 +88,7 @@ def test_stream_and_lamp_schedule(sim) -> None:  # type: ignore[no-untyped-def]
         ("freeze 200", "stale-state"),
     ],
 )
-def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None:  # type: ignore[no-untyped-def]
+def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None:
     arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
     arm.connect()
     q0 = np.array(arm.state().q)
@@ -95,10 +100,7 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
     with pytest.raises(StreamFault) as e:
         arm.execute(t, q, lamp)
     timer.join()
-    if kind == "disconnect":
-        assert e.value.kind in ("disconnect", "program-stopped", "error", "stale-state")
-    else:
-        assert e.value.kind == kind
+    assert e.value.kind == kind, e.value
     assert 0.0 < e.value.t_reached < 3.0
     st = sim.state()
     label = {
@@ -117,6 +119,7 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
     arm.disconnect()
 
 
+@pytest.mark.timing  # the 500 Hz stream benchmark
 def test_bench_streaming_json() -> None:
     import json
     import subprocess
@@ -151,7 +154,8 @@ def test_bench_streaming_json() -> None:
     assert res["timer_floor"]["cycles"] == 3000 and res["timer_floor"]["late_cycles"] >= 0
 
 
-def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.timing  # a stale state would stop the stream
+def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:
     import socket
     import struct
 

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from perception.config import GeometricDetectorConfig
 from perception.geometric import GeometricDetector
 from uvd.frame import CameraIntrinsics, RgbdFrame
+
+pytestmark = pytest.mark.fast
 
 
 def scene() -> RgbdFrame:

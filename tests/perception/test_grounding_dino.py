@@ -19,6 +19,8 @@ from perception.grounding_dino import GroundingDinoDetector, preprocess, resized
 from uvd.errors import ModelFileError
 from uvd.frame import CameraIntrinsics, RgbdFrame
 
+pytestmark = pytest.mark.fast
+
 Q, T = 900, 256
 WORDS = {"white": 2000, "table": 2001, "string": 2002, "access": 2003, "##ories": 2004}
 
@@ -112,7 +114,7 @@ def write_model(path: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def detector(tmp_path_factory) -> GroundingDinoDetector:  # type: ignore[no-untyped-def]
+def detector(tmp_path_factory) -> GroundingDinoDetector:
     d = tmp_path_factory.mktemp("gd")
     write_vocab(d / "vocab.txt")
     write_model(d / "model.onnx")

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from perception.config import MaskConfig
 from perception.masks import combine_masks
+
+pytestmark = pytest.mark.fast
 
 H, W = 120, 160
 CFG = MaskConfig()

@@ -7,11 +7,13 @@ import pytest
 
 from tests.annotations import load, scores
 
+pytestmark = pytest.mark.fast
+
 FRAMES = ["table_scene_mug_stereo_textured", "milk_cartoon_all_small_clorox"]
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_objects_excluded_and_surface_kept(perceived, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_objects_excluded_and_surface_kept(perceived, name: str) -> None:
     r = perceived[name]
     ann = load(name)
     s = scores(ann, r.masks.target, r.masks.nontarget)
@@ -22,7 +24,7 @@ def test_objects_excluded_and_surface_kept(perceived, name: str) -> None:  # typ
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_clouds_come_from_the_masks(perceived, frames, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_clouds_come_from_the_masks(perceived, frames, name: str) -> None:
     r, f = perceived[name], frames[name]
     for cloud, mask in ((r.target_cloud, r.masks.target), (r.nontarget_cloud, r.masks.nontarget)):
         assert len(cloud) > 1000 and cloud.frame_name == "camera"
@@ -33,7 +35,7 @@ def test_clouds_come_from_the_masks(perceived, frames, name: str) -> None:  # ty
     assert not np.intersect1d(r.target_cloud.pixel_index, r.nontarget_cloud.pixel_index).size
 
 
-def test_every_box_decoded_once_and_image_encoded_once(frames, stack) -> None:  # type: ignore[no-untyped-def]
+def test_every_box_decoded_once_and_image_encoded_once(frames, stack) -> None:
     from app.config import load_config
     from app.perceive import perceive
 
@@ -41,11 +43,11 @@ def test_every_box_decoded_once_and_image_encoded_once(frames, stack) -> None:  
     seg = stack.segmenter
     enc, dec = seg.encode, seg.decode
 
-    def count_enc(*a):  # type: ignore[no-untyped-def]
+    def count_enc(*a):
         calls["encode"] += 1
         return enc(*a)
 
-    def count_dec(*a):  # type: ignore[no-untyped-def]
+    def count_dec(*a):
         calls["decode"] += 1
         return dec(*a)
 
@@ -59,7 +61,7 @@ def test_every_box_decoded_once_and_image_encoded_once(frames, stack) -> None:  
     assert calls["decode"] == len(boxes)
 
 
-def test_camera_pose_puts_clouds_in_base_frame(frames, stack) -> None:  # type: ignore[no-untyped-def]
+def test_camera_pose_puts_clouds_in_base_frame(frames, stack) -> None:
     from app.config import load_config
     from app.perceive import perceive
     from uvd.frame import RgbdFrame

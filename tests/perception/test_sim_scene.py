@@ -14,8 +14,10 @@ from drivers.sim_camera import TARGET
 from planning.capture import capture_configuration
 from planning.planner import build_arm, build_world
 
+pytestmark = pytest.mark.fast
 
-def run_kiosk(color_outliers: bool = True):  # type: ignore[no-untyped-def]
+
+def run_kiosk(color_outliers: bool = True):
     from app.run_cmd import SimCameraSource
 
     cfg = load_config(PROJECT_HOME / "config" / "kiosk.yaml")
@@ -42,14 +44,15 @@ def run_kiosk(color_outliers: bool = True):  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture(scope="module")
-def kiosk():  # type: ignore[no-untyped-def]
+def kiosk():
     return run_kiosk()
 
 
-def test_every_object_is_out_of_the_target_and_buffered(kiosk) -> None:  # type: ignore[no-untyped-def]
+def test_every_object_is_out_of_the_target_and_buffered(kiosk) -> None:
     cfg, frame, labels, res, sel = kiosk
     objects = sorted(set(np.unique(labels)) - {0, TARGET})
     assert len(objects) == 3  # thermometer, phone, eyeglasses
+    assert len(sel.points) >= 5  # the free table is still cleaned (9 on the kiosk tray)
     cam_pts = frame.points_camera()
     T = np.asarray(frame.T_base_camera)
     for lab in objects:
@@ -58,12 +61,10 @@ def test_every_object_is_out_of_the_target_and_buffered(kiosk) -> None:  # type:
         assert (res.masks.target & m).sum() <= 0.02 * m.sum(), lab
         p = cam_pts[m & frame.valid_depth()]
         p = p @ T[:3, :3].T + T[:3, 3]
-        if len(sel.points):
-            d, _ = cKDTree(p).query(sel.points)
-            # every cleaning point keeps the buffer from the object's true points, less a
-            # centimetre (the non-target points are the 10 mm voxels of what the camera saw)
-            assert d.min() >= cfg.selection.buffer - cfg.selection.voxel_nontarget_m, lab
-    assert len(sel.points) >= 5  # and the free table is still cleaned (9 on the kiosk tray)
+        d, _ = cKDTree(p).query(sel.points)
+        # every cleaning point keeps the buffer from the object's true points, less a
+        # centimetre (the non-target points are the 10 mm voxels of what the camera saw)
+        assert d.min() >= cfg.selection.buffer - cfg.selection.voxel_nontarget_m, lab
 
 
 def test_without_the_colour_cue_the_flat_phone_is_taken_for_table() -> None:

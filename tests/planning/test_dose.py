@@ -10,6 +10,8 @@ from planning.dose import LampModel, dose_map, sweep_speed
 from planning.planner import plan
 from uvd.errors import PlanningError
 
+pytestmark = pytest.mark.fast
+
 LAMP = LampModel.from_reference(0.125, 4.0, 0.038)
 
 

@@ -5,6 +5,8 @@ import pytest
 
 from planning.ordering import path_length, tsp, zigzag
 
+pytestmark = pytest.mark.fast
+
 
 def grid(nx: int, ny: int, spacing: float = 0.07) -> np.ndarray:
     x, y = np.meshgrid(np.arange(nx) * spacing, np.arange(ny) * spacing)

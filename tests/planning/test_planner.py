@@ -11,6 +11,8 @@ from planning.ik import LampIk, canonical_seeds
 from planning.planner import Plan, build_arm, lamp_on_mask, plan
 from uvd.errors import PlanningError
 
+pytestmark = pytest.mark.fast
+
 TABLE = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
 
 
@@ -24,13 +26,13 @@ def table_points(
 
 
 @pytest.fixture(scope="module", params=["zigzag", "tsp"])
-def planned(request) -> tuple[Plan, PlanningConfig, np.ndarray]:  # type: ignore[no-untyped-def]
+def planned(request) -> tuple[Plan, PlanningConfig, np.ndarray]:
     pts = table_points()
     cfg = PlanningConfig(obstacles=(TABLE,), ordering=request.param)
     return plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg), cfg, pts
 
 
-def test_every_point_visited_or_listed(planned) -> None:  # type: ignore[no-untyped-def]
+def test_every_point_visited_or_listed(planned) -> None:
     p, _, pts = planned
     seen = sorted([w.index for w in p.waypoints] + [i for i, _ in p.unreachable])
     assert seen == list(range(len(pts)))
@@ -38,7 +40,7 @@ def test_every_point_visited_or_listed(planned) -> None:  # type: ignore[no-unty
     assert all(reason for _, reason in p.unreachable)
 
 
-def test_samples_within_limits(planned) -> None:  # type: ignore[no-untyped-def]
+def test_samples_within_limits(planned) -> None:
     p, cfg, _ = planned
     tr, arm = p.trajectory, p.arm
     assert np.allclose(np.diff(tr.t), 1.0 / cfg.sample_hz, atol=1e-9)
@@ -49,14 +51,14 @@ def test_samples_within_limits(planned) -> None:  # type: ignore[no-untyped-def]
     assert np.allclose(tr.qd[[0, -1]], 0.0, atol=1e-6)
 
 
-def test_no_collision_at_any_sample(planned) -> None:  # type: ignore[no-untyped-def]
+def test_no_collision_at_any_sample(planned) -> None:
     p, cfg, _ = planned
     world = CollisionWorld(p.arm, [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles])
     bad = [k for k in range(0, len(p.trajectory.t), 5) if world.in_collision(p.trajectory.q[k])]
     assert not bad, p.trajectory.t[bad[:5]]
 
 
-def test_lamp_on_only_at_standoff_facing_the_target(planned) -> None:  # type: ignore[no-untyped-def]
+def test_lamp_on_only_at_standoff_facing_the_target(planned) -> None:
     p, cfg, pts = planned
     tr = p.trajectory
     assert tr.lamp.sum() > 0.5 * len(tr.t)
@@ -72,7 +74,7 @@ def test_lamp_on_only_at_standoff_facing_the_target(planned) -> None:  # type: i
     )
 
 
-def test_waypoint_poses_within_1mm_and_1deg(planned) -> None:  # type: ignore[no-untyped-def]
+def test_waypoint_poses_within_1mm_and_1deg(planned) -> None:
     p, cfg, _ = planned
     for w in p.waypoints:
         pose = p.arm.pose(w.q, "lamp")

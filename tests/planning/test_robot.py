@@ -1,8 +1,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from planning.robot import UR10E_MAX_VEL, ArmModel, ArmSpec, dh_forward
+
+pytestmark = pytest.mark.fast
 
 
 def arm() -> ArmModel:
@@ -70,14 +73,16 @@ def test_ur10_meshes_follow_the_urdf() -> None:
     ug = pin.buildGeomFromUrdf(um, urdf, pin.GeometryType.COLLISION, package_dirs=[share])
     ud, ugd = um.createData(), pin.GeometryData(ug)
     names = [o.name for o in ug.geometryObjects]
+    # the geometries both models have (uvd adds the lamp and the camera): every arm link
+    shared = [k for k, obj in enumerate(a.geom.geometryObjects) if obj.name in names]
+    assert sum(a.geom.geometryObjects[k].name.endswith("_link_0") for k in shared) >= 6
     rng = np.random.default_rng(5)
     for _ in range(20):
         q = rng.uniform(-np.pi, np.pi, 6)
         assert np.abs(a.pose(q, "flange") - dh_forward(q, a.spec.dh)).max() < 1e-9
         pin.updateGeometryPlacements(um, ud, ug, ugd, q)
         pin.updateGeometryPlacements(a.model, a.data, a.geom, a.geom_data, q)
-        for k, obj in enumerate(a.geom.geometryObjects):
-            if obj.name in names:
-                expected = np.linalg.inv(T_URDF_DH) @ ugd.oMg[names.index(obj.name)].homogeneous
-                assert np.abs(expected - a.geom_data.oMg[k].homogeneous).max() < 1e-9
-    assert sum(o.name.endswith("_link_0") for o in a.geom.geometryObjects) >= 6
+        for k in shared:
+            name = a.geom.geometryObjects[k].name
+            expected = np.linalg.inv(T_URDF_DH) @ ugd.oMg[names.index(name)].homogeneous
+            assert np.abs(expected - a.geom_data.oMg[k].homogeneous).max() < 1e-9

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -25,6 +27,8 @@ from selection.kernels import (
     window_estimate,
     window_sums,
 )
+
+pytestmark = pytest.mark.fast
 
 
 def _clouds(seed: int, n: int) -> np.ndarray:
@@ -169,7 +173,8 @@ def test_window_estimate_is_the_rms_of_the_window_scaled() -> None:
         assert est[i] == pytest.approx(rms * np.sqrt(k / inside.sum()), rel=1e-9)
 
 
-def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.slow  # two fresh Python processes
+def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path: Path) -> None:
     # numba 0.68.1 once crashed loading from its cache a serial kernel that calls a parallel
     # one: run the selection kernels in two fresh processes (the first may compile and
     # store, the second loads what was stored) and compare what they print
@@ -188,11 +193,13 @@ def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None: 
         "z = 1.0 + rng.normal(0, 0.002, (h, w))\n"
         "p = np.stack([(u - 40) / 80 * z, (v - 30) / 80 * z, z], -1).reshape(-1, 3)\n"
         "pix = np.arange(h * w)\n"
-        "ws = round(float(window_sums(p, pix, h, w, 2)[0].sum()), 6)  # first: it crashed when first\n"
+        # window_sums first: it crashed when it came first
+        "ws = round(float(window_sums(p, pix, h, w, 2)[0].sum()), 6)\n"
         "vw = len(voxel_winners(p, p.min(axis=0), 0.05))\n"
-        "t, nt = CloudIn(p[pix % w < 60], pix[pix % w < 60]), CloudIn(p[pix % w >= 60], pix[pix % w >= 60])\n"
-        "s = select_cleaning_points(t, nt, (h, w), np.zeros(3), 80.0,\n"
-        "                           SelectionConfig(max_reach_m=3.0, voxel_target_m=0.05, sor_nb_neighbors=50))\n"
+        "left = pix % w < 60\n"
+        "t, nt = CloudIn(p[left], pix[left]), CloudIn(p[~left], pix[~left])\n"
+        "cfg = SelectionConfig(max_reach_m=3.0, voxel_target_m=0.05, sor_nb_neighbors=50)\n"
+        "s = select_cleaning_points(t, nt, (h, w), np.zeros(3), 80.0, cfg)\n"
         "g = CellGrid(p, 0.02)\n"
         "print(ws, vw, len(s.points), round(float(knn_mean(g, p[:50], 30).sum()), 9),\n"
         "      int(any_within(g, p[:50] + 0.01, 0.02).sum()))\n"
@@ -205,6 +212,8 @@ def test_kernels_load_from_the_disk_cache_in_a_fresh_process(tmp_path) -> None: 
         assert r.returncode == 0, r.stderr[-2000:]
     assert runs[0].stdout == runs[1].stdout and runs[0].stdout.strip()
 
+
+def test_window_sums_are_the_sums_over_each_window() -> None:
     rng = np.random.default_rng(0)
     h, w, r = 30, 40, 3
     pix = np.sort(rng.choice(h * w, 700, replace=False))

@@ -8,6 +8,8 @@ import pytest
 import selection.outliers as sor
 from selection.outliers import sor_decide, sor_exact_means, sor_image
 
+pytestmark = pytest.mark.fast
+
 FRAMES = ["table_scene_mug_stereo_textured", "milk_cartoon_all_small_clorox"]
 
 
@@ -25,7 +27,7 @@ def test_exact_means_match_open3d_rule() -> None:
 
 
 @pytest.fixture(scope="module")
-def open3d_inliers(perceived):  # type: ignore[no-untyped-def]
+def open3d_inliers(perceived):
     """Open3D's own decision on each shared frame's target cloud, computed once."""
     import open3d as o3d
 
@@ -40,7 +42,7 @@ def open3d_inliers(perceived):  # type: ignore[no-untyped-def]
     return out
 
 
-def _agreement(perceived, frames, ref, name, **kw) -> float:  # type: ignore[no-untyped-def]
+def _agreement(perceived, frames, ref, name, **kw) -> float:
     c, f = perceived[name].target_cloud, frames[name]
     ours = sor_image(c.points, c.pixel_index, (f.height, f.width), **kw)
     return float((ours == ref[name]).mean())
@@ -49,7 +51,7 @@ def _agreement(perceived, frames, ref, name, **kw) -> float:  # type: ignore[no-
 @pytest.mark.parametrize("name", FRAMES)
 def test_image_path_agrees_with_exact_on_shared_frames(
     perceived, frames, open3d_inliers, name: str
-) -> None:  # type: ignore[no-untyped-def]
+) -> None:
     for seed in (0, 1):  # the calibration sample is seeded; any seed must agree
         agreement = _agreement(perceived, frames, open3d_inliers, name, seed=seed)
         assert agreement >= 0.99, (seed, agreement)
@@ -58,7 +60,7 @@ def test_image_path_agrees_with_exact_on_shared_frames(
 @pytest.mark.parametrize("name", FRAMES)
 def test_sampled_tail_and_its_fallback_agree_too(
     perceived, frames, open3d_inliers, name: str, monkeypatch: pytest.MonkeyPatch
-) -> None:  # type: ignore[no-untyped-def]
+) -> None:
     # the mug frame's tail is small enough to be computed whole; force the sampled branch,
     # then its fallback (no standard error accepted: the whole tail computed after all)
     monkeypatch.setattr(sor, "TAIL_EXACT_MAX", 0)

@@ -14,11 +14,13 @@ from selection.voxels import voxel_cells
 from tests.annotations import load, object_points
 from uvd.errors import SelectionError
 
+pytestmark = pytest.mark.fast
+
 FRAMES = ["table_scene_mug_stereo_textured", "milk_cartoon_all_small_clorox"]
 CFG = SelectionConfig()
 
 
-def clouds(perceived, name):  # type: ignore[no-untyped-def]
+def clouds(perceived, name):
     r = perceived[name]
     return (
         CloudIn(r.target_cloud.points, r.target_cloud.pixel_index),
@@ -56,7 +58,7 @@ def check_properties(
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_exact_path_equals_open3d_reference(perceived, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_exact_path_equals_open3d_reference(perceived, name: str) -> None:
     t, nt, shape, fx = clouds(perceived, name)
     cfg = SelectionConfig(sor_method="exact")
     ours = select_cleaning_points(t, nt, shape, np.zeros(3), fx, cfg)
@@ -71,7 +73,7 @@ def test_exact_path_equals_open3d_reference(perceived, name: str) -> None:  # ty
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_image_path_properties_and_closeness_to_open3d(perceived, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_image_path_properties_and_closeness_to_open3d(perceived, name: str) -> None:
     t, nt, shape, fx = clouds(perceived, name)
     ours = select_cleaning_points(t, nt, shape, np.zeros(3), fx, CFG)
     check_properties(ours, t, nt, CFG)
@@ -95,7 +97,7 @@ def test_image_path_properties_and_closeness_to_open3d(perceived, name: str) -> 
 
 
 @pytest.mark.parametrize("name", FRAMES)
-def test_buffer_holds_against_the_annotated_objects(perceived, frames, name: str) -> None:  # type: ignore[no-untyped-def]
+def test_buffer_holds_against_the_annotated_objects(perceived, frames, name: str) -> None:
     """The default filter keeps every cleaning point at least v_t - v_nt from the objects."""
     t, nt, shape, fx = clouds(perceived, name)
     sel = select_cleaning_points(t, nt, shape, np.zeros(3), fx, CFG)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from selection.voxels import outside_buffer, voxel_nearest_to_centroid, within_reach
+
+pytestmark = pytest.mark.fast
 
 
 @settings(max_examples=40, deadline=None)
