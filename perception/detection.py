@@ -10,6 +10,9 @@ from numpy.typing import NDArray
 
 from uvd.frame import RgbdFrame
 
+#: which detection pass asks (see :meth:`Detector.detect`)
+DetectionRole = Literal["target", "fine", "nontarget"]
+
 
 @dataclass(frozen=True)
 class Detection:
@@ -47,7 +50,7 @@ class Detector(Protocol):
         frame: RgbdFrame,
         phrase: str,
         box_threshold: float,
-        role: Literal["target", "fine", "nontarget"] = "target",
+        role: DetectionRole = "target",
     ) -> list[Detection]:
         """Boxes for one phrase with score >= ``box_threshold``, best first.
 

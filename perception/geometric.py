@@ -27,14 +27,13 @@ invisible to it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from perception.config import GeometricDetectorConfig
-from perception.detection import Detection
+from perception.detection import Detection, DetectionRole
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
 
@@ -107,7 +106,8 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
         upright = [p for p in planes if abs(float(p[:3] @ z_cam)) >= cos_max]
         if not upright:
             raise PerceptionError(
-                f"{frame.source or 'frame'}: no plane within {cfg.max_plane_tilt_deg} deg of horizontal"
+                f"{frame.source or 'frame'}: "
+                f"no plane within {cfg.max_plane_tilt_deg} deg of horizontal"
             )
         plane = upright[0]
     else:
@@ -221,8 +221,8 @@ def _surface_points(
             )
             if sel.sum() < 0.25 * ((x1 - x0) / cols) * ((y1 - y0) / rows):
                 continue  # a cell mostly off the surface gives no prompt
-            k = int(np.argmin((xs[sel] - cx) ** 2 + (ys[sel] - cy) ** 2))
-            out.append((float(xs[sel][k]), float(ys[sel][k])))
+            best = int(np.argmin((xs[sel] - cx) ** 2 + (ys[sel] - cy) ** 2))
+            out.append((float(xs[sel][best]), float(ys[sel][best])))
     return np.asarray(out, np.float32).reshape(-1, 2)
 
 
@@ -246,7 +246,7 @@ class GeometricDetector:
         frame: RgbdFrame,
         phrase: str,
         box_threshold: float,
-        role: Literal["target", "fine", "nontarget"] = "target",
+        role: DetectionRole = "target",
     ) -> list[Detection]:
         g = self.scene(frame)
         if role == "target":

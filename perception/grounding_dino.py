@@ -15,14 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from perception.config import GroundingDinoConfig
-from perception.detection import Detection
+from perception.detection import Detection, DetectionRole
 from uvd.errors import ModelFileError, PerceptionError
 from uvd.frame import RgbdFrame
 
@@ -70,8 +69,9 @@ class GroundingDinoDetector:
         self.cfg = cfg
         self.model_path, self.vocab_path = Path(model_path), Path(vocab_path)
         hint = (
-            "export Grounding DINO to ONNX (e.g. grounding-dino-tiny, Hugging Face contract) and put "
-            "model.onnx and its vocab.txt there, or set perception.detector.grounding_dino.{model,vocab}_path; "
+            "export Grounding DINO to ONNX (e.g. grounding-dino-tiny, Hugging Face contract) "
+            "and put model.onnx and its vocab.txt there, "
+            "or set perception.detector.grounding_dino.{model,vocab}_path; "
             "or use perception.detector.backend: geometric, which needs no weights"
         )
         if not self.model_path.is_file():
@@ -98,7 +98,8 @@ class GroundingDinoDetector:
         missing = [n for n in INPUT_NAMES if n not in names]
         if missing:
             raise ModelFileError(
-                f"{self.model_path}: inputs {sorted(names)} lack {missing}; expected the Hugging Face "
+                f"{self.model_path}: inputs {sorted(names)} lack {missing}; "
+                "expected the Hugging Face "
                 f"export contract {list(INPUT_NAMES)}"
             )
 
@@ -109,7 +110,8 @@ class GroundingDinoDetector:
         ids = np.asarray(enc.ids, np.int64)
         if len(ids) > self.cfg.max_text_tokens:
             raise PerceptionError(
-                f"prompt '{phrase}' is {len(ids)} tokens; at most {self.cfg.max_text_tokens} are allowed"
+                f"prompt '{phrase}' is {len(ids)} tokens; "
+                f"at most {self.cfg.max_text_tokens} are allowed"
             )
         if len(ids) < 3 or ids[0] != CLS_ID or ids[-1] != SEP_ID:
             raise ModelFileError(
@@ -125,7 +127,7 @@ class GroundingDinoDetector:
         frame: RgbdFrame,
         phrase: str,
         box_threshold: float,
-        role: Literal["target", "fine", "nontarget"] = "target",
+        role: DetectionRole = "target",
     ) -> list[Detection]:
         del role  # a text detector reads the words
         tokens = self.tokenize(phrase)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,7 +25,7 @@ PIXEL_MEAN = np.array([123.675, 116.28, 103.53], np.float32)
 PIXEL_STD = np.array([58.395, 57.12, 57.375], np.float32)
 
 
-def _session(path: Path, what: str, num_threads: int):  # type: ignore[no-untyped-def]
+def _session(path: Path, what: str, num_threads: int) -> Any:  # an ort.InferenceSession
     import onnxruntime as ort
 
     if not path.is_file():

@@ -10,7 +10,9 @@ cell, less than the standoff.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,7 +35,7 @@ class CollisionWorld:
     def __init__(
         self,
         arm: ArmModel,
-        boxes: list[Box] = [],  # noqa: B006 - read only
+        boxes: Sequence[Box] = (),
         cloud: NDArray[np.float64] | None = None,
         resolution_m: float = 0.01,
         ignore_camera_vs_cloud: bool = False,
@@ -57,7 +59,7 @@ class CollisionWorld:
             )
         self.boxes = list(boxes)
         self.cloud = None if cloud is None else np.asarray(cloud, np.float64)
-        self._cloud_tree = None
+        self._cloud_tree: Any = None  # a scipy cKDTree, built on first use (no stubs)
         self.has_cloud = cloud is not None and len(cloud) > 0
         if self.has_cloud:
             octree = coal.makeOctree(np.ascontiguousarray(cloud, np.float64), resolution_m)

@@ -10,6 +10,8 @@ capture cannot afford.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -58,7 +60,7 @@ def joint_path(
     space.setBounds(bounds)
     ss = og.SimpleSetup(space)
 
-    def valid(state) -> bool:  # type: ignore[no-untyped-def]
+    def valid(state: Any) -> bool:  # an ompl.base.State (ompl ships no stubs)
         return not world.in_collision(np.array([state[i] for i in range(6)]))
 
     ss.setStateValidityChecker(valid)

@@ -16,7 +16,9 @@ link diameters, rounded up), a cylinder for the lamp housing and a box for the c
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,7 +60,7 @@ def dh_transform(a: float, d: float, alpha: float, theta: float) -> NDArray[np.f
 
 
 def dh_forward(
-    q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH
+    q: NDArray[np.float64], dh: Mapping[str, tuple[float, ...]] = UR10E_DH
 ) -> NDArray[np.float64]:
     """Base -> flange by chaining the DH matrices (an independent check of the model)."""
     t = np.eye(4)
@@ -103,7 +105,7 @@ def ur10_urdf() -> tuple[str, str]:
     return str(urdf), str(urdf.parents[4])  # .../share, which holds example-robot-data/
 
 
-def _se3(t: NDArray[np.float64]):  # type: ignore[no-untyped-def]
+def _se3(t: NDArray[np.float64]) -> Any:  # a pinocchio.SE3 (pinocchio ships no stubs)
     import pinocchio as pin
 
     return pin.SE3(
@@ -234,7 +236,7 @@ class ArmModel:
                     g.addCollisionPair(pin.CollisionPair(ia, ib))
         self.geom_data = pin.GeometryData(g)
 
-    def _add_meshes(self, g, joint_ids: list[int]) -> list[int]:  # type: ignore[no-untyped-def]
+    def _add_meshes(self, g: Any, joint_ids: list[int]) -> list[int]:  # g: pin.GeometryModel
         """example-robot-data's UR10 collision meshes, moved onto this model's DH joints.
 
         Both models turn about the same physical axes, so each URDF link sits at a fixed
@@ -290,7 +292,7 @@ class ArmModel:
             frame
         ]
         self.forward(q)
-        return self.data.oMf[fid].homogeneous.copy()
+        return np.array(self.data.oMf[fid].homogeneous, np.float64)  # a copy
 
 
 def _rotation_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -305,7 +307,7 @@ def _rotation_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def dh_forward_batch(
-    q: NDArray[np.float64], dh: dict[str, tuple[float, ...]] = UR10E_DH
+    q: NDArray[np.float64], dh: Mapping[str, tuple[float, ...]] = UR10E_DH
 ) -> NDArray[np.float64]:
     """Base -> flange for many configurations at once: (N, 6) -> (N, 4, 4)."""
     q = np.atleast_2d(np.asarray(q, np.float64))

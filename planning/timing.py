@@ -5,8 +5,9 @@ gets the joint velocity and acceleration limits and the lamp speed cap (as a joi
 limit that varies along the path so that |dp/ds| s' <= v_max); limits are handed over with
 a 3% margin, TOPPRA's grid holds a point on every knot and four per knot interval, and the
 result is sampled at 1 kHz against the real limits: where the spline between grid points
-still overshoots, the acceleration bound is tightened and TOPPRA runs again. Ruckig makes rest-to-rest, jerk-limited moves (never ``intermediate_positions``,
-which its free build sends to a cloud service). Every result is checked; a failure is a
+still overshoots, the acceleration bound is tightened and TOPPRA runs again. Ruckig makes
+rest-to-rest, jerk-limited moves (never ``intermediate_positions``, which its free build
+sends to a cloud service). Every result is checked; a failure is a
 :class:`uvd.PlanningError` saying what failed where.
 """
 
@@ -26,7 +27,8 @@ MARGIN = 0.97
 
 @dataclass(frozen=True)
 class Piece:
-    """A timed joint path: ``sample(t)`` gives (q, qd, qdd) for t in [0, duration], shape (len(t), 6)."""
+    """A timed joint path: ``sample(t)`` gives (q, qd, qdd) for t in [0, duration], each of
+    shape (len(t), 6)."""
 
     duration: float
     sample: Callable[
@@ -49,9 +51,9 @@ def stroke_piece(
 ) -> Piece:
     """Rest-to-rest TOPPRA trajectory through the joint waypoints ``qs`` (a C2 spline), the
     lamp no faster than ``max_lamp_speed``: one number, or one per knot of ``qs`` (m/s,
-    its inverse linear in the path parameter between knots: the dose's speed limits). ``accel_scale``
-    starts the tightening where an earlier timing of the same path ended it (a re-timing
-    with slower caps then skips the attempt that would overshoot again)."""
+    its inverse linear in the path parameter between knots: the dose's speed limits).
+    ``accel_scale`` starts the tightening where an earlier timing of the same path ended it
+    (a re-timing with slower caps then skips the attempt that would overshoot again)."""
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
@@ -89,7 +91,8 @@ def stroke_piece(
     table = np.stack([-lim, lim], axis=2)  # (grid, 6, 2)
 
     def vlim(s: float) -> NDArray[np.float64]:
-        return table[min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)].copy()
+        i = min(int(np.searchsorted(grid, s - 1e-12)), len(grid) - 1)
+        return np.array(table[i], np.float64)  # a copy
 
     scale = float(accel_scale)
     for _attempt in range(6):

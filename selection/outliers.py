@@ -51,14 +51,14 @@ def sor_exact_means(points: NDArray[np.float64], k: int, workers: int = -1) -> N
 
     k_eff = min(k, len(points))
     d, _ = cKDTree(points).query(points, k=k_eff, workers=workers)
-    return np.asarray(d).reshape(len(points), -1).mean(axis=1)
+    return np.asarray(np.asarray(d).reshape(len(points), -1).mean(axis=1), np.float64)
 
 
 def sor_decide(means: NDArray[np.float64], std_ratio: float) -> NDArray[np.bool_]:
     """Open3D's decision from the per-point means: strictly below mean + ratio * sample std."""
     if len(means) < 2:
         return np.ones(len(means), bool)
-    thr = means.mean() + std_ratio * means.std(ddof=1)
+    thr = float(means.mean() + std_ratio * means.std(ddof=1))
     return (means > 0) & (means < thr)
 
 
@@ -92,7 +92,8 @@ def _window_estimate(
     k: int,
     radius_px: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(the estimate, the window's point count) per point; see :func:`selection.kernels.window_estimate`."""
+    """(the estimate, the window's point count) per point; see
+    :func:`selection.kernels.window_estimate`."""
     from selection.kernels import window_estimate
 
     h, w = shape
@@ -219,8 +220,9 @@ def _tail_rescale(
 ) -> bool:
     """Rescale the tail's estimates ``means[rest]`` in place by the sample ``some`` of it
     (exact values ``got``): by sqrt of the ratio of sums of squares, so that the tail's sum of
-    squares, which sets the std and so the threshold, is a ratio estimate. Return whether the threshold's standard error from that
-    sample exceeds ``TAIL_SE_MAX`` of ``band`` (then the caller computes the whole tail)."""
+    squares, which sets the std and so the threshold, is a ratio estimate. Return whether the
+    threshold's standard error from that sample exceeds ``TAIL_SE_MAX`` of ``band`` (then the
+    caller computes the whole tail)."""
     est = means[some]
     c2 = float((got**2).sum() / max((est**2).sum(), 1e-300))
     n = len(means)

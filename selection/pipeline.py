@@ -1,10 +1,10 @@
 """The paper's Algorithm 1 as one call, fast path; and the same steps with Open3D's calls.
 
-Steps: reach filter on both clouds (the non-target one out to reach + buffer); statistical outlier removal on the target only; voxel
-grids keeping the real point nearest each centroid (v_t on the target, v_nt on the
-non-target); removal of every target candidate closer than the buffer (v_t) to any
-down-sampled non-target point; a normal at each kept point from the full-resolution target
-cloud, oriented toward the camera.
+Steps: reach filter on both clouds (the non-target one out to reach + buffer); statistical
+outlier removal on the target only; voxel grids keeping the real point nearest each centroid
+(v_t on the target, v_nt on the non-target); removal of every target candidate closer than
+the buffer (v_t) to any down-sampled non-target point; a normal at each kept point from the
+full-resolution target cloud, oriented toward the camera.
 """
 
 from __future__ import annotations
@@ -205,19 +205,20 @@ def select_open3d(
     if len(t_idx) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3))
     tp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.points[t_idx]))
-    _, inl = tp.remove_statistical_outlier(
+    _, inl_list = tp.remove_statistical_outlier(
         nb_neighbors=cfg.sor_nb_neighbors, std_ratio=cfg.sor_std_ratio
     )
-    inl = np.asarray(inl, np.int64)
-    tin = tp.select_by_index(inl)
+    inl = np.asarray(inl_list, np.int64)
+    # open3d's stub says Sequence[SupportsInt]; its binding takes an int64 array as well
+    tin = tp.select_by_index(inl)  # type: ignore[arg-type]  # open3d stub: no ndarray
     down = down_nearest(
         tin, cfg.voxel_target_m, voxel_anchor(target.points[t_idx], cfg.voxel_target_m)
     )
-    tdown = tin.select_by_index(down)
+    tdown = tin.select_by_index(down)  # type: ignore[arg-type]  # open3d stub: no ndarray
     if len(nt_idx):
         ntp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(nontarget.points[nt_idx]))
         ntdown = ntp.select_by_index(
-            down_nearest(
+            down_nearest(  # type: ignore[arg-type]  # open3d stub: no ndarray
                 ntp,
                 cfg.voxel_nontarget_m,
                 voxel_anchor(nontarget.points[nt_idx], cfg.voxel_nontarget_m),
