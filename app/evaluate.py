@@ -26,6 +26,9 @@ Scores, from the per-pixel instance image of the render, with the paper's defini
   keep fewer than ``MIN_VISIBLE_PX`` pixels (eyeglasses' frames, tubing) is judged on all its
   pixels. An object with fewer than ``MIN_VISIBLE_PX`` visible pixels (out of view, hidden)
   is no appearance.
+* **NT strict** (``NT_with_ntm_strict``, ``NT_without_ntm_strict``): the paper's rule as
+  written: 1 only when not one visible pixel of the object is in the target mask (no rim
+  left out, no pixel allowance); the same appearances.
 * **with / without the non-target mask**: the target mask after removing the non-target mask
   (what uvd cleans), and the eroded target mask alone (the paper's "without NTM"). T is
   scored on the mask with it; ``T_without_ntm`` is in the JSON too.
@@ -134,7 +137,7 @@ def render(spec: FrameSpec) -> Rendered:
         if c[2] <= 0.1:
             return False
         u, v = k.fx * c[0] / c[2] + k.cx, k.fy * c[1] / c[2] + k.cy
-        return 0.12 * k.width < u < 0.88 * k.width and 0.12 * k.height < v < 0.88 * k.height
+        return bool(0.12 * k.width < u < 0.88 * k.width and 0.12 * k.height < v < 0.88 * k.height)
 
     objs = place_objects(t, list(spec.objects), rng, in_view)
     scene = [*t.parts, *objs]
@@ -214,6 +217,8 @@ class FrameScore:
     T_without_ntm: float
     nt_with: dict[str, bool] = field(default_factory=dict)
     nt_without: dict[str, bool] = field(default_factory=dict)
+    nt_with_strict: dict[str, bool] = field(default_factory=dict)
+    nt_without_strict: dict[str, bool] = field(default_factory=dict)
     scored: bool = True  # False when no target surface was in view
 
 
@@ -246,23 +251,34 @@ def score(
     return t_of(target_with), t_of(target_without), nt_of(target_with), nt_of(target_without)
 
 
+def nt_strict(r: Rendered, mask: NDArray[np.bool_]) -> dict[str, bool]:
+    """The paper's NT rule as written, per object appearance: True only when none of its
+    visible pixels is in ``mask`` (no rim left out, no pixel allowance). The appearances are
+    those of :func:`score` (at least ``MIN_VISIBLE_PX`` visible pixels)."""
+    return {
+        name: not bool((mask & m).any())
+        for name, m in r.objects.items()
+        if m.sum() >= MIN_VISIBLE_PX
+    }
+
+
 def _tile(
     r: Rendered, mask: NDArray[np.bool_], caption: str, failed: set[str]
 ) -> NDArray[np.uint8]:
-    img = cv2.cvtColor(r.frame.color, cv2.COLOR_RGB2BGR).astype(np.float64)
-    img[mask] = img[mask] * 0.5 + np.array([60, 200, 60]) * 0.5
+    tint = cv2.cvtColor(r.frame.color, cv2.COLOR_RGB2BGR).astype(np.float64)
+    tint[mask] = tint[mask] * 0.5 + np.array([60, 200, 60]) * 0.5
     for name, m in r.objects.items():  # the judged pixels of an object the mask covers, in red
         if name in failed:
             lit = mask & judged_pixels(m)
-            img[lit] = (0, 0, 255)
-    img = img.astype(np.uint8)
+            tint[lit] = (0, 0, 255)
+    img: NDArray[np.uint8] = tint.astype(np.uint8)
     for name, m in r.objects.items():
         cs, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(img, cs, -1, (0, 0, 255) if name in failed else (255, 200, 0), 2)
     for s in r.surfaces.values():
         cs, _ = cv2.findContours(s.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(img, cs, -1, (255, 255, 255), 1)
-    img = cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA)
+    img = np.asarray(cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA), np.uint8)
     cv2.rectangle(img, (0, 0), (320, 18), (0, 0, 0), -1)
     cv2.putText(
         img, caption[:52], (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA
@@ -323,6 +339,8 @@ def evaluate(
                 t_wo or 0.0,
                 nt_w,
                 nt_wo,
+                nt_strict(r, res.masks.target),
+                nt_strict(r, res.masks.target_eroded),
                 t_w is not None,
             )
             records.append(rec)
@@ -362,6 +380,8 @@ def evaluate(
             "T_without_ntm": x.T_without_ntm if x.scored else None,
             "NT_with_ntm": x.nt_with,
             "NT_without_ntm": x.nt_without,
+            "NT_with_ntm_strict": x.nt_with_strict,
+            "NT_without_ntm_strict": x.nt_without_strict,
         }
         for x in records
     ]
@@ -379,6 +399,9 @@ def evaluate(
 def tabulate(
     records: list[FrameScore], prompts: dict[str, str], backends: tuple[str, ...]
 ) -> dict[str, Any]:
+    def mean(vals: list[bool]) -> float | None:
+        return round(float(np.mean(vals)), 4) if vals else None
+
     def agg(rs: list[FrameScore]) -> dict[str, Any]:
         scored = [x for x in rs if x.scored]
         with_ = [v for x in rs for v in x.nt_with.values()]
@@ -391,8 +414,10 @@ def tabulate(
             "T_without_ntm": round(float(np.mean([x.T_without_ntm for x in scored])), 4)
             if scored
             else None,
-            "NT_without_ntm": round(float(np.mean(without)), 4) if without else None,
-            "NT_with_ntm": round(float(np.mean(with_)), 4) if with_ else None,
+            "NT_without_ntm": mean(without),
+            "NT_with_ntm": mean(with_),
+            "NT_without_ntm_strict": mean([v for x in rs for v in x.nt_without_strict.values()]),
+            "NT_with_ntm_strict": mean([v for x in rs for v in x.nt_with_strict.values()]),
         }
 
     rows = []
@@ -410,24 +435,34 @@ def markdown(result: dict[str, Any]) -> str:
         return "-" if v is None else f"{100 * v:.1f}%"
 
     p = result["protocol"]
+    counts = ", ".join(map(str, p["object_counts"]))
     lines = [
         "# uvd on the simulated hospital scenes (the paper's Table II protocol)",
         "",
-        f"{p['frames']} frames ({p['poses_per_target']} poses per target, {', '.join(map(str, p['object_counts']))} objects per pose), "
-        f"seed {p['seed']}; NT tolerance {p['nt_tolerance_px']} px; {p['seconds']} s.",
+        f"{p['frames']} frames ({p['poses_per_target']} poses per target, {counts} objects "
+        f"per pose), seed {p['seed']}; {p['seconds']} s. NT: tolerant (pixels within "
+        f"{RIM_PX} px of an object's silhouette not judged, at most {p['nt_tolerance_px']} "
+        "px of the rest covered) / strict (the paper's rule as written: no visible pixel of "
+        "the object in the target mask).",
         "",
-        "| target | prompt | backend | frames | objects | T | NT without NTM | NT with NTM |",
+        "| target | prompt | backend | frames | objects | T | NT without NTM "
+        "(tolerant / strict) | NT with NTM (tolerant / strict) |",
         "|---|---|---|---:|---:|---:|---:|---:|",
     ]
+
+    def nt(r: dict[str, Any], k: str) -> str:
+        return f"{pct(r[k])} / {pct(r.get(k + '_strict'))}"
+
     for r in result["rows"]:
         lines.append(
-            f"| {r['target']} | '{r['prompt']}' | {r['backend']} | {r['frames']} | {r['appearances']} | "
-            f"{pct(r['T'])} | {pct(r['NT_without_ntm'])} | {pct(r['NT_with_ntm'])} |"
+            f"| {r['target']} | '{r['prompt']}' | {r['backend']} | {r['frames']} | "
+            f"{r['appearances']} | {pct(r['T'])} | {nt(r, 'NT_without_ntm')} | "
+            f"{nt(r, 'NT_with_ntm')} |"
         )
     for b, o in result["overall"].items():
         lines.append(
             f"| **overall** | | {b} | {o['frames']} | {o['appearances']} | {pct(o['T'])} | "
-            f"{pct(o['NT_without_ntm'])} | {pct(o['NT_with_ntm'])} |"
+            f"{nt(o, 'NT_without_ntm')} | {nt(o, 'NT_with_ntm')} |"
         )
     pp = result["paper"]
     lines.append(
@@ -436,8 +471,9 @@ def markdown(result: dict[str, Any]) -> str:
     )
     lines += [
         "",
-        "Samples: `samples_<backend>.png`, one column per target (top: a success; bottom: a failure; "
-        "green tint: the target mask; red outline and fill: an object and its pixels the target mask covers).",
+        "Samples: `samples_<backend>.png`, one column per target (top: a success; bottom: a "
+        "failure; green tint: the target mask; red outline and fill: an object and its pixels "
+        "the target mask covers).",
     ]
     return "\n".join(lines) + "\n"
 

@@ -8,8 +8,21 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from app.evaluate import GroundTruthBoxes, Rendered, judged_pixels, protocol, score
+from app.evaluate import (
+    FrameScore,
+    GroundTruthBoxes,
+    Rendered,
+    judged_pixels,
+    markdown,
+    nt_strict,
+    protocol,
+    score,
+    tabulate,
+)
+
+pytestmark = pytest.mark.fast
 
 
 def uvd(*args: str) -> subprocess.CompletedProcess[str]:
@@ -81,6 +94,42 @@ def test_NT_ignores_a_rim_pixel_but_not_a_lit_object() -> None:
     assert nt_without == {"phone": False, "glasses": False}
 
 
+def test_strict_NT_fails_an_object_with_one_covered_pixel_the_tolerant_one_passes() -> None:
+    phone = _rect(20, 40, 20, 50)
+    speck = _rect(0, 3, 0, 3)  # 9 px: no appearance
+    r = _rendered({"": _rect(0, 60, 0, 80)}, {"phone": phone, "speck": speck})
+    target = _rect(0, 60, 0, 80) & ~phone
+    one = target.copy()
+    one[30, 35] = True  # one pixel inside the phone, in its core
+    _, _, tolerant, _ = score(r, one, one)
+    assert tolerant == {"phone": True}
+    assert nt_strict(r, one) == {"phone": False}
+    rim = target | _rect(20, 21, 20, 50)  # the mask one pixel into its edge: strict fails it too
+    assert score(r, rim, rim)[2] == {"phone": True} and nt_strict(r, rim) == {"phone": False}
+    assert nt_strict(r, target) == {"phone": True}  # not one pixel: 1 by both rules
+    # both rules, side by side, in the table's rows and overall and in its markdown
+    rec = FrameScore(
+        "t",
+        0,
+        ("phone",),
+        "gt-boxes",
+        1.0,
+        1.0,
+        tolerant,
+        score(r, target, target)[3],
+        nt_strict(r, one),
+        nt_strict(r, target),
+    )
+    res = tabulate([rec], {"t": "table"}, ("gt-boxes",))
+    o = res["overall"]["gt-boxes"]
+    assert (o["NT_with_ntm"], o["NT_with_ntm_strict"]) == (1.0, 0.0)
+    assert (o["NT_without_ntm"], o["NT_without_ntm_strict"]) == (1.0, 1.0)
+    assert res["rows"][0]["NT_with_ntm_strict"] == 0.0
+    res["protocol"] = {"frames": 1, "poses_per_target": 1, "object_counts": [1], "seed": 0}
+    res["protocol"] |= {"nt_tolerance_px": 5, "seconds": 0.0}
+    assert "| 100.0% / 0.0% |" in markdown(res)
+
+
 def test_ground_truth_boxes_answer_each_pass() -> None:
     r = _rendered(
         {"seat": _rect(0, 30, 0, 80), "armrests": _rect(40, 45, 0, 10) | _rect(40, 45, 70, 80)},
@@ -93,6 +142,7 @@ def test_ground_truth_boxes_answer_each_pass() -> None:
     assert objs == [(20.0, 20.0, 50.0, 40.0)]  # the 4-pixel speck is no appearance
 
 
+@pytest.mark.slow
 def test_uvd_eval_quick_writes_the_table_and_prints_json(tmp_path: Path, stack) -> None:  # type: ignore[no-untyped-def]
     out = tmp_path / "ev"
     r = uvd("eval", "--quick", "--json", "--out", str(out))
@@ -103,11 +153,17 @@ def test_uvd_eval_quick_writes_the_table_and_prints_json(tmp_path: Path, stack) 
         assert row["frames"] == 4
         for k in ("T", "NT_without_ntm", "NT_with_ntm"):
             assert row[k] is None or 0.0 <= row[k] <= 1.0
+        for k in ("NT_without_ntm", "NT_with_ntm"):  # the paper's strict rule, beside
+            assert (row[k] is None) == (row[k + "_strict"] is None)
+            assert row[k] is None or 0.0 <= row[k + "_strict"] <= row[k]
     for b in ("geometric", "gt-boxes"):
         o = res["overall"][b]
         assert o["frames"] == 20 and 24 <= o["appearances"] <= 30
         # the non-target mask can only take pixels out of the target mask
         assert o["NT_with_ntm"] >= o["NT_without_ntm"]
+        assert o["NT_with_ntm_strict"] >= o["NT_without_ntm_strict"]
+        assert o["NT_with_ntm_strict"] <= o["NT_with_ntm"]
+        assert o["NT_without_ntm_strict"] <= o["NT_without_ntm"]
     # with boxes from ground truth, segmenter and mask algebra find the tables
     rows = {(x["target"], x["backend"]): x for x in res["rows"]}
     assert rows[("white tabletop", "gt-boxes")]["T"] == 1.0
@@ -121,8 +177,14 @@ def test_uvd_eval_quick_writes_the_table_and_prints_json(tmp_path: Path, stack) 
     assert "| **overall** |" in md and "paper" in md
     full = json.loads((out / "results.json").read_text())
     assert len(full["frames"]) == 40 and full["protocol"]["nt_tolerance_px"] == 5
+    for f in full["frames"]:  # per object: strict 1 only where tolerant 1
+        for k in ("NT_with_ntm", "NT_without_ntm"):
+            assert f[k].keys() == f[k + "_strict"].keys()
+            assert all(f[k][n] or not f[k + "_strict"][n] for n in f[k])
+    assert "tolerant / strict" in md
 
 
+@pytest.mark.slow
 def test_uvd_eval_bad_input_is_one_line(tmp_path: Path) -> None:
     r = uvd("eval", "--quick", "--backends", "grounding-dino", "--out", str(tmp_path / "x"))
     assert (
@@ -137,6 +199,7 @@ def test_uvd_eval_bad_input_is_one_line(tmp_path: Path) -> None:
     assert f.read_text() == "x"
 
 
+@pytest.mark.slow
 def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, stack) -> None:  # type: ignore[no-untyped-def]
     r = uvd("bench", "--runs", "1", "--json")
     assert r.returncode == 0, r.stderr
@@ -144,7 +207,8 @@ def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, sta
     benches = [x["bench"] for x in res["rows"]]
     assert {"perception", "selection", "planning", "streaming"} == set(benches)
     sel = [x for x in res["rows"] if x["bench"] == "selection"]
-    assert len(sel) == 3
+    assert len(sel) == 6  # three cases: the fast path and the exact path, each vs Open3D
+    assert sum("exact path" in x["measure"] for x in sel) == 3
     for x in sel:  # ours and the Open3D reference, side by side, and their ratio
         assert (
             x["ours"] > 0
