@@ -19,7 +19,8 @@ def _frames() -> list[tuple[str, Path, str]]:
     missing = [str(p) for _, p, _ in out if not p.is_file()]
     if missing:
         raise ConfigError(
-            f"{missing[0]}: frame missing (it ships in tests/data/pcl; restore it with git checkout)"
+            f"{missing[0]}: frame missing "
+            "(it ships in tests/data/pcl; restore it with git checkout)"
         )
     return out
 
@@ -96,35 +97,148 @@ def _selection_cases(config: str | None) -> list[tuple[str, Any, Any, tuple[int,
     return cases
 
 
+def select_open3d_reference(
+    target: Any, nontarget: Any, camera_origin: Any, cfg: Any
+) -> tuple[Any, Any]:
+    """The reference for ``uvd bench selection``: Algorithm 1 written as a user would with
+    Open3D's own calls, doing the same work as uvd.
+
+    Reach filter, Open3D's ``remove_statistical_outlier``, its voxel grid (with uvd's grid
+    corner; each voxel keeps the real point nearest its centroid), the buffer by
+    ``compute_point_cloud_distance``; then, as uvd does, a normal at the chosen points only:
+    an Open3D ``KDTreeFlann`` over the inliers, all inliers within ``normal_radius_m`` of each
+    chosen point (uvd's neighbourhood; uvd takes them from a pixel window around the point,
+    sampled), their covariance's least-variance direction, oriented toward the camera; the
+    direction toward the camera where fewer than 3 neighbours are found.
+    (``selection.pipeline.select_open3d`` estimates normals for every inlier with
+    ``max_nn=300``: far more work than uvd does.)
+
+    Returns the indices of the cleaning points into the input target cloud and their normals.
+    """
+    import numpy as np
+    import open3d as o3d
+
+    from selection.voxels import voxel_anchor
+
+    origin = np.asarray(cfg.reach_origin_m, np.float64)
+    cam = np.asarray(camera_origin, np.float64)
+
+    def reach(points: Any, margin: float) -> Any:
+        r = np.linalg.norm(points - origin, axis=1)
+        return np.flatnonzero(np.isfinite(points).all(axis=1) & (r <= cfg.max_reach_m + margin))
+
+    def down_nearest(pcd: Any, v: float, lo: Any) -> Any:
+        _, _, traces = pcd.voxel_down_sample_and_trace(
+            v, lo, np.asarray(pcd.get_max_bound()) + v, False
+        )
+        pts = np.asarray(pcd.points)
+        members = [np.asarray(t) for t in traces]
+        flat = np.concatenate(members)
+        owner = np.repeat(np.arange(len(members)), [len(m) for m in members])
+        cent = (
+            np.stack([np.bincount(owner, pts[flat, c]) for c in range(3)], 1)
+            / np.bincount(owner)[:, None]
+        )
+        d = ((pts[flat] - cent[owner]) ** 2).sum(axis=1)
+        order = np.lexsort((flat, d, owner))
+        first = np.r_[True, owner[order][1:] != owner[order][:-1]]
+        return np.sort(flat[order][first])
+
+    t_idx, nt_idx = reach(target.points, 0.0), reach(nontarget.points, cfg.buffer)
+    if len(t_idx) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    tp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.points[t_idx]))
+    _, inl_list = tp.remove_statistical_outlier(
+        nb_neighbors=cfg.sor_nb_neighbors, std_ratio=cfg.sor_std_ratio
+    )
+    inl = np.asarray(inl_list, np.int64)
+    if len(inl) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    tin = tp.select_by_index(inl_list)
+    down = down_nearest(
+        tin, cfg.voxel_target_m, voxel_anchor(target.points[t_idx], cfg.voxel_target_m)
+    )
+    tdown = tin.select_by_index(down)
+    if len(nt_idx):
+        ntp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(nontarget.points[nt_idx]))
+        lo = voxel_anchor(nontarget.points[nt_idx], cfg.voxel_nontarget_m)
+        ntdown = ntp.select_by_index(down_nearest(ntp, cfg.voxel_nontarget_m, lo))
+        dist = np.asarray(tdown.compute_point_cloud_distance(ntdown))
+        chosen = down[dist >= cfg.buffer]
+    else:
+        chosen = down
+    pts = np.asarray(tin.points)
+    tree = o3d.geometry.KDTreeFlann(tin)
+    normals = np.empty((len(chosen), 3))
+    for i, j in enumerate(chosen):
+        view = cam - pts[j]
+        view /= max(float(np.linalg.norm(view)), 1e-12)
+        n, nb, _ = tree.search_radius_vector_3d(pts[j], cfg.normal_radius_m)
+        if n < 3:
+            normals[i] = view
+            continue
+        _, vecs = np.linalg.eigh(np.cov(pts[np.asarray(nb)].T, bias=True))
+        normals[i] = vecs[:, 0] if vecs[:, 0] @ view >= 0 else -vecs[:, 0]
+    return t_idx[inl[chosen]], normals
+
+
+def _angle_deg(a: Any, b: Any) -> float:
+    """Largest angle (degrees) between matching rows of two arrays of unit vectors."""
+    import numpy as np
+
+    if len(a) == 0:
+        return 0.0
+    return float(np.degrees(np.arccos(np.clip((a * b).sum(axis=1), -1.0, 1.0))).max())
+
+
 def bench_selection(runs: int, config: str | None) -> dict[str, Any]:
-    import time
+    """uvd's fast path (image SOR) and its exact path (``sor_method: exact``, Open3D's own
+    SOR decision from an exact k-NN) against :func:`select_open3d_reference`, which does the
+    same work with Open3D: the three timed in turn, run after run (interleaved, so all see
+    the same machine load). ``speedup``: Open3D / fast path (the approximation's gain);
+    ``speedup_exact``: Open3D / exact path (the same algorithm, faster)."""
+    import numpy as np
 
     from app.config import load_config
-    from selection.pipeline import select_cleaning_points, select_open3d
+    from selection.pipeline import select_cleaning_points
 
     sc = load_config(config).selection
+    exact = sc.model_copy(update={"sor_method": "exact"})
     out = []
     for name, t, nt, shape, origin, focal in _selection_cases(config):
-        select_cleaning_points(t, nt, shape, origin, focal, sc)  # warm-up
-        ours, ref = [], []
-        for _ in range(runs):  # interleaved, so both see the same machine load
+        select_cleaning_points(t, nt, shape, origin, focal, sc)  # warm-up (compiled kernels)
+        select_cleaning_points(t, nt, shape, origin, focal, exact)
+        ms: dict[str, list[float]] = {"fast": [], "exact": [], "open3d": []}
+        for _ in range(runs):
             t0 = time.perf_counter()
             sel = select_cleaning_points(t, nt, shape, origin, focal, sc)
-            ours.append((time.perf_counter() - t0) * 1e3)
+            ms["fast"].append((time.perf_counter() - t0) * 1e3)
             t0 = time.perf_counter()
-            ref_idx, _ = select_open3d(t, nt, origin, sc)
-            ref.append((time.perf_counter() - t0) * 1e3)
-        o, r = statistics.median(ours), statistics.median(ref)
+            sel_x = select_cleaning_points(t, nt, shape, origin, focal, exact)
+            ms["exact"].append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
+            ref_idx, ref_nrm = select_open3d_reference(t, nt, origin, sc)
+            ms["open3d"].append((time.perf_counter() - t0) * 1e3)
+        f, x, r = (statistics.median(ms[k]) for k in ("fast", "exact", "open3d"))
+        # normals at the points both chose (the indices are into the same target cloud)
+        common, ia, ib = np.intersect1d(sel_x.target_index, ref_idx, return_indices=True)
         out.append(
             {
                 "name": name,
                 "points_in": len(t.points) + len(nt.points),
                 "runs": runs,
-                "ours_ms": round(o, 1),
+                "ours_ms": round(f, 1),
+                "exact_ms": round(x, 1),
                 "open3d_ms": round(r, 1),
-                "speedup": round(r / o, 1),
+                "speedup": round(r / f, 1),
+                "speedup_exact": round(r / x, 2),
                 "cleaning_points": len(sel.points),
+                "cleaning_points_exact": len(sel_x.points),
                 "cleaning_points_open3d": len(ref_idx),
+                "same_count": len(sel.points) == len(ref_idx),
+                "same_count_exact": len(sel_x.points) == len(ref_idx),
+                "same_points_exact": bool(len(common) == len(ref_idx) == len(sel_x.target_index)),
+                "normal_angle_deg_max_exact": round(_angle_deg(sel_x.normals[ia], ref_nrm[ib]), 2),
             }
         )
     return {"cases": out}
@@ -151,7 +265,8 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     from planning.config import BoxObstacle
     from planning.ik import LampIk
     from planning.ordering import path_length, tsp
-    from planning.planner import build_arm, plan, stop_and_go_dose_duration, stop_and_go_duration
+    from planning.planner import build_arm, plan, stop_and_go_duration
+    from planning.stop_and_go import stop_and_go_lp, stop_and_go_uniform
 
     base = load_config(config).planning
     table = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
@@ -181,18 +296,21 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
             r = ik.solve(w.target.position, w.target.axis, seed)
             ik_us.append((time.perf_counter() - t0) * 1e6)
             seed = r.q
-    # the user's alternative with the same dose goal: rest at every waypoint for one dwell
-    # that doses the same share of the table, hop to the next (same order, limits, transitions)
-    stop_and_go_dose = None
+    # the user's alternative with the same dose goal: the same order, hops rest-to-rest with
+    # the lamp off, the same transitions; at each waypoint the lamp at rest, dosing the same
+    # samples: a dwell per waypoint from a linear programme (the fair baseline, the same kind
+    # of optimisation as the sweep's), and one dwell for all (what a user would set by hand)
+    stop_and_go_dose = stop_and_go_uniform_dose = None
     if p.dose is not None:
-        sg = stop_and_go_dose_duration(p, cfg)
-        stop_and_go_dose = {
-            "duration_s": round(sg["duration_s"], 1),
-            "dwell_s_per_point": round(sg["dwell_s"], 3),
-            "hops_s": round(sg["hops_s"], 1),
-            "lamp_on_s": round(sg["lamp_on_s"], 1),
-            "ratio": round(sg["duration_s"] / p.trajectory.duration_s, 2),
-        }
+        for sg in (stop_and_go_lp(p, cfg), stop_and_go_uniform(p, cfg)):
+            s = sg.summary()
+            s["ratio"] = round(sg.duration_s / p.trajectory.duration_s, 2)
+            s["lamp_on_ratio"] = round(sg.lamp_on_s / p.dose.lamp_on_s, 2)
+            if sg.method == "lp":
+                stop_and_go_dose = s
+            else:
+                s["dwell_s_per_point"] = s["dwell_s_mean"]
+                stop_and_go_uniform_dose = s
     speeds = []
     from planning.config import DoseConfig
 
@@ -233,6 +351,7 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
         "duration_s": round(p.trajectory.duration_s, 1),
         "dose": p.dose.summary() if p.dose is not None else None,
         "stop_and_go_dose": stop_and_go_dose,
+        "stop_and_go_uniform_dose": stop_and_go_uniform_dose,
         "lamp_speeds": speeds,
         "tsp_200": {
             "ms_median": round(statistics.median(c["ms"] for c in tsp_cases), 1),
@@ -413,11 +532,19 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
     for c in sel["cases"]:
         row(
             "selection",
-            f"{c['name']}: Algorithm 1 (ms) vs Open3D",
+            f"{c['name']}: fast path (ms) vs Open3D, an approximation",
             c["ours_ms"],
             c["open3d_ms"],
             c["speedup"],
             ">= 10x; <= 30 ms at 640x480",
+        )
+        row(
+            "selection",
+            f"{c['name']}: exact path (ms) vs Open3D, same algorithm",
+            c["exact_ms"],
+            c["open3d_ms"],
+            c["speedup_exact"],
+            "",
         )
     pl = bench_planning(runs or 5, config)
     row(
@@ -433,15 +560,19 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
         goal="<= 50 ms, <= 3%",
     )
     if pl.get("stop_and_go_dose"):
-        sd = pl["stop_and_go_dose"]
-        row(
-            "planning",
-            "duration, same dose (s) vs stop-and-go with one dwell per point",
-            pl["duration_s"],
-            sd["duration_s"],
-            sd["ratio"],
-            ">= 2x",
-        )
+        for key, what in (
+            ("stop_and_go_dose", "a dwell per point (LP)"),
+            ("stop_and_go_uniform_dose", "one dwell for all"),
+        ):
+            sd = pl[key]
+            row(
+                "planning",
+                f"duration, same dose (s) vs stop-and-go, {what}",
+                pl["duration_s"],
+                sd["duration_s"],
+                sd["ratio"],
+                ">= 2x" if key == "stop_and_go_dose" else "",
+            )
     for sp in pl["lamp_speeds"]:
         row(
             "planning",
@@ -520,32 +651,43 @@ def run(
         res = bench_selection(runs, config)
         if as_json:
             return _print_json(res)
-        else:
-            from rich.console import Console
-            from rich.table import Table
+        from rich.console import Console
+        from rich.table import Table
 
-            t = Table(
-                title=f"selection (Algorithm 1), median of {runs} runs, same inputs, one process"
+        t = Table(
+            title=(
+                f"selection (Algorithm 1), median of {runs} runs, same inputs, one process; "
+                "Open3D: the same steps and work (normals at the chosen points only)"
             )
-            for col in (
-                "case",
-                "points in",
-                "ours ms",
-                "Open3D ms",
-                "speedup",
-                "points (ours / Open3D)",
-            ):
-                t.add_column(col, justify="left" if col == "case" else "right")
-            for c in res["cases"]:
-                t.add_row(
-                    c["name"],
-                    str(c["points_in"]),
-                    f"{c['ours_ms']:.1f}",
-                    f"{c['open3d_ms']:.1f}",
-                    f"{c['speedup']:.1f}x",
-                    f"{c['cleaning_points']} / {c['cleaning_points_open3d']}",
-                )
-            Console(width=120).print(t)
+        )
+        for col in (
+            "case",
+            "points in",
+            "fast ms",
+            "exact ms",
+            "Open3D ms",
+            "Open3D / exact",
+            "Open3D / fast",
+            "points (fast / exact / Open3D)",
+        ):
+            t.add_column(col, justify="left" if col == "case" else "right")
+        for c in res["cases"]:
+            t.add_row(
+                c["name"],
+                str(c["points_in"]),
+                f"{c['ours_ms']:.1f}",
+                f"{c['exact_ms']:.1f}",
+                f"{c['open3d_ms']:.1f}",
+                f"{c['speedup_exact']:.2f}x",
+                f"{c['speedup']:.1f}x",
+                f"{c['cleaning_points']} / {c['cleaning_points_exact']} / "
+                f"{c['cleaning_points_open3d']}",
+            )
+        Console(width=150).print(t)
+        print(
+            "exact: uvd's exact path (sor_method: exact), the same algorithm as Open3D's; "
+            "fast: the default image-space SOR, an approximation"
+        )
         return 0
     if what == "streaming":
         res = bench_streaming(
@@ -553,17 +695,17 @@ def run(
         )
         if as_json:
             return _print_json(res)
+        per, drv, floor = res["period_ms"], res["driver"], res["timer_floor"]
         print(
-            (
-                f"streaming 500 Hz to the simulator, as it saw the commands: {res['cycles']} cycles, "
-                f"{res['missed']} missed, period p50 {res['period_ms']['p50']} ms, p99 {res['period_ms']['p99']} ms, "
-                f"max {res['period_ms']['max']} ms; tracking error max {res['tracking_error_rad_max']} rad; "
-                f"{res['perception_runs_meanwhile']} perception runs meanwhile; the driver's loop: "
-                f"{res['driver']['late_cycles']} late, max {res['driver']['period_ms_max']} ms; a bare timer loop, same "
-                f"load and time: {res['timer_floor']['late_cycles']} late of {res['timer_floor']['cycles']}, "
-                f"max {res['timer_floor']['lateness_ms_max']} ms; CPU time taken by the hypervisor during the "
-                f"stream: {res['steal_ms_during_stream']} ms"
-            )
+            "streaming 500 Hz to the simulator, as it saw the commands: "
+            f"{res['cycles']} cycles, {res['missed']} missed, period p50 {per['p50']} ms, "
+            f"p99 {per['p99']} ms, max {per['max']} ms; "
+            f"tracking error max {res['tracking_error_rad_max']} rad; "
+            f"{res['perception_runs_meanwhile']} perception runs meanwhile; the driver's loop: "
+            f"{drv['late_cycles']} late, max {drv['period_ms_max']} ms; a bare timer loop, "
+            f"same load and time: {floor['late_cycles']} late of {floor['cycles']}, "
+            f"max {floor['lateness_ms_max']} ms; CPU time taken by the hypervisor during the "
+            f"stream: {res['steal_ms_during_stream']} ms"
         )
         return 0
     if what == "planning":
@@ -575,7 +717,10 @@ def run(
             from rich.table import Table
 
             t = Table(
-                title=f"planning: 1.2 x 0.6 m table, {res['points']} points 70 mm apart, median of {runs} runs"
+                title=(
+                    f"planning: 1.2 x 0.6 m table, {res['points']} points 70 mm apart, "
+                    f"median of {runs} runs"
+                )
             )
             t.add_column("measure")
             t.add_column("value", justify="right")
@@ -599,14 +744,24 @@ def run(
                 )
                 t.add_row(
                     "dose: lamp on / lower bound D A / P (s)",
-                    f"{dz['lamp_on_s']} / {dz['lower_bound_s']} ({dz['lamp_on_over_lower_bound']}x)",
+                    f"{dz['lamp_on_s']} / {dz['lower_bound_s']} "
+                    f"({dz['lamp_on_over_lower_bound']}x)",
                 )
                 t.add_row("duration with the dose model (s)", f"{res['duration_s']}")
-                sd = res["stop_and_go_dose"]
-                t.add_row(
-                    "stop-and-go, same dose: dwell per point (s) / duration (s)",
-                    f"{sd['dwell_s_per_point']} / {sd['duration_s']} ({sd['ratio']}x ours)",
-                )
+                for key, what in (
+                    ("stop_and_go_dose", "a dwell per point (LP)"),
+                    ("stop_and_go_uniform_dose", "one dwell for all"),
+                ):
+                    sd = res[key]
+                    t.add_row(
+                        f"stop-and-go, same dose, {what}: dwell mean / max (s)",
+                        f"{sd['dwell_s_mean']} / {sd['dwell_s_max']}",
+                    )
+                    t.add_row(
+                        f"stop-and-go, {what}: lamp on / hops / duration (s)",
+                        f"{sd['lamp_on_s']} / {sd['hops_s']} / {sd['duration_s']} "
+                        f"({sd['ratio']}x ours)",
+                    )
             for sp in res["lamp_speeds"]:
                 t.add_row(
                     f"no dose model, cap {sp['max_lamp_speed_m_s']} m/s: ours / stop-and-go (s)",
@@ -615,7 +770,8 @@ def run(
             ts = res["tsp_200"]
             t.add_row(
                 "TSP 200 points: ms / gap to OR-Tools (median, max)",
-                f"{ts['ms_median']:.1f} / {100 * ts['gap_to_reference_median']:.2f}%, {100 * ts['gap_to_reference_max']:.2f}%",
+                f"{ts['ms_median']:.1f} / {100 * ts['gap_to_reference_median']:.2f}%, "
+                f"{100 * ts['gap_to_reference_max']:.2f}%",
             )
             Console(width=110).print(t)
         return 0
