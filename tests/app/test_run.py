@@ -260,7 +260,9 @@ def test_protective_stop_faults_with_lamp_off_and_resume_completes(
     tmp_path: Path, router: Router
 ) -> None:
     cfg = run_config(tmp_path, router, "127.0.0.22")
-    r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", "protective-stop@0.5")
+    # 30% of the trajectory: 10 s into its first lamp-on sweep of 16 s (5 % to 52 %), so the
+    # stop comes while the lamp is on whatever the lag of the injection under load
+    r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", "protective-stop@0.3")
     assert r.returncode == 3, r.stdout + r.stderr
     run_dir = Path(r.stdout.strip().splitlines()[-1])
     meta = json.loads((run_dir / "run.json").read_text())
@@ -269,11 +271,15 @@ def test_protective_stop_faults_with_lamp_off_and_resume_completes(
     # the controller's own record: the lamp output is low after the fault
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0
-    fault_t = [t for t, what in sim["fault_log"] if what == "protective stop"][0]
+    tr = np.load(run_dir / "plan" / "trajectory.npz")
+    k = int(np.searchsorted(tr["t"], 0.3 * tr["t"][-1]))
+    assert tr["lamp"][k - 1000 : k + 1000].all(), "the plan's lamp is not on 2 s around 30%"
+    (fault_t,) = [t for t, what in sim["fault_log"] if what == "protective stop"]
     before = [bits for t, bits in sim["dout_log"] if t < fault_t]
     after = [(t, bits) for t, bits in sim["dout_log"] if t >= fault_t]
-    if before and before[-1] & 1:  # the lamp was on when the stop came: off within a cycle
-        assert after and after[0][1] & 1 == 0 and after[0][0] - fault_t < 0.01
+    # the lamp was on when the stop came, and its output went low within 10 ms (5 cycles)
+    assert before and before[-1] & 1, sim["dout_log"]
+    assert after and after[0][1] & 1 == 0 and after[0][0] - fault_t < 0.01, (fault_t, after)
     with router.lock:
         states = [m["state"] for _, m in router.status]
         faults = [e for e in router.events if e["kind"] == "fault"]
@@ -346,7 +352,7 @@ def test_bad_run_arguments_are_one_line_errors(
         and needle in r.stderr
         and "Traceback" not in r.stderr
     )
-    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+    assert not (tmp_path / "runs").exists()  # arguments are checked before anything is written
 
 
 @pytest.mark.slow

@@ -189,25 +189,17 @@ def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:
 
 
 def test_reconnect_after_a_controller_restart() -> None:
-    from uvd.errors import DriverError
-
     host = "127.0.0.8"
     arm = UrRtdeArm(host, lamp_output=LAMP)
     with SimulatorProcess(host):
         arm.connect()
         assert arm.state().connected
-    # the controller is gone: the driver says so (state not connected, or an error), it does
-    # not hang and does not take uvd down with it
-    gone = False
-    for _ in range(60):
-        try:
-            gone = not arm.state().connected
-        except DriverError:
-            gone = True
-        if gone:
-            break
+    # the controller is gone: the driver's state says so (a DriverError would mean the
+    # driver process itself died); it does not hang and does not take uvd down with it
+    deadline = time.monotonic() + 3.0
+    while arm.state().connected and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert gone
+    assert not arm.state().connected
     arm.disconnect()
     with SimulatorProcess(host):
         arm.connect()
