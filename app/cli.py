@@ -9,9 +9,10 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import NoReturn
 
 from uvd import __version__
 from uvd.errors import ConfigError, UvdError
@@ -20,12 +21,12 @@ log = logging.getLogger("uvd")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for every bad input
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, as for every bad input
         self.exit(2, f"uvd: error: {message} (see 'uvd {self.prog.split()[-1]} --help')\n")
 
 
 @contextmanager
-def _progress(quiet: bool) -> Iterator[object]:
+def _progress(quiet: bool) -> Iterator[Callable[[str], None]]:
     """A live one-line status of the current step on stderr, unless quiet."""
     if quiet or not sys.stderr.isatty():
         yield lambda step: log.debug("step %s", step)
@@ -47,12 +48,12 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     frame = load_frame(args.input, T_base_camera=cfg.camera.transform())
     with _progress(args.quiet) as say:
-        say("loading models")  # type: ignore[operator]
+        say("loading models")
         stack = build_stack(cfg)
-        result = perceive(frame, args.prompt, stack, cfg, progress=say)  # type: ignore[arg-type]
-        say("select")  # type: ignore[operator]
+        result = perceive(frame, args.prompt, stack, cfg, progress=say)
+        say("select")
         sel, select_ms = select(result, cfg)
-        say("writing outputs")  # type: ignore[operator]
+        say("writing outputs")
         out = OutputDir(Path(args.out))
         try:
             m = result.masks
@@ -78,7 +79,8 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     if not args.quiet:
         c = len(result.target_cloud), len(result.nontarget_cloud)
         print(
-            f"{frame.source}: {c[0]} target and {c[1]} non-target points, {len(sel.points)} cleaning "
+            f"{frame.source}: {c[0]} target and {c[1]} non-target points, "
+            f"{len(sel.points)} cleaning "
             f"points in {result.total_ms + select_ms:.0f} ms"
         )
         print(f"pictures: {Path(args.out) / 'overlay.png'}")
@@ -103,7 +105,8 @@ def cmd_sim_robot(args: argparse.Namespace) -> int:
             f"--host {args.host}: loopback only (127.x.y.z) unless --any-address is given"
         )
     print(
-        f"simulated UR10e controller on {args.host}: dashboard 29999, script 30003, RTDE 30004, faults {args.fault_port}",
+        f"simulated UR10e controller on {args.host}: dashboard 29999, script 30003, "
+        f"RTDE 30004, faults {args.fault_port}",
         flush=True,
     )
     q0 = None
@@ -256,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--inject",
         metavar="FAULT@FRACTION",
-        help="dry runs: protective-stop, estop, disconnect or interlock when FRACTION of the trajectory is done",
+        help="dry runs: protective-stop, estop, disconnect or interlock when FRACTION of the "
+        "trajectory is done",
     )
     r.add_argument(
         "--resume",

@@ -19,6 +19,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
+from pydantic_core import ErrorDetails
 
 from app.run_config import RunConfig, SimConfig, StatusConfig
 from drivers.config import RobotConfig
@@ -58,7 +59,9 @@ class CameraConfig(Frozen):
 
     T_base_camera: tuple[tuple[float, ...], ...] | None = Field(
         None,
-        description="4x4 row-major transform, base <- camera; null keeps clouds in the camera frame",
+        description=(
+            "4x4 row-major transform, base <- camera; null keeps clouds in the camera frame"
+        ),
     )
 
     @field_validator("T_base_camera")
@@ -163,7 +166,7 @@ def _model_at(model: type[BaseModel], loc: tuple[int | str, ...]) -> type[BaseMo
     return cur
 
 
-def _format_error(err: dict[str, Any], root: type[BaseModel]) -> str:
+def _format_error(err: ErrorDetails, root: type[BaseModel]) -> str:
     loc = tuple(err.get("loc", ()))
     key = ".".join(str(p) for p in loc) or "(top level)"
     kind = err.get("type", "")
@@ -221,7 +224,8 @@ def config_hash(cfg: UvdConfig) -> str:
 
 def config_as_dict(cfg: UvdConfig) -> dict[str, Any]:
     """Every parameter, for summaries and reports."""
-    return json.loads(cfg.model_dump_json())
+    out: dict[str, Any] = json.loads(cfg.model_dump_json())  # a model dumps an object
+    return out
 
 
 def shared_frames_dir() -> Path:

@@ -63,7 +63,8 @@ class JobStore:
         update = ", ".join(f"{k} = excluded.{k}" for k in row if k != "run_id")
         with self._db() as db:
             db.execute(
-                f"insert into jobs ({keys}) values ({marks}) on conflict(run_id) do update set {update}",
+                f"insert into jobs ({keys}) values ({marks}) "
+                f"on conflict(run_id) do update set {update}",
                 tuple(row.values()),
             )
 
@@ -83,7 +84,10 @@ class JobStore:
 
 
 def format_jobs(rows: list[dict[str, Any]]) -> str:
-    head = f"{'run id':<34} {'started':<19} {'min':>5} {'outcome':<8} {'points':>9} {'mode':<4} prompt / faults"
+    head = (
+        f"{'run id':<34} {'started':<19} {'min':>5} {'outcome':<8} {'points':>9} {'mode':<4} "
+        "prompt / faults"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(r["started"]))

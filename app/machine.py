@@ -35,7 +35,7 @@ from drivers.arm import StreamFault, StreamProgress, StreamResult
 from planning.capture import capture_configuration
 from planning.planner import Plan, Trajectory, build_arm, build_world, plan, plan_transfer
 from uvd import __version__
-from uvd.errors import UvdError
+from uvd.errors import PlanningError, UvdError
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,8 @@ def surface_samples(
 class Hooks:
     """What the machine calls outside itself (overridden by the run command)."""
 
-    def capture(self, T_base_camera: NDArray[np.float64]) -> Any:
+    def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
+        """A frame; ``T_base_camera`` is the wrist camera's pose (None: a fixed camera)."""
         raise NotImplementedError
 
     def perceive(self, frame: Any) -> Any:
@@ -215,7 +216,7 @@ class Machine:
         total = self.points_total()
         if total == 0:
             return 1.0 if self.state == State.DONE else 0.0
-        done = len(self.work.done)
+        done: float = len(self.work.done)
         if self.state == State.EXECUTE and self._motion == "clean" and self.work.plan is not None:
             p = self.work.plan
             todo = len(p.waypoints)
@@ -285,7 +286,7 @@ class Machine:
             self._fault(
                 getattr(e, "kind", type(e).__name__.replace("Error", "").lower() or "error"), str(e)
             )
-        except Exception as e:  # noqa: BLE001 - anything unexpected: stop safely, report
+        except Exception as e:  # broad on purpose: anything unexpected stops safely, reported
             log.exception("unexpected error in %s", self.state)
             self._fault("error", f"{type(e).__name__}: {e}")
         self._publish_periodic()
@@ -407,7 +408,8 @@ class Machine:
                 self.arm.lamp(False)
             except UvdError as e:
                 self.log_line(
-                    f"lamp off could not be sent ({e}); the controller drops outputs when its program stops"
+                    f"lamp off could not be sent ({e}); "
+                    "the controller drops outputs when its program stops"
                 )
         off = self.hooks.lamp_output_off()
         if off is False:
@@ -516,7 +518,8 @@ class Machine:
             left = self.points_total() - len(self.work.done)
             self._go(
                 State.PLAN,
-                f"resume: {left} of {self.points_total()} points left; the arm plans from where it is",
+                f"resume: {left} of {self.points_total()} points left; "
+                "the arm plans from where it is",
             )
         else:
             self._go(State.HOME, "connected")
@@ -606,9 +609,12 @@ class Machine:
     def _step_plan(self) -> None:
         w = self.work
         if self._job is None:
+            points, normals = w.points, w.normals
+            if points is None or normals is None:
+                raise PlanningError("nothing to plan: the run has no cleaning points yet")
             w.plan_attempts += 1
             todo = np.array(
-                [i for i in range(len(w.points)) if i not in w.done and i not in w.unreachable],
+                [i for i in range(len(points)) if i not in w.done and i not in w.unreachable],
                 np.int64,
             )
             pc = self.cfg.planning
@@ -624,11 +630,11 @@ class Machine:
                 surface = None
                 if w.target_cloud is not None and len(w.target_cloud) and pc.dose.enabled:
                     surface = surface_samples(
-                        w.target_cloud, w.points, w.normals, pc.dose.sample_spacing_m
+                        w.target_cloud, points, normals, pc.dose.sample_spacing_m
                     )
                 p = plan(
-                    w.points[todo],
-                    w.normals[todo],
+                    points[todo],
+                    normals[todo],
                     pc,
                     cloud=w.cloud,
                     arm=self.arm_model,
@@ -638,7 +644,7 @@ class Machine:
                     surface=surface,
                     nontarget_samples=w.keep_out,
                 )
-                self.hooks.save_plan(p, w.points[todo])
+                self.hooks.save_plan(p, points[todo])
                 return p
 
             self._submit(job)
@@ -654,8 +660,11 @@ class Machine:
             raise
         if not done:
             return
+        plan_points = w.plan_points
+        if plan_points is None:
+            raise PlanningError("a plan came back without the points it was made for")
         for i, why in p.unreachable:
-            w.unreachable[int(w.plan_points[i])] = why
+            w.unreachable[int(plan_points[i])] = why
         w.plan = p
         w.t_reached = 0.0
         self.hooks.saved("plan", w, {"attempt": w.plan_attempts})
@@ -675,6 +684,8 @@ class Machine:
     def _step_execute(self) -> None:
         w = self.work
         if self._motion is None:
+            if w.plan is None:
+                raise PlanningError("nothing to execute: the run has no plan")
             self._motion_done = False
             self._start_motion("clean", w.plan.trajectory)
             return
@@ -695,10 +706,9 @@ class Machine:
         if off is False:
             problems.append("the lamp output reads on")
         home = np.asarray(self.cfg.planning.home_q)
-        if w.q is not None and np.abs(np.asarray(w.q) - home).max() > 0.02:
-            problems.append(
-                f"the arm is not home (max joint error {np.abs(np.asarray(w.q) - home).max():.3f} rad)"
-            )
+        err = None if w.q is None else float(np.abs(np.asarray(w.q) - home).max())
+        if err is not None and err > 0.02:
+            problems.append(f"the arm is not home (max joint error {err:.3f} rad)")
         missed = self.points_total() - len(w.done)
         if missed:
             problems.append(f"{missed} reachable points were not done")

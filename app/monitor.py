@@ -128,7 +128,7 @@ def monitor(cfg: UvdConfig, site: str | None, once: bool, as_json: bool, wait_s:
         session = zenoh.open(zenoh_config(cfg.status.zenoh, resolve_path))
     except ConfigError:
         raise
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:  # broad on purpose: zenoh raises its own error types
         raise ConfigError(f"status.zenoh: the Zenoh session could not be opened ({e})") from None
     fleet = Fleet()
     s = site or "*"
@@ -159,7 +159,7 @@ def monitor(cfg: UvdConfig, site: str | None, once: bool, as_json: bool, wait_s:
     finally:
         for x in subs:
             try:
-                x.undeclare()
-            except Exception:  # noqa: BLE001
+                x.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub: no return type
+            except Exception:  # a subscriber already gone: undeclare the others still
                 pass
-        session.close()
+        session.close()  # type: ignore[no-untyped-call]  # zenoh's stub: no return type

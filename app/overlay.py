@@ -47,7 +47,7 @@ def perception_overlay(
     fine_dets: tuple[Detection, ...],
 ) -> NDArray[np.uint8]:
     """BGR image: target tinted green, non-target red, boxes with labels and scores."""
-    img = cv2.cvtColor(color_rgb, cv2.COLOR_RGB2BGR)
+    img = np.asarray(cv2.cvtColor(color_rgb, cv2.COLOR_RGB2BGR), np.uint8)  # already uint8
     _tint(img, target, GREEN, 0.45)
     _tint(img, nontarget, RED, 0.45)
     for d in target_dets:

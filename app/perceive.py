@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from app.config import UvdConfig, config_as_dict, resolve_path
 from app.models import sha256_file
 from perception.clouds import Cloud, mask_to_cloud
-from perception.detection import Detection, Detector, dedupe, split_phrases
+from perception.detection import Detection, DetectionRole, Detector, dedupe, split_phrases
 from perception.geometric import GeometricDetector
 from perception.masks import MaskSet, combine_masks
 from perception.segmenter import ImageEmbedding, SamSegmenter
@@ -105,10 +105,10 @@ def perceive(
 
     det = stack.detector
 
-    def detect(prompt_: str, threshold: float, role: str) -> list[Detection]:
+    def detect(prompt_: str, threshold: float, role: DetectionRole) -> list[Detection]:
         found = [
             d for p in split_phrases(prompt_) for d in det.detect(frame, p, threshold, role=role)
-        ]  # type: ignore[arg-type]
+        ]
         return dedupe(found, DEDUPE_IOU)
 
     targets = timed("detect_target", lambda: detect(prompt, mc.target_box_threshold, "target"))

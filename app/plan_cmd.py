@@ -65,9 +65,8 @@ def fitted_surface(
         + vt[1] * (b.max() + b.min()) / 2
         - n * (thickness_m / 2 + 0.001)
     )
-    return BoxObstacle(
-        name="surface", size_m=size, center_m=tuple(float(v) for v in centre), yaw_deg=yaw
-    )  # type: ignore[arg-type]
+    cx, cy, cz = (float(v) for v in centre)
+    return BoxObstacle(name="surface", size_m=size, center_m=(cx, cy, cz), yaw_deg=yaw)
 
 
 def scene_cloud(frame_dir: Path) -> NDArray[np.float64]:
@@ -118,11 +117,14 @@ def dose_line(p: Plan) -> str:
     if p.dose is None:
         return "dose: off (planning.dose.enabled is false)"
     d = p.dose.summary()
+    nt_share = 100 * d["nontarget_max_mJ_cm2"] / d["required_mJ_cm2"]
     return (
-        f"dose: {100 * d['covered_fraction']:.1f}% of {d['target_area_m2']:.3f} m^2 at >= {d['required_mJ_cm2']:g} mJ/cm^2, "
+        f"dose: {100 * d['covered_fraction']:.1f}% of {d['target_area_m2']:.3f} m^2 "
+        f"at >= {d['required_mJ_cm2']:g} mJ/cm^2, "
         f"overdose mean {d['overdose_mean']:.2f}x max {d['overdose_max']:.2f}x, non-target max "
-        f"{d['nontarget_max_mJ_cm2']:.2f} mJ/cm^2 ({100 * d['nontarget_max_mJ_cm2'] / d['required_mJ_cm2']:.0f}% of D); "
-        f"lamp on {d['lamp_on_s']:.1f} s = {d['lamp_on_over_lower_bound']:.2f}x the lower bound {d['lower_bound_s']:.1f} s"
+        f"{d['nontarget_max_mJ_cm2']:.2f} mJ/cm^2 ({nt_share:.0f}% of D); "
+        f"lamp on {d['lamp_on_s']:.1f} s = {d['lamp_on_over_lower_bound']:.2f}x "
+        f"the lower bound {d['lower_bound_s']:.1f} s"
     )
 
 
@@ -294,9 +296,11 @@ def run_plan(
         raise
     if not quiet:
         print(
-            f"{len(result.waypoints)} waypoints in {len(result.strokes)} strokes, {len(result.unreachable)} "
-            f"unreachable; trajectory {result.trajectory.duration_s:.1f} s, lamp on "
-            f"{result.trajectory.lamp.sum() / pc.sample_hz:.1f} s; planned in {sum(result.timings_ms.values()):.0f} ms"
+            f"{len(result.waypoints)} waypoints in {len(result.strokes)} strokes, "
+            f"{len(result.unreachable)} unreachable; "
+            f"trajectory {result.trajectory.duration_s:.1f} s, lamp on "
+            f"{result.trajectory.lamp.sum() / pc.sample_hz:.1f} s; "
+            f"planned in {sum(result.timings_ms.values()):.0f} ms"
         )
         print(dose_line(result))
         print(f"plan: {out_dir / 'plan.json'}")

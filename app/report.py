@@ -21,7 +21,11 @@ def _img(path: Path, alt: str) -> str:
     if not path.is_file():
         return f"<p class='missing'>({alt}: not produced in this run)</p>"
     data = base64.b64encode(path.read_bytes()).decode()
-    return f"<figure><img alt='{html.escape(alt)}' src='data:image/png;base64,{data}'><figcaption>{html.escape(alt)}</figcaption></figure>"
+    a = html.escape(alt)
+    return (
+        f"<figure><img alt='{a}' src='data:image/png;base64,{data}'>"
+        f"<figcaption>{a}</figcaption></figure>"
+    )
 
 
 def _table(rows: list[list[Any]], head: list[str]) -> str:
@@ -129,7 +133,8 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
     parts.append(
         _img(
             rd.path / "perception" / "overlay.png",
-            "target (green tint), non-target (red), buffer zone (yellow), cleaning points (green dots), removed by the buffer (red crosses)",
+            "target (green tint), non-target (red), buffer zone (yellow), "
+            "cleaning points (green dots), removed by the buffer (red crosses)",
         )
     )
     if has_progress:
@@ -243,9 +248,8 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
                 )
             )
         if h.get("lamp_output_off_after") is not None:
-            parts.append(
-                f"<p>lamp output at the end (read from the controller): {'off' if h['lamp_output_off_after'] else 'ON'}</p>"
-            )
+            lamp = "off" if h["lamp_output_off_after"] else "ON"
+            parts.append(f"<p>lamp output at the end (read from the controller): {lamp}</p>")
         parts.append(
             _table(
                 [
@@ -259,13 +263,16 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
     if log.is_file():
         parts.append("<h2>Log</h2><pre>" + html.escape(log.read_text()[-20000:]) + "</pre>")
     style = (
-        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}"
-        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left;font-size:90%}img{max-width:100%}"
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse;margin:.5em 0}"
+        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left;font-size:90%}"
+        "img{max-width:100%}"
         ".outcome{font-size:150%;font-weight:bold}.done{color:#1a9850}.fault,.aborted{color:#d73027}"
         "pre{background:#f6f6f6;padding:8px;font-size:80%;overflow-x:auto}.missing{color:#888}"
     )
     page = (
-        f"<!doctype html><html><head><meta charset='utf-8'><title>uvd run {html.escape(rd.run_id)}</title>"
+        "<!doctype html><html><head><meta charset='utf-8'>"
+        f"<title>uvd run {html.escape(rd.run_id)}</title>"
         f"<style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
     )
     out = rd.path / "report.html"

@@ -14,19 +14,31 @@ import json
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from app.config import UvdConfig, config_as_dict, config_hash, load_config, resolve_path
+from app.config import (
+    DEFAULT_CONFIG,
+    UvdConfig,
+    config_as_dict,
+    config_hash,
+    load_config,
+    resolve_path,
+)
 from app.jobs import JobStore
 from app.machine import FINAL, Hooks, Machine, State, Work
 from app.rundir import RunDir, new_run_id
 from app.status import StatusBus
 from uvd.errors import ConfigError, DriverError
+
+if TYPE_CHECKING:
+    from drivers.arm import UrRtdeArm
+    from drivers.ursim.launch import SimulatorProcess
 
 INJECTABLE = {
     "protective-stop": "protective_stop",
@@ -270,9 +282,10 @@ def restore_work(rd: RunDir) -> Work:
 def run(
     config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool
 ) -> int:
-    say = (lambda _s: None) if quiet else (lambda s: print(s, flush=True))
+    say: Callable[[str], None] = (lambda _s: None) if quiet else (lambda s: print(s, flush=True))
     prior: dict[str, Any] = {}
     work: Work | None = None
+    rd: RunDir | None = None
     if resume is not None:
         if config_path is not None:
             raise ConfigError(
@@ -288,11 +301,10 @@ def run(
         last_q = rd.read_json("progress.json").get("last_q")
     else:
         cfg = load_config(config_path)
-        rd = None  # type: ignore[assignment]
         last_q = None
     inject = parse_inject(inject_spec, cfg, dry_run)
     if not dry_run and cfg.camera.source == "simulated":
-        src = config_path if config_path is not None else rd.path / "config.yaml"
+        src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
         raise ConfigError(
             f"{src}: camera.source: 'simulated' is for dry runs; add --dry-run, or set "
             "camera.source to realsense or file for a real run"
@@ -342,7 +354,10 @@ def run(
     if bus.warning:
         rd.log(f"WARNING: {bus.warning}")
         print(f"uvd: warning: {bus.warning}", file=sys.stderr)
-    sim = camera = arm = machine = None
+    sim: SimulatorProcess | None = None
+    camera: SimCameraSource | RealCameraSource | None = None
+    arm: UrRtdeArm | None = None
+    machine: Machine | None = None
     t_start = time.monotonic()
     try:
         from drivers.arm import UrRtdeArm
@@ -487,7 +502,8 @@ def run(
     if not quiet:
         stages = ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("stages_s", {}).items())
         print(
-            f"{state}: {meta['points_done']} of {meta['points_planned']} points in {wall:.1f} s ({stages})"
+            f"{state}: {meta['points_done']} of {meta['points_planned']} points "
+            f"in {wall:.1f} s ({stages})"
         )
         if lamp_after is not None:
             print(f"lamp output at the end: {'off' if lamp_after else 'ON'}")
@@ -495,10 +511,12 @@ def run(
             dz = json.loads(pj.read_text()).get("dose")
             if dz:
                 print(
-                    f"dose ({pj.parent.name}): {100 * dz['covered_fraction']:.1f}% of {dz['target_area_m2']:.3f} m^2 "
-                    f"at >= {dz['required_mJ_cm2']:g} mJ/cm^2, overdose mean {dz['overdose_mean']:.2f}x max "
-                    f"{dz['overdose_max']:.2f}x, non-target max {dz['nontarget_max_mJ_cm2']:.2f} mJ/cm^2, lamp on "
-                    f"{dz['lamp_on_s']:.1f} s = {dz['lamp_on_over_lower_bound']:.2f}x the lower bound"
+                    f"dose ({pj.parent.name}): {100 * dz['covered_fraction']:.1f}% "
+                    f"of {dz['target_area_m2']:.3f} m^2 at >= {dz['required_mJ_cm2']:g} mJ/cm^2, "
+                    f"overdose mean {dz['overdose_mean']:.2f}x max {dz['overdose_max']:.2f}x, "
+                    f"non-target max {dz['nontarget_max_mJ_cm2']:.2f} mJ/cm^2, "
+                    f"lamp on {dz['lamp_on_s']:.1f} s = "
+                    f"{dz['lamp_on_over_lower_bound']:.2f}x the lower bound"
                 )
         print(f"report: {rd.path / 'report.html'}")
     print(rd.path)

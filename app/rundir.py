@@ -61,7 +61,8 @@ class RunDir:
     def open_existing(cls, path: Path) -> RunDir:
         if not (path / "run.json").is_file() or not (path / "config.yaml").is_file():
             raise ConfigError(
-                f"{path}: --resume takes a run folder written by 'uvd run' (run.json and config.yaml missing)"
+                f"{path}: --resume takes a run folder written by 'uvd run' "
+                "(run.json and config.yaml missing)"
             )
         return cls(path)
 
@@ -80,11 +81,14 @@ class RunDir:
     def read_json(self, name: str) -> dict[str, Any]:
         p = self.path / name
         try:
-            return json.loads(p.read_text())
+            data = json.loads(p.read_text())
         except FileNotFoundError:
             raise ConfigError(f"{p}: missing from the run folder") from None
         except (OSError, ValueError) as e:
             raise UvdError(f"{p}: unreadable ({e})") from None
+        if not isinstance(data, dict):
+            raise UvdError(f"{p}: unreadable (not a JSON object)")
+        return data
 
     def log(self, line: str) -> None:
         stamp = time.strftime("%Y-%m-%d %H:%M:%S")

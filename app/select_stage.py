@@ -56,9 +56,9 @@ def draw_selection(
 
         d, _ = cKDTree(sel.nontarget_down).query(tc.points, k=1, distance_upper_bound=buffer_m)
         near = tc.pixel_index[d < buffer_m]
-        zone = np.zeros(f.height * f.width, bool)
-        zone[near] = True
-        zone = zone.reshape(f.height, f.width)
+        flat = np.zeros(f.height * f.width, bool)
+        flat[near] = True
+        zone = flat.reshape(f.height, f.width)
         img[zone] = (img[zone] * 0.45 + np.array([0, 220, 255]) * 0.55).astype(np.uint8)
     w = f.width
     for pix in sel.removed_pixel_index:

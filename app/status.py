@@ -42,7 +42,7 @@ def zenoh_config(zc: ZenohConfig, resolve: Callable[[str], Path] | None = None) 
         path = resolve(zc.config_file) if resolve else Path(zc.config_file)
         try:
             conf = zenoh.Config.from_file(str(path))
-        except Exception as e:  # noqa: BLE001 - zenoh raises its own error type
+        except Exception as e:  # broad on purpose: zenoh raises its own error type
             raise ConfigError(
                 f"{path}: status.zenoh.config_file: not a readable Zenoh config ({e})"
             ) from None
@@ -83,8 +83,9 @@ class StatusBus:
             self.enabled = True
         except ConfigError:
             raise
-        except Exception as e:  # noqa: BLE001 - any Zenoh failure: status is not safety-critical
-            msg = f"status on Zenoh is off: the session could not be opened ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+        except Exception as e:  # any Zenoh failure: status is not safety-critical
+            why = str(e).splitlines()[0] if str(e) else type(e).__name__
+            msg = f"status on Zenoh is off: the session could not be opened ({why})"
             if cfg.required:
                 raise ConfigError(f"status.required is true but {msg}") from None
             self.warning = msg
@@ -96,7 +97,7 @@ class StatusBus:
             body = json.dumps(self._summary)
         try:
             query.reply(query.key_expr, body)
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:  # any Zenoh failure: a query is not safety-critical
             log.debug("run query not answered: %s", e)
 
     def _put(self, pub: Any, msg: dict[str, Any]) -> None:
@@ -104,7 +105,7 @@ class StatusBus:
             return
         try:
             pub.put(json.dumps(msg))
-        except Exception as e:  # noqa: BLE001 - a lost network must not stop a run
+        except Exception as e:  # any Zenoh failure: a lost network must not stop a run
             log.debug("status not sent: %s", e)
 
     def status(self, msg: dict[str, Any]) -> None:
@@ -124,5 +125,5 @@ class StatusBus:
         if s is not None:
             try:
                 s.close()
-            except Exception:  # noqa: BLE001
+            except Exception:  # any Zenoh failure on close: the session is gone either way
                 pass

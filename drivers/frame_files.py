@@ -42,7 +42,8 @@ def load_frame(
     if p.suffix.lower() == ".pcd":
         return load_organized_pcd(p, T_base_camera)
     raise FrameError(
-        f"{p}: unsupported input (expected a .pcd file or a folder with color.png, depth.png, intrinsics.json)"
+        f"{p}: unsupported input "
+        "(expected a .pcd file or a folder with color.png, depth.png, intrinsics.json)"
     )
 
 
@@ -88,14 +89,15 @@ def load_organized_pcd(p: Path, T_base_camera: NDArray[np.float64] | None = None
 
     import open3d as o3d  # local: a heavy import, needed only here
 
-    cloud = o3d.t.io.read_point_cloud(str(p), remove_nan_points=False, remove_infinite_points=False)
+    cloud = o3d.t.io.read_point_cloud(p, remove_nan_points=False, remove_infinite_points=False)
     if "positions" not in cloud.point or "colors" not in cloud.point:
         raise FrameError(f"{p}: PCD could not be decoded (corrupt or truncated data)")
     xyz = cloud.point["positions"].numpy().astype(np.float32)
     rgb = cloud.point["colors"].numpy()
     if xyz.shape[0] != width * height or rgb.shape[0] != width * height:
         raise FrameError(
-            f"{p}: PCD holds {xyz.shape[0]} points, WIDTH*HEIGHT says {width * height} (corrupt data)"
+            f"{p}: PCD holds {xyz.shape[0]} points, "
+            f"WIDTH*HEIGHT says {width * height} (corrupt data)"
         )
     if rgb.dtype != np.uint8:
         rgb = np.clip(rgb * (255.0 if rgb.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
@@ -180,7 +182,7 @@ def load_frame_folder(d: Path, T_base_camera: NDArray[np.float64] | None = None)
     if vals["depth_scale"] <= 0:
         raise FrameError(f"{ipath}: 'depth_scale' must be > 0 (metres per depth unit, e.g. 0.001)")
 
-    bgr = _read_png(d / "color.png", cv2.IMREAD_COLOR)
+    bgr = np.asarray(_read_png(d / "color.png", cv2.IMREAD_COLOR), np.uint8)  # always 8-bit
     depth_raw = _read_png(d / "depth.png", cv2.IMREAD_UNCHANGED)
     if depth_raw.dtype != np.uint16 or depth_raw.ndim != 2:
         raise FrameError(
@@ -205,7 +207,7 @@ def load_frame_folder(d: Path, T_base_camera: NDArray[np.float64] | None = None)
     except FrameError as e:
         raise FrameError(f"{ipath}: {e}") from None
     return RgbdFrame(
-        color=np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)),
+        color=np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8),
         depth_m=depth,
         intrinsics=intr,
         T_base_camera=T_base_camera,

@@ -47,7 +47,8 @@ class RealSenseCamera:
         unknown = set(cfg.filters) - {"spatial", "temporal", "hole_filling"}
         if unknown:
             raise DriverError(
-                f"RealSense: unknown filters {sorted(unknown)} (allowed: spatial, temporal, hole_filling)"
+                f"RealSense: unknown filters {sorted(unknown)} "
+                "(allowed: spatial, temporal, hole_filling)"
             )
         self.cfg = cfg
         self.T_base_camera = T_base_camera
@@ -80,7 +81,8 @@ class RealSenseCamera:
             )
             if usb.startswith("2"):
                 raise DriverError(
-                    f"RealSense: the camera is on USB {usb}; it needs a USB 3 port for depth + colour at 30 Hz"
+                    f"RealSense: the camera is on USB {usb}; "
+                    "it needs a USB 3 port for depth + colour at 30 Hz"
                 )
         cfg.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
         cfg.enable_stream(rs.stream.color, c.width, c.height, rs.format.rgb8, c.fps)

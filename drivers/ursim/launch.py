@@ -85,7 +85,8 @@ class SimulatorProcess:
             return f.readline().decode().strip()
 
     def state(self, brief: bool = False) -> dict[str, Any]:
-        return json.loads(self.fault("state brief" if brief else "state"))
+        out: dict[str, Any] = json.loads(self.fault("state brief" if brief else "state"))
+        return out  # the simulator answers "state" with a JSON object
 
     def stop(self) -> None:
         if self.proc.poll() is None:

@@ -110,6 +110,10 @@ class State:
     )  # (sim time, ms) of RTDE output gaps > 20 ms
 
 
+#: one output field's value: (is a vector, its getter), see ``_output_getter``
+_Getter = tuple[bool, Callable[[], Any]]
+
+
 class _RtdeClient:
     """One RTDE connection of the real-time loop: buffers, recipes, output schedule.
     Writes never block the loop: what the socket does not take waits in ``wbuf``; a client
@@ -121,7 +125,7 @@ class _RtdeClient:
         sock.setblocking(False)
         self.sock = sock
         self.rbuf, self.wbuf = bytearray(), bytearray()
-        self.outputs: dict[int, tuple[list[str], struct.Struct, float]] = {}
+        self.outputs: dict[int, tuple[list[_Getter], struct.Struct, float]] = {}
         self.inputs: dict[int, tuple[list[str], list[str]]] = {}
         self.started, self.closed = False, False
         self.next_send = 0.0
@@ -513,7 +517,7 @@ class Sim:
             self._rtde_closed(c)
 
     # ------------------------------------------------------------------ servers
-    def _listen(self, port: int, handler) -> None:  # type: ignore[no-untyped-def]
+    def _listen(self, port: int, handler: Callable[[socket.socket], None] | None) -> None:
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         srv.bind((self.host, port))
@@ -541,7 +545,7 @@ class Sim:
         t.start()
         self.threads.append(t)
 
-    def _guard(self, handler, conn: socket.socket) -> None:  # type: ignore[no-untyped-def]
+    def _guard(self, handler: Callable[[socket.socket], None], conn: socket.socket) -> None:
         try:
             handler(conn)
         except (OSError, ConnectionError, struct.error):
@@ -580,7 +584,8 @@ class Sim:
                 return f"Robotmode: {names.get(s.robot_mode, 'RUNNING')}"
             if low in ("safetymode", "safetystatus"):
                 names = {1: "NORMAL", 3: "PROTECTIVE_STOP", 7: "ROBOT_EMERGENCY_STOP"}
-                return f"{'Safetymode' if low == 'safetymode' else 'Safetystatus'}: {names.get(s.safety_mode, 'NORMAL')}"
+                head = "Safetymode" if low == "safetymode" else "Safetystatus"
+                return f"{head}: {names.get(s.safety_mode, 'NORMAL')}"
             if low == "power on":
                 s.robot_mode = ROBOT_MODE_IDLE
                 return "Powering on"
@@ -594,7 +599,10 @@ class Sim:
                 if s.safety_mode == SAFETY_PROTECTIVE_STOP:
                     s.safety_mode = SAFETY_NORMAL
                     return "Protective stop releasing"
-                return "Cannot unlock protective stop until 5s after occurrence. Always inspect cause of protective stop before unlocking"
+                return (
+                    "Cannot unlock protective stop until 5s after occurrence. "
+                    "Always inspect cause of protective stop before unlocking"
+                )
             if low == "close safety popup":
                 return "closing safety popup"
             if low == "stop":
@@ -772,17 +780,19 @@ class Sim:
                 self.clients.remove(c.sock)
 
     def _write_input(self, name: str, v: object) -> None:
+        if not isinstance(v, (int, float)):
+            return  # a vector field: every input this simulator acts on is a scalar
         s = self.s
         if name.startswith("input_int_register_"):
-            s.in_int[int(name.rsplit("_", 1)[1]) % 48] = int(v)  # type: ignore[call-overload]
+            s.in_int[int(name.rsplit("_", 1)[1]) % 48] = int(v)
         elif name.startswith("input_double_register_"):
-            s.in_double[int(name.rsplit("_", 1)[1]) % 48] = float(v)  # type: ignore[arg-type]
+            s.in_double[int(name.rsplit("_", 1)[1]) % 48] = float(v)
         elif name == "standard_digital_output":
-            self._pending_dout = int(v)  # type: ignore[call-overload]
+            self._pending_dout = int(v)
             mask = getattr(self, "_pending_mask", 0)
-            self._apply_dout(mask, int(v))  # type: ignore[call-overload]
+            self._apply_dout(mask, int(v))
         elif name == "standard_digital_output_mask":
-            self._pending_mask = int(v)  # type: ignore[call-overload]
+            self._pending_mask = int(v)
 
     def _apply_dout(self, mask: int, value: int) -> None:
         s = self.s
