@@ -302,7 +302,7 @@ def _rotation_z_to(axis: NDArray[np.float64]) -> NDArray[np.float64]:
     c = float(z @ axis)
     if np.linalg.norm(v) < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]], np.float64)
     return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))
 
 

@@ -56,4 +56,5 @@ def normals_at(
     )
     flip = (out * view).sum(axis=1) < 0
     out[flip] *= -1.0
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    length = np.asarray(np.linalg.norm(out, axis=1, keepdims=True), np.float64)
+    return out / length
