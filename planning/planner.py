@@ -16,21 +16,26 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planning.collision import Box, CollisionWorld
 from planning.config import PlanningConfig
-from planning.ik import LampIk, canonical_seeds
+from planning.ik import IkResult, LampIk, canonical_seeds
 from planning.ordering import path_length, tsp, zigzag
 from planning.paths import joint_path
 from planning.robot import ArmModel, arm_spec
 from planning.timing import MARGIN, Piece, dwell_piece, move_piece, stroke_piece
 from planning.waypoints import LampTarget, lamp_targets
 from uvd.errors import PlanningError
+
+if TYPE_CHECKING:  # (imported where used: they load the compiled kernels)
+    from planning.dose import DoseReport, LampModel
+    from planning.dose_lp import LpResult
 
 
 @dataclass(frozen=True)
@@ -71,7 +76,7 @@ class Plan:
     #: lamp has passed half-way to the next waypoint of its stroke, or left the stroke).
     #: A stream stopped at t has disinfected exactly the waypoints with done_t <= t.
     waypoint_done_t: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    dose: Any = None  # planning.dose.DoseReport when cfg.dose.enabled
+    dose: DoseReport | None = None  # when cfg.dose.enabled
 
 
 def build_arm(cfg: PlanningConfig) -> ArmModel:
@@ -123,39 +128,97 @@ def lamp_on_mask(
     height = (rel * nrm[j]).sum(axis=1)
     lateral = np.linalg.norm(rel - height[:, None] * nrm[j], axis=1)
     facing = -(z * nrm[j]).sum(axis=1)
-    return (
+    on: NDArray[np.bool_] = (
         clear
         & (np.abs(height - cfg.standoff_m) <= cfg.lamp_on_tolerance_m)
         & (facing >= np.cos(np.radians(cfg.lamp_on_angle_deg)))
         & (lateral <= lateral_m)
     )
+    return on
 
 
-def plan(
-    points: NDArray[np.float64],
-    normals: NDArray[np.float64],
-    cfg: PlanningConfig,
-    cloud: NDArray[np.float64] | None = None,
-    arm: ArmModel | None = None,
-    start_q: NDArray[np.float64] | None = None,
-    keep_out: NDArray[np.float64] | None = None,
-    keep_out_m: float = 0.0,
-    surface: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-    nontarget_samples: NDArray[np.float64] | None = None,
-) -> Plan:
-    """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``,
-    starting at ``start_q`` (default ``home_q``; a start near a surface first backs the lamp
-    off along its axis) and ending at ``home_q``. The lamp stays off wherever its footprint
-    comes within ``keep_out_m`` of a ``keep_out`` point (the non-target cloud)."""
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+@dataclass(frozen=True)
+class PlanContext:
+    """What every stage of :func:`plan` works in: the settings, the arm with its collision
+    world and IK solver, and the scaled joint limits (``vel`` (6,) rad/s, ``acc`` (6,)
+    rad/s^2)."""
 
-    def lap(name: str) -> None:
-        nonlocal t0
+    cfg: PlanningConfig
+    arm: ArmModel
+    world: CollisionWorld
+    ik: LampIk
+    vel: NDArray[np.float64]
+    acc: NDArray[np.float64]
+
+    @classmethod
+    def build(
+        cls, cfg: PlanningConfig, arm: ArmModel | None, cloud: NDArray[np.float64] | None
+    ) -> PlanContext:
+        arm = arm or build_arm(cfg)
+        return cls(
+            cfg,
+            arm,
+            build_world(arm, cfg, cloud),
+            LampIk(arm),
+            arm.max_vel * cfg.velocity_scale,
+            arm.max_acc * cfg.acceleration_scale,
+        )
+
+    def move(self, qa: NDArray[np.float64], qb: NDArray[np.float64], where: str) -> Piece:
+        """A rest-to-rest joint move (Ruckig) within the scaled limits."""
+        return move_piece(qa, qb, self.vel, self.acc, self.cfg.max_jerk_rad_s3, where)
+
+
+@dataclass
+class StrokeTiming:
+    """The plan's pieces in order and what the dose timing re-times in them: per stroke, the
+    index of its lamp piece in ``pieces``, its joint knots (None: a lone point's dwell) and
+    the lamp's speed cap at each knot in m/s (a dwell: its one time in s)."""
+
+    pieces: list[Piece]
+    waypoints: list[Waypoint]
+    strokes: list[list[int]]
+    piece_at: list[int] = field(default_factory=list)
+    knots: list[NDArray[np.float64] | None] = field(default_factory=list)
+    speed: list[NDArray[np.float64]] = field(default_factory=list)
+
+    def starts(self) -> NDArray[np.float64]:
+        """Each piece's start time and the end of the last, (n + 1,) s."""
+        return np.concatenate([[0.0], np.cumsum([p.duration for p in self.pieces])])
+
+    def retime(
+        self, si: int, arm: ArmModel, vel: NDArray[np.float64], acc: NDArray[np.float64]
+    ) -> None:
+        """Stroke ``si``'s lamp piece again from its speeds (in place)."""
+        k, qs = self.piece_at[si], self.knots[si]
+        if qs is None:
+            self.pieces[k] = dwell_piece(
+                self.waypoints[self.strokes[si][0]].q, float(self.speed[si][0])
+            )
+        else:
+            self.pieces[k] = stroke_piece(
+                qs, arm, self.speed[si], vel, acc, f"stroke {si + 1}", self.pieces[k].accel_scale
+            )
+
+
+class _Laps:
+    """The stages' times (ms) of one plan, each from the end of the one before."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
         now = time.perf_counter()
-        timings[name] = (now - t0) * 1e3
-        t0 = now
+        self.ms[name] = (now - self._t0) * 1e3
+        self._t0 = now
 
+
+def checked_inputs(
+    points: NDArray[np.float64], normals: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The points and normals as (N, 3) float arrays; PlanningError when their counts differ,
+    a value is not finite or a normal has length zero."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
     normals = np.asarray(normals, np.float64).reshape(-1, 3)
     if len(points) != len(normals):
@@ -164,10 +227,16 @@ def plan(
         raise PlanningError("points and normals must be finite numbers")
     if len(points) and (np.linalg.norm(normals, axis=1) < 1e-9).any():
         raise PlanningError("a normal of length zero: every point needs a direction")
-    arm = arm or build_arm(cfg)
-    world = build_world(arm, cfg, cloud)
-    lap("setup")
-    home = np.asarray(cfg.home_q, np.float64)
+    return points, normals
+
+
+def end_configurations(
+    ctx: PlanContext, start_q: NDArray[np.float64] | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(home, start): ``home_q`` and the start (``start_q``, default home), each checked free
+    of collision (PlanningError naming the colliding pair)."""
+    world = ctx.world
+    home = np.asarray(ctx.cfg.home_q, np.float64)
     if world.in_collision(home):
         pair = world.colliding_pair(home)
         raise PlanningError(
@@ -183,9 +252,16 @@ def plan(
             if pair
             else "the start configuration is in collision"
         )
-    targets = lamp_targets(points, normals, cfg.standoff_m)
-    home_lamp = arm.pose(start, "lamp")[:3, 3]
-    lamp_pos = np.array([t.position for t in targets]).reshape(-1, 3)
+    return home, start
+
+
+def visiting_order(
+    cfg: PlanningConfig, lamp_pos: NDArray[np.float64], home_lamp: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], float]:
+    """The order of the lamp positions (N, 3) from ``home_lamp`` (``cfg.ordering``: TSP, or
+    zigzag rows at the stroke spacing) and the strokes' largest gap (m):
+    ``stroke_max_gap_m``, else 1.6 times the median nearest-neighbour distance (0.1 for a
+    single point)."""
     if cfg.ordering == "tsp":
         order = tsp(lamp_pos, start=home_lamp)
     else:
@@ -204,11 +280,19 @@ def plan(
         gap = 1.6 * float(np.median(nn[:, 1]))
     else:
         gap = 0.1
-    lap("ordering")
+    return order, gap
 
-    ik = LampIk(arm)
-    vel = arm.max_vel * cfg.velocity_scale
-    acc = arm.max_acc * cfg.acceleration_scale
+
+def solve_waypoints(
+    ctx: PlanContext,
+    targets: list[LampTarget],
+    order: NDArray[np.int64],
+    start: NDArray[np.float64],
+) -> tuple[list[Waypoint], list[tuple[int, str]]]:
+    """IK along the order, each solve seeded by the previous solution (the canonical seeds
+    when that fails or collides): the waypoints reached, and the points (index, reason)
+    with no collision-free solution."""
+    arm, ik, world = ctx.arm, ctx.ik, ctx.world
     waypoints: list[Waypoint] = []
     unreachable: list[tuple[int, str]] = []
     seed = start
@@ -227,123 +311,220 @@ def plan(
             waypoints.append(Waypoint(tg, res.q, arm.pose(res.q, "lamp"), int(i)))
             seed = res.q
         else:
-            ok = [r for r in tried if r.ok]
-            if ok:
-                pair = world.colliding_pair(ok[0].q)
-                why = (
-                    f"every IK solution collides ({pair[0]} with {pair[1]})"
-                    if pair
-                    else "every IK solution collides"
-                )
-            else:
-                reach = float(
-                    np.linalg.norm(tg.position - np.array([0.0, 0.0, arm.spec.dh["d"][0]]))
-                )
-                why = f"no IK solution (lamp {reach:.2f} m from the shoulder); {tried[0].reason}"
-            unreachable.append((int(i), why))
-    lap("ik")
+            unreachable.append((int(i), _unreachable_reason(ctx, tg, tried)))
+    return waypoints, unreachable
 
-    # strokes: runs of neighbouring, directly connectable waypoints
+
+def _unreachable_reason(ctx: PlanContext, tg: LampTarget, tried: list[IkResult]) -> str:
+    """Why no solution in ``tried`` (the IK results for ``tg``) is a waypoint."""
+    ok = [r for r in tried if r.ok]
+    if ok:
+        pair = ctx.world.colliding_pair(ok[0].q)
+        return (
+            f"every IK solution collides ({pair[0]} with {pair[1]})"
+            if pair
+            else "every IK solution collides"
+        )
+    reach = float(np.linalg.norm(tg.position - np.array([0.0, 0.0, ctx.arm.spec.dh["d"][0]])))
+    return f"no IK solution (lamp {reach:.2f} m from the shoulder); {tried[0].reason}"
+
+
+def group_strokes(ctx: PlanContext, waypoints: list[Waypoint], gap: float) -> list[list[int]]:
+    """Runs of neighbouring, directly connectable waypoints (indices into ``waypoints``):
+    each next one within ``gap`` of the last, a joint step within
+    ``stroke_max_joint_step_rad``, and the straight joint segment between them free."""
+    cfg = ctx.cfg
     strokes: list[list[int]] = []
     for k, w in enumerate(waypoints):
         if strokes:
             prev = waypoints[strokes[-1][-1]]
             near = np.linalg.norm(w.target.position - prev.target.position) <= gap
             step = np.abs(w.q - prev.q).max() <= cfg.stroke_max_joint_step_rad
-            if near and step and world.segment_free(prev.q, w.q, cfg.check_step_rad):
+            if near and step and ctx.world.segment_free(prev.q, w.q, cfg.check_step_rad):
                 strokes[-1].append(k)
                 continue
         strokes.append([k])
-    lap("strokes")
+    return strokes
 
-    pieces: list[Piece] = []
-    stroke_piece_at: list[int] = []  # index in pieces of each stroke's lamp piece
-    stroke_qs: list[NDArray[np.float64] | None] = []  # its knots (None: a lone point's dwell)
-    stroke_speed: list[NDArray[np.float64]] = []  # the lamp's speed cap at each knot (dwell: its s)
-    # the points' spacing (a voxel): what each point stands for, at most the lamp's diameter
+
+def sweep_start(cfg: PlanningConfig, gap: float) -> tuple[float, LampModel | None, float]:
+    """(the points' spacing in m: what each point stands for, at most the lamp's diameter;
+    the lamp model, None without the dose model; the strokes' first lamp speed in m/s: the
+    speed cap, or slower, the sweep speed that doses the rows' worst point)."""
     spacing = min(gap / 1.6, cfg.lamp_diameter_m)
-    lamp_model = None
     v0 = cfg.max_lamp_speed_m_s
     dc = cfg.dose
-    if dc.enabled:
-        from planning.dose import LampModel, sweep_speed
+    if not dc.enabled:
+        return spacing, None, v0
+    from planning.dose import LampModel, sweep_speed
 
-        lamp_model = LampModel.from_reference(
-            cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m
-        )
-        v0 = min(
-            v0, sweep_speed(lamp_model, cfg.standoff_m, spacing, dc.required_mJ_cm2 * dc.margin)
-        )
+    lamp_model = LampModel.from_reference(
+        cfg.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m
+    )
+    v0 = min(v0, sweep_speed(lamp_model, cfg.standoff_m, spacing, dc.required_mJ_cm2 * dc.margin))
+    return spacing, lamp_model, v0
+
+
+def retreat_q(ctx: PlanContext, w: Waypoint) -> NDArray[np.float64]:
+    """The configuration ``retreat_m`` above waypoint ``w`` along its normal (the lamp's axis
+    kept), or ``w.q`` when there is no room."""
+    up = w.target.position + ctx.cfg.retreat_m * w.target.normal
+    r = ctx.ik.solve(up, w.target.axis, w.q)
+    if not r.ok or ctx.world.in_collision(r.q):
+        return w.q  # no room to retreat: leave straight from the waypoint
+    return r.q
+
+
+def travel(
+    ctx: PlanContext,
+    pieces: list[Piece],
+    qa: NDArray[np.float64],
+    qb: NDArray[np.float64],
+    where: str,
+) -> None:
+    """Append the moves of a collision-free joint path from ``qa`` to ``qb`` (straight or
+    OMPL) to ``pieces``."""
+    cfg = ctx.cfg
+    path = joint_path(ctx.world, qa, qb, cfg.ompl_time_s, cfg.check_step_rad, cfg.seed, where)
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        if np.abs(b - a).max() > 1e-9:
+            pieces.append(ctx.move(a, b, where))
+
+
+def lay_pieces(
+    ctx: PlanContext,
+    waypoints: list[Waypoint],
+    strokes: list[list[int]],
+    start: NDArray[np.float64],
+    back_off: bool,
+    home: NDArray[np.float64],
+    spacing: float,
+    v0: float,
+) -> StrokeTiming:
+    """Every piece of the plan in order: a back-off along the lamp axis from a start near a
+    surface (``back_off``); per stroke the approach (a joint path to above its first
+    waypoint, then along the normal), its lamp piece (a spline through its knots at the
+    speed cap ``v0``, or a lone point's dwell of ``spacing / v0``), the retreat along the
+    normal; the joint path home."""
+    cfg, world = ctx.cfg, ctx.world
+    timing = StrokeTiming([], waypoints, strokes)
+    pieces = timing.pieces
     where_q = start
-    if start_q is not None:
-        off = back_off_q(arm, ik, world, start, cfg)
+    if back_off:
+        off = back_off_q(ctx.arm, ctx.ik, world, start, cfg)
         if off is not None:
-            pieces.append(move_piece(start, off, vel, acc, cfg.max_jerk_rad_s3, "back off"))
+            pieces.append(ctx.move(start, off, "back off"))
             where_q = off
-
-    def retreat_q(w: Waypoint) -> NDArray[np.float64]:
-        up = w.target.position + cfg.retreat_m * w.target.normal
-        r = ik.solve(up, w.target.axis, w.q)
-        if not r.ok or world.in_collision(r.q):
-            return w.q  # no room to retreat: leave straight from the waypoint
-        return r.q
-
-    def travel(qa: NDArray[np.float64], qb: NDArray[np.float64], where: str) -> None:
-        path = joint_path(world, qa, qb, cfg.ompl_time_s, cfg.check_step_rad, cfg.seed, where)
-        for a, b in zip(path[:-1], path[1:], strict=True):
-            if np.abs(b - a).max() > 1e-9:
-                pieces.append(move_piece(a, b, vel, acc, cfg.max_jerk_rad_s3, where))
-
     for si, stroke in enumerate(strokes):
         first, last = waypoints[stroke[0]], waypoints[stroke[-1]]
-        above = retreat_q(first)
-        travel(where_q, above, f"stroke {si + 1}: approach")
+        above = retreat_q(ctx, first)
+        travel(ctx, pieces, where_q, above, f"stroke {si + 1}: approach")
         if np.abs(first.q - above).max() > 1e-9:
             if not world.segment_free(above, first.q, cfg.check_step_rad):
                 raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
-            pieces.append(
-                move_piece(
-                    above, first.q, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: approach"
-                )
-            )
-        stroke_piece_at.append(len(pieces))
+            pieces.append(ctx.move(above, first.q, f"stroke {si + 1}: approach"))
+        timing.piece_at.append(len(pieces))
         if len(stroke) > 1:
-            qs = stroke_knots([waypoints[k] for k in stroke], ik)
-            stroke_qs.append(qs)
-            stroke_speed.append(np.full(len(qs), v0))
-            pieces.append(stroke_piece(qs, arm, stroke_speed[-1], vel, acc, f"stroke {si + 1}"))
+            qs = stroke_knots([waypoints[k] for k in stroke], ctx.ik)
+            timing.knots.append(qs)
+            timing.speed.append(np.full(len(qs), v0))
+            pieces.append(
+                stroke_piece(qs, ctx.arm, timing.speed[-1], ctx.vel, ctx.acc, f"stroke {si + 1}")
+            )
         else:  # a lone point: rest over it as long as a sweep would spend on it
-            stroke_qs.append(None)
-            stroke_speed.append(np.array([spacing / v0]))
+            timing.knots.append(None)
+            timing.speed.append(np.array([spacing / v0]))
             pieces.append(dwell_piece(first.q, spacing / v0))
-        up = retreat_q(last)
+        up = retreat_q(ctx, last)
         if np.abs(up - last.q).max() > 1e-9:
             if not world.segment_free(last.q, up, cfg.check_step_rad):
                 raise PlanningError(f"stroke {si + 1}: the retreat along the normal collides")
-            pieces.append(
-                move_piece(last.q, up, vel, acc, cfg.max_jerk_rad_s3, f"stroke {si + 1}: retreat")
-            )
+            pieces.append(ctx.move(last.q, up, f"stroke {si + 1}: retreat"))
         where_q = up
-    travel(where_q, home, "return home")
-    lap("paths_and_timing")
+    travel(ctx, pieces, where_q, home, "return home")
+    return timing
 
-    checked = [False]
 
-    def schedule() -> Trajectory:
-        tr = sample_pieces(pieces, cfg.sample_hz, home)
-        if not checked[0]:
-            # once: the dose timing re-times strokes along the same splines (the same
-            # geometry, other times), so later schedules pass through the checked paths
-            check_stroke_samples(world, tr, pieces, cfg)
-            checked[0] = True
+class Sampler:
+    """The trajectory of a :class:`StrokeTiming` as it is now, called again after every
+    re-timing: the pieces sampled at ``sample_hz`` and the lamp on where
+    :func:`lamp_on_mask` allows it on stroke samples. The first call checks the stroke
+    samples for collisions; the dose timing re-times strokes along the same splines (the
+    same geometry, other times), so later trajectories pass through the checked paths."""
+
+    def __init__(
+        self,
+        ctx: PlanContext,
+        timing: StrokeTiming,
+        home: NDArray[np.float64],
+        gap: float,
+        keep_out: NDArray[np.float64] | None,
+        keep_out_m: float,
+    ) -> None:
+        self.ctx, self.timing, self.home = ctx, timing, home
+        self.gap, self.keep_out, self.keep_out_m = gap, keep_out, keep_out_m
+        self.checked = False
+
+    def __call__(self) -> Trajectory:
+        ctx = self.ctx
+        tr = sample_pieces(self.timing.pieces, ctx.cfg.sample_hz, self.home)
+        if not self.checked:
+            check_stroke_samples(ctx.world, tr, self.timing.pieces, ctx.cfg)
+            self.checked = True
         on = lamp_on_mask(
-            arm, tr.q[tr.lamp], [w.target for w in waypoints], cfg, gap, keep_out, keep_out_m
+            ctx.arm,
+            tr.q[tr.lamp],
+            [w.target for w in self.timing.waypoints],
+            ctx.cfg,
+            self.gap,
+            self.keep_out,
+            self.keep_out_m,
         )
         lamp = tr.lamp.copy()
         lamp[np.flatnonzero(tr.lamp)[~on]] = False
         return Trajectory(tr.t, tr.q, tr.qd, tr.qdd, lamp)
 
-    traj = schedule()
+
+def plan(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    cfg: PlanningConfig,
+    cloud: NDArray[np.float64] | None = None,
+    arm: ArmModel | None = None,
+    start_q: NDArray[np.float64] | None = None,
+    keep_out: NDArray[np.float64] | None = None,
+    keep_out_m: float = 0.0,
+    surface: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    nontarget_samples: NDArray[np.float64] | None = None,
+) -> Plan:
+    """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``,
+    starting at ``start_q`` (default ``home_q``; a start near a surface first backs the lamp
+    off along its axis) and ending at ``home_q``. The lamp stays off wherever its footprint
+    comes within ``keep_out_m`` of a ``keep_out`` point (the non-target cloud).
+
+    The stages, each timed in ``Plan.timings_ms``: setup (:class:`PlanContext`), ordering
+    (:func:`end_configurations`, :func:`visiting_order`), ik (:func:`solve_waypoints`),
+    strokes (:func:`group_strokes`), paths_and_timing (:func:`lay_pieces`), sampling
+    (:class:`Sampler`), dose (:func:`dose_timing`, with the dose model)."""
+    lap = _Laps()
+    points, normals = checked_inputs(points, normals)
+    ctx = PlanContext.build(cfg, arm, cloud)
+    lap("setup")
+    home, start = end_configurations(ctx, start_q)
+    targets = lamp_targets(points, normals, cfg.standoff_m)
+    home_lamp = ctx.arm.pose(start, "lamp")[:3, 3]
+    lamp_pos = np.array([t.position for t in targets]).reshape(-1, 3)
+    order, gap = visiting_order(cfg, lamp_pos, home_lamp)
+    lap("ordering")
+    waypoints, unreachable = solve_waypoints(ctx, targets, order, start)
+    lap("ik")
+    strokes = group_strokes(ctx, waypoints, gap)
+    lap("strokes")
+    spacing, lamp_model, v0 = sweep_start(cfg, gap)
+    timing = lay_pieces(ctx, waypoints, strokes, start, start_q is not None, home, spacing, v0)
+    lap("paths_and_timing")
+    sampler = Sampler(ctx, timing, home, gap, keep_out, keep_out_m)
+    traj = sampler()
     lap("sampling")
     dose_report = None
     if lamp_model is not None and waypoints:
@@ -354,123 +535,127 @@ def plan(
                 np.array([w.target.point for w in waypoints]),
                 np.array([w.target.normal for w in waypoints]),
                 spacing / 2,
-                dc.sample_spacing_m,
+                cfg.dose.sample_spacing_m,
             )
-        traj, dose_report = dose_timing(
-            traj,
-            schedule,
-            pieces,
-            stroke_piece_at,
-            stroke_qs,
-            stroke_speed,
-            strokes,
-            waypoints,
-            arm,
+        inputs = DoseInputs(
             lamp_model,
             surface,
             nontarget_samples if nontarget_samples is not None else keep_out,
             keep_out,
-            keep_out_m,
-            spacing,
-            cfg,
-            vel,
-            acc,
         )
+        settings = DoseTimingConfig.from_planning(cfg, spacing, ctx.vel, ctx.acc, keep_out_m)
+        traj, dose_report = dose_timing(traj, sampler, timing, ctx.arm, inputs, settings)
         lap("dose")
-    done_t = waypoint_done_times(traj, pieces, stroke_piece_at, strokes, waypoints)
+    done_t = waypoint_done_times(traj, timing.pieces, timing.piece_at, strokes, waypoints)
     return Plan(
-        arm=arm,
+        arm=ctx.arm,
         waypoints=waypoints,
         unreachable=unreachable,
         strokes=strokes,
         ordering=cfg.ordering,
         tour_length_m=path_length(lamp_pos, order) if len(order) else 0.0,
         trajectory=traj,
-        timings_ms=timings,
-        transition_s=float(sum(pc.duration for pc in pieces if pc.kind == "move")),
+        timings_ms=lap.ms,
+        transition_s=float(sum(pc.duration for pc in timing.pieces if pc.kind == "move")),
         waypoint_done_t=done_t,
         dose=dose_report,
     )
 
 
+@dataclass(frozen=True)
+class DoseTimingConfig:
+    """The settings of :func:`dose_timing`, built once from the planning configuration
+    (:meth:`from_planning`) with the plan's point spacing and scaled joint limits."""
+
+    required_mJ_cm2: float  # the dose D every reachable sample needs
+    margin: float  # the speeds aim at D times this
+    sample_spacing_m: float  # of the non-target samples (and the area per sample)
+    time_step_s: float  # between the lamp-on samples of the dose map
+    max_iterations: int  # speed corrections after the first dose map
+    speed_solver: str  # 'lp' (the linear programme first) or 'iterative'
+    sample_hz: float  # of the trajectory
+    standoff_m: float
+    lamp_radius_m: float
+    max_lamp_speed_m_s: float
+    spacing_m: float  # the cleaning points' spacing: what each point stands for
+    keep_out_m: float  # samples this near a keep-out point are not the target's
+    vel: NDArray[np.float64]  # (6,) rad/s, the scaled joint limits of the re-timed strokes
+    acc: NDArray[np.float64]  # (6,) rad/s^2
+
+    @classmethod
+    def from_planning(
+        cls,
+        cfg: PlanningConfig,
+        spacing_m: float,
+        vel: NDArray[np.float64],
+        acc: NDArray[np.float64],
+        keep_out_m: float = 0.0,
+    ) -> DoseTimingConfig:
+        dc = cfg.dose
+        return cls(
+            required_mJ_cm2=dc.required_mJ_cm2,
+            margin=dc.margin,
+            sample_spacing_m=dc.sample_spacing_m,
+            time_step_s=dc.time_step_s,
+            max_iterations=dc.max_iterations,
+            speed_solver=dc.speed_solver,
+            sample_hz=cfg.sample_hz,
+            standoff_m=cfg.standoff_m,
+            lamp_radius_m=cfg.lamp_diameter_m / 2,
+            max_lamp_speed_m_s=cfg.max_lamp_speed_m_s,
+            spacing_m=spacing_m,
+            keep_out_m=keep_out_m,
+            vel=vel,
+            acc=acc,
+        )
+
+
+@dataclass(frozen=True)
+class DoseInputs:
+    """What the dose is computed over: the lamp model, the target surface samples (points,
+    unit normals: (N, 3) each), the non-target points (dosed only to report it) and the
+    keep-out points (their buffer is not the target's)."""
+
+    lamp: LampModel
+    surface: tuple[NDArray[np.float64], NDArray[np.float64]]
+    nontarget: NDArray[np.float64] | None
+    keep_out: NDArray[np.float64] | None
+
+
 def dose_timing(
     traj: Trajectory,
-    schedule: Any,
-    pieces: list[Piece],
-    stroke_piece_at: list[int],
-    stroke_qs: list[NDArray[np.float64] | None],
-    stroke_speed: list[NDArray[np.float64]],
-    strokes: list[list[int]],
-    waypoints: list[Waypoint],
+    schedule: Callable[[], Trajectory],
+    timing: StrokeTiming,
     arm: ArmModel,
-    lamp: Any,
-    surface: tuple[NDArray[np.float64], NDArray[np.float64]],
-    nontarget: NDArray[np.float64] | None,
-    keep_out: NDArray[np.float64] | None,
-    keep_out_m: float,
-    spacing: float,
-    cfg: PlanningConfig,
-    vel: NDArray[np.float64],
-    acc: NDArray[np.float64],
-) -> tuple[Trajectory, Any]:
+    inputs: DoseInputs,
+    dc: DoseTimingConfig,
+) -> tuple[Trajectory, DoseReport]:
     """Dose-constrained timing: the strokes start at the sweep speed that doses the rows'
-    worst point (``sweep_speed``); then, from the dose map of the whole lamp-on trajectory,
-    every target sample still under the dose slows the knots of the stroke that passes
-    nearest it (the TOPPRA lamp-speed cap at those knots, so the rest of the stroke keeps its
-    speed), or lengthens the dwell of a lone point, until every reachable sample has it."""
-    from scipy.spatial import cKDTree
-
+    worst point (``sweep_speed``); with the ``lp`` solver, every knot's speed is set at once
+    (:func:`lp_speeds`); then, from the dose map of the whole lamp-on trajectory, every
+    target sample still under the dose slows the knots of the stroke that passes nearest it
+    (the TOPPRA lamp-speed cap at those knots, so the rest of the stroke keeps its speed),
+    or lengthens the dwell of a lone point, until every reachable sample has it. ``timing``
+    is re-timed in place; ``schedule`` samples it."""
     from planning.dose import DoseReport
     from planning.dose import dose_map_compiled as dose_map
 
-    dc = cfg.dose
     D = dc.required_mJ_cm2
-    pts, nrm = (np.asarray(a, np.float64) for a in surface)
-    if nontarget is not None and len(nontarget):
-        from selection.voxels import voxel_nearest_to_centroid
-
-        nt = np.asarray(nontarget, np.float64)
-        nt = nt[voxel_nearest_to_centroid(nt, dc.sample_spacing_m)]
-    else:
-        nt = np.zeros((0, 3))
-    # the samples the cleaning points stand for: within a voxel's half-diagonal of a waypoint's
-    # point, outside the non-target buffer (the paper's buffer zone is not cleaned by design)
-    wp = np.array([w.target.point for w in waypoints])
-    radius = cfg.lamp_diameter_m / 2
-    reach = cKDTree(wp).query(pts)[0] <= min(spacing * np.sqrt(2) / 2, radius) + 1e-9
-    if keep_out is not None and len(keep_out) and keep_out_m > 0:
-        reach &= ~(cKDTree(keep_out).query(pts, distance_upper_bound=keep_out_m)[0] < keep_out_m)
-    stride = max(1, int(round(dc.time_step_s * cfg.sample_hz)))
-    dt = stride / cfg.sample_hz
-    # per stroke sample: which stroke it belongs to (its time within the pieces)
+    lamp = inputs.lamp
+    pts, nrm = (np.asarray(a, np.float64) for a in inputs.surface)
+    nt = _nontarget_samples(inputs.nontarget, dc.sample_spacing_m)
+    reach = _reachable(pts, timing.waypoints, inputs.keep_out, dc)
+    stride = max(1, int(round(dc.time_step_s * dc.sample_hz)))
+    dt = stride / dc.sample_hz
     v_start = float(
         max(
-            (sp.max() for q_, sp in zip(stroke_qs, stroke_speed, strict=True) if q_ is not None),
-            default=spacing / max(float(stroke_speed[0][0]), 1e-9),
+            (sp.max() for q_, sp in zip(timing.knots, timing.speed, strict=True) if q_ is not None),
+            default=dc.spacing_m / max(float(timing.speed[0][0]), 1e-9),
         )
     )
     lp = None
     if dc.speed_solver == "lp":
-        lp = lp_speeds(
-            traj,
-            pieces,
-            stroke_piece_at,
-            stroke_qs,
-            stroke_speed,
-            strokes,
-            waypoints,
-            arm,
-            lamp,
-            pts[reach],
-            nrm[reach],
-            stride,
-            dt,
-            spacing,
-            v_start,
-            cfg,
-            vel,
-            acc,
-        )
+        lp = lp_speeds(traj, timing, arm, lamp, pts[reach], nrm[reach], stride, dt, v_start, dc)
         if lp is not None:
             traj = schedule()
     # a correction slows the knots near a short sample by the shortfall to this power. After
@@ -487,48 +672,12 @@ def dose_timing(
         short = np.flatnonzero(reach & (dose < D))
         if len(short) == 0 or it == dc.max_iterations or len(idx) == 0:
             break
-        starts = np.concatenate([[0.0], np.cumsum([p.duration for p in pieces])])
-        foot = poses[:, :3, 3] + cfg.standoff_m * poses[:, :3, 2]
-        dist, j = cKDTree(foot).query(pts[short])
-        factor: dict[tuple[int, int], float] = {}
-        piece_of = np.searchsorted(starts, traj.t[idx[j]], side="right") - 1
-        for sample_k, (d_, jj, pc) in enumerate(zip(dist, j, piece_of, strict=True)):
-            if d_ > radius or pc not in stroke_piece_at:
-                continue  # no pass under the lamp's disc: slowing cannot help
-            si = stroke_piece_at.index(int(pc))
-            qs = stroke_qs[si]
-            knot = 0 if qs is None else int(np.argmin(np.abs(qs - traj.q[idx[jj]]).max(axis=1)))
-            f = min(3.0, (D * dc.margin / max(dose[short[sample_k]], 1e-3 * D)) ** gain)
-            # the lamp doses a point over the stretch of pass within its radius of it: slow the
-            # nearest knot and its neighbours (knots are a quarter spacing apart)
-            n_k = 1 if qs is None else len(qs)
-            reach_k = (
-                1  # (measured on the benchmark table: 1 knot each side wastes the least lamp time)
-            )
-            for kk in range(max(0, knot - reach_k), min(n_k, knot + reach_k + 1)):
-                factor[(si, kk)] = max(factor.get((si, kk), 1.0), f)
+        factor = _slow_down_factors(traj, timing, idx, poses, pts, dose, short, gain, dc)
         if not factor:
             break
-        touched = set()
-        for (si, knot), f in factor.items():
-            # never slower than a tenth of the sweep speed (or a dwell ten times longer): a
-            # sample the model cannot dose there stays short, and is reported
-            if stroke_qs[si] is None:
-                new = min(stroke_speed[si][0] * f, 10.0 * spacing / v_start)
-            else:
-                new = max(stroke_speed[si][knot] / f, v_start / 10.0)
-            if new != stroke_speed[si][knot if stroke_qs[si] is not None else 0]:
-                stroke_speed[si][knot if stroke_qs[si] is not None else 0] = new
-                touched.add(si)
+        touched = _apply_factors(timing, factor, v_start, dc.spacing_m)
         for si in touched:
-            k = stroke_piece_at[si]
-            qs = stroke_qs[si]
-            if qs is None:
-                pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
-            else:
-                pieces[k] = stroke_piece(
-                    qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale
-                )
+            timing.retime(si, arm, dc.vel, dc.acc)
         if not touched:
             break
         traj = schedule()
@@ -548,12 +697,106 @@ def dose_timing(
         sample_area_m2=area,
         nontarget_dose=nt_dose,
         lower_bound_s=D * float(reach.sum()) * area / lamp.power_on_plane,
-        lamp_on_s=float(traj.lamp.sum()) / cfg.sample_hz,
+        lamp_on_s=float(traj.lamp.sum()) / dc.sample_hz,
         iterations=it,
         solver="lp" if lp is not None else "iterative",
         lp_ms=lp.solve_ms if lp is not None else 0.0,
     )
     return traj, report
+
+
+def _nontarget_samples(
+    nontarget: NDArray[np.float64] | None, spacing_m: float
+) -> NDArray[np.float64]:
+    """The non-target points thinned to one per voxel of ``spacing_m`` ((0, 3) for none)."""
+    if nontarget is None or not len(nontarget):
+        return np.zeros((0, 3))
+    from selection.voxels import voxel_nearest_to_centroid
+
+    nt = np.asarray(nontarget, np.float64)
+    return nt[voxel_nearest_to_centroid(nt, spacing_m)]
+
+
+def _reachable(
+    pts: NDArray[np.float64],
+    waypoints: list[Waypoint],
+    keep_out: NDArray[np.float64] | None,
+    dc: DoseTimingConfig,
+) -> NDArray[np.bool_]:
+    """The samples the cleaning points stand for: within a voxel's half-diagonal of a
+    waypoint's point (at most the lamp's radius), outside the non-target buffer (the
+    paper's buffer zone is not cleaned by design)."""
+    from scipy.spatial import cKDTree
+
+    wp = np.array([w.target.point for w in waypoints])
+    radius = dc.lamp_radius_m
+    reach: NDArray[np.bool_] = (
+        cKDTree(wp).query(pts)[0] <= min(dc.spacing_m * np.sqrt(2) / 2, radius) + 1e-9
+    )
+    if keep_out is not None and len(keep_out) and dc.keep_out_m > 0:
+        near = cKDTree(keep_out).query(pts, distance_upper_bound=dc.keep_out_m)[0]
+        reach &= ~(near < dc.keep_out_m)
+    return reach
+
+
+def _slow_down_factors(
+    traj: Trajectory,
+    timing: StrokeTiming,
+    idx: NDArray[np.int64],
+    poses: NDArray[np.float64],
+    pts: NDArray[np.float64],
+    dose: NDArray[np.float64],
+    short: NDArray[np.int64],
+    gain: float,
+    dc: DoseTimingConfig,
+) -> dict[tuple[int, int], float]:
+    """(stroke, knot) -> how much slower: each short sample (``short``, into ``pts``) slows
+    the knot of the lamp-on sample whose footprint passes nearest it, and that knot's
+    neighbours, by its shortfall to the power ``gain`` (at most 3x); samples no pass
+    covers with the lamp's disc are left (slowing cannot help)."""
+    from scipy.spatial import cKDTree
+
+    D = dc.required_mJ_cm2
+    radius = dc.lamp_radius_m
+    starts = timing.starts()
+    foot = poses[:, :3, 3] + dc.standoff_m * poses[:, :3, 2]
+    dist, j = cKDTree(foot).query(pts[short])
+    factor: dict[tuple[int, int], float] = {}
+    piece_of = np.searchsorted(starts, traj.t[idx[j]], side="right") - 1
+    for sample_k, (d_, jj, pc) in enumerate(zip(dist, j, piece_of, strict=True)):
+        if d_ > radius or pc not in timing.piece_at:
+            continue  # no pass under the lamp's disc: slowing cannot help
+        si = timing.piece_at.index(int(pc))
+        qs = timing.knots[si]
+        knot = 0 if qs is None else int(np.argmin(np.abs(qs - traj.q[idx[jj]]).max(axis=1)))
+        f = min(3.0, (D * dc.margin / max(dose[short[sample_k]], 1e-3 * D)) ** gain)
+        # the lamp doses a point over the stretch of pass within its radius of it: slow the
+        # nearest knot and its neighbours (knots are a quarter spacing apart; measured on the
+        # benchmark table: 1 knot each side wastes the least lamp time)
+        n_k = 1 if qs is None else len(qs)
+        reach_k = 1
+        for kk in range(max(0, knot - reach_k), min(n_k, knot + reach_k + 1)):
+            factor[(si, kk)] = max(factor.get((si, kk), 1.0), f)
+    return factor
+
+
+def _apply_factors(
+    timing: StrokeTiming, factor: dict[tuple[int, int], float], v_start: float, spacing: float
+) -> set[int]:
+    """Slow the knots (lengthen the dwells) by ``factor``, never slower than a tenth of the
+    sweep speed (or a dwell ten times longer: a sample the model cannot dose there stays
+    short, and is reported); the strokes whose speeds changed."""
+    touched = set()
+    for (si, knot), f in factor.items():
+        if timing.knots[si] is None:
+            new = min(timing.speed[si][0] * f, 10.0 * spacing / v_start)
+        else:
+            new = max(timing.speed[si][knot] / f, v_start / 10.0)
+        at = knot if timing.knots[si] is not None else 0
+        if new != timing.speed[si][at]:
+            timing.speed[si][at] = new
+            touched.add(si)
+    return touched
 
 
 def knot_share(
@@ -585,36 +828,28 @@ def knot_share(
 
 def lp_speeds(
     traj: Trajectory,
-    pieces: list[Piece],
-    stroke_piece_at: list[int],
-    stroke_qs: list[NDArray[np.float64] | None],
-    stroke_speed: list[NDArray[np.float64]],
-    strokes: list[list[int]],
-    waypoints: list[Waypoint],
+    timing: StrokeTiming,
     arm: ArmModel,
-    lamp: Any,
+    lamp: LampModel,
     pts: NDArray[np.float64],
     nrm: NDArray[np.float64],
     stride: int,
     dt: float,
-    spacing: float,
     v_start: float,
-    cfg: PlanningConfig,
-    vel: NDArray[np.float64],
-    acc: NDArray[np.float64],
-) -> Any:
+    dc: DoseTimingConfig,
+) -> LpResult | None:
     """Every knot's lamp speed (and every lone point's dwell) at once from the linear
-    programme of ``planning.dose_lp``, then the strokes re-timed with them (in place: the
-    pieces and ``stroke_speed``). The same bounds as the correction loop: no faster than
-    the speed cap, no slower than a tenth of the sweep speed, no dwell over ten sweeps'."""
+    programme of ``planning.dose_lp``, then the strokes re-timed with them (in place:
+    ``timing``'s pieces and speeds). The same bounds as the correction loop: no faster than
+    the speed cap, no slower than a tenth of the sweep speed, no dwell over ten sweeps'.
+    None (nothing changed) when there is no lamp-on sample, no sample, or no solution."""
     from planning.dose_lp import lp_time_scales
 
     idx = np.flatnonzero(traj.lamp)[::stride]
     if len(idx) == 0 or len(pts) == 0:
         return None
     poses = arm.poses(traj.q[idx], "lamp")
-    starts = np.concatenate([[0.0], np.cumsum([p.duration for p in pieces])])
-    piece_of = np.searchsorted(starts, traj.t[idx], side="right") - 1
+    piece_of = np.searchsorted(timing.starts(), traj.t[idx], side="right") - 1
     group = np.full(len(idx), -1, np.int64)
     group_b = np.zeros(len(idx), np.int64)
     frac_b = np.zeros(len(idx))
@@ -624,29 +859,30 @@ def lp_speeds(
     nxt = np.minimum(idx + 1, len(traj.q) - 1)
     speed = (
         np.linalg.norm(arm.poses(traj.q[nxt], "lamp")[:, :3, 3] - poses[:, :3, 3], axis=1)
-        * cfg.sample_hz
+        * dc.sample_hz
     )
     dts = np.full(len(idx), dt)
-    first, lo, hi = [], [], []
+    first: list[int] = []
+    lo: list[NDArray[np.float64]] = []
+    hi: list[NDArray[np.float64]] = []
     n = 0
-    for si, qs in enumerate(stroke_qs):
-        sel = np.flatnonzero(piece_of == stroke_piece_at[si])
+    for si, qs in enumerate(timing.knots):
+        sel = np.flatnonzero(piece_of == timing.piece_at[si])
         first.append(n)
         if qs is None:  # a dwell: its group's w stretches the dwell time
             group[sel] = group_b[sel] = n
-            lo.append([0.05])
-            hi.append([10.0 * spacing / v_start / float(stroke_speed[si][0])])
+            lo.append(np.array([0.05]))
+            hi.append(np.array([10.0 * dc.spacing_m / v_start / float(timing.speed[si][0])]))
             n += 1
             continue
-        v_ref = stroke_speed[si]
+        v_ref = timing.speed[si]
         if len(sel):
             k0, k1, f = knot_share(qs, traj.q[idx[sel]])
             group[sel], group_b[sel], frac_b[sel] = n + k0, n + k1, f
-            cap = MARGIN / (
-                (1.0 - f) / v_ref[k0] + f / v_ref[k1]
-            )  # TOPPRA's cap there (pace linear)
+            # TOPPRA's cap there (pace linear)
+            cap = MARGIN / ((1.0 - f) / v_ref[k0] + f / v_ref[k1])
             dts[sel] = dt * np.minimum(1.0, speed[sel] / cap)
-        lo.append(v_ref / cfg.max_lamp_speed_m_s)
+        lo.append(v_ref / dc.max_lamp_speed_m_s)
         hi.append(v_ref / (v_start / 10.0))
         n += len(qs)
     keep = group >= 0
@@ -664,20 +900,17 @@ def lp_speeds(
         w_hi,
         lamp.radius_m,
         lamp.radiance,
-        cfg.dose.required_mJ_cm2 * cfg.dose.margin,
+        dc.required_mJ_cm2 * dc.margin,
     )
     if res is None:
         return None
-    for si, qs in enumerate(stroke_qs):
-        k, g = stroke_piece_at[si], first[si]
+    for si, qs in enumerate(timing.knots):
+        g = first[si]
         if qs is None:
-            stroke_speed[si][0] = float(stroke_speed[si][0]) * res.scale[g]
-            pieces[k] = dwell_piece(waypoints[strokes[si][0]].q, float(stroke_speed[si][0]))
+            timing.speed[si][0] = float(timing.speed[si][0]) * res.scale[g]
         else:
-            stroke_speed[si][:] = stroke_speed[si] / res.scale[g : g + len(qs)]
-            pieces[k] = stroke_piece(
-                qs, arm, stroke_speed[si], vel, acc, f"stroke {si + 1}", pieces[k].accel_scale
-            )
+            timing.speed[si][:] = timing.speed[si] / res.scale[g : g + len(qs)]
+        timing.retime(si, arm, dc.vel, dc.acc)
     return res
 
 
@@ -861,7 +1094,8 @@ def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> 
     dt = 1.0 / hz
     total = float(sum(p.duration for p in pieces))
     n = int(np.ceil(total / dt - 1e-9)) + 1
-    grid = np.arange(n) * dt  # exactly every dt; the last sample holds the final rest state
+    # exactly every dt; the last sample holds the final rest state
+    grid = np.asarray(np.arange(n) * dt, np.float64)
     q, qd, qdd = np.tile(home, (n, 1)), np.zeros((n, 6)), np.zeros((n, 6))
     lamp = np.zeros(n, bool)
     t0 = 0.0
