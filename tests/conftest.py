@@ -47,12 +47,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             # a fast test in a slow module would still be left out by -m "not slow"
             bad.append(f"{item.nodeid} (fast in a slow module: move it)")
     if bad:
-        import warnings  # TEMP(H3): an error once every helper's test file has its tier
-
-        warnings.warn(
+        raise pytest.UsageError(
             "each test needs a tier marker, fast or slow (e.g. a module line "
-            "'pytestmark = pytest.mark.fast'; see tests/conftest.py):\n  " + "\n  ".join(bad),
-            stacklevel=1,
+            "'pytestmark = pytest.mark.fast'; see tests/conftest.py):\n  " + "\n  ".join(bad)
         )
 
 
