@@ -14,7 +14,8 @@ from drivers.sim_camera import TARGET
 from planning.capture import capture_configuration
 from planning.planner import build_arm, build_world
 
-pytestmark = pytest.mark.fast
+# the whole perception and selection of a rendered kiosk scene: an integration test
+pytestmark = pytest.mark.slow
 
 
 def run_kiosk(color_outliers: bool = True):

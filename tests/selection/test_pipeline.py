@@ -57,6 +57,7 @@ def check_properties(
     assert sel.normals.shape == sel.points.shape
 
 
+@pytest.mark.slow  # Open3D's reference pipeline in full on both frames (half a minute)
 @pytest.mark.parametrize("name", FRAMES)
 def test_exact_path_equals_open3d_reference(perceived, name: str) -> None:
     t, nt, shape, fx = clouds(perceived, name)
