@@ -809,21 +809,27 @@ def knot_share(
 
     n = len(qs)
     k = cKDTree(qs).query(q)[1]
-
-    def on(seg0: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        a, b = qs[seg0], qs[np.minimum(seg0 + 1, n - 1)]
-        d = b - a
-        f = np.clip(((q - a) * d).sum(axis=1) / np.maximum((d * d).sum(axis=1), 1e-18), 0.0, 1.0)
-        return f, np.linalg.norm(a + f[:, None] * d - q, axis=1)
-
     fwd0 = np.minimum(k, n - 2)
     bwd0 = np.maximum(k - 1, 0)
-    ff, df = on(fwd0)
-    fb, db = on(bwd0)
+    ff, df = _on_segments(qs, q, fwd0)
+    fb, db = _on_segments(qs, q, bwd0)
     use_f = df <= db
     k0 = np.where(use_f, fwd0, bwd0)
     f = np.where(use_f, ff, fb)
     return k0, np.minimum(k0 + 1, n - 1), f
+
+
+def _on_segments(
+    qs: NDArray[np.float64], q: NDArray[np.float64], seg0: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Each configuration of ``q`` projected on the knot segment from ``qs[seg0]`` to the
+    next knot (the end knot's segment is a point): the fraction along it in [0, 1] and the
+    distance to it."""
+    n = len(qs)
+    a, b = qs[seg0], qs[np.minimum(seg0 + 1, n - 1)]
+    d = b - a
+    f = np.clip(((q - a) * d).sum(axis=1) / np.maximum((d * d).sum(axis=1), 1e-18), 0.0, 1.0)
+    return f, np.linalg.norm(a + f[:, None] * d - q, axis=1)
 
 
 def lp_speeds(
