@@ -10,16 +10,18 @@ fast tier with ``-m "not slow"`` (a slow test in a fast module carries both mark
 - ``fast``: unit tests in this process: no subprocess runs of ``uvd``, no controller
   simulator, no benchmark. ``make check`` runs them (``pytest -m "not slow"``).
 - ``slow``: what a user runs: ``uvd`` in a subprocess (dry runs, eval, bench, the CLI's error
-  paths), the controller simulator and the arm driver streaming to it. ``make test`` runs
-  every tier.
+  paths), the controller simulator and the arm driver streaming to it, and the integration
+  tests in this process that take half a minute or more (a rendered scene perceived end to
+  end, Open3D's full reference pipeline). ``make test`` runs every tier.
 
 ``timing`` marks a test whose outcome depends on wall-clock time: it streams a trajectory in
 real time (a stalled process faults the stream), or it holds a deadline (the lamp off within a
 controller cycle, status at 10 Hz, on the publisher's or the simulator's clock). Such tests
 never run beside each other: each takes an exclusive ``fcntl.flock`` on ``.cache/timing.lock``
-in the project for its whole run (fixtures included), so two pytest processes on one machine
-(two ``make test`` at once, or pytest-xdist workers) run them one at a time. The lock is
-released when the test ends or its process dies. Tests without ``timing`` do not take it.
+in the project for its whole run (its function-scoped fixtures, such as a simulator or a
+Zenoh router, included), so two pytest processes on one machine (two ``make test`` at once,
+or pytest-xdist workers) run them one at a time. The lock is released when the test ends or
+its process dies. Tests without ``timing`` do not take it.
 """
 
 from __future__ import annotations
