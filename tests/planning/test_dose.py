@@ -73,8 +73,13 @@ def test_closed_form_light_vector_equals_the_quadrature(
     quad = LAMP.irradiance(p, n, pose)[0]
     fast = LAMP.irradiance_fast(p, n, pose[None])[0, 0]
     assert fast == pytest.approx(quad, rel=2e-3, abs=1e-6)
-    if tilt_deg == 0:
-        assert float(LAMP.parallel(h, rho)) == pytest.approx(quad, rel=2e-3)
+
+
+@pytest.mark.parametrize("h, rho", [(0.038, 0.0), (0.038, 0.05), (0.025, 0.09)])
+def test_parallel_plane_closed_form_equals_the_quadrature(h: float, rho: float) -> None:
+    """The lamp facing a parallel surface (no tilt): the plane's own closed form."""
+    quad = LAMP.irradiance(np.array([[rho, 0.0, 0.0]]), UP, facing_down(0, 0, h))[0]
+    assert float(LAMP.parallel(h, rho)) == pytest.approx(quad, rel=2e-3)
 
 
 def test_all_power_lands_on_the_plane_it_faces() -> None:
