@@ -36,13 +36,9 @@ FORBIDDEN: dict[str, set[str]] = {
 
 #: (module, imported module) pairs let through the layer rule, each with its reason; every
 #: one must still be in use (a test says when one can go)
-ALLOWED: dict[tuple[str, str], str] = {
-    # the controller simulator (``uvd sim-robot``) stands in for the robot's own controller,
-    # a separate process that knows the arm's kinematics as the real one does: it takes them
-    # from planning's arm model (moving the UR10e's kinematics into uvd/ would end this)
-    ("drivers.ursim.server", "planning.robot"): "the simulated controller's kinematics",
-    ("drivers.ursim.server", "planning.ik"): "the simulated controller's moveL",
-}
+#: Crossings of the layer rules that are accepted, each with its reason (none today: the
+#: controller simulator has its own kinematics in drivers/ursim/kinematics.py).
+ALLOWED: dict[tuple[str, str], str] = {}
 
 
 @dataclass
@@ -246,11 +242,6 @@ def test_no_import_cycle(graph: dict[str, Module]) -> None:
 
 def test_dependencies_point_one_way(graph: dict[str, Module]) -> None:
     assert layer_violations(graph) == []
-
-
-def test_every_allowed_crossing_is_still_needed(graph: dict[str, Module]) -> None:
-    used = {(m.name, t) for m in graph.values() for t, _ in m.imports}
-    assert sorted(set(ALLOWED) - used) == []
 
 
 def test_no_module_uses_another_packages_private_names(graph: dict[str, Module]) -> None:

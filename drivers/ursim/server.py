@@ -5,7 +5,8 @@ level and emulates ur_rtde's control-script register protocol (it does not inter
 URScript): a script upload that starts with ``def rtde_control():`` starts the program; then
 commands arrive in ``input_int_register_0`` with arguments in the input registers, and the
 simulator answers in ``output_int_register_0`` (1 ready, 2 done) as the script does.
-Motion follows the UR10e kinematics and joint limits of ``planning.robot``.
+Motion follows the controller's own UR10e kinematics and joint limits
+(``drivers/ursim/kinematics.py``: UR's published numbers, not uvd's planning model).
 
 Run it as its own process (``uvd sim-robot``): in the same process ur_rtde's constructors,
 which hold the GIL while blocking on socket reads, deadlock it. Several instances run side by
@@ -181,7 +182,7 @@ class Sim:
         initial_q: list[float] | None = None,
         din: int = 0,
     ):
-        from planning.robot import UR10E_MAX_ACC, UR10E_MAX_VEL, dh_forward
+        from drivers.ursim.kinematics import MAX_ACC, MAX_VEL, flange_in_dh_base
 
         self.host, self.fault_port = host, fault_port
         self.lock = threading.RLock()
@@ -190,9 +191,9 @@ class Sim:
             self.s.q = np.asarray(initial_q, np.float64).copy()
             self.s.target = self.s.q.copy()
         self.s.din = din
-        self.vmax = np.asarray(UR10E_MAX_VEL)
-        self.amax = np.asarray(UR10E_MAX_ACC) * 2.0
-        self._fk = dh_forward
+        self.vmax = np.asarray(MAX_VEL)
+        self.amax = np.asarray(MAX_ACC) * 2.0
+        self._fk = flange_in_dh_base
         self.stopping = threading.Event()
         self.clients: list[socket.socket] = []
         self.input_owner: dict[str, int] = {}
@@ -316,17 +317,12 @@ class Sim:
     def _start_movel(self, pose: np.ndarray, speed: float, acc: float) -> None:
         """moveL: the TCP (the flange; ur_rtde sets no TCP offset) on a straight line, its
         orientation slerped, at a trapezoidal speed along the path; IK every cycle."""
-        from planning.ik import solve_flange_pose
-        from planning.robot import ArmModel, ArmSpec
+        from drivers.ursim.kinematics import T_BASE_DH, rotation_exp, rotation_log, solve_flange
 
-        if not hasattr(self, "_arm"):
-            self._arm = ArmModel(ArmSpec(), np.eye(4), np.eye(4))
-        b = np.diag([-1.0, -1.0, 1.0, 1.0])
+        b = T_BASE_DH
         start = np.linalg.inv(b) @ self._pose_matrix(self.tcp_pose(self.s.q))
         goal = np.linalg.inv(b) @ self._pose_matrix(list(pose))
-        import pinocchio as pin
-
-        rel = pin.log3(start[:3, :3].T @ goal[:3, :3])  # the rotation, as one axis-angle, slerped
+        rel = rotation_log(start[:3, :3].T @ goal[:3, :3])  # one axis-angle, slerped
         self._lin = {
             "start": start,
             "goal": goal,
@@ -335,9 +331,9 @@ class Sim:
             "v": 0.0,
             "speed": speed,
             "acc": acc,
-            "ik": solve_flange_pose,
+            "ik": solve_flange,
             "rel": rel,
-            "exp": pin.exp3,
+            "exp": rotation_exp,
         }
         self.s.mode = "movel"
 
@@ -366,7 +362,7 @@ class Sim:
         t = np.eye(4)
         t[:3, :3] = rot
         t[:3, 3] = a[:3, 3] + lin["s"] * (g[:3, 3] - a[:3, 3])
-        res = lin["ik"](self._arm, t, s.q)
+        res = lin["ik"](t, s.q)
         if not res.ok:
             s.fault_log.append((self.now(), "moveL: no IK solution on the path"))
             s.mode = "stop"
