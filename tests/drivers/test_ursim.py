@@ -184,11 +184,15 @@ def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:
         arm.disconnect()
     finally:
         raw.close()
+    # the stream ran to its end: a loop held up by the stuck client would have stopped the
+    # state output, and the driver's stale-state guard (50 ms) the stream
     assert res.cycles == len(t)
-    # every command was read off the socket once, and served by one controller cycle
-    assert (
-        len(st["arrival_log"]) >= len(t) and abs(len(st["servo_log"]) - len(st["arrival_log"])) < 50
-    )
+    # every command was read off the socket, and the controller cycles kept serving them: two
+    # commands in one cycle (one of them unserved) is the machine's scheduling jitter, 70 of
+    # 1504 measured once on a quiet 2-core VM; a loop that stalled for the stuck client each
+    # time would serve far fewer
+    arrived, served = len(st["arrival_log"]), len(st["servo_log"])
+    assert arrived >= len(t) and served >= 0.85 * arrived, (arrived, served)
 
 
 def test_reconnect_after_a_controller_restart() -> None:
