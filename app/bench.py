@@ -97,91 +97,6 @@ def _selection_cases(config: str | None) -> list[tuple[str, Any, Any, tuple[int,
     return cases
 
 
-def select_open3d_reference(
-    target: Any, nontarget: Any, camera_origin: Any, cfg: Any
-) -> tuple[Any, Any]:
-    """The reference for ``uvd bench selection``: Algorithm 1 written as a user would with
-    Open3D's own calls, doing the same work as uvd.
-
-    Reach filter, Open3D's ``remove_statistical_outlier``, its voxel grid (with uvd's grid
-    corner; each voxel keeps the real point nearest its centroid), the buffer by
-    ``compute_point_cloud_distance``; then, as uvd does, a normal at the chosen points only:
-    an Open3D ``KDTreeFlann`` over the inliers, all inliers within ``normal_radius_m`` of each
-    chosen point (uvd's neighbourhood; uvd takes them from a pixel window around the point,
-    sampled), their covariance's least-variance direction, oriented toward the camera; the
-    direction toward the camera where fewer than 3 neighbours are found.
-    (``selection.pipeline.select_open3d`` estimates normals for every inlier with
-    ``max_nn=300``: far more work than uvd does.)
-
-    Returns the indices of the cleaning points into the input target cloud and their normals.
-    """
-    import numpy as np
-    import open3d as o3d
-
-    from selection.voxels import voxel_anchor
-
-    origin = np.asarray(cfg.reach_origin_m, np.float64)
-    cam = np.asarray(camera_origin, np.float64)
-
-    def reach(points: Any, margin: float) -> Any:
-        r = np.linalg.norm(points - origin, axis=1)
-        return np.flatnonzero(np.isfinite(points).all(axis=1) & (r <= cfg.max_reach_m + margin))
-
-    def down_nearest(pcd: Any, v: float, lo: Any) -> Any:
-        _, _, traces = pcd.voxel_down_sample_and_trace(
-            v, lo, np.asarray(pcd.get_max_bound()) + v, False
-        )
-        pts = np.asarray(pcd.points)
-        members = [np.asarray(t) for t in traces]
-        flat = np.concatenate(members)
-        owner = np.repeat(np.arange(len(members)), [len(m) for m in members])
-        cent = (
-            np.stack([np.bincount(owner, pts[flat, c]) for c in range(3)], 1)
-            / np.bincount(owner)[:, None]
-        )
-        d = ((pts[flat] - cent[owner]) ** 2).sum(axis=1)
-        order = np.lexsort((flat, d, owner))
-        first = np.r_[True, owner[order][1:] != owner[order][:-1]]
-        return np.sort(flat[order][first])
-
-    t_idx, nt_idx = reach(target.points, 0.0), reach(nontarget.points, cfg.buffer)
-    if len(t_idx) == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 3))
-    tp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.points[t_idx]))
-    _, inl_list = tp.remove_statistical_outlier(
-        nb_neighbors=cfg.sor_nb_neighbors, std_ratio=cfg.sor_std_ratio
-    )
-    inl = np.asarray(inl_list, np.int64)
-    if len(inl) == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 3))
-    tin = tp.select_by_index(inl_list)
-    down = down_nearest(
-        tin, cfg.voxel_target_m, voxel_anchor(target.points[t_idx], cfg.voxel_target_m)
-    )
-    tdown = tin.select_by_index(down)
-    if len(nt_idx):
-        ntp = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(nontarget.points[nt_idx]))
-        lo = voxel_anchor(nontarget.points[nt_idx], cfg.voxel_nontarget_m)
-        ntdown = ntp.select_by_index(down_nearest(ntp, cfg.voxel_nontarget_m, lo))
-        dist = np.asarray(tdown.compute_point_cloud_distance(ntdown))
-        chosen = down[dist >= cfg.buffer]
-    else:
-        chosen = down
-    pts = np.asarray(tin.points)
-    tree = o3d.geometry.KDTreeFlann(tin)
-    normals = np.empty((len(chosen), 3))
-    for i, j in enumerate(chosen):
-        view = cam - pts[j]
-        view /= max(float(np.linalg.norm(view)), 1e-12)
-        n, nb, _ = tree.search_radius_vector_3d(pts[j], cfg.normal_radius_m)
-        if n < 3:
-            normals[i] = view
-            continue
-        _, vecs = np.linalg.eigh(np.cov(pts[np.asarray(nb)].T, bias=True))
-        normals[i] = vecs[:, 0] if vecs[:, 0] @ view >= 0 else -vecs[:, 0]
-    return t_idx[inl[chosen]], normals
-
-
 def _angle_deg(a: Any, b: Any) -> float:
     """Largest angle (degrees) between matching rows of two arrays of unit vectors."""
     import numpy as np
@@ -193,14 +108,14 @@ def _angle_deg(a: Any, b: Any) -> float:
 
 def bench_selection(runs: int, config: str | None) -> dict[str, Any]:
     """uvd's fast path (image SOR) and its exact path (``sor_method: exact``, Open3D's own
-    SOR decision from an exact k-NN) against :func:`select_open3d_reference`, which does the
-    same work with Open3D: the three timed in turn, run after run (interleaved, so all see
+    SOR decision from an exact k-NN) against ``selection.pipeline.select_open3d``, which does
+    the same work with Open3D: the three timed in turn, run after run (interleaved, so all see
     the same machine load). ``speedup``: Open3D / fast path (the approximation's gain);
     ``speedup_exact``: Open3D / exact path (the same algorithm, faster)."""
     import numpy as np
 
     from app.config import load_config
-    from selection.pipeline import select_cleaning_points
+    from selection.pipeline import select_cleaning_points, select_open3d
 
     sc = load_config(config).selection
     exact = sc.model_copy(update={"sor_method": "exact"})
@@ -217,7 +132,7 @@ def bench_selection(runs: int, config: str | None) -> dict[str, Any]:
             sel_x = select_cleaning_points(t, nt, shape, origin, focal, exact)
             ms["exact"].append((time.perf_counter() - t0) * 1e3)
             t0 = time.perf_counter()
-            ref_idx, ref_nrm = select_open3d_reference(t, nt, origin, sc)
+            ref_idx, ref_nrm = select_open3d(t, nt, origin, sc)
             ms["open3d"].append((time.perf_counter() - t0) * 1e3)
         f, x, r = (statistics.median(ms[k]) for k in ("fast", "exact", "open3d"))
         # normals at the points both chose (the indices are into the same target cloud)
@@ -265,8 +180,8 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     from planning.config import BoxObstacle
     from planning.ik import LampIk
     from planning.ordering import path_length, tsp
-    from planning.planner import build_arm, plan, stop_and_go_duration
-    from planning.stop_and_go import stop_and_go_lp, stop_and_go_uniform
+    from planning.planner import build_arm, plan
+    from planning.stop_and_go import stop_and_go_lp, stop_and_go_speed_cap, stop_and_go_uniform
 
     base = load_config(config).planning
     table = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
@@ -318,7 +233,7 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
         # issue 4's comparison: the speed cap alone (no dose model), the same rest per point
         c = cfg.model_copy(update={"max_lamp_speed_m_s": v, "dose": DoseConfig(enabled=False)})
         pv = plan(pts, nrm, c, arm=arm)
-        b = stop_and_go_duration(pv, c)
+        b = stop_and_go_speed_cap(pv, c)
         speeds.append(
             {
                 "max_lamp_speed_m_s": v,

@@ -16,7 +16,10 @@ Two ways to set the rests:
 * :func:`stop_and_go_uniform`: one dwell for every waypoint, the shortest that doses the
   same samples (set by the worst one): what a user would set by hand.
 
-Both give every waypoint its hop, even one whose dwell is 0 (the arm stops there anyway:
+* :func:`stop_and_go_speed_cap`: without the dose model, a rest per point as long as the
+  sweep spends on it (equal mean exposure, not an even dose).
+
+All give every waypoint its hop, even one whose dwell is 0 (the arm stops there anyway:
 the hops are those of the uniform baseline, so the two differ only in their rests).
 """
 
@@ -206,3 +209,21 @@ def stop_and_go_uniform(p: Plan, cfg: PlanningConfig) -> StopAndGo:
     t = np.full(u.shape[1], dwell)
     t *= _dose_floor(u, t, cfg.dose.required_mJ_cm2)  # rounding: never a hair short
     return StopAndGo("uniform", t, hops_s(p, cfg), p.transition_s, len(u), left_out, matrix_ms)
+
+
+def stop_and_go_speed_cap(p: Plan, cfg: PlanningConfig) -> float:
+    """The baseline without the dose model [s]: the same hops and transitions, and at each
+    waypoint a rest of ``spacing / max_lamp_speed`` (the time the continuous sweep spends per
+    point, so both deliver the same mean exposure per point; it does not dose evenly)."""
+    from planning.timing import move_piece
+
+    arm = p.arm
+    vel, acc = arm.max_vel * cfg.velocity_scale, arm.max_acc * cfg.acceleration_scale
+    total = 0.0
+    for stroke in p.strokes:
+        ws = [p.waypoints[k] for k in stroke]
+        for a, b in zip(ws[:-1], ws[1:], strict=True):
+            hop = move_piece(a.q, b.q, vel, acc, cfg.max_jerk_rad_s3, "stop-and-go")
+            step = float(np.linalg.norm(b.target.position - a.target.position))
+            total += hop.duration + step / cfg.max_lamp_speed_m_s
+    return total + p.transition_s

@@ -167,10 +167,15 @@ def select_cleaning_points(
 def select_open3d(
     target: CloudIn, nontarget: CloudIn, camera_origin: NDArray[np.float64], cfg: SelectionConfig
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """The same steps written as a user would with Open3D's own vectorised calls.
+    """The same steps written as a user would with Open3D's own calls, doing uvd's work:
+    the reference of ``uvd bench selection`` and of the exact path's tests.
 
-    Returns the indices of the cleaning points into the input target cloud and their normals
-    (Open3D's ``estimate_normals`` with a hybrid radius search, oriented toward the camera).
+    Reach filter, Open3D's ``remove_statistical_outlier``, its voxel grid (with uvd's grid
+    corner; each voxel keeps the real point nearest its centroid), the buffer by
+    ``compute_point_cloud_distance``; then, as uvd does, normals at the chosen points only
+    (not ``estimate_normals`` over every inlier, which is far more work than uvd does).
+
+    Returns the indices of the cleaning points into the input target cloud and their normals.
     """
     import open3d as o3d
 
@@ -228,9 +233,22 @@ def select_open3d(
         ok = np.flatnonzero(dist >= cfg.buffer)
     else:
         ok = np.arange(len(down))
-    tin.estimate_normals(
-        o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_m, max_nn=300)
-    )
-    tin.orient_normals_towards_camera_location(np.asarray(camera_origin, np.float64))
     chosen = down[ok]
-    return t_idx[inl[chosen]], np.asarray(tin.normals)[chosen]
+    # the normals at the chosen points only, as uvd computes them (its pixel window samples
+    # the same ball): every inlier within normal_radius_m by an Open3D KD-tree, the
+    # covariance's least-variance direction, turned toward the camera; the direction toward
+    # the camera where fewer than 3 neighbours are found
+    cam = np.asarray(camera_origin, np.float64)
+    pts = np.asarray(tin.points)
+    tree = o3d.geometry.KDTreeFlann(tin)
+    normals = np.empty((len(chosen), 3))
+    for i, j in enumerate(chosen):
+        view = cam - pts[j]
+        view /= max(float(np.linalg.norm(view)), 1e-12)
+        n, nb, _ = tree.search_radius_vector_3d(pts[j], cfg.normal_radius_m)
+        if n < 3:
+            normals[i] = view
+            continue
+        _, vecs = np.linalg.eigh(np.cov(pts[np.asarray(nb)].T, bias=True))
+        normals[i] = vecs[:, 0] if vecs[:, 0] @ view >= 0 else -vecs[:, 0]
+    return t_idx[inl[chosen]], normals

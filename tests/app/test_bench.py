@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import app.bench as bench
-from app.bench import select_open3d_reference
 from app.synthetic import OBJECT, TABLE, table_scene
 from selection.config import SelectionConfig
 from selection.pipeline import CloudIn, select_cleaning_points, select_open3d
@@ -31,12 +30,9 @@ def _small_case() -> tuple[str, CloudIn, CloudIn, tuple[int, int], Any, float]:
 def test_the_reference_chooses_uvd_exact_points_with_normals_at_them_only() -> None:
     _, t, nt, shape, origin, focal = _small_case()
     cfg = SelectionConfig()
-    idx, nrm = select_open3d_reference(t, nt, origin, cfg)
+    idx, nrm = select_open3d(t, nt, origin, cfg)
     assert len(idx) > 5 and nrm.shape == (len(idx), 3)
-    # the same points as the older reference (normals for every inlier) ...
-    old_idx, old_nrm = select_open3d(t, nt, origin, cfg)
-    assert np.array_equal(idx, old_idx)
-    # ... and as uvd's exact path, the same algorithm
+    # the same points as uvd's exact path, the same algorithm
     ours = select_cleaning_points(
         t, nt, shape, origin, focal, cfg.model_copy(update={"sor_method": "exact"})
     )
@@ -48,7 +44,7 @@ def test_the_reference_chooses_uvd_exact_points_with_normals_at_them_only() -> N
     assert ((nrm * (origin - t.points[idx])).sum(axis=1) > 0).all()
     assert np.degrees(np.arccos(np.clip((a * b).sum(axis=1), -1, 1))).max() < 3.0
     # the table is a plane: every normal is its normal (the scene's camera looks 40 degrees
-    # down at it), whatever the older reference's max_nn gave
+    # down at it)
     plane = np.array([0.0, -np.cos(np.radians(40.0)), -np.sin(np.radians(40.0))])
     assert np.degrees(np.arccos(np.clip(np.abs(nrm @ plane), 0, 1))).max() < 3.0
 

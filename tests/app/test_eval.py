@@ -200,7 +200,8 @@ def test_uvd_eval_bad_input_is_one_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, stack) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.timing  # it runs the streaming benchmark, which measures the machine's cycles
+def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, stack) -> None:
     r = uvd("bench", "--runs", "1", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])

@@ -8,7 +8,6 @@ import pytest
 from planning.config import BoxObstacle, DoseConfig, PlanningConfig
 from planning.dose import LampModel, dose_map, sweep_speed
 from planning.planner import plan
-from uvd.errors import PlanningError
 
 pytestmark = pytest.mark.fast
 
@@ -145,29 +144,7 @@ def test_plan_delivers_the_dose_on_a_small_table() -> None:
         cfg.model_copy(update={"dose": DoseConfig(enabled=False)}),
     )
     assert off.dose is None
-    # the stop-and-go baseline with the same dose goal: its one dwell per waypoint, lamp at
-    # rest, doses at least the share of the table this plan doses, and a shorter one does not
-    from planning.dose import dose_map_compiled
-    from planning.planner import stop_and_go_dose_duration
-
-    sg = stop_and_go_dose_duration(p, cfg)
-    lamp = LampModel.from_reference(
-        cfg.lamp_diameter_m, cfg.dose.irradiance_mW_cm2, cfg.dose.reference_distance_m
-    )
-    poses = p.arm.poses(np.array([w.q for w in p.waypoints]), "lamp")
-    r = p.dose.reachable
-
-    def covered(dwell: float) -> float:
-        d = dose_map_compiled(lamp, poses, dwell, p.dose.samples[r], p.dose.normals[r])
-        return float((d >= cfg.dose.required_mJ_cm2 * (1 - 1e-9)).mean())
-
-    assert covered(sg["dwell_s"]) >= p.dose.covered_fraction - 1e-9
-    assert covered(0.95 * sg["dwell_s"]) < p.dose.covered_fraction
-    assert sg["duration_s"] == pytest.approx(
-        sg["hops_s"] + len(p.waypoints) * sg["dwell_s"] + p.transition_s
-    )
-    with pytest.raises(PlanningError):
-        stop_and_go_dose_duration(off, cfg)
+    # (the stop-and-go baselines with the same dose goal: tests/planning/test_stop_and_go.py)
 
 
 def test_the_compiled_dose_map_equals_the_numpy_one() -> None:

@@ -69,7 +69,9 @@ def test_exact_path_equals_open3d_reference(perceived, name: str) -> None:
     a, b = ours.normals[np.argsort(ours.target_index)], ref_normals[np.argsort(ref_idx)]
     cos = (a * b).sum(axis=1)
     assert (cos > 0).all()  # both face the camera
-    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 10.0
+    # the same neighbourhood (all inliers within normal_radius_m; uvd samples it through its
+    # pixel window): measured 0.16 deg (mug) and 1.31 deg (carpet) apart at most
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 3.0
     check_properties(ours, t, nt, cfg)
 
 
