@@ -93,6 +93,13 @@ class CameraConfig(Frozen):
         return None if self.T_base_camera is None else np.asarray(self.T_base_camera, np.float64)
 
 
+class ReportConfig(Frozen):
+    """What the run's coverage figures are measured over (``coverage.json``, report.html)."""
+
+    #: the target's free surface is its top minus the objects' footprint dilated by this (m)
+    free_margin_m: float = Field(0.01, ge=0.0, le=0.2)
+
+
 class UvdConfig(Frozen):
     """The root of the configuration tree."""
 
@@ -104,6 +111,7 @@ class UvdConfig(Frozen):
     run: RunConfig = RunConfig()
     status: StatusConfig = StatusConfig()
     sim: SimConfig = SimConfig()
+    report: ReportConfig = ReportConfig()
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:

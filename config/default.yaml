@@ -152,6 +152,10 @@ run:                            # uvd run
     look_at_m: [0.8, 0.0, 0.0]      # ...looking at this point
     max_attempts: 3               # captures tried while no target is found
 
+report:                         # coverage.json and report.html's coverage table
+  free_margin_m: 0.01           # free surface = the target's top minus the objects' footprint
+                                # dilated by this (m)
+
 status:                         # status on Zenoh (not safety-critical)
   enabled: true
   required: false               # true: no run without its status session

@@ -1,0 +1,424 @@
+"""Coverage against the true surface: what a row of UV dosimeter cards would show after a run.
+
+The planner's own ``covered_fraction`` is measured over the samples its cleaning points stand
+for; this module measures over the **free surface** of the target instead, independently of
+the planner:
+
+* **Ground truth** (dry runs and ``uvd bench coverage``): from the simulated scene's meshes.
+  The target's top is found by casting rays straight down on a 2.5 mm grid at the target's
+  parts alone (upward-facing hits: normal z > 0.5); the objects' footprint by casting the same
+  rays at the objects alone, counting hits above the top. The free surface is the top minus
+  the footprint dilated by ``report.free_margin_m``. Distances from the objects and from the
+  surface's edges are exact Euclidean distance transforms of the grid.
+* **Perceived surface** (real runs): the target cloud thinned to the dose samples' spacing,
+  free where farther than the margin from every object point, the edges those of the cloud's
+  own grid footprint.
+* **Dose model**: the lamp's Lambertian disc integrated numerically in numpy (a midpoint rule
+  over equal-area rings and sectors, 10 x 12 nodes; 3 x 6 past 0.15 m, where the
+  integrand is smooth), over the lamp-on samples of the trajectory every ``TIME_STEP_S``,
+  with the true normals of the surface and of the objects' faces. It shares nothing with the
+  planner's compiled kernel or its quadrature but the lamp's radiance (from the datasheet
+  figure); a test checks the two agree. Shadows are not modelled: a point an object hides
+  from part of the disc is counted as lit by all of it (the figures near tall objects are
+  an upper bound; the objects' own dose is too).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import distance_transform_edt
+from scipy.spatial import cKDTree
+
+#: the ray grid that finds the top, the footprint and the edges (m)
+GRID_M = 0.0025
+#: the dose samples on the free surface: every n-th grid cell each way (10 mm)
+SAMPLE_EVERY = 4
+#: trajectory samples of the dose model (s); the planner's map uses its own 0.04 s
+TIME_STEP_S = 0.02
+#: pose-to-point distances (disc centre to point) past which contributions are left out, and
+#: past which the coarse node set is used (m)
+CUTOFF_M, NEAR_M = 0.3, 0.15
+#: distance bands (m) of the table: from the objects, and from the edges (more than 70 mm from
+#: any object)
+OBJECT_BANDS = ((0.0, 0.04), (0.04, 0.07), (0.07, 0.1), (0.1, np.inf))
+EDGE_BANDS = ((0.0, 0.035), (0.035, 0.07), (0.07, np.inf))
+EDGE_FAR_FROM_OBJECTS_M = 0.07
+
+
+@dataclass(frozen=True)
+class Surface:
+    """Samples of the target's top. points, normals (N, 3); free (N,) bool; d_object_m,
+    d_edge_m (N,) metres; area_m2 the area each sample stands for; source 'scene' or
+    'perceived'."""
+
+    points: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    free: NDArray[np.bool_]
+    d_object_m: NDArray[np.float64]
+    d_edge_m: NDArray[np.float64]
+    area_m2: float
+    source: str
+
+
+@dataclass(frozen=True)
+class ObjectSamples:
+    """Points on one object's faces (M, 3) with their outward unit normals."""
+
+    name: str
+    points: NDArray[np.float64]
+    normals: NDArray[np.float64]
+
+
+# ----------------------------------------------------------------------------- geometry
+def _raycast_down(
+    meshes: list[Any], xs: NDArray[np.float64], ys: NDArray[np.float64], z0: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(H, W) hit heights (nan: none) and normal z of rays cast down from ``z0``."""
+    import open3d as o3d
+
+    cpu = o3d.core.Device("CPU:0")  # (the dtypes and device Tensor would infer)
+    rs = o3d.t.geometry.RaycastingScene()
+    for v, t in meshes:
+        rs.add_triangles(
+            o3d.core.Tensor(np.asarray(v, np.float32), o3d.core.float32, cpu),
+            o3d.core.Tensor(np.asarray(t, np.uint32), o3d.core.uint32, cpu),
+        )
+    gx, gy = np.meshgrid(xs, ys)
+    rays = np.zeros((*gx.shape, 6), np.float32)
+    rays[..., 0], rays[..., 1], rays[..., 2], rays[..., 5] = gx, gy, z0, -1.0
+    hit = rs.cast_rays(o3d.core.Tensor(rays, o3d.core.float32, cpu))
+    t = hit["t_hit"].numpy().astype(np.float64)
+    nz = hit["primitive_normals"].numpy()[..., 2].astype(np.float64)
+    z = np.where(np.isfinite(t), z0 - t, np.nan)
+    return z, nz
+
+
+def scene_surface(scene: list[Any], free_margin_m: float) -> tuple[Surface, list[ObjectSamples]]:
+    """The true top of the scene's target parts (label 1) and the objects on it (every other
+    label but context 9 and background 0); ``scene``: the simulated camera's SceneObjects."""
+    from drivers.meshes import TARGET
+    from drivers.sim_scenes import CONTEXT
+
+    target = [o for o in scene if o.label == TARGET]
+    objects = [o for o in scene if o.label not in (TARGET, CONTEXT, 0)]
+    if not target:
+        raise ValueError("the scene has no target part")
+    v = np.vstack([o.vertices for o in target])
+    lo, hi = v.min(axis=0) - 2 * GRID_M, v.max(axis=0) + 2 * GRID_M
+    xs = np.arange(lo[0], hi[0] + GRID_M, GRID_M)
+    ys = np.arange(lo[1], hi[1] + GRID_M, GRID_M)
+    z0 = float(max(hi[2], *(o.vertices[:, 2].max() for o in objects), hi[2]) + 1.0)
+    zt, nz = _raycast_down([(o.vertices, o.triangles) for o in target], xs, ys, z0)
+    top = np.isfinite(zt) & (nz > 0.5)
+    if objects:
+        zo, _ = _raycast_down([(o.vertices, o.triangles) for o in objects], xs, ys, z0)
+        # an object over the top, or beyond it (hanging over an edge)
+        foot = np.isfinite(zo) & (~np.isfinite(zt) | (zo > np.nan_to_num(zt, nan=-np.inf) + 1e-4))
+    else:
+        foot = np.zeros_like(top)
+    d_obj = distance_transform_edt(~foot) * GRID_M if foot.any() else np.full(top.shape, np.inf)
+    d_edge = distance_transform_edt(top) * GRID_M  # to the nearest cell off the top
+    free = top & (d_obj > free_margin_m)
+    # the dose samples: every SAMPLE_EVERY-th cell of the top, offset to the cells' middle
+    s = SAMPLE_EVERY
+    sub = np.zeros_like(top)
+    sub[s // 2 :: s, s // 2 :: s] = True
+    keep = top & sub
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.stack([gx[keep], gy[keep], zt[keep]], axis=1)
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    surf = Surface(
+        pts,
+        nrm,
+        free[keep],
+        d_obj[keep],
+        d_edge[keep],
+        (GRID_M * s) ** 2,
+        "scene",
+    )
+    return surf, [_object_samples(o) for o in objects]
+
+
+def _object_samples(o: Any, per_m2: float = 40000.0, cap: int = 4000) -> ObjectSamples:
+    """Points spread over the object's faces by area (seeded: the same each run)."""
+    v, t = np.asarray(o.vertices, np.float64), np.asarray(o.triangles, np.int64)
+    a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+    cr = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    ok = area > 1e-12
+    a, b, c, cr, area = a[ok], b[ok], c[ok], cr[ok], area[ok]
+    n = int(min(cap, max(50, round(area.sum() * per_m2))))
+    rng = np.random.default_rng(0)
+    tri = rng.choice(len(area), n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s1 = np.sqrt(r1)
+    p = (1 - s1)[:, None] * a[tri] + (s1 * (1 - r2))[:, None] * b[tri] + (s1 * r2)[:, None] * c[tri]
+    nrm = cr[tri] / np.linalg.norm(cr[tri], axis=1, keepdims=True)
+    return ObjectSamples(o.name, p, nrm)
+
+
+def perceived_surface(
+    target: NDArray[np.float64],
+    normals_at: tuple[NDArray[np.float64], NDArray[np.float64]],
+    objects: NDArray[np.float64],
+    free_margin_m: float,
+    spacing_m: float = 0.01,
+) -> tuple[Surface, list[ObjectSamples]]:
+    """The same figures over the perceived target cloud (real runs): samples one per
+    ``spacing_m`` voxel, each with the normal of its nearest cleaning point (``normals_at``:
+    points, normals); edges: the edges of the samples' own footprint on their grid; the
+    objects: the object points, facing up (their faces' normals are not known)."""
+    from selection.voxels import voxel_nearest_to_centroid
+
+    c = np.asarray(target, np.float64)
+    c = c[np.isfinite(c).all(axis=1)]
+    if not len(c) or not len(normals_at[0]):
+        z3 = np.zeros((0, 3))
+        zf = np.zeros(0)
+        return Surface(
+            z3, z3.copy(), np.zeros(0, bool), zf, zf.copy(), spacing_m**2, "perceived"
+        ), []
+    s = c[voxel_nearest_to_centroid(c, spacing_m)]
+    _, j = cKDTree(normals_at[0]).query(s)
+    n = np.asarray(normals_at[1], np.float64)[j]
+    if len(objects):
+        d_obj, _ = cKDTree(objects).query(s)
+    else:
+        d_obj = np.full(len(s), np.inf)
+    # edges: the samples' xy grid; cells with a sample are the surface
+    ij = np.floor((s[:, :2] - s[:, :2].min(axis=0)) / spacing_m).astype(np.int64) + 1
+    grid = np.zeros(tuple(ij.max(axis=0) + 2), bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    d_edge = (distance_transform_edt(grid) * spacing_m)[ij[:, 0], ij[:, 1]]
+    obj = (
+        [ObjectSamples("objects", np.asarray(objects), np.tile([0.0, 0.0, 1.0], (len(objects), 1)))]
+        if len(objects)
+        else []
+    )
+    return Surface(s, n, d_obj > free_margin_m, d_obj, d_edge, spacing_m**2, "perceived"), obj
+
+
+# ----------------------------------------------------------------------------- dose model
+def disc_nodes(radius_m: float, rings: int, sectors: int) -> NDArray[np.float64]:
+    """(rings x sectors, 3): x, y on the disc and the area each node stands for: a midpoint
+    rule over equal-area rings, each ring's sectors turned by half a sector from the last."""
+    k = np.arange(rings)
+    r = radius_m * np.sqrt((k + 0.5) / rings)
+    th = 2 * np.pi * (np.arange(sectors)[None, :] + 0.5 * (k[:, None] % 2)) / sectors
+    x = (r[:, None] * np.cos(th)).ravel()
+    y = (r[:, None] * np.sin(th)).ravel()
+    w = np.full(x.size, np.pi * radius_m**2 / x.size)
+    return np.stack([x, y, w], axis=1)
+
+
+def disc_dose(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    poses: NDArray[np.float64],
+    radius_m: float,
+    radiance: float,
+    seconds_per_pose: float,
+) -> NDArray[np.float64]:
+    """Dose (mJ/cm^2) at each point (N, 3) with unit normal (N, 3) from a Lambertian disc of
+    ``radius_m`` and ``radiance`` (mW/cm^2/sr) held ``seconds_per_pose`` at each pose (K, 4, 4:
+    origin the disc's centre, z the direction it emits)."""
+    p = np.asarray(points, np.float64)
+    n = np.asarray(normals, np.float64)
+    out = np.zeros(len(p))
+    if not len(p) or not len(poses):
+        return out
+    near_nodes = disc_nodes(radius_m, 10, 12)
+    far_nodes = disc_nodes(radius_m, 3, 6)
+    centres = poses[:, :3, 3]
+    tree = cKDTree(p)
+    for k0 in range(0, len(poses), 64):
+        ks = range(k0, min(k0 + 64, len(poses)))
+        lists = tree.query_ball_point(centres[k0 : ks.stop], CUTOFF_M)
+        ki = np.concatenate([np.full(len(lst), k, np.int64) for k, lst in zip(ks, lists)])
+        pi = np.concatenate([np.asarray(lst, np.int64) for lst in lists])
+        if not len(pi):
+            continue
+        dist = np.linalg.norm(p[pi] - centres[ki], axis=1)
+        for sel, nodes in ((dist <= NEAR_M, near_nodes), (dist > NEAR_M, far_nodes)):
+            if sel.any():
+                e = _pairs(p[pi[sel]], n[pi[sel]], poses[ki[sel]], nodes)
+                out += np.bincount(pi[sel], e, minlength=len(p))
+    return out * radiance * seconds_per_pose
+
+
+def _pairs(
+    p: NDArray[np.float64],
+    n: NDArray[np.float64],
+    T: NDArray[np.float64],
+    nodes: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Sum over the disc nodes of cos(emission) cos(incidence) / d^2 dA, per (point, pose)."""
+    res = np.empty(len(p))
+    step = max(1, 400_000 // len(nodes))
+    for a in range(0, len(p), step):
+        b = min(a + step, len(p))
+        ex, ey, ez, c = T[a:b, :3, 0], T[a:b, :3, 1], T[a:b, :3, 2], T[a:b, :3, 3]
+        q = (
+            c[:, None, :]
+            + nodes[None, :, 0, None] * ex[:, None, :]
+            + nodes[None, :, 1, None] * ey[:, None, :]
+        )
+        w = p[a:b, None, :] - q  # node -> point
+        d2 = (w * w).sum(axis=2)
+        cs = (w * ez[:, None, :]).sum(axis=2)  # |w| cos(emission)
+        cr = -(w * n[a:b, None, :]).sum(axis=2)  # |w| cos(incidence)
+        f = np.clip(cs, 0, None) * np.clip(cr, 0, None) / (d2 * d2)
+        res[a:b] = f @ nodes[:, 2]
+    return res
+
+
+def lamp_poses(plan: Any, t_end: float | None = None) -> tuple[NDArray[np.float64], float]:
+    """The lamp poses of the plan's lamp-on samples every ``TIME_STEP_S`` (up to ``t_end``
+    when the run stopped early), and the seconds each stands for."""
+    tr = plan.trajectory
+    hz = 1.0 / float(np.median(np.diff(tr.t))) if len(tr.t) > 1 else 500.0
+    stride = max(1, int(round(TIME_STEP_S * hz)))
+    on = tr.lamp if t_end is None else tr.lamp & (tr.t <= t_end)
+    idx = np.flatnonzero(on)[stride // 2 :: stride]  # the planner's map starts at 0
+    if not len(idx):
+        return np.zeros((0, 4, 4)), stride / hz
+    return plan.arm.poses(tr.q[idx], "lamp"), stride / hz
+
+
+# ----------------------------------------------------------------------------- figures
+def _share(x: NDArray[np.bool_]) -> float | None:
+    return round(float(x.mean()), 4) if len(x) else None
+
+
+def coverage(
+    surface: Surface,
+    objects: list[ObjectSamples],
+    poses: NDArray[np.float64],
+    seconds_per_pose: float,
+    lamp: Any,
+    required_mJ_cm2: float,
+    lamp_on_s: float,
+    duration_s: float,
+    plan_dose: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The figures of ``coverage.json``. ``lamp``: the planner's LampModel (radius and
+    radiance only are read)."""
+    D = required_mJ_cm2
+    r, L = float(lamp.radius_m), float(lamp.radiance)
+    dose = disc_dose(surface.points, surface.normals, poses, r, L, seconds_per_pose)
+    f = surface.free
+    free_d = dose[f] / D
+    ok = free_d >= 1.0
+    area = surface.area_m2
+    dosed_area = float(ok.sum()) * area
+    p = lamp.power_on_plane
+    bound_dosed = D * dosed_area / p
+    bound_free = D * float(f.sum()) * area / p
+
+    def band(
+        d: NDArray[np.float64], lo: float, hi: float, extra: NDArray[np.bool_]
+    ) -> dict[str, Any]:
+        m = f & (d >= lo) & (d < hi) & extra
+        return {
+            "from_m": lo,
+            "to_m": None if not np.isfinite(hi) else hi,
+            "samples": int(m.sum()),
+            "dosed_share": _share(dose[m] >= D),
+            "half_dosed_share": _share(dose[m] >= 0.5 * D),
+        }
+
+    everywhere = np.ones(len(dose), bool)
+    far = surface.d_object_m > EDGE_FAR_FROM_OBJECTS_M
+    objs: list[dict[str, Any]] = []
+    for o in objects:
+        od = disc_dose(o.points, o.normals, poses, r, L, seconds_per_pose) / D
+        objs.append(
+            {
+                "name": o.name,
+                "samples": len(od),
+                "max_fraction": round(float(od.max()), 4) if len(od) else 0.0,
+                "mean_fraction": round(float(od.mean()), 4) if len(od) else 0.0,
+            }
+        )
+    out: dict[str, Any] = {
+        "source": surface.source,
+        "required_mJ_cm2": D,
+        "free_margin_m": None,
+        "top_area_m2": round(len(dose) * area, 4),
+        "free_area_m2": round(float(f.sum()) * area, 4),
+        "dosed_share": _share(ok),
+        "half_dosed_share": _share(free_d >= 0.5),
+        "dose_free_min_fraction": round(float(free_d.min()), 3) if len(free_d) else None,
+        "dose_free_median_fraction": round(float(np.median(free_d)), 3) if len(free_d) else None,
+        "dosed_area_m2": round(dosed_area, 4),
+        "by_object_distance": [
+            band(surface.d_object_m, lo, hi, everywhere) for lo, hi in OBJECT_BANDS
+        ],
+        "by_edge_distance": [band(surface.d_edge_m, lo, hi, far) for lo, hi in EDGE_BANDS],
+        "objects": objs,
+        "object_max_fraction": max((float(o["max_fraction"]) for o in objs), default=0.0),
+        "lamp_on_s": round(lamp_on_s, 2),
+        "execute_s": round(duration_s, 2),
+        "execute_over_lamp_on": round(duration_s / lamp_on_s, 3) if lamp_on_s > 0 else None,
+        "lower_bound_dosed_s": round(bound_dosed, 2),
+        "lamp_on_over_bound": round(lamp_on_s / bound_dosed, 3) if bound_dosed > 0 else None,
+        "lower_bound_free_s": round(bound_free, 2),
+        "lamp_on_over_free_bound": round(lamp_on_s / bound_free, 3) if bound_free > 0 else None,
+        "model": {
+            "kind": "numpy midpoint rule over the lamp disc (uvd's app/coverage.py)",
+            "time_step_s": seconds_per_pose,
+            "poses": len(poses),
+            "grid_m": GRID_M if surface.source == "scene" else None,
+            "sample_area_m2": area,
+            "shadows": False,
+        },
+    }
+    if plan_dose is not None:
+        out["planner"] = {
+            "covered_fraction": plan_dose.get("covered_fraction"),
+            "over_area_m2": plan_dose.get("target_area_m2"),
+        }
+    return out
+
+
+def run_coverage(
+    plan: Any,
+    cfg: Any,
+    scene: list[Any] | None,
+    perceived: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    t_end: float | None = None,
+) -> dict[str, Any]:
+    """``coverage.json`` of a run: over the scene's true geometry when ``scene`` is given (a
+    dry run), else over ``perceived`` (target cloud, object points)."""
+    from planning.dose import LampModel
+
+    dc = cfg.planning.dose
+    lamp = LampModel.from_reference(
+        cfg.planning.lamp_diameter_m, dc.irradiance_mW_cm2, dc.reference_distance_m
+    )
+    margin = cfg.report.free_margin_m
+    if scene is not None:
+        surf, objs = scene_surface(scene, margin)
+    else:
+        if perceived is None:
+            raise ValueError("coverage needs the scene or the perceived clouds")
+        w = plan.waypoints
+        nrm_at = (
+            np.array([x.target.point for x in w]).reshape(-1, 3),
+            np.array([x.target.normal for x in w]).reshape(-1, 3),
+        )
+        surf, objs = perceived_surface(perceived[0], nrm_at, perceived[1], margin)
+    poses, dt = lamp_poses(plan, t_end)
+    tr = plan.trajectory
+    on = tr.lamp if t_end is None else tr.lamp & (tr.t <= t_end)
+    hz = 1.0 / float(np.median(np.diff(tr.t))) if len(tr.t) > 1 else 500.0
+    lamp_on = float(on.sum()) / hz
+    duration = tr.duration_s if t_end is None else min(tr.duration_s, t_end)
+    pd = plan.dose.summary() if plan.dose is not None else None
+    out = coverage(surf, objs, poses, dt, lamp, dc.required_mJ_cm2, lamp_on, duration, pd)
+    out["free_margin_m"] = margin
+    return out
