@@ -1,13 +1,15 @@
 """The ``uvd`` command line.
 
 Exit codes: 0 done, 2 bad input (usage, config, input files, missing models), 1 other
-failures. A user mistake prints one line ``uvd: error: ...`` and never a traceback.
+failures; ``uvd run`` also 3 (FAULT) and 4 (ABORTED: SIGINT/SIGTERM at any moment). A user
+mistake prints one line ``uvd: error: ...`` and never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -44,18 +46,23 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     from app.perceive import OutputDir, build_stack, perceive, summary, write_perception
     from app.select_stage import cleaning_points_csv, draw_selection, select
     from drivers.frame_files import load_frame
+    from perception.detection import split_phrases
 
+    if not split_phrases(args.prompt):
+        raise ConfigError(
+            f"--prompt {args.prompt!r}: empty; name the target surface, e.g. --prompt 'white table'"
+        )
     cfg = load_config(args.config)
-    frame = load_frame(args.input, T_base_camera=cfg.camera.transform())
-    with _progress(args.quiet) as say:
-        say("loading models")
-        stack = build_stack(cfg)
-        result = perceive(frame, args.prompt, stack, cfg, progress=say)
-        say("select")
-        sel, select_ms = select(result, cfg)
-        say("writing outputs")
-        out = OutputDir(Path(args.out))
-        try:
+    out = OutputDir(Path(args.out))  # an unwritable --out is found before any work
+    try:
+        frame = load_frame(args.input, T_base_camera=cfg.camera.transform())
+        with _progress(args.quiet) as say:
+            say("loading models")
+            stack = build_stack(cfg)
+            result = perceive(frame, args.prompt, stack, cfg, progress=say)
+            say("select")
+            sel, select_ms = select(result, cfg)
+            say("writing outputs")
             m = result.masks
             img = perception_overlay(
                 frame.color,
@@ -73,9 +80,9 @@ def cmd_perceive(args: argparse.Namespace) -> int:
             s["timings_ms"]["total"] = round(result.total_ms + select_ms, 2)
             out.write_json("summary.json", s)
             out.commit()
-        except BaseException:
-            out.abort()
-            raise
+    except BaseException:
+        out.abort()
+        raise
     if not args.quiet:
         c = len(result.target_cloud), len(result.nontarget_cloud)
         print(
@@ -98,33 +105,32 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_robot(args: argparse.Namespace) -> int:
+    from app.lifecycle import die_with_parent
     from drivers.ursim.server import main as sim_main
 
-    if not args.host.startswith("127.") and not args.any_address:
-        raise ConfigError(
-            f"--host {args.host}: loopback only (127.x.y.z) unless --any-address is given"
-        )
+    die_with_parent()  # started by 'uvd run': never outlive it
+
+    from drivers.ursim.server import sim_options
+
+    # every option checked (ports, host in use, finite angles) before anything is printed
+    opts = sim_options(
+        args.host,
+        args.fault_port,
+        args.any_address,
+        args.initial_q,
+        args.input_high or [],
+        args.serial,
+        not args.no_remote_control,
+        args.speed_slider,
+        args.kinematics,
+        args.lamp_output,
+    )
     print(
         f"simulated UR10e controller on {args.host}: dashboard 29999, script 30003, "
         f"RTDE 30004, faults {args.fault_port}",
         flush=True,
     )
-    q0 = None
-    if args.initial_q:
-        try:
-            q0 = [float(v) for v in args.initial_q.split(",")]
-        except ValueError:
-            q0 = []
-        if len(q0) != 6:
-            raise ConfigError(
-                f"--initial-q {args.initial_q!r}: six joint angles in rad, comma-separated"
-            )
-    din = 0
-    for n in args.input_high or []:
-        if not 0 <= n <= 7:
-            raise ConfigError(f"--input-high {n}: a standard digital input is 0 to 7")
-        din |= 1 << n
-    return sim_main(args.host, args.fault_port, q0, din)
+    return sim_main(**opts)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -145,7 +151,13 @@ def cmd_jobs(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     d = Path(args.runs_dir) if args.runs_dir else resolve_path(cfg.run.runs_dir)
-    rows = JobStore(d / "jobs.sqlite").list(args.limit) if (d / "jobs.sqlite").exists() else []
+    if args.limit < 1:
+        raise ConfigError(f"--limit {args.limit}: at least 1")
+    rows = []
+    if (d / "jobs.sqlite").exists():
+        store = JobStore(d / "jobs.sqlite")
+        store.mark_interrupted()  # RUNNING with no live process behind it: INTERRUPTED
+        rows = store.list(args.limit)
     print(
         json.dumps(rows)
         if args.json
@@ -158,6 +170,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from app.config import load_config
     from app.monitor import monitor
 
+    if not (0.0 < args.wait <= 3600.0):  # also NaN
+        raise ConfigError(f"--wait {args.wait:g}: seconds, more than 0 and at most 3600")
     cfg = load_config(args.config)
     return monitor(cfg, args.site, args.once, args.json, args.wait)
 
@@ -246,6 +260,18 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         action="append",
         help="a standard digital input that starts high, e.g. a closed door interlock (repeatable)",
+    )
+    sr.add_argument("--serial", help="the serial number the dashboard reports (digits)")
+    sr.add_argument("--no-remote-control", action="store_true", help="the pendant in local control")
+    sr.add_argument(
+        "--speed-slider", type=float, default=1.0, help="the speed slider at start (0 to 1]"
+    )
+    sr.add_argument(
+        "--kinematics",
+        help="calibration deltas as JSON: {delta_a, delta_d, delta_alpha, delta_theta: 6 each}",
+    )
+    sr.add_argument(
+        "--lamp-output", type=int, default=0, help="the output q_trace records as the lamp"
     )
     sr.set_defaults(fn=cmd_sim_robot)
 
@@ -342,8 +368,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    from app.lifecycle import RunStopped, early_stop
+
+    stop = early_stop()  # first: a SIGTERM while arguments are parsed is a clean exit 4 too
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit:
+        stop.restore()
+        raise
+    except RunStopped as e:  # a second signal while parsing
+        print(f"uvd: {e}", file=sys.stderr)
+        return e.exit_code
+    if stop.reason is not None and args.command == "run":
+        stop.restore()
+        print(f"uvd: {stop.reason} before the run started (nothing written)", file=sys.stderr)
+        return RunStopped.exit_code
+    if args.command != "run":  # 'run' keeps these handlers: app.run_cmd.run takes them over
+        stop.restore()
+        if args.command != "sim-robot":  # the simulator handles SIGTERM itself
+            signal.signal(signal.SIGTERM, _interrupt)  # staged outputs removed on the way out
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -352,6 +400,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.fn(args))
     except UvdError as e:
         print(f"uvd: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except RunStopped as e:
+        print(f"uvd: {e} (ABORTED)", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
         print("uvd: interrupted", file=sys.stderr)

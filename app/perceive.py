@@ -23,7 +23,7 @@ from perception.geometric import GeometricDetector
 from perception.masks import MaskSet, combine_masks
 from perception.segmenter import ImageEmbedding, SamSegmenter
 from uvd import __version__
-from uvd.errors import PerceptionError
+from uvd.errors import ConfigError, PerceptionError
 from uvd.frame import RgbdFrame
 
 #: Boxes of one pass overlapping more than this are decoded once (Grounded-SAM uses 0.8).
@@ -218,19 +218,79 @@ def summary(result: PerceptionResult, stack: PerceptionStack, cfg: UvdConfig) ->
     }
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _stage_pid(name: str) -> int | None:
+    tail = name.rsplit("-", 1)[-1]
+    return int(tail) if tail.isdigit() else None
+
+
 class OutputDir:
-    """Writes files into a staging folder, then moves each into place: no half-written file."""
+    """An output folder written as one piece: files go into a staging folder beside it
+    (``.<name>.partial-<pid>``), and :meth:`commit` makes the complete folder appear with one
+    rename. A folder already there is swapped out (``.<name>.old-<pid>``) and what it holds
+    that this write does not replace (a ``plan/`` inside a perception folder) is moved into
+    the new one, then the old one is removed.
+
+    Created before any work, so an unwritable place is found first (ConfigError, exit 2).
+    Leftovers of an interrupted write (a process killed while staging) are cleaned up here, at
+    the next write to the same folder: a stage is removed, a swapped-out old folder is put back
+    (if the new one never appeared) or merged.
+    """
 
     def __init__(self, out: Path):
-        self.out = out
+        self.out = Path(os.path.abspath(out))
+        where = f"--out {out}"
+        if self.out.exists() and not self.out.is_dir():
+            raise ConfigError(f"{where}: exists and is not a folder")
+        if self.out == Path.cwd() or self.out in Path.cwd().parents or self.out == Path.home():
+            raise ConfigError(f"{where}: is the working or home folder; name a folder for outputs")
+        parent = self.out.parent
         try:
-            out.mkdir(parents=True, exist_ok=True)
+            parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise PerceptionError(
-                f"{out}: cannot create the output folder ({e.strerror})"
+            raise ConfigError(f"{where}: cannot create the output folder ({e.strerror})") from None
+        if self.out.is_dir() and any(self.out.iterdir()) and not os.access(self.out, os.W_OK):
+            raise ConfigError(f"{where}: the folder is not writable")
+        self._clean_leftovers()
+        self.stage = parent / f".{self.out.name}.partial-{os.getpid()}"
+        shutil.rmtree(self.stage, ignore_errors=True)
+        try:
+            self.stage.mkdir()
+        except OSError as e:
+            raise ConfigError(
+                f"{where}: cannot write in {parent} ({e.strerror}); choose a writable folder"
             ) from None
-        self.stage = out / f".partial-{os.getpid()}"
-        self.stage.mkdir(exist_ok=True)
+
+    def _clean_leftovers(self) -> None:
+        parent, name = self.out.parent, self.out.name
+        legacy = list(self.out.glob(".partial-*")) if self.out.is_dir() else []
+        for d in [*parent.glob(f".{name}.partial-*"), *legacy]:
+            pid = _stage_pid(d.name)
+            if pid is not None and pid != os.getpid() and not _pid_alive(pid):
+                shutil.rmtree(d, ignore_errors=True)
+        for d in parent.glob(f".{name}.old-*"):
+            pid = _stage_pid(d.name)
+            if pid is None or pid == os.getpid() or _pid_alive(pid):
+                continue
+            if not self.out.exists():
+                os.replace(d, self.out)  # the new folder never appeared: the old one is back
+            else:
+                self._merge_back(d)
+
+    def _merge_back(self, old: Path) -> None:
+        for e in old.iterdir():
+            if not (self.out / e.name).exists() and not e.name.startswith(".partial-"):
+                os.replace(e, self.out / e.name)
+        shutil.rmtree(old, ignore_errors=True)
 
     def path(self, name: str) -> Path:
         return self.stage / name
@@ -243,9 +303,16 @@ class OutputDir:
         self.path(name).write_text(json.dumps(data, indent=2) + "\n")
 
     def commit(self) -> None:
-        for f in sorted(self.stage.iterdir()):
-            f.replace(self.out / f.name)
-        self.stage.rmdir()
+        """The complete folder in place with one rename."""
+        if self.out.is_dir() and not any(self.out.iterdir()):
+            self.out.rmdir()
+        if not self.out.exists():
+            os.replace(self.stage, self.out)
+            return
+        old = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
+        os.replace(self.out, old)
+        os.replace(self.stage, self.out)
+        self._merge_back(old)
 
     def abort(self) -> None:
         shutil.rmtree(self.stage, ignore_errors=True)

@@ -10,8 +10,9 @@ run folder.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import signal
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -30,11 +31,13 @@ from app.config import (
     load_config,
     resolve_path,
 )
-from app.jobs import JobStore
+from app.jobs import JobStore, process_start
+from app.lifecycle import PARENT_ENV, RunStopped, StopSignals, current_stop
 from app.machine import FINAL, Hooks, Machine, State, Work
+from app.readback import load_json, read_progress, read_run_record
 from app.rundir import RunDir, new_run_id
 from app.status import StatusBus
-from uvd.errors import ConfigError, DriverError
+from uvd.errors import ConfigError, DriverError, UvdError
 
 if TYPE_CHECKING:
     from drivers.arm import UrRtdeArm
@@ -263,24 +266,53 @@ def restore_work(rd: RunDir) -> Work:
             f"{rd.path}: the run faulted before its cleaning points were chosen; start a new run"
         )
     pts, nrm = read_points_csv(per / "cleaning_points.csv")
-    prog = rd.read_json("progress.json")
-    w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))
+    prog = read_progress(rd.path / "progress.json")
+    w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))  # scene_cloud checks the .npy
     nt = np.load(per / "nontarget_points.npy")
     w.keep_out = nt[np.isfinite(nt).all(axis=1)]
     tc = np.load(per / "target_points.npy")
     w.target_cloud = tc[np.isfinite(tc).all(axis=1)]
-    w.done = {int(i) for i in prog.get("done", [])}
-    w.unreachable = {int(k): v for k, v in prog.get("unreachable", {}).items()}
+    w.done = set(prog.done)
+    w.unreachable = {int(k): v for k, v in prog.unreachable.items()}
     w.plan_attempts = 0
-    if any(i >= len(pts) for i in w.done):
+    if any(i >= len(pts) for i in w.done | set(w.unreachable)):
         raise ConfigError(
             f"{rd.path / 'progress.json'}: done points do not match cleaning_points.csv"
         )
     return w
 
 
+def _check_inputs_exist(cfg: UvdConfig, dry_run: bool, src: Path | str) -> None:
+    """What a run reads that can be checked before its folder exists: the camera's file."""
+    if dry_run or cfg.camera.source != "file":
+        return
+    if not cfg.camera.file:
+        raise ConfigError(f"{src}: camera.file: camera.source is 'file' but no file is given")
+    p = resolve_path(cfg.camera.file)
+    if not p.exists():
+        raise ConfigError(
+            f"{src}: camera.file: {p} does not exist (an organized .pcd or a frame folder)"
+        )
+
+
 def run(
     config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool
+) -> int:
+    """One run. SIGINT/SIGTERM are handled from the first line: exit 4 at any moment."""
+    stop = current_stop()
+    try:
+        return _run(config_path, dry_run, inject_spec, resume, quiet, stop)
+    finally:
+        stop.restore()
+
+
+def _run(
+    config_path: str | None,
+    dry_run: bool,
+    inject_spec: str | None,
+    resume: str | None,
+    quiet: bool,
+    stop: StopSignals,
 ) -> int:
     say: Callable[[str], None] = (lambda _s: None) if quiet else (lambda s: print(s, flush=True))
     prior: dict[str, Any] = {}
@@ -292,31 +324,36 @@ def run(
                 "--resume RUN_DIR takes its config from the run folder; leave out --config"
             )
         rd = RunDir.open_existing(Path(resume))
-        prior = rd.read_json("run.json")
-        if prior.get("outcome") == "DONE":
+        record = read_run_record(rd.path / "run.json")
+        prior = load_json(rd.path / "run.json")
+        if record.outcome == "DONE":
             raise ConfigError(f"{rd.path}: this run is already DONE; nothing to resume")
         cfg = load_config(rd.path / "config.yaml")
-        dry_run = prior.get("mode") == "dry"
+        dry_run = record.mode == "dry"
         work = restore_work(rd)
-        last_q = rd.read_json("progress.json").get("last_q")
+        last_q = read_progress(rd.path / "progress.json").last_q
     else:
         cfg = load_config(config_path)
         last_q = None
+    src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
     inject = parse_inject(inject_spec, cfg, dry_run)
     if not dry_run and cfg.camera.source == "simulated":
-        src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
         raise ConfigError(
             f"{src}: camera.source: 'simulated' is for dry runs; add --dry-run, or set "
             "camera.source to realsense or file for a real run"
         )
+    _check_inputs_exist(cfg, dry_run, src)
+    stop.check()  # nothing written yet: a stop here leaves nothing behind
     mode = "dry" if dry_run else "real"
+    jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")
+    for old in jobs.mark_interrupted():
+        print(f"uvd: warning: run {old} was interrupted (marked INTERRUPTED)", file=sys.stderr)
     if rd is None:
         rd = RunDir.create(resolve_path(cfg.run.runs_dir), new_run_id(cfg.run.robot_name))
         (rd.path / "config.yaml").write_text(
             "# the effective configuration of this run (every key); uvd run --resume reads it\n"
             + yaml.safe_dump(config_as_dict(cfg), sort_keys=False)
         )
-    jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")
     attempts = int(prior.get("attempts", 0)) + 1
     started = float(prior.get("started", time.time()))
     meta = {
@@ -332,8 +369,10 @@ def run(
         if inject_spec
         else prior.get("inject", []),
         "outcome": "RUNNING",
+        "pid": os.getpid(),
         "history": prior.get("history", []),
     }
+    meta.pop("reason", None)
     rd.write_json("run.json", meta)
     if work is None:
         rd.write_json("progress.json", progress_json(Work()))
@@ -347,74 +386,86 @@ def run(
         outcome="RUNNING",
         run_dir=str(rd.path),
         attempts=attempts,
+        pid=os.getpid(),
+        pid_start=process_start(os.getpid()),
+        reason=None,
     )
     rd.log(f"run {rd.run_id} attempt {attempts} ({mode}){' resume' if work else ''}")
 
-    bus = StatusBus(cfg.status, cfg.run.site, cfg.run.robot_name, resolve_path)
-    if bus.warning:
-        rd.log(f"WARNING: {bus.warning}")
-        print(f"uvd: warning: {bus.warning}", file=sys.stderr)
     sim: SimulatorProcess | None = None
     camera: SimCameraSource | RealCameraSource | None = None
     arm: UrRtdeArm | None = None
     machine: Machine | None = None
+    hooks: RunHooks | None = None
+    bus: StatusBus | None = None
+    error: BaseException | None = None
+    lamp_after = None
     t_start = time.monotonic()
-    try:
-        from drivers.arm import UrRtdeArm
-
-        if dry_run:
-            from drivers.ursim.launch import SimulatorProcess
-
-            il = cfg.robot.interlock_input
-            sim = SimulatorProcess(
-                cfg.sim.host,
-                cfg.sim.fault_port,
-                initial_q=last_q,
-                inputs_high=() if il is None else (il,),
-            )
-            camera = SimCameraSource(cfg)
-            host = cfg.sim.host
-        else:
-            camera = RealCameraSource(cfg)
-            host = cfg.robot.host
-        stale, wd = (
-            (cfg.sim.stale_state_s, cfg.sim.watchdog_hz)
-            if dry_run
-            else (cfg.robot.stale_state_s, cfg.robot.watchdog_hz)
-        )
-        arm = UrRtdeArm(
-            host,
-            cfg.robot.lamp_output,
-            cfg.robot.interlock_input,
-            cfg.robot.servo_lookahead_s,
-            cfg.robot.servo_gain,
-            stale,
-            wd,
-        )
-        hooks = RunHooks(cfg, rd, camera, sim)
-
-        def log_line(line: str) -> None:
-            rd.log(line)
-            say(f"[{time.monotonic() - t_start:6.1f} s] {line}")
-
-        machine = Machine(
-            cfg,
-            arm,
-            hooks,
-            bus,
-            rd.run_id,
-            mode,
-            log_line,
-            resume=work,
-            inject=inject,
-            run_dir=str(rd.path),
-        )
-
-        def on_signal(signum: int, _frame: Any) -> None:
-            machine.request_abort(f"stopped by {signal.Signals(signum).name}")
-
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    with contextlib.ExitStack() as closing:
+        # From here on every path out closes the bus (its Zenoh threads would keep the
+        # process alive), stops the simulator, and records an outcome: never RUNNING.
         try:
+            bus = closing.enter_context(
+                StatusBus(cfg.status, cfg.run.site, cfg.run.robot_name, resolve_path)
+            )
+            if bus.warning:
+                rd.log(f"WARNING: {bus.warning}")
+                print(f"uvd: warning: {bus.warning}", file=sys.stderr)
+            stop.check()
+            from drivers.arm import UrRtdeArm
+
+            if dry_run:
+                from drivers.ursim.launch import SimulatorProcess
+
+                il = cfg.robot.interlock_input
+                os.environ[PARENT_ENV] = str(os.getpid())  # the simulator dies with this run
+                sim = SimulatorProcess(
+                    cfg.sim.host,
+                    cfg.sim.fault_port,
+                    initial_q=last_q,
+                    inputs_high=() if il is None else (il,),
+                )
+                stop.check()
+                camera = SimCameraSource(cfg)
+                host = cfg.sim.host
+            else:
+                camera = RealCameraSource(cfg)
+                host = cfg.robot.host
+            stop.check()
+            stale, wd = (
+                (cfg.sim.stale_state_s, cfg.sim.watchdog_hz)
+                if dry_run
+                else (cfg.robot.stale_state_s, cfg.robot.watchdog_hz)
+            )
+            arm = UrRtdeArm(
+                host,
+                cfg.robot.lamp_output,
+                cfg.robot.interlock_input,
+                cfg.robot.servo_lookahead_s,
+                cfg.robot.servo_gain,
+                stale,
+                wd,
+            )
+            hooks = RunHooks(cfg, rd, camera, sim)
+
+            def log_line(line: str) -> None:
+                rd.log(line)
+                say(f"[{time.monotonic() - t_start:6.1f} s] {line}")
+
+            machine = Machine(
+                cfg,
+                arm,
+                hooks,
+                bus,
+                rd.run_id,
+                mode,
+                log_line,
+                resume=work,
+                inject=inject,
+                run_dir=str(rd.path),
+            )
+            stop.check()
+            stop.on_stop = machine.request_abort
             period = 1.0 / cfg.run.tick_hz
             nxt = time.monotonic()
             while not machine.finished:
@@ -423,82 +474,85 @@ def run(
                 time.sleep(max(0.0, nxt - time.monotonic()))
                 if time.monotonic() - nxt > 1.0:
                     nxt = time.monotonic()
+        except BaseException as e:  # recorded below as FAULT or ABORTED, then re-raised
+            error = e
         finally:
-            for s, h in old.items():
-                signal.signal(s, h)
-    finally:
-        if machine is not None:
-            machine.close()
-        if arm is not None:
-            try:
-                if arm._conn is not None and not arm.streaming:
-                    arm.lamp(False)
-            except DriverError:
-                pass
-            arm.disconnect()
-        lamp_after = None
-        if sim is not None:
-            try:
-                sst = sim.state(brief=True)
-                lamp_after = not (int(sst["dout"]) >> cfg.robot.lamp_output & 1)
-                rd.write_json(
-                    "simulator.json", sst
-                )  # the controller's own record: output and fault times
-            except (OSError, ValueError, KeyError):
-                pass
-            sim.stop()
-        if camera is not None and hasattr(camera, "close"):
-            camera.close()
-    state = machine.state if machine is not None else State.FAULT
-    if machine is not None and state not in FINAL:
-        state = State.ABORTED
-    summary = machine.summary() if machine is not None else {}
-    summary["run_dir"] = str(rd.path)
-    wall = time.monotonic() - t_start
-    meta["history"] = [
-        *meta["history"],
-        {
-            "attempt": attempts,
-            "outcome": str(state),
-            "wall_s": round(wall, 2),
-            "stages_s": summary.get("stages_s", {}),
-            "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()},
-            "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
-            "faults": summary.get("faults", []),
-            "lamp_output_off_after": lamp_after,
-            "stream": machine.work.stream if machine else None,
-            "inject": inject_spec,
-        },
-    ]
-    meta.update(
-        outcome=str(state),
-        ended=time.time(),
-        points_planned=summary.get("points_planned", 0),
-        points_done=summary.get("points_done", 0),
-        faults=[f for h in meta["history"] for f in h["faults"]],
-    )
-    rd.write_json("run.json", meta)
-    if machine is not None:
-        rd.write_json("progress.json", progress_json(machine.work))
-    from app.report import write_report
+            stop.on_stop = None
+            lamp_after = _shut_down(cfg, rd, machine, arm, sim, camera)
 
-    write_report(rd, meta)
-    jobs.upsert(
-        run_id=rd.run_id,
-        config_hash=meta["config_hash"],
-        prompt=cfg.run.prompt,
-        mode=mode,
-        started=started,
-        ended=meta["ended"],
-        outcome=str(state),
-        points_planned=meta["points_planned"],
-        points_done=meta["points_done"],
-        faults=meta["faults"],
-        run_dir=str(rd.path),
-        attempts=attempts,
-    )
-    bus.set_summary({**summary, "state": str(state)})
-    bus.close()
+        if isinstance(error, RunStopped | KeyboardInterrupt):
+            state, reason = State.ABORTED, stop.reason or "stopped by SIGINT"
+        elif error is not None:
+            state = State.FAULT
+            reason = (
+                str(error) if isinstance(error, UvdError) else f"{type(error).__name__}: {error}"
+            )
+        else:  # the loop ran to its end: the machine exists
+            state, reason = (machine.state if machine else State.FAULT), None
+            if state not in FINAL:
+                state = State.ABORTED
+        if reason is not None:
+            rd.log(f"{state}: {reason}")
+        summary = machine.summary() if machine is not None else {}
+        summary["run_dir"] = str(rd.path)
+        wall = time.monotonic() - t_start
+        meta["history"] = [
+            *meta["history"],
+            {
+                "attempt": attempts,
+                "outcome": str(state),
+                "wall_s": round(wall, 2),
+                "stages_s": summary.get("stages_s", {}),
+                "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()} if hooks else {},
+                "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
+                "faults": summary.get("faults", []),
+                "lamp_output_off_after": lamp_after,
+                "stream": machine.work.stream if machine else None,
+                "inject": inject_spec,
+                **({"reason": reason} if reason else {}),
+            },
+        ]
+        meta.update(
+            outcome=str(state),
+            ended=time.time(),
+            points_planned=summary.get("points_planned", 0),
+            points_done=summary.get("points_done", 0),
+            faults=[f for h in meta["history"] for f in h["faults"]],
+        )
+        if reason is not None:
+            meta["reason"] = reason
+        rd.write_json("run.json", meta)
+        if machine is not None:
+            rd.write_json("progress.json", progress_json(machine.work))
+        jobs.upsert(
+            run_id=rd.run_id,
+            config_hash=meta["config_hash"],
+            prompt=cfg.run.prompt,
+            mode=mode,
+            started=started,
+            ended=meta["ended"],
+            outcome=str(state),
+            points_planned=meta["points_planned"],
+            points_done=meta["points_done"],
+            faults=meta["faults"],
+            run_dir=str(rd.path),
+            attempts=attempts,
+            reason=reason,
+        )
+        try:
+            from app.report import write_report
+
+            write_report(rd, meta)
+        except Exception as e:  # the outcome is recorded; a report that fails is a warning
+            print(f"uvd: warning: report.html not written ({e})", file=sys.stderr)
+        if bus is not None:
+            bus.set_summary({**summary, "state": str(state)})
+    if error is not None and not isinstance(error, RunStopped | KeyboardInterrupt | UvdError):
+        raise error  # a bug: its traceback, after the outcome is recorded
+    if isinstance(error, RunStopped | KeyboardInterrupt):
+        print(f"uvd: {reason} (ABORTED)", file=sys.stderr)
+    elif error is not None:
+        print(f"uvd: error: {reason}", file=sys.stderr)
     if not quiet:
         stages = ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("stages_s", {}).items())
         print(
@@ -508,7 +562,10 @@ def run(
         if lamp_after is not None:
             print(f"lamp output at the end: {'off' if lamp_after else 'ON'}")
         for pj in sorted(rd.path.glob("plan*/plan.json")):
-            dz = json.loads(pj.read_text()).get("dose")
+            try:
+                dz = json.loads(pj.read_text()).get("dose")
+            except (OSError, ValueError):
+                dz = None
             if dz:
                 print(
                     f"dose ({pj.parent.name}): {100 * dz['covered_fraction']:.1f}% "
@@ -520,4 +577,56 @@ def run(
                 )
         print(f"report: {rd.path / 'report.html'}")
     print(rd.path)
+    if isinstance(error, ConfigError):
+        return 2
     return EXIT[state]
+
+
+def _shut_down(
+    cfg: UvdConfig,
+    rd: RunDir,
+    machine: Machine | None,
+    arm: UrRtdeArm | None,
+    sim: SimulatorProcess | None,
+    camera: SimCameraSource | RealCameraSource | None,
+) -> bool | None:
+    """Lamp off, arm disconnected, simulator stopped and reaped, camera closed: each step
+    runs even if one before it fails. Returns whether the simulator's lamp output is off."""
+    lamp_after = None
+    steps: list[Callable[[], None]] = []
+    if machine is not None:
+        steps.append(machine.close)
+    if arm is not None:
+
+        def arm_off() -> None:
+            try:
+                if arm._conn is not None and not arm.streaming:
+                    arm.lamp(False)
+            except DriverError:
+                pass
+            arm.disconnect()
+
+        steps.append(arm_off)
+    if sim is not None:
+
+        def sim_record() -> None:
+            nonlocal lamp_after
+            try:
+                sst = sim.state(brief=True)
+                lamp_after = not (int(sst["dout"]) >> cfg.robot.lamp_output & 1)
+                rd.write_json("simulator.json", sst)  # the controller's own record
+            except (OSError, ValueError, KeyError):
+                pass
+
+        steps += [sim_record, sim.stop]
+    if camera is not None and hasattr(camera, "close"):
+        steps.append(camera.close)
+    for step in steps:
+        try:
+            step()
+        except Exception as e:  # broad on purpose: the next step (the simulator's stop) runs
+            rd.log(f"WARNING: shutting down: {type(e).__name__}: {e}")
+    if sim is not None and sim.proc.poll() is None:  # still there: kill and reap it
+        sim.proc.kill()
+        sim.proc.wait(5.0)
+    return lamp_after

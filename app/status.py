@@ -59,7 +59,11 @@ def zenoh_config(zc: ZenohConfig, resolve: Callable[[str], Path] | None = None) 
 
 class StatusBus:
     """Publishes status and events; answers run-summary queries. ``enabled`` is False (and
-    every call a no-op) when status is off or its session could not be opened."""
+    every call a no-op) when status is off or its session could not be opened.
+
+    A context manager: ``with StatusBus(...) as bus:`` closes the session (and with it
+    Zenoh's threads, which would otherwise keep the process alive) on every path out.
+    """
 
     def __init__(
         self, cfg: StatusConfig, site: str, robot: str, resolve: Callable[[str], Path] | None = None
@@ -120,7 +124,14 @@ class StatusBus:
         with self._lock:
             self._summary = summary
 
+    def __enter__(self) -> StatusBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
+        """Idempotent: the second call does nothing."""
         s, self._session, self.enabled = self._session, None, False
         if s is not None:
             try:
