@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from app.config import UvdConfig
 from app.perceive import PerceptionResult
+from perception.clouds import object_flags
 from selection.pipeline import CloudIn, Selection, select_cleaning_points
 
 CSV_HEADER = "x,y,z,nx,ny,nz"
@@ -25,13 +26,26 @@ def select(result: PerceptionResult, cfg: UvdConfig) -> tuple[Selection, float]:
     """Cleaning points of a perception result, and the milliseconds it took."""
     f = result.frame
     t0 = time.perf_counter()
+    sc = cfg.selection
+    flags = (
+        object_flags(
+            result.nontarget_cloud,
+            result.target_cloud,
+            result.masks.object_mask,
+            sc.object_min_height_m,
+            sc.buffer,
+        )
+        if sc.buffer_from == "objects"
+        else None
+    )
     sel = select_cleaning_points(
         CloudIn(result.target_cloud.points, result.target_cloud.pixel_index),
         CloudIn(result.nontarget_cloud.points, result.nontarget_cloud.pixel_index),
         (f.height, f.width),
         camera_origin(result),
         f.intrinsics.fx,
-        cfg.selection,
+        sc,
+        flags,
     )
     return sel, (time.perf_counter() - t0) * 1e3
 

@@ -47,3 +47,53 @@ def mask_to_cloud(frame: RgbdFrame, mask: NDArray[np.bool_], cfg: CloudConfig) -
         pts = pts @ t[:3, :3].T + t[:3, 3]
         return Cloud(pts, idx, "base")
     return Cloud(pts, idx, "camera")
+
+
+def object_flags(
+    nontarget: Cloud,
+    target: Cloud,
+    object_mask: NDArray[np.bool_],
+    min_height_m: float,
+    over_m: float,
+) -> NDArray[np.bool_]:
+    """Which non-target points are objects (True) rather than context (False).
+
+    An object point is in ``object_mask`` (a detection: fine-feature or non-target pass), or
+    stands more than ``min_height_m`` above the target's plane (a least-squares plane through
+    the target cloud, its normal turned up: toward +z in the base frame, toward the camera
+    otherwise) and within ``over_m`` of the target's footprint on that plane (an undetected
+    object on the surface, or one hanging over it). The surface's rim at its own height, its
+    sides and the floor below it, and what stands farther than ``over_m`` beyond its edge,
+    are context.
+    """
+    h, w = object_mask.shape
+    flags = np.zeros(len(nontarget), bool)
+    if not len(nontarget):
+        return flags
+    pix = nontarget.pixel_index
+    ok = (pix >= 0) & (pix < h * w)
+    flags[ok] = object_mask.reshape(-1)[pix[ok]]
+    tp = target.points[np.isfinite(target.points).all(axis=1)]
+    if len(tp) < 3:
+        return flags
+    from scipy.spatial import cKDTree
+
+    c = np.median(tp, axis=0)
+    sub = tp[:: max(1, len(tp) // 20000)]
+    _, _, vt = np.linalg.svd(sub - sub.mean(axis=0), full_matrices=False)
+    n = vt[2]
+    up = np.array([0.0, 0.0, 1.0]) if target.frame_name == "base" else -c
+    if n @ up < 0:
+        n = -n
+    c = sub.mean(axis=0)
+    p = nontarget.points
+    height = (p - c) @ n
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    rel_t = sub - c
+    d, _ = cKDTree(np.stack([rel_t @ e1, rel_t @ e2], 1)).query(
+        np.stack([(p - c) @ e1, (p - c) @ e2], 1), distance_upper_bound=over_m
+    )
+    flags |= np.isfinite(p).all(axis=1) & (height > min_height_m) & (d <= over_m)
+    return flags

@@ -55,6 +55,15 @@ class MaskSet:
     fine_kept: tuple[int, ...]
     """Indices into the fine masks given that passed the size rule."""
 
+    @property
+    def object_mask(self) -> BoolMask:
+        """What stands on or over the target by detection: the fine-feature masks kept and
+        the explicit non-target detections. The rest of the non-target mask (the filtered
+        inverse of the target: the surface's own rim, its sides, what lies beyond or below
+        it) is context."""
+        out: BoolMask = self.fine | self.objects
+        return out
+
 
 def _erode(mask: BoolMask, k: int) -> BoolMask:
     if k <= 0:

@@ -23,6 +23,14 @@ class SelectionConfig(Frozen):
     voxel_target_m: float = Field(0.07, gt=0.0, le=1.0)
     voxel_nontarget_m: float = Field(0.01, gt=0.0, le=1.0)
     buffer_m: float | None = Field(None, gt=0.0, le=1.0)
+    #: what the buffer is taken from: 'objects' (what stands on or over the target: the
+    #: fine-feature and non-target detections and anything above the target's plane; the
+    #: surface's own edges, sides and the background are context) or 'nontarget-mask' (every
+    #: point of the non-target mask: the paper's algebra)
+    buffer_from: Literal["objects", "nontarget-mask"] = "objects"
+    #: with ``buffer_from: objects``, a non-target point this far above the target's plane
+    #: (and over the target) is an object though no detection covers it (m)
+    object_min_height_m: float = Field(0.01, gt=0.0, le=0.5)
     normal_radius_m: float = Field(0.035, gt=0.0, le=0.5)
     normal_max_window_px: int = Field(40, ge=2, le=200)
     seed: int = 0

@@ -80,9 +80,22 @@ def select_cleaning_points(
     camera_origin: NDArray[np.float64],
     focal_px: float,
     cfg: SelectionConfig,
+    nontarget_is_object: NDArray[np.bool_] | None = None,
 ) -> Selection:
-    """Algorithm 1 by the fast path (``cfg.sor_method``: 'image' or 'exact')."""
+    """Algorithm 1 by the fast path (``cfg.sor_method``: 'image' or 'exact').
+
+    ``nontarget_is_object`` (one flag per non-target point): with ``cfg.buffer_from``
+    'objects', the buffer (and ``Selection.nontarget_down``) is taken from the flagged points
+    only, the rest being context; None, or 'nontarget-mask', takes it from every point."""
     h, w = shape
+    if cfg.buffer_from == "objects" and nontarget_is_object is not None:
+        flags = np.asarray(nontarget_is_object, bool)
+        if flags.shape != (len(nontarget.points),):
+            raise SelectionError(
+                f"nontarget_is_object must have one flag per non-target point, got "
+                f"{flags.shape} for {len(nontarget.points)} points"
+            )
+        nontarget = CloudIn(nontarget.points[flags], nontarget.pixel_index[flags])
     for name, c in (("target", target), ("nontarget", nontarget)):
         if len(c.pixel_index) and (c.pixel_index.min() < 0 or c.pixel_index.max() >= h * w):
             raise SelectionError(
