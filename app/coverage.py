@@ -422,3 +422,91 @@ def run_coverage(
     out = coverage(surf, objs, poses, dt, lamp, dc.required_mJ_cm2, lamp_on, duration, pd)
     out["free_margin_m"] = margin
     return out
+
+
+def write_coverage(
+    rd: Any, cfg: Any, work: Any, camera: Any, finished: bool
+) -> dict[str, Any] | None:
+    """Write ``coverage.json`` into the run folder ``rd`` (a RunDir) from the run's last plan:
+    over the simulated scene when ``camera`` is the simulated one (``camera.cam.scene``), else
+    over the perceived surface; up to the trajectory time reached when the run did not
+    finish. Never raises: a run's records must not fail on its report (a warning is logged)."""
+    import logging
+
+    log = logging.getLogger(__name__)
+    plan = getattr(work, "plan", None)
+    if plan is None or not len(plan.trajectory.t):
+        return None
+    try:
+        scene = getattr(getattr(camera, "cam", None), "scene", None)
+        perceived = None
+        if scene is None:
+            if work.target_cloud is None:
+                return None
+            keep = work.keep_out if work.keep_out is not None else np.zeros((0, 3))
+            perceived = (np.asarray(work.target_cloud), np.asarray(keep))
+        t_end = None if finished else float(work.t_reached)
+        cov = run_coverage(plan, cfg, scene, perceived, t_end)
+        cov["finished"] = finished
+        rd.write_json("coverage.json", cov)
+        return cov
+    except Exception as e:  # noqa: BLE001  # the report must not end a run; the lamp is off by now
+        log.warning("coverage.json not written: %s", e)
+        return None
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.0f}%"
+
+
+def report_tables(cov: dict[str, Any]) -> list[tuple[list[str], list[list[Any]]]]:
+    """The coverage tables of report.html: (header, rows) each."""
+    over = "the scene's true surface" if cov["source"] == "scene" else "the perceived surface"
+    pl = cov.get("planner") or {}
+    head = [
+        f"free surface (m^2, {over})",
+        "at >= D",
+        "at >= D/2",
+        "objects max (x D)",
+        "lamp on (s)",
+        "lamp on / bound of the area dosed",
+        "execute / lamp on",
+        "plan's covered share (over m^2)",
+    ]
+    row = [
+        cov["free_area_m2"],
+        _pct(cov["dosed_share"]),
+        _pct(cov["half_dosed_share"]),
+        cov["object_max_fraction"],
+        cov["lamp_on_s"],
+        cov["lamp_on_over_bound"],
+        cov["execute_over_lamp_on"],
+        f"{_pct(pl.get('covered_fraction'))} ({pl.get('over_area_m2')})" if pl else "-",
+    ]
+
+    def bands(key: str) -> list[list[Any]]:
+        return [
+            [
+                f"{1000 * b['from_m']:.0f} to "
+                + ("..." if b["to_m"] is None else f"{1000 * b['to_m']:.0f}")
+                + " mm",
+                b["samples"],
+                _pct(b["dosed_share"]),
+                _pct(b["half_dosed_share"]),
+            ]
+            for b in cov[key]
+        ]
+
+    band_head = ["distance", "samples", "at >= D", "at >= D/2"]
+    return [
+        (head, [row]),
+        (["from the objects", *band_head[1:]], bands("by_object_distance")),
+        (["from the edges (> 70 mm from objects)", *band_head[1:]], bands("by_edge_distance")),
+        (
+            ["object", "samples", "max (x D)", "mean (x D)"],
+            [
+                [o["name"], o["samples"], o["max_fraction"], o["mean_fraction"]]
+                for o in cov["objects"]
+            ],
+        ),
+    ]

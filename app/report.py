@@ -220,6 +220,13 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
                 "joints and speeds against their limits (lamp on shaded), lamp path from above",
             )
         )
+    cj = rd.path / "coverage.json"
+    if cj.is_file():  # coverage against the free surface (app/coverage.py)
+        from app.coverage import report_tables
+
+        parts.append("<h2>Coverage of the free surface</h2>")
+        for head, rows in report_tables(json.loads(cj.read_text())):
+            parts.append(_table(rows, head))
     for h in meta.get("history", []):
         parts.append(
             f"<h2>Attempt {h['attempt']}: {html.escape(h['outcome'])} in {h['wall_s']} s</h2>"

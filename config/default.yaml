@@ -67,6 +67,10 @@ selection:                      # the paper's Algorithm 1 (cleaning points) plus
   voxel_target_m: 0.07          # v_t: spacing of cleaning points (half to full lamp diameter)
   voxel_nontarget_m: 0.01       # v_nt
   buffer_m: null                # null = v_t, as in the paper
+  buffer_from: objects          # objects: what stands on or over the target keeps cleaning points away
+                                # (detections, anything above its plane); its rim, sides and the
+                                # background are context | nontarget-mask: the paper's (all of it)
+  object_min_height_m: 0.01     # objects: a non-target point this far above the target's plane (m)
   normal_radius_m: 0.035        # neighbours of a cleaning point for its normal
   normal_max_window_px: 40
   seed: 0
