@@ -524,6 +524,9 @@ def _run(
         rd.write_json("run.json", meta)
         if machine is not None:
             rd.write_json("progress.json", progress_json(machine.work))
+            from app.coverage import write_coverage  # coverage.json (issue 15; never raises)
+
+            write_coverage(rd, cfg, machine.work, camera, state == State.DONE)
         jobs.upsert(
             run_id=rd.run_id,
             config_hash=meta["config_hash"],
