@@ -528,7 +528,12 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
 
 
 def run(
-    what: str | None, as_json: bool, runs: int | None, config: str | None, load: str = "perception"
+    what: str | None,
+    as_json: bool,
+    runs: int | None,
+    config: str | None,
+    load: str = "perception",
+    baseline: bool = False,
 ) -> int:
     if runs is not None and runs < 1:
         raise ConfigError(f"--runs: {runs} is out of range (allowed: >= 1)")
@@ -555,6 +560,16 @@ def run(
         runs = {"selection": 20, "planning": 5}.get(what, 10)
     if runs < 1:
         raise ConfigError(f"--runs: {runs} is out of range (allowed: >= 1)")
+    if what == "coverage":  # one view of each shipped scene (issue 15): app/coverage.py
+        from app.coverage import bench_coverage
+
+        res = bench_coverage(baseline, [config] if config else None)
+        if as_json:
+            return _print_json(res)
+        from app.coverage import print_cases
+
+        print_cases(res)
+        return 0
     if what == "perception":
         res = bench_perception(runs, config)
         if as_json:

@@ -179,7 +179,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app import bench
 
-    return bench.run(args.what, args.json, args.runs, args.config, args.load)
+    return bench.run(args.what, args.json, args.runs, args.config, args.load, args.baseline)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -321,10 +321,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["perception", "selection", "planning", "streaming"],
+        choices=["perception", "selection", "planning", "streaming", "coverage"],
         help="which benchmark (default: every one, one summary table)",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument(
+        "--baseline",
+        action="store_true",
+        help="coverage: the same cases with the rules before issue 15 beside today's",
+    )
     b.add_argument(
         "--runs", type=int, help="runs per case (default: 10 perception, 20 selection, 5 planning)"
     )

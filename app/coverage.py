@@ -26,6 +26,7 @@ the planner:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -137,13 +138,14 @@ def scene_surface(scene: list[Any], free_margin_m: float) -> tuple[Surface, list
         free[keep],
         d_obj[keep],
         d_edge[keep],
-        (GRID_M * s) ** 2,
+        # the top's area (its grid cells) shared by its samples
+        float(top.sum()) * GRID_M**2 / max(1, int(keep.sum())),
         "scene",
     )
     return surf, [_object_samples(o) for o in objects]
 
 
-def _object_samples(o: Any, per_m2: float = 40000.0, cap: int = 4000) -> ObjectSamples:
+def _object_samples(o: Any, per_m2: float = 20000.0, cap: int = 1500) -> ObjectSamples:
     """Points spread over the object's faces by area (seeded: the same each run)."""
     v, t = np.asarray(o.vertices, np.float64), np.asarray(o.triangles, np.int64)
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
@@ -510,3 +512,139 @@ def report_tables(cov: dict[str, Any]) -> list[tuple[list[str], list[list[Any]]]
             ],
         ),
     ]
+
+
+#: today's rules before issue 15, for ``uvd bench coverage --baseline``
+BASELINE = {"selection": {"buffer_from": "nontarget-mask"}}
+
+
+def scene_case(cfg: Any) -> dict[str, Any]:
+    """A dry run's stages in process, one view: the arm's capture configuration, the
+    simulated camera's frame from it, perception, selection and the plan as the run makes
+    them (``app.machine``), and the coverage of the planned trajectory (what EXECUTE
+    streams) over the scene's true surface."""
+    import time
+
+    from app.machine import surface_samples
+    from app.perceive import build_stack, perceive
+    from app.select_stage import select
+    from drivers.sim_camera import SimulatedCamera, d435_intrinsics, hospital_table_scene
+    from planning.capture import capture_configuration
+    from planning.planner import build_arm, build_world, plan
+
+    sc, pc, c = cfg.sim.scene, cfg.planning, cfg.run.capture
+    scene = hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects)
+    arm = build_arm(pc)
+    q = capture_configuration(
+        arm, build_world(arm, pc, None), c.look_from_m, c.look_at_m, np.asarray(pc.home_q)
+    )
+    cam = SimulatedCamera(
+        scene=scene,
+        intrinsics=d435_intrinsics(cfg.camera.width, cfg.camera.height),
+        noise=cfg.sim.camera_noise,
+        seed=cfg.sim.seed,
+    )
+    cam.T_base_camera = arm.pose(q, "camera")
+    res = perceive(cam.capture(), cfg.run.prompt, build_stack(cfg), cfg)
+    sel, _ = select(res, cfg)
+    keep = np.asarray(sel.nontarget_down)
+    surf = (
+        surface_samples(res.target_cloud.points, sel.points, sel.normals, pc.dose.sample_spacing_m)
+        if len(sel.points) and pc.dose.enabled
+        else None
+    )
+    t0 = time.perf_counter()
+    p = plan(
+        np.asarray(sel.points),
+        np.asarray(sel.normals),
+        pc,
+        cloud=np.vstack([res.target_cloud.points, res.nontarget_cloud.points]),
+        arm=arm,
+        start_q=q,
+        keep_out=keep,
+        keep_out_m=cfg.selection.buffer,
+        surface=surf,
+        nontarget_samples=keep,
+    )
+    plan_ms = (time.perf_counter() - t0) * 1e3
+    cov = run_coverage(p, cfg, scene)
+    cov.update(
+        cleaning_points=len(sel.points),
+        unreachable=len(p.unreachable),
+        plan_ms=round(plan_ms, 1),
+    )
+    return cov
+
+
+def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str, Any]:
+    """``uvd bench coverage``: the shipped scenes (config/kiosk.yaml, config/mobile.yaml), one
+    view each, with today's rules and, with ``baseline``, the rules before issue 15."""
+    from app.config import PROJECT_HOME, load_config
+
+    paths = configs or [
+        str(PROJECT_HOME / "config" / "kiosk.yaml"),
+        str(PROJECT_HOME / "config" / "mobile.yaml"),
+    ]
+    cases = []
+    for path in paths:
+        base = load_config(path)
+        variants = [("current", base)]
+        if baseline:
+            upd = {k: getattr(base, k).model_copy(update=v) for k, v in BASELINE.items()}
+            variants.append(("baseline", base.model_copy(update=upd)))
+        for rules, cfg in variants:
+            cov = scene_case(cfg)
+            cases.append(
+                {
+                    "scene": Path(path).stem,
+                    "rules": rules,
+                    "views": 1,
+                    "free_area_m2": cov["free_area_m2"],
+                    "dosed_share": cov["dosed_share"],
+                    "half_dosed_share": cov["half_dosed_share"],
+                    "object_max_fraction": cov["object_max_fraction"],
+                    "lamp_on_over_bound": cov["lamp_on_over_bound"],
+                    "lamp_on_s": cov["lamp_on_s"],
+                    "execute_over_lamp_on": cov["execute_over_lamp_on"],
+                    "plan_ms": cov["plan_ms"],
+                    "planner_covered_fraction": (cov.get("planner") or {}).get("covered_fraction"),
+                    "planner_area_m2": (cov.get("planner") or {}).get("over_area_m2"),
+                    "by_object_distance": cov["by_object_distance"],
+                    "by_edge_distance": cov["by_edge_distance"],
+                }
+            )
+    return {"cases": cases}
+
+
+def print_cases(res: dict[str, Any]) -> None:
+    """``uvd bench coverage``'s table: a case a row."""
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="coverage of the free surface (the scene's true geometry), one view each")
+    cols = [
+        ("scene", "scene"),
+        ("rules", "rules"),
+        ("free_area_m2", "free m^2"),
+        ("dosed_share", ">= D"),
+        ("half_dosed_share", ">= D/2"),
+        ("object_max_fraction", "objects max x D"),
+        ("lamp_on_s", "lamp on s"),
+        ("lamp_on_over_bound", "lamp on / bound"),
+        ("execute_over_lamp_on", "execute / lamp on"),
+        ("plan_ms", "plan ms"),
+        ("planner_covered_fraction", "plan's share"),
+        ("planner_area_m2", "over m^2"),
+    ]
+    for _, head in cols:
+        t.add_column(head, justify="left" if head in ("scene", "rules") else "right")
+    for c in res["cases"]:
+        t.add_row(
+            *(
+                _pct(c[k])
+                if k.endswith(("share", "fraction")) and k != "object_max_fraction"
+                else str(c[k])
+                for k, _ in cols
+            )
+        )
+    Console(width=160).print(t)

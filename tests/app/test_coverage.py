@@ -1,0 +1,99 @@
+"""app/coverage.py: the independent dose model against the planner's compiled one, and the
+true free surface of a simulated scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.coverage import coverage, disc_dose, scene_surface
+from planning.dose import LampModel, dose_map_compiled
+
+pytestmark = pytest.mark.fast
+
+LAMP = LampModel.from_reference(0.125, 4.0, 0.038)
+
+
+def _down(x: float, y: float, h: float = 0.038) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = np.diag([1.0, -1.0, -1.0])  # z down onto the plane z = 0
+    t[:3, 3] = (x, y, h)
+    return t
+
+
+def test_disc_model_agrees_with_the_closed_form_on_a_parallel_plane() -> None:
+    rho = np.array([0.0, 0.01, 0.03, 0.06, 0.0625, 0.07, 0.09, 0.12, 0.15, 0.2, 0.29])
+    pts = np.stack([rho, np.zeros_like(rho), np.zeros_like(rho)], axis=1)
+    n = np.tile([0.0, 0.0, 1.0], (len(rho), 1))
+    got = disc_dose(pts, n, _down(0.0, 0.0)[None], LAMP.radius_m, LAMP.radiance, 1.0)
+    want = LAMP.parallel(0.038, rho)
+    assert np.allclose(got, want, rtol=0.01)
+    # past the cut-off nothing
+    far = disc_dose(
+        np.array([[0.35, 0.0, 0.0]]), n[:1], _down(0, 0)[None], LAMP.radius_m, LAMP.radiance, 1
+    )
+    assert far[0] == 0.0
+
+
+def test_disc_model_agrees_with_the_planners_compiled_map_over_a_sweep() -> None:
+    # a stroke of poses along x, slightly tilted, over a patch of points with tilted normals
+    rng = np.random.default_rng(0)
+    poses = []
+    for x in np.linspace(0.0, 0.3, 40):
+        t = _down(x, 0.02 * np.sin(8 * x))
+        a = 0.05 * np.sin(5 * x)
+        c, s = np.cos(a), np.sin(a)
+        t[:3, :3] = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ t[:3, :3]
+        poses.append(t)
+    P = np.array(poses)
+    pts = np.column_stack(
+        [rng.uniform(-0.05, 0.35, 300), rng.uniform(-0.12, 0.12, 300), np.zeros(300)]
+    )
+    tilt = rng.normal(0, 0.05, (300, 2))
+    n = np.column_stack([tilt, np.ones(300)])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ours = disc_dose(pts, n, P, LAMP.radius_m, LAMP.radiance, 0.04)
+    planner = dose_map_compiled(LAMP, P, 0.04, pts, n)
+    big = planner > 0.05 * planner.max()
+    assert np.allclose(ours[big], planner[big], rtol=0.02)
+    assert abs(ours.sum() / planner.sum() - 1) < 0.01
+
+
+@pytest.fixture(scope="module")
+def tray():  # noqa: ANN201  # (drivers' SceneObject list)
+    from drivers.sim_camera import hospital_table_scene
+
+    return hospital_table_scene((0.78, 0.0), 0.0, (0.45, 0.55), True)
+
+
+def test_scene_surface_is_the_top_minus_the_objects_footprint(tray) -> None:  # noqa: ANN001
+    surf, objs = scene_surface(tray, 0.01)
+    top = len(surf.points) * surf.area_m2
+    assert top == pytest.approx(0.45 * 0.55, rel=0.03)
+    free = float(surf.free.sum()) * surf.area_m2
+    assert 0.75 * top < free < top  # three objects and 10 mm around each come off
+    assert [o.name for o in objs] == ["ear thermometer", "mobile phone", "eyeglasses"]
+    # the free samples are at least the margin from every object's footprint; the edge
+    # distance of a sample at the tray's border is under a sample spacing
+    assert (surf.d_object_m[surf.free] > 0.01).all()
+    border = np.abs(surf.points[:, 0] - 0.78) > 0.45 / 2 - 0.006
+    assert (surf.d_edge_m[border] <= 0.01).all()
+    assert np.allclose(surf.points[:, 2], 0.0, atol=1e-6)
+    m2 = scene_surface(tray, 0.05)[0]
+    assert m2.free.sum() < surf.free.sum()
+
+
+def test_coverage_of_a_uniform_field_and_the_bound(tray) -> None:  # noqa: ANN001
+    surf, objs = scene_surface(tray, 0.01)
+    # a lamp held over the middle of the tray long enough to dose the spot under it
+    t = _down(0.78, 0.0)
+    seconds = 10.0 / LAMP.on_axis(0.038).item() * 1.05
+    cov = coverage(surf, objs, t[None], seconds, LAMP, 10.0, seconds, 2 * seconds)
+    assert 0 < cov["dosed_share"] < 0.2
+    assert cov["execute_over_lamp_on"] == pytest.approx(2.0)
+    # lamp on over the bound of the area dosed: D A / P
+    bound = 10.0 * cov["dosed_area_m2"] / LAMP.power_on_plane
+    # (dosed_area_m2 is rounded to 0.1 dm^2: a few percent of this small spot)
+    assert cov["lamp_on_over_bound"] == pytest.approx(seconds / bound, rel=0.05)
+    assert {o["name"] for o in cov["objects"]} == {"ear thermometer", "mobile phone", "eyeglasses"}
+    assert all(0 <= o["mean_fraction"] <= o["max_fraction"] for o in cov["objects"])
