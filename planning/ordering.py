@@ -7,10 +7,11 @@ free rotation about the lamp's axis, the arm configuration) that are made only a
 order is fixed. The path is open: it starts at the pose nearest ``start`` (the arm's
 position before the first stroke) and ends wherever is cheapest.
 
-The TSP heuristic is uvd's own (nearest neighbour, then 2-opt and Or-opt to a local
-optimum), vectorised with numpy over all move pairs at once: it needs no compiled solver and
-is measured against a near-optimal reference (OR-Tools' guided local search) in the tests
-and in ``uvd bench planning``.
+The TSP heuristic is uvd's own and scales to thousands of poses: a greedy-edge construction
+over k-d tree neighbours (O(n log n)), 2-opt and Or-opt over neighbour lists with don't-look
+bits, then iterated local search (random double bridges) under a work budget; the loops are
+compiled (:mod:`planning.tsp_kernel`). It is measured against a near-optimal reference
+(OR-Tools' guided local search) in the tests and in ``uvd bench planning``.
 """
 
 from __future__ import annotations
@@ -57,114 +58,54 @@ def zigzag(
     return out
 
 
-def _nearest_neighbour(d: NDArray[np.float64], first: int) -> NDArray[np.int64]:
-    n = len(d)
-    seen = np.zeros(n, bool)
-    order = np.empty(n, np.int64)
-    cur = first
-    for k in range(n):
-        order[k] = cur
-        seen[cur] = True
-        if k < n - 1:
-            row = np.where(seen, np.inf, d[cur])
-            cur = int(np.argmin(row))
-    return order
+#: Neighbours per node that moves look at (the k-d tree's k).
+NEIGHBOURS = 10
+#: Iterated local search: double-bridge kicks per run, within this many nodes of each other.
+KICK_SPAN = 50
 
 
-def _two_opt(
-    d: NDArray[np.float64], order: NDArray[np.int64], max_rounds: int
-) -> NDArray[np.int64]:
-    """Best-improvement 2-opt on an open path whose first node stays first."""
-    n = len(order)
-    for _ in range(max_rounds):
-        p = d[np.ix_(order, order)]
-        # reverse order[i+1 .. j], 0 <= i < j <= n-1: edges (i,i+1),(j,j+1) -> (i,j),(i+1,j+1)
-        i = np.arange(n - 1)
-        nxt = np.append(p[i, i + 1], 0.0)  # length of edge k -> k+1 (0 past the end)
-        gain = p[:-1, :] - nxt[:-1, None]  # d(i, j) - d(i, i+1), shape (n-1, n)
-        tail = np.zeros((n - 1, n))
-        tail[:, :-1] = p[1:, 1:] - nxt[None, :-1]  # d(i+1, j+1) - d(j, j+1)
-        delta = gain + tail
-        delta[np.tril_indices(n - 1, 0, n)] = 0.0  # only j > i
-        k = int(np.argmin(delta))
-        bi, bj = divmod(k, n)
-        if delta[bi, bj] > -1e-12:
-            break
-        order[bi + 1 : bj + 1] = order[bi + 1 : bj + 1][::-1].copy()
-    return order
-
-
-def _or_opt(d: NDArray[np.float64], order: NDArray[np.int64], max_rounds: int) -> NDArray[np.int64]:
-    """Move a run of 1 to 3 nodes (either way round) between two others, best first."""
-    n = len(order)
-    for _ in range(max_rounds):
-        best = (0.0, -1, -1, -1, False)
-        p = d[np.ix_(order, order)]
-        for seg in (1, 2, 3):
-            if n < seg + 2:
-                break
-            s = np.arange(1, n - seg + 1)  # the run order[s : s+seg]; the first node stays
-            e = s + seg - 1
-            prev = s - 1
-            nxt = e + 1  # may be n (run at the end)
-            has_next = nxt < n
-            nxt_c = np.minimum(nxt, n - 1)
-            removed = (
-                p[prev, s]
-                + np.where(has_next, p[e, nxt_c], 0.0)
-                - np.where(has_next, p[prev, nxt_c], 0.0)
-            )
-            # insert between t and t+1 (t+1 may be n: append at the end)
-            t = np.arange(n)
-            tn = np.minimum(t + 1, n - 1)
-            t_has = (t + 1) < n
-            old = np.where(t_has, p[t, tn], 0.0)  # (n,)
-            fwd = (
-                p[t[None, :], s[:, None]]
-                + np.where(t_has[None, :], p[e[:, None], tn[None, :]], 0.0)
-                - old[None, :]
-            )
-            rev = (
-                p[t[None, :], e[:, None]]
-                + np.where(t_has[None, :], p[s[:, None], tn[None, :]], 0.0)
-                - old[None, :]
-            )
-            bad = (t[None, :] >= prev[:, None]) & (
-                t[None, :] <= e[:, None]
-            )  # inside or next to the run
-            fwd[bad] = np.inf
-            rev[bad] = np.inf
-            for arr, flip in ((fwd, False), (rev, True)):
-                delta = arr - removed[:, None]
-                k = int(np.argmin(delta))
-                a, b = divmod(k, n)
-                if delta[a, b] < best[0] - 1e-12:
-                    best = (float(delta[a, b]), int(s[a]), seg, int(t[b]), flip)
-        if best[1] < 0:
-            break
-        _, s0, seg, t0, flip = best
-        run = order[s0 : s0 + seg].copy()
-        if flip:
-            run = run[::-1]
-        rest = np.concatenate([order[:s0], order[s0 + seg :]])
-        pos = t0 + 1 if t0 < s0 else t0 + 1 - seg
-        order = np.concatenate([rest[:pos], run, rest[pos:]])
-    return order
+def kicks_for(n: int) -> int:
+    """The search budget: random kicks (each a local search from 8 nodes). Counted in work,
+    not seconds, so a plan is the same on a quiet machine and a loaded one (planning has no
+    clocks): about 3,000 kicks at 200 points, fewer per node for larger paths, so that the
+    whole search stays about linear in n (measured in docs/benchmarks.md)."""
+    return int(min(20 * n, 3000 + n))
 
 
 def tsp(
-    points: NDArray[np.float64], start: NDArray[np.float64] | None = None, max_rounds: int = 10_000
+    points: NDArray[np.float64],
+    start: NDArray[np.float64] | None = None,
+    kicks: int | None = None,
+    seed: int = 0,
 ) -> NDArray[np.int64]:
-    """An open travelling-salesman path over ``points`` from the one nearest ``start``."""
-    n = len(points)
+    """An open travelling-salesman path over ``points`` from the one nearest ``start``.
+
+    O(n log n) construction (greedy edge matching over the ``NEIGHBOURS`` nearest
+    neighbours from a k-d tree), then 2-opt and Or-opt with neighbour lists and don't-look
+    bits, then iterated local search (``kicks`` double bridges, default :func:`kicks_for`).
+    Deterministic for a given ``seed``. Memory O(n k)."""
+    from scipy.spatial import cKDTree
+
+    from planning.tsp_kernel import greedy_path, local_search, perturbed_search
+
+    pts = np.ascontiguousarray(points, np.float64)
+    n = len(pts)
     if n <= 2:
         return np.arange(n, dtype=np.int64)
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
-    first = 0 if start is None else int(np.argmin(np.linalg.norm(points - start, axis=1)))
-    order = _nearest_neighbour(d, first)
-    while True:
-        before = path_length(points, order)
-        order = _two_opt(d, order, max_rounds)
-        order = _or_opt(d, order, max_rounds)
-        if path_length(points, order) > before - 1e-9:
-            return order
+    first = 0 if start is None else int(np.argmin(np.linalg.norm(pts - start, axis=1)))
+    k = min(NEIGHBOURS, n - 1)
+    tree = cKDTree(pts)
+    dist, idx = tree.query(pts, k=k + 1)
+    nbr = np.ascontiguousarray(idx[:, 1:], np.int64)
+    a = np.repeat(np.arange(n, dtype=np.int64), k)
+    b = nbr.ravel()
+    keep = a < b
+    d = dist[:, 1:].ravel()[keep]
+    a, b = a[keep], b[keep]
+    srt = np.argsort(d, kind="stable")
+    order = greedy_path(pts, a[srt], b[srt], first)
+    local_search(pts, nbr, order, np.arange(n, dtype=np.int64), 100 * n)
+    budget = kicks_for(n) if kicks is None else int(kicks)
+    if budget > 0 and n >= 8:
+        order = perturbed_search(pts, nbr, order, budget, KICK_SPAN, seed, 100 * n)
+    return np.asarray(order, np.int64)

@@ -47,3 +47,37 @@ def test_tsp_small_and_grid() -> None:
     assert tsp(np.ones((1, 3))).tolist() == [0]
     p = grid(6, 4)
     assert path_length(p, tsp(p)) == pytest.approx(23 * 0.07, rel=1e-6)  # optimal on a grid
+
+
+def test_tsp_is_deterministic_and_handles_duplicates() -> None:
+    rng = np.random.default_rng(4)
+    p = rng.uniform(0, 1, (300, 3))
+    assert tsp(p, start=np.zeros(3)).tolist() == tsp(p, start=np.zeros(3)).tolist()
+    same = np.zeros((40, 3))
+    assert sorted(tsp(same).tolist()) == list(range(40))
+    line = np.stack([np.linspace(0, 1, 50)[::-1], np.zeros(50), np.zeros(50)], axis=1)
+    assert path_length(line, tsp(line, start=np.zeros(3))) == pytest.approx(1.0)
+
+
+@pytest.mark.timing  # measures time
+def test_tsp_scales_to_5000_points() -> None:
+    import time
+
+    tsp(np.random.default_rng(0).uniform(0, 1, (100, 3)))  # compiled kernels loaded
+    p = np.random.default_rng(1).uniform(0, 1, (5000, 3)) * [1.2, 0.6, 0.02]
+    t0 = time.perf_counter()
+    o = tsp(p, start=np.zeros(3))
+    dt = time.perf_counter() - t0
+    assert sorted(o.tolist()) == list(range(5000))
+    assert dt < 3.0  # measured 0.3 s on the 2-core VM, loaded; the old O(n^2) 2-opt: > 590 s
+
+    # as good at 5,000 as at 200 points (where it is within 3% of OR-Tools, the test above):
+    # its ratio to a lower bound (every node's two nearest neighbours, halved) within 2%
+    def over_bound(q: np.ndarray, order: np.ndarray) -> float:
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(q).query(q, k=3)
+        return path_length(q, order) / float((d[:, 1] + d[:, 2]).sum() / 2)
+
+    small = np.random.default_rng(1).uniform(0, 1, (200, 3)) * [1.2, 0.6, 0.02]
+    assert over_bound(p, o) < 1.02 * over_bound(small, tsp(small, start=np.zeros(3)))

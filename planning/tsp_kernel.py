@@ -1,0 +1,305 @@
+"""The compiled loops of the open-path TSP heuristic (numba), used by :mod:`planning.ordering`.
+
+An open path is an array ``order`` (node ids; ``order[0]`` is fixed: the start) with
+``pos[order[k]] == k``. Every move looks only at the ``k`` nearest neighbours of a node
+(``nbr``, from a k-d tree), so one pass costs O(n k) evaluations; a move's array update
+costs the length of the segment it shifts or reverses.
+
+- :func:`greedy_path`: greedy edge matching over the neighbour edges (shortest first, no
+  node of degree 3, no cycle, the start an end), the fragments joined end to nearest end.
+- :func:`local_search`: 2-opt and Or-opt (runs of 1 to 3 nodes, either way round) with
+  don't-look bits, to a local optimum.
+- :func:`perturbed_search`: iterated local search: a random double bridge on a stretch of
+  the path, local search from its ends, kept if shorter; ``kicks`` times (seeded).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvd.jit import njit  # (first: numba's cache folder and threading layer)
+
+EPS = 1e-10
+
+
+@njit(cache=True, nogil=True)
+def _dist(p: NDArray[np.float64], a: int, b: int) -> float:
+    dx, dy, dz = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1], p[a, 2] - p[b, 2]
+    return float(np.sqrt(dx * dx + dy * dy + dz * dz))
+
+
+@njit(cache=True, nogil=True)
+def _find(parent: NDArray[np.int64], a: int) -> int:
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True, nogil=True)
+def greedy_path(
+    p: NDArray[np.float64],
+    edges_a: NDArray[np.int64],
+    edges_b: NDArray[np.int64],
+    first: int,
+) -> NDArray[np.int64]:
+    """An open path through every node from ``first``: the candidate edges (sorted shortest
+    first) taken greedily, then the fragments joined, each from the current end to the
+    nearest free fragment end."""
+    n = p.shape[0]
+    deg = np.zeros(n, np.int64)
+    parent = np.arange(n)
+    link = -np.ones((n, 2), np.int64)
+    for e in range(edges_a.shape[0]):
+        a, b = edges_a[e], edges_b[e]
+        lim_a = 1 if a == first else 2
+        lim_b = 1 if b == first else 2
+        if deg[a] >= lim_a or deg[b] >= lim_b:
+            continue
+        ra, rb = _find(parent, a), _find(parent, b)
+        if ra == rb:
+            continue
+        parent[ra] = rb
+        link[a, deg[a]] = b
+        link[b, deg[b]] = a
+        deg[a] += 1
+        deg[b] += 1
+    order = np.empty(n, np.int64)
+    used = np.zeros(n, np.bool_)
+    k = 0
+    cur = first
+    while True:
+        # walk the fragment from cur to its other end
+        prev = -1
+        while True:
+            order[k] = cur
+            used[cur] = True
+            k += 1
+            nxt = -1
+            for s in range(2):
+                c = link[cur, s]
+                if c >= 0 and c != prev and not used[c]:
+                    nxt = c
+                    break
+            if nxt < 0:
+                break
+            prev, cur = cur, nxt
+        if k == n:
+            break
+        # the nearest free fragment end (a node of degree < 2 not used yet)
+        best, bd = -1, np.inf
+        for c in range(n):
+            if not used[c] and deg[c] < 2:
+                d = _dist(p, cur, c)
+                if d < bd:
+                    bd, best = d, c
+        cur = best
+    return order
+
+
+@njit(cache=True, nogil=True)
+def _reverse(order: NDArray[np.int64], pos: NDArray[np.int64], lo: int, hi: int) -> None:
+    while lo < hi:
+        a, b = order[lo], order[hi]
+        order[lo], order[hi] = b, a
+        pos[b], pos[a] = lo, hi
+        lo += 1
+        hi -= 1
+
+
+@njit(cache=True, nogil=True)
+def _move_run(
+    order: NDArray[np.int64], pos: NDArray[np.int64], i: int, seg: int, j: int, flip: bool
+) -> None:
+    """Move order[i : i+seg] to just after position j (outside the run), reversed if flip."""
+    run = order[i : i + seg].copy()
+    if flip:
+        run = run[::-1].copy()
+    if j > i:  # shift order[i+seg .. j] left by seg
+        for k in range(i + seg, j + 1):
+            order[k - seg] = order[k]
+        start = j - seg + 1
+    else:  # shift order[j+1 .. i-1] right by seg
+        for k in range(i - 1, j, -1):
+            order[k + seg] = order[k]
+        start = j + 1
+    for k in range(seg):
+        order[start + k] = run[k]
+    lo, hi = min(i, start), max(i + seg - 1, j)
+    for k in range(lo, hi + 1):
+        pos[order[k]] = k
+
+
+@njit(cache=True, nogil=True)
+def _improve_node(
+    p: NDArray[np.float64],
+    nbr: NDArray[np.int64],
+    order: NDArray[np.int64],
+    pos: NDArray[np.int64],
+    a: int,
+) -> int:
+    """One improving 2-opt or Or-opt move touching node ``a``; returns the nodes whose
+    don't-look bits to clear (-1 if none was found). 0 on success is encoded as a node."""
+    n = order.shape[0]
+    i = pos[a]
+    # 2-opt, successor side: edges (a, a+), (c, c+) -> (a, c), (a+, c+)
+    for t in range(nbr.shape[1]):
+        c = nbr[a, t]
+        j = pos[c]
+        lo, hi = (i, j) if i < j else (j, i)
+        if hi - lo < 2:
+            continue
+        x, y = order[lo], order[hi]
+        xs = order[lo + 1]
+        if hi == n - 1:
+            gain = _dist(p, x, xs) - _dist(p, x, y)
+        else:
+            ys = order[hi + 1]
+            gain = _dist(p, x, xs) + _dist(p, y, ys) - _dist(p, x, y) - _dist(p, xs, ys)
+        if gain > EPS:
+            _reverse(order, pos, lo + 1, hi)
+            return int(x)
+        # predecessor side: edges (x-, x), (y-, y) -> (x-, y-), (x, y)
+        if lo >= 1:
+            xp, yp = order[lo - 1], order[hi - 1]
+            gain = _dist(p, xp, x) + _dist(p, yp, y) - _dist(p, xp, yp) - _dist(p, x, y)
+            if gain > EPS:
+                _reverse(order, pos, lo, hi - 1)
+                return int(x)
+    # Or-opt: a run of 1 to 3 nodes starting or ending at a, next to a neighbour of a
+    for seg in range(1, 4):
+        for side in range(2):
+            s = i if side == 0 else i - seg + 1
+            if s < 1 or s + seg > n:
+                continue
+            f, last = order[s], order[s + seg - 1]
+            pv = order[s - 1]
+            if s + seg < n:
+                nx = order[s + seg]
+                removed = _dist(p, pv, f) + _dist(p, last, nx) - _dist(p, pv, nx)
+            else:
+                removed = _dist(p, pv, f)
+            for t in range(nbr.shape[1]):
+                c = nbr[a, t]
+                jc = pos[c]
+                for j in (jc - 1, jc):  # insert between order[j] and order[j + 1]
+                    if j < 0 or (j >= s - 1 and j <= s + seg - 1):
+                        continue
+                    u = order[j]
+                    if j + 1 < n:
+                        v = order[j + 1]
+                        old = _dist(p, u, v)
+                        fwd = _dist(p, u, f) + _dist(p, last, v) - old
+                        rev = _dist(p, u, last) + _dist(p, f, v) - old
+                    else:
+                        fwd = _dist(p, u, f)
+                        rev = _dist(p, u, last)
+                    if removed - fwd > EPS:
+                        _move_run(order, pos, s, seg, j, False)
+                        return int(u)
+                    if removed - rev > EPS:
+                        _move_run(order, pos, s, seg, j, True)
+                        return int(u)
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def local_search(
+    p: NDArray[np.float64],
+    nbr: NDArray[np.int64],
+    order: NDArray[np.int64],
+    active: NDArray[np.int64],
+    max_moves: int,
+) -> int:
+    """2-opt and Or-opt from the ``active`` nodes (don't-look bits), in place, until no move
+    improves or ``max_moves`` were made; returns the number of moves."""
+    n = order.shape[0]
+    pos = np.empty(n, np.int64)
+    for k in range(n):
+        pos[order[k]] = k
+    queued = np.zeros(n, np.bool_)
+    queue = np.empty(4 * n + active.shape[0] + 16, np.int64)
+    head, tail = 0, 0
+    cap = queue.shape[0]
+    for x in active:
+        if not queued[x]:
+            queued[x] = True
+            queue[tail % cap] = x
+            tail += 1
+    moves = 0
+    while head < tail and moves < max_moves:
+        a = queue[head % cap]
+        head += 1
+        queued[a] = False
+        hit = _improve_node(p, nbr, order, pos, a)
+        if hit < 0:
+            continue
+        moves += 1
+        # the nodes next to the changed edges look again
+        for x in (a, hit):
+            k = pos[x]
+            for m in (k - 1, k, k + 1):
+                if 0 <= m < n and not queued[order[m]] and tail - head < cap:
+                    queued[order[m]] = True
+                    queue[tail % cap] = order[m]
+                    tail += 1
+    return moves
+
+
+@njit(cache=True, nogil=True)
+def _length(p: NDArray[np.float64], order: NDArray[np.int64]) -> float:
+    s = 0.0
+    for k in range(order.shape[0] - 1):
+        s += _dist(p, order[k], order[k + 1])
+    return s
+
+
+@njit(cache=True, nogil=True)
+def perturbed_search(
+    p: NDArray[np.float64],
+    nbr: NDArray[np.int64],
+    order: NDArray[np.int64],
+    kicks: int,
+    span: int,
+    seed: int,
+    max_moves: int,
+) -> NDArray[np.int64]:
+    """Iterated local search: ``kicks`` random double bridges, each within ``span`` nodes,
+    followed by local search from the changed ends; a kick is kept when the path is
+    shorter."""
+    n = order.shape[0]
+    np.random.seed(seed)
+    best = order.copy()
+    best_len = _length(p, best)
+    cand = best.copy()
+    active = np.empty(8, np.int64)
+    for _ in range(kicks):
+        if n < 8:
+            break
+        w = min(span, n - 1)
+        a0 = 1 + np.random.randint(0, n - w) if n - w > 0 else 1
+        c1 = np.random.randint(0, w)
+        c2 = np.random.randint(0, w)
+        c3 = np.random.randint(0, w)
+        i, j, k = a0 + min(c1, c2, c3), 0, a0 + max(c1, c2, c3)
+        j = a0 + c1 + c2 + c3 - min(c1, c2, c3) - max(c1, c2, c3)
+        if not (1 <= i < j < k < n):
+            continue
+        cand[:] = best
+        # A B C D -> A C B D, with B = [i, j), C = [j, k)
+        seg_b = best[i:j].copy()
+        seg_c = best[j:k].copy()
+        cand[i : i + (k - j)] = seg_c
+        cand[i + (k - j) : k] = seg_b
+        active[0], active[1], active[2], active[3] = cand[i - 1], cand[i], cand[k - 1], cand[k - 1]
+        active[4] = cand[i + (k - j) - 1]
+        active[5] = cand[i + (k - j)]
+        active[6] = cand[k] if k < n else cand[k - 1]
+        active[7] = cand[j - 1]
+        local_search(p, nbr, cand, active, max_moves)
+        ln = _length(p, cand)
+        if ln < best_len - EPS:
+            best_len = ln
+            best[:] = cand
+    return best
