@@ -20,7 +20,13 @@ def read_points_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64
     """Points and unit normals from a CSV with header ``x,y,z,nx,ny,nz`` (metres, base frame)."""
     if not path.is_file():
         raise ConfigError(f"{path}: no such points file (a CSV with header x,y,z,nx,ny,nz)")
-    lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file; expected a CSV x,y,z,nx,ny,nz") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     if not lines:
         raise ConfigError(f"{path}: empty; expected the header x,y,z,nx,ny,nz")
     header = [h.strip() for h in lines[0].split(",")]
@@ -113,8 +119,11 @@ def plan_json(p: Plan, cfg: UvdConfig, points: NDArray[np.float64]) -> dict[str,
     }
 
 
-def dose_line(p: Plan) -> str:
+def dose_line(p: Plan, enabled: bool = True) -> str:
+    """The dose in one line; says why there is none (off in the config, or nothing planned)."""
     if p.dose is None:
+        if enabled:
+            return "dose: not computed (no waypoint was planned)"
         return "dose: off (planning.dose.enabled is false)"
     d = p.dose.summary()
     nt_share = 100 * d["nontarget_max_mJ_cm2"] / d["required_mJ_cm2"]
@@ -275,17 +284,23 @@ def run_plan(
         surface = surface_samples(
             np.load(frame_dir / "target_points.npy"), pts, nrm, pc.dose.sample_spacing_m
         )
-    result = plan(
-        pts,
-        nrm,
-        pc,
-        cloud=cloud,
-        keep_out=keep_out,
-        keep_out_m=cfg.selection.buffer,
-        surface=surface,
-    )
-    out = OutputDir(out_dir)
+    out = OutputDir(out_dir)  # an unwritable --out is found before the planning
     try:
+        result = plan(
+            pts,
+            nrm,
+            pc,
+            cloud=cloud,
+            keep_out=keep_out,
+            keep_out_m=cfg.selection.buffer,
+            surface=surface,
+        )
+        if not result.waypoints:
+            why = result.unreachable[0][1] if result.unreachable else "no pose found"
+            raise ConfigError(
+                f"{points_csv}: none of the {len(pts)} points is reachable (first: {why}); "
+                "nothing written"
+            )
         out.path("trajectory.csv").write_text(trajectory_csv(result))
         out.write_json("plan.json", plan_json(result, cfg, pts))
         plan_png(result, out.path("plan.png"), pts)
@@ -302,7 +317,7 @@ def run_plan(
             f"{result.trajectory.lamp.sum() / pc.sample_hz:.1f} s; "
             f"planned in {sum(result.timings_ms.values()):.0f} ms"
         )
-        print(dose_line(result))
+        print(dose_line(result, cfg.planning.dose.enabled))
         print(f"plan: {out_dir / 'plan.json'}")
     return 0
 
