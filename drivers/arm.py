@@ -1,4 +1,4 @@
-"""The arm over ur_rtde: state, moveJ for home moves, and 500 Hz trajectory streaming.
+"""The arm over ur_rtde: state, preflight, and 500 Hz trajectory streaming.
 
 The same class drives a real UR10e and the controller simulator (``uvd sim-robot``): only
 the address changes. Streaming runs in a dedicated process that owns its own RTDE
@@ -8,14 +8,36 @@ schedule in the same cycle. A watchdog in that loop stops on: protective or emer
 a lost connection, an opened interlock (a digital input), or a stream underrun (a cycle that
 could not be served in time): servoStop, lamp off, and a :class:`StreamFault` to the caller
 with the trajectory time reached, so a run can resume from there.
+
+Every cycle the loop also checks what it is told by the controller against what it
+commands (see :class:`StreamChecks`):
+
+- the lamp gate: the lamp goes on only when the schedule says on and the lamp pose computed
+  from the *measured* q passes the planner's lamp-on rule (:mod:`uvd.lamp_rule`);
+- tracking: the measured q must lie within ``track_tol_rad`` (every joint) of the commanded
+  path over the last ``track_window_s`` (the servo lag: servoJ follows its target through a
+  first-order lag of tau = lookahead / 3 * 300 / gain, 33 ms at 0.1 s and 300, so the arm is
+  on the path about tau behind; the window is 3 tau plus the stale-state allowance, so a
+  controller that pauses up to ``stale_s`` is not a tracking fault); past it: FAULT
+  ``tracking``;
+- speed scaling: the controller's slider times its runtime scaling below 0.999: FAULT
+  ``speed-scaling`` (the trajectory's timing, and with it the dose, would not hold);
+- lamp read-back: the digital output bit must equal the command (one cycle of latency is
+  allowed); two cycles more of mismatch: FAULT ``lamp-mismatch``;
+- before the first command: every joint within ``start_tol_rad`` (5 mrad) of the first
+  sample, or FAULT ``start-pose`` with nothing moved.
+
+The fault path switches the lamp off first, then tells the caller, then stops servo and
+script, each step in its own ``try``.
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,6 +45,7 @@ from numpy.typing import NDArray
 
 from drivers.rt import realtime_priority, wait_until
 from uvd.errors import DriverError
+from uvd.lamp_rule import LampGate, dh_lamp, rule_one
 
 
 #: Cycles between progress reports to the caller (50 ms: status at 20 Hz during motion).
@@ -55,6 +78,42 @@ NAMING_S = 1.5
 STOPPING_S = 3.0
 #: Minimum command rate the control script accepts before it stops the program.
 WATCHDOG_HZ = 25.0
+#: The arm must be this close (rad, every joint) to a stream's first sample before it starts.
+START_TOL_RAD = 0.005
+#: Speed scaling (slider x runtime) below this stops a stream.
+MIN_SPEED_SCALING = 0.999
+#: Cycles of lamp read-back mismatch (after the one of latency) that stop a stream.
+LAMP_MISMATCH_CYCLES = 2
+#: Bound of a state request between motions (s): a tick never waits longer for it.
+STATE_TIMEOUT_S = 0.05
+
+
+class StateTimeout(DriverError):
+    """The driver did not answer a state request within its bound (it may be busy)."""
+
+
+@dataclass(frozen=True)
+class StreamChecks:
+    """What the stream loop checks every cycle besides the safety state (module docstring).
+
+    ``gate``: the lamp-on rule's data (None: the schedule alone, e.g. a benchmark sweep);
+    ``track_tol_rad``: the tracking bound (rad); ``track_window_s``: how far back along the
+    commanded path the measured q may be (s); ``tcp``: the TCP offset uvd sets on the
+    controller before streaming ([x, y, z, rx, ry, rz], m and rad; None: leave it);
+    ``payload_kg``, ``payload_cog_m``: the payload set with it."""
+
+    gate: LampGate | None = None
+    track_tol_rad: float = 0.01
+    track_window_s: float = 0.3
+    tcp: tuple[float, ...] | None = None
+    payload_kg: float | None = None
+    payload_cog_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_tol_rad: float = START_TOL_RAD
+
+
+def servo_lag_s(lookahead_s: float, gain: float) -> float:
+    """The modelled servoJ lag (time constant, s): lookahead / 3 * 300 / gain."""
+    return max(lookahead_s, 0.03) / 3.0 * 300.0 / max(gain, 100.0)
 
 
 class StreamFault(DriverError):
@@ -98,6 +157,28 @@ class StreamResult:
     period_ms_p50: float
     period_ms_p99: float
     period_ms_max: float
+    checks_us_p50: float = 0.0  # the per-cycle checks (FK, gate, tracking, read-back), us
+    checks_us_max: float = 0.0
+    lamp_on_s: float = 0.0  # cycles the lamp was commanded on, times 2 ms
+    gated_cycles: int = 0  # schedule on, measured pose off the target: lamp kept off
+
+
+@dataclass(frozen=True)
+class Preflight:
+    """What the controller says before anything moves (:meth:`UrRtdeArm.preflight`)."""
+
+    robot_mode: int
+    safety_mode: int
+    remote_control: bool | None  # None: the dashboard did not answer
+    serial: str | None
+    speed_slider: float  # target_speed_fraction
+    speed_scaling: float
+    q: tuple[float, ...]
+    tcp_pose: tuple[float, ...]  # with uvd's TCP set, UR base frame
+    tcp_offset: tuple[float, ...] | None  # read back after uvd set it
+    payload_kg: float
+    payload_cog_m: tuple[float, ...]
+    detail: dict[str, str] = field(default_factory=dict)  # what could not be read, why
 
 
 def _stream_worker(
@@ -115,23 +196,25 @@ def _stream_worker(
     stop: Any = None,
     stale_s: float = STALE_S,
     watchdog_hz: float = WATCHDOG_HZ,
+    checks: StreamChecks | None = None,
+    presence_inputs: tuple[int, ...] = (),
+    tag: Any = None,
 ) -> None:
     """The streaming loop, in the driver process, with its receive and IO interfaces (an
     input field belongs to one RTDE connection: a second IO interface would be refused)."""
     import rtde_control
 
+    chk = checks or StreamChecks()
     k_reached = 0
     lamp_on = False
     recent_gap = [-1.0]  # when controller state last came back after a stale gap
+    ctrl: Any = None
+
+    def send(msg: tuple[Any, ...]) -> None:
+        out.send((tag, *msg))
+
     for th in _PENDING_DISCONNECT:
         th.join(5.0)
-    try:
-        ctrl = rtde_control.RTDEControlInterface(
-            host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002, RT_PRIORITY
-        )
-    except RuntimeError as e:
-        out.send(("fault", "connect", 0.0, str(e)))
-        return
 
     def lamp_off() -> None:
         try:
@@ -140,25 +223,31 @@ def _stream_worker(
             pass
 
     def fault(kind: str, detail: str = "") -> None:
-        # tell the caller at once: lamp off, servo stop and naming the cause can each wait on
-        # a dead link, and the caller must not mistake that wait for a hung driver
+        # lamp off first (nothing before it can fail and skip it), then tell the caller at
+        # once (servo stop and naming the cause can each wait on a dead link, and the caller
+        # must not mistake that wait for a hung driver), then stop servo and script
         t_fault = time.monotonic()
-        out.send(("stopping", kind, float(t[k_reached]), detail))
         lamp_off()
         try:
-            ctrl.servoStop(10.0)
+            send(("stopping", kind, float(t[k_reached]), detail))
+        except Exception:  # noqa: BLE001 - the caller's pipe may be gone: stop the arm anyway
+            pass
+        if kind in ("lamp-mismatch", "disconnect"):
+            # the output does not follow uvd's writes (or a reconnected link's inputs satisfy
+            # the script's watchdog): stop the script, so the controller drops its outputs
+            # (the I/O setting uvd requires: outputs low when no program runs)
+            try:
+                if ctrl is not None:
+                    ctrl.stopScript()
+            except Exception:  # noqa: BLE001 - still down: the watchdog stops the program
+                pass
+        try:
+            if ctrl is not None:
+                ctrl.servoStop(10.0)
         except Exception:  # noqa: BLE001 - the link may be gone: the script's watchdog stops
             pass
         if kind == "disconnect":
-            # ur_rtde reconnects within milliseconds, and a reconnected link's inputs satisfy
-            # the script's watchdog: the program would run on with the output as it was.
-            # Stop the script (the controller then drops its outputs) and switch the lamp off
-            # again, now that the links may be back
-            try:
-                ctrl.stopScript()
-            except Exception:  # noqa: BLE001 - still down: the watchdog stops the program
-                pass
-            lamp_off()
+            lamp_off()  # again, now that the links may be back
         if kind in ("program-stopped", "disconnect", "servo-refused"):
             # the interfaces see the controller on separate links (the control interface may
             # see a safety stop first, and refuse servoJ): give the safety state a moment to
@@ -187,16 +276,76 @@ def _stream_worker(
                         "stale-state",
                         "controller state stalled; the script's watchdog stopped the program",
                     )
-        out.send(("fault", kind, float(t[k_reached]), detail))
+        try:
+            send(("fault", kind, float(t[k_reached]), detail))
+        except Exception:  # noqa: BLE001 - the caller is gone; the lamp is off
+            pass
+
+    # before anything moves: the arm where the trajectory starts (a plan sampled before the
+    # arm moved, or a push since, would make the first servoJ a jump)
+    try:
+        q_now = np.asarray(recv.getActualQ(), np.float64)
+    except Exception as e:  # noqa: BLE001 - any failure to read: nothing moved, say why
+        lamp_off()
+        send(("fault", "disconnect", 0.0, f"cannot read the arm's joint angles ({e})"))
+        return
+    off = float(np.abs(q_now - q[0]).max()) if len(q_now) == 6 else np.inf
+    if off > chk.start_tol_rad:
+        lamp_off()
+        j = int(np.argmax(np.abs(q_now - q[0]))) if len(q_now) == 6 else 0
+        send(
+            (
+                "fault",
+                "start-pose",
+                float(t[0]),
+                f"joint {j + 1} is {1000 * off:.1f} mrad from the trajectory's first sample "
+                f"(allowed {1000 * chk.start_tol_rad:.0f}); nothing moved",
+            )
+        )
+        return
+    try:
+        ctrl = rtde_control.RTDEControlInterface(
+            host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002, RT_PRIORITY
+        )
+    except RuntimeError as e:
+        send(("fault", "connect", 0.0, str(e)))
+        return
 
     import gc
 
+    gate = chk.gate
+    if gate is not None:  # compile (or load) the kernels before the loop, not in a cycle
+        cos_angle = float(np.cos(np.radians(gate.angle_deg)))
+        tw = dh_lamp(q[0], gate.a, gate.d, gate.alpha, gate.theta, gate.tail)
+        rule_one(
+            tw[:3, 3],
+            tw[:3, 2],
+            gate.points,
+            gate.normals,
+            gate.standoff_m,
+            gate.tol_m,
+            cos_angle,
+            gate.lateral_m,
+        )
+    window = max(1, int(round(chk.track_window_s / PERIOD_S)))
+    lamp_bit = 1 << lamp_output
+    presence_mask = sum(1 << n for n in presence_inputs)
     periods = []
+    checks_s: list[float] = []
     late = 0
+    gated = 0
+    lamp_cycles = 0
+    mismatch = 0
+    lamp_prev = False  # the command before the last change (read-back latency)
+    lamp_changed_ts = -1.0  # controller time when the last change was sent
     gc.collect()
     gc.disable()  # no collector pause inside the 2 ms loop
     try:
         lamp_off()
+        if chk.tcp is not None:
+            ctrl.setTcp(list(chk.tcp))
+        if chk.payload_kg is not None:
+            ctrl.setPayload(chk.payload_kg, list(chk.payload_cog_m))
         # the control script stops the program (and the controller drops the lamp output) if
         # this loop stops feeding it for 1/25 s: a hung process or a lost link cannot leave
         # the lamp on
@@ -213,10 +362,11 @@ def _stream_worker(
         while recv.getTimestamp() == ts0 and time.monotonic() < deadline:
             time.sleep(0.0001)
         for k in range(n_traj + int(SETTLE_S / PERIOD_S)):
+            qa = np.asarray(recv.getActualQ(), np.float64)
             if k >= n_traj:
                 # past the last sample: hold it until the arm is there (a controller that lagged
                 # behind, e.g. a stalled simulator, would otherwise stop short of the end)
-                if np.abs(np.asarray(recv.getActualQ()) - q[-1]).max() <= SETTLE_TOL_RAD:
+                if np.abs(qa - q[-1]).max() <= SETTLE_TOL_RAD:
                     break
             kq = min(k, n_traj - 1)
             now = time.monotonic()
@@ -231,7 +381,8 @@ def _stream_worker(
             if not (ctrl.isConnected() and recv.isConnected()):
                 return fault("disconnect", "RTDE connection lost")
             ts = recv.getTimestamp()
-            if ts != stamp:
+            fresh = ts != stamp
+            if fresh:
                 gap = now - stamp_seen
                 if gap > stale_s:
                     # state resumed after a gap: the watchdog may have stopped the program in it
@@ -245,28 +396,88 @@ def _stream_worker(
                 return fault("estop", "emergency stop")
             if recv.isProtectiveStopped():
                 return fault("protective-stop", "protective stop")
-            if interlock_input is not None and not recv.getDigitalInState(interlock_input):
+            din = recv.getActualDigitalInputBits()
+            if interlock_input is not None and not (din >> interlock_input & 1):
                 return fault("interlock", f"interlock input {interlock_input} opened")
+            if presence_mask and (din & presence_mask) != presence_mask:
+                low = [n for n in presence_inputs if not din >> n & 1]
+                return fault("presence", f"presence input {low[0]} low: someone is near")
             if not ctrl.isProgramRunning():
                 return fault("program-stopped", "the control script is not running")
             if stop is not None and stop.is_set():
                 return fault("stopped", "stop requested by uvd")
+            c0 = time.perf_counter()
+            scaling = recv.getSpeedScaling() * recv.getTargetSpeedFraction()
+            if scaling < MIN_SPEED_SCALING:
+                return fault(
+                    "speed-scaling",
+                    f"speed scaling {scaling:.2f} (the pendant slider or the controller slowed "
+                    "the arm): the trajectory's timing and dose would not hold",
+                )
+            # tracking: the measured q on the commanded path within the lag window
+            lo = max(0, kq - window)
+            dev = np.abs(q[lo : kq + 1] - qa).max(axis=1)
+            err = float(dev.min())
+            if err > chk.track_tol_rad:
+                j = int(np.argmax(np.abs(q[lo + int(np.argmin(dev))] - qa)))
+                return fault(
+                    "tracking",
+                    f"joint {j + 1} is {1000 * err:.1f} mrad off the commanded path "
+                    f"(allowed {1000 * chk.track_tol_rad:.0f} mrad within "
+                    f"{chk.track_window_s:.2f} s of lag)",
+                )
+            # lamp read-back, on each fresh state package: the bit must be the command, or
+            # the one before it while the change is within one cycle of latency (controller
+            # time, so a paused controller is not a mismatch); two packages in a row wrong:
+            # fault
+            if fresh:
+                bit = bool(recv.getActualDigitalOutputBits() & lamp_bit)
+                settling = ts <= lamp_changed_ts + 2.5 * PERIOD_S
+                if bit != lamp_on and not (settling and bit == lamp_prev):
+                    mismatch += 1
+                    if mismatch >= LAMP_MISMATCH_CYCLES:
+                        return fault(
+                            "lamp-mismatch",
+                            f"digital output {lamp_output} reads {'high' if bit else 'low'} "
+                            f"while uvd commands it {'on' if lamp_on else 'off'}",
+                        )
+                else:
+                    mismatch = 0
+            want = bool(lamp[kq]) and k < n_traj  # the lamp is off while settling
+            if want and gate is not None:
+                tl = dh_lamp(qa, gate.a, gate.d, gate.alpha, gate.theta, gate.tail)
+                if not rule_one(
+                    tl[:3, 3],
+                    tl[:3, 2],
+                    gate.points,
+                    gate.normals,
+                    gate.standoff_m,
+                    gate.tol_m,
+                    cos_angle,
+                    gate.lateral_m,
+                ):
+                    want = False
+                    gated += 1
+            checks_s.append(time.perf_counter() - c0)
             ok = ctrl.servoJ(q[kq].tolist(), 0.0, 0.0, 0.002, lookahead, gain)
             if not ok:
                 return fault("servo-refused", "servoJ was refused")
-            want = bool(lamp[kq]) and k < n_traj  # the lamp is off while settling
             if want != lamp_on:
-                io.setStandardDigitalOut(lamp_output, want)
+                lamp_prev, lamp_changed_ts = lamp_on, stamp
+                if io.setStandardDigitalOut(lamp_output, want) is False and want:
+                    return fault("lamp-mismatch", "the controller refused the lamp output write")
                 lamp_on = want
+            lamp_cycles += lamp_on
             k_reached = kq
             if k % PROGRESS_EVERY == 0:
                 # the caller keeps t_reached even if this process dies; q for status and resume
-                out.send(("progress", float(t[kq]), tuple(recv.getActualQ()), lamp_on))
+                send(("progress", float(t[kq]), tuple(qa.tolist()), lamp_on))
             wait_until(cycle_end)
         lamp_off()
         ctrl.servoStop(10.0)
         p = np.asarray(periods) * 1e3 if periods else np.zeros(1)
-        out.send(
+        cu = np.asarray(checks_s) * 1e6 if checks_s else np.zeros(1)
+        send(
             (
                 "done",
                 float(t[k_reached]),
@@ -275,6 +486,10 @@ def _stream_worker(
                 float(np.median(p)),
                 float(np.percentile(p, 99)),
                 float(p.max()),
+                float(np.median(cu)),
+                float(cu.max()),
+                lamp_cycles * PERIOD_S,
+                gated,
             )
         )
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
@@ -310,6 +525,61 @@ def _quiet_disconnect(x: Any) -> None:
         pass
 
 
+def _preflight(host: str, recv: Any, checks: StreamChecks) -> dict[str, Any]:
+    """The controller's readings before anything moves (:class:`Preflight`'s fields): the
+    dashboard (remote control, serial number), the receive link (modes, slider, scaling,
+    payload), and a control interface that sets uvd's TCP and payload and reads them back.
+    Nothing moves: the control script is uploaded, set up, and stopped again."""
+    import dashboard_client
+    import rtde_control
+
+    detail: dict[str, str] = {}
+    remote: bool | None = None
+    serial: str | None = None
+    try:
+        db = dashboard_client.DashboardClient(host)
+        db.connect(2000)
+        try:
+            remote = bool(db.isInRemoteControl())
+            serial = str(db.getSerialNumber()).strip()
+        finally:
+            db.disconnect()
+    except Exception as e:  # noqa: BLE001 - the dashboard's absence is an item of the preflight
+        detail["dashboard"] = str(e).splitlines()[0] if str(e) else type(e).__name__
+    tcp_offset = None
+    if recv.getRobotMode() == 7 and recv.getSafetyMode() == 1:
+        ctrl: Any = None
+        try:
+            ctrl = rtde_control.RTDEControlInterface(
+                host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT
+            )
+            if checks.tcp is not None:
+                ctrl.setTcp(list(checks.tcp))
+            if checks.payload_kg is not None:
+                ctrl.setPayload(checks.payload_kg, list(checks.payload_cog_m))
+            tcp_offset = tuple(ctrl.getTCPOffset())
+            time.sleep(0.05)  # the receive link's next packages carry the new TCP pose
+        except Exception as e:  # noqa: BLE001 - reported as the preflight's TCP item
+            detail["tcp"] = str(e).splitlines()[0] if str(e) else type(e).__name__
+        finally:
+            if ctrl is not None:
+                _quiet_disconnect(ctrl)
+    return {
+        "robot_mode": int(recv.getRobotMode()),
+        "safety_mode": int(recv.getSafetyMode()),
+        "remote_control": remote,
+        "serial": serial,
+        "speed_slider": float(recv.getTargetSpeedFraction()),
+        "speed_scaling": float(recv.getSpeedScaling()),
+        "q": tuple(recv.getActualQ()),
+        "tcp_pose": tuple(recv.getActualTCPPose()),
+        "tcp_offset": tcp_offset,
+        "payload_kg": float(recv.getPayload()),
+        "payload_cog_m": tuple(recv.getPayloadCog()),
+        "detail": detail,
+    }
+
+
 def _driver_main(
     host: str,
     lamp_output: int,
@@ -320,10 +590,12 @@ def _driver_main(
     stop: Any = None,
     stale_s: float = STALE_S,
     watchdog_hz: float = WATCHDOG_HZ,
+    presence_inputs: tuple[int, ...] = (),
 ) -> None:
     """The driver process: it alone holds ur_rtde interfaces (a dropped link can abort a
-    process from ur_rtde's receive thread; it must not be uvd's)."""
-    import rtde_control
+    process from ur_rtde's receive thread; it must not be uvd's). Every request is
+    ``(id, op, ...)`` and every reply ``(id, status, ...)``: the caller drops a late reply
+    to a request it gave up on instead of taking it as the answer to the next one."""
     import rtde_io
     import rtde_receive
 
@@ -334,20 +606,20 @@ def _driver_main(
         )
         io = rtde_io.RTDEIOInterface(host)
     except RuntimeError as e:
-        conn.send(("error", f"{host}: cannot connect to the controller ({e})"))
+        conn.send((0, "error", f"{host}: cannot connect to the controller ({e})"))
         return
-    conn.send(("ok", None))
-    ctrl = None
+    conn.send((0, "ok", {"sched_fifo": rt}))
     while True:
         try:
             req = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
             break
-        op = req[0]
+        rid, op = req[0], req[1]
         try:
             if op == "state":
                 conn.send(
                     (
+                        rid,
                         "ok",
                         (
                             tuple(recv.getActualQ()),
@@ -363,32 +635,18 @@ def _driver_main(
                     )
                 )
             elif op == "lamp":
-                io.setStandardDigitalOut(lamp_output, bool(req[1]))
-                conn.send(("ok", None))
-            elif op == "move_j":
-                io.setStandardDigitalOut(lamp_output, False)
-                if ctrl is None or not ctrl.isConnected():
-                    ctrl = rtde_control.RTDEControlInterface(host)
-                ok = ctrl.moveJ([float(v) for v in req[1]], req[2], req[3])
-                conn.send(
-                    ("ok", None)
-                    if ok
-                    else (
-                        "error",
-                        "moveJ refused or interrupted (protective stop, program stopped?)",
-                    )
-                )
+                ok = io.setStandardDigitalOut(lamp_output, bool(req[2]))
+                conn.send((rid, "ok" if ok is not False else "error", "output write refused"))
+            elif op == "preflight":
+                conn.send((rid, "ok", _preflight(host, recv, req[2])))
             elif op == "execute":
-                if ctrl is not None:
-                    ctrl.disconnect()
-                    ctrl = None
                 _stream_worker(
                     host,
                     recv,
                     io,
-                    req[1],
                     req[2],
                     req[3],
+                    req[4],
                     lamp_output,
                     interlock_input,
                     lookahead,
@@ -397,21 +655,27 @@ def _driver_main(
                     stop,
                     stale_s,
                     watchdog_hz,
+                    req[5],
+                    presence_inputs,
+                    rid,
                 )
             elif op == "quit":
                 break
         except RuntimeError as e:
-            conn.send(("error", str(e).splitlines()[0] if str(e) else "ur_rtde error"))
-    for x in (ctrl, recv, io):
+            conn.send((rid, "error", str(e).splitlines()[0] if str(e) else "ur_rtde error"))
+    for th in _PENDING_DISCONNECT:
+        th.join(3.0)
+    for x in (recv, io):
         try:
-            if x is not None:
-                x.disconnect()
+            x.disconnect()
         except Exception:  # noqa: BLE001 - a disconnect of a dead link may raise anything: done
             pass
 
 
 class UrRtdeArm:
-    """A UR arm (real or simulated) through ur_rtde 1.6.5, from a dedicated driver process."""
+    """A UR arm (real or simulated) through ur_rtde 1.6.5, from a dedicated driver process.
+
+    It implements :class:`drivers.protocols.Arm`."""
 
     def __init__(
         self,
@@ -422,6 +686,7 @@ class UrRtdeArm:
         gain: float = 300.0,
         stale_s: float = STALE_S,
         watchdog_hz: float = WATCHDOG_HZ,
+        presence_inputs: tuple[int, ...] = (),
     ):
         if not 0 <= lamp_output <= 7:
             raise DriverError(f"lamp_output {lamp_output}: a standard digital output is 0 to 7")
@@ -430,10 +695,14 @@ class UrRtdeArm:
         self.host, self.lamp_output, self.interlock_input = host, lamp_output, interlock_input
         self.lookahead, self.gain = lookahead_s, gain
         self.stale_s, self.watchdog_hz = stale_s, watchdog_hz
+        self.presence_inputs = tuple(presence_inputs)
         self._proc: Any = None
         self._conn: Any = None
         self._stream: dict[str, Any] | None = None
         self._stop: Any = None
+        self._ids = itertools.count(1)
+        #: whether the driver process got SCHED_FIFO (None: not connected yet)
+        self.sched_fifo: bool | None = None
 
     def connect(self, timeout_s: float = 20.0) -> None:
         ctx = mp.get_context("spawn")
@@ -451,23 +720,33 @@ class UrRtdeArm:
                 self._stop,
                 self.stale_s,
                 self.watchdog_hz,
+                self.presence_inputs,
             ),
             daemon=True,
         )
         self._proc.start()
         self._conn = parent
-        status, detail = self._reply(timeout_s, "connect")
+        status, detail = self._reply(0, timeout_s, "connect")
         if status != "ok":
             self.disconnect()
             raise DriverError(detail)
+        self.sched_fifo = bool(detail.get("sched_fifo")) if isinstance(detail, dict) else None
 
-    def _reply(self, timeout_s: float, what: str) -> tuple[Any, ...]:
+    def _reply(self, rid: int, timeout_s: float, what: str) -> tuple[Any, ...]:
+        """The reply to request ``rid``; replies to earlier requests (given up on) are dropped."""
         if self._conn is None:
             raise DriverError("not connected")
+        deadline = time.monotonic() + timeout_s
         try:
-            if not self._conn.poll(timeout_s):
-                raise DriverError(f"{self.host}: no answer to {what} within {timeout_s:.0f} s")
-            return tuple(self._conn.recv())
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._conn.poll(left):
+                    raise StateTimeout(
+                        f"{self.host}: no answer to {what} within {1000 * timeout_s:.0f} ms"
+                    )
+                msg = tuple(self._conn.recv())
+                if msg[0] == rid:
+                    return msg[1:]
         except (EOFError, OSError, BrokenPipeError):
             raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
 
@@ -476,30 +755,50 @@ class UrRtdeArm:
             raise DriverError("not connected")
         if self._stream is not None:
             raise DriverError(f"{req[0]}: not while a trajectory is streaming (use poll_execute)")
+        rid = next(self._ids)
         try:
-            self._conn.send(req)
+            self._conn.send((rid, *req))
         except (OSError, BrokenPipeError):
             raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
-        status, detail = self._reply(timeout_s, req[0])[:2]
+        status, detail = self._reply(rid, timeout_s, req[0])[:2]
         if status != "ok":
             raise DriverError(f"{self.host}: {detail}")
         return detail
 
     def disconnect(self) -> None:
+        """Stop a running stream first (servoStop, lamp off in the driver), then end the
+        driver process."""
+        if self._stream is not None and self._conn is not None:
+            self.request_stop()
+            deadline = time.monotonic() + 0.5
+            while self._stream is not None and time.monotonic() < deadline:
+                try:
+                    self.poll_execute(0.05)
+                except DriverError:
+                    break
+            if self._stream is not None:  # no answer: kill it; the script's watchdog stops
+                self.abandon_stream()
+        self._stream = None
         if self._conn is not None:
             try:
-                self._conn.send(("quit",))
+                self._conn.send((next(self._ids), "quit"))
             except (OSError, BrokenPipeError):
                 pass
         if self._proc is not None:
             self._proc.join(3.0)
             if self._proc.is_alive():
                 self._proc.kill()
+                self._proc.join(1.0)
         self._proc = self._conn = None
-        self._stream = None
 
-    def state(self) -> ArmState:
-        v = self._call(("state",))
+    @property
+    def connected(self) -> bool:
+        return self._conn is not None
+
+    def state(self, timeout_s: float = 1.0) -> ArmState:
+        """The controller's state; :class:`StateTimeout` when the driver does not answer
+        within ``timeout_s`` (a tick never waits longer)."""
+        v = self._call(("state",), timeout_s)
         return ArmState(
             q=v[0],
             tcp_pose=v[1],
@@ -512,11 +811,17 @@ class UrRtdeArm:
             connected=v[8],
         )
 
-    def lamp(self, on: bool) -> None:
-        self._call(("lamp", bool(on)))
+    def lamp(self, on: bool, timeout_s: float = 1.0) -> None:
+        self._call(("lamp", bool(on)), timeout_s)
 
-    def move_j(self, q: NDArray[np.float64], speed: float = 0.5, acceleration: float = 1.0) -> None:
-        self._call(("move_j", [float(v) for v in q], speed, acceleration), timeout_s=120.0)
+    def read_outputs(self, timeout_s: float = 1.0) -> int:
+        """The controller's standard digital output bits, read back over RTDE."""
+        return int(self.state(timeout_s).digital_out)
+
+    def preflight(self, checks: StreamChecks, timeout_s: float = 15.0) -> Preflight:
+        """The controller's readings before any motion (sets uvd's TCP and payload)."""
+        v = self._call(("preflight", checks), timeout_s)
+        return Preflight(**v)
 
     def execute(
         self,
@@ -524,9 +829,10 @@ class UrRtdeArm:
         q: NDArray[np.float64],
         lamp: NDArray[np.bool_],
         timeout_s: float | None = None,
+        checks: StreamChecks | None = None,
     ) -> StreamResult:
         """Stream a sampled trajectory (2 ms apart) from the driver process; blocks until done."""
-        self.start_execute(t, q, lamp, timeout_s)
+        self.start_execute(t, q, lamp, timeout_s, checks)
         while True:
             r = self.poll_execute(0.2)
             if isinstance(r, StreamResult):
@@ -538,8 +844,10 @@ class UrRtdeArm:
         q: NDArray[np.float64],
         lamp: NDArray[np.bool_],
         timeout_s: float | None = None,
+        checks: StreamChecks | None = None,
     ) -> None:
-        """Start streaming; follow it with :meth:`poll_execute` (the caller never blocks)."""
+        """Start streaming; follow it with :meth:`poll_execute` (the caller never blocks).
+        ``checks``: the lamp gate and tracking bounds (default: no gate, 10 mrad)."""
         if len(t) < 2 or not np.allclose(np.diff(t), 0.002, atol=1e-6):
             raise DriverError("the trajectory must be sampled every 2 ms (500 Hz)")
         if self._conn is None:
@@ -548,11 +856,25 @@ class UrRtdeArm:
             raise DriverError("a trajectory is already streaming")
         if self._stop is not None:
             self._stop.clear()
-        self._conn.send(("execute", np.asarray(t), np.asarray(q), np.asarray(lamp, bool)))
+        rid = next(self._ids)
+        try:
+            self._conn.send(
+                (
+                    rid,
+                    "execute",
+                    np.asarray(t),
+                    np.asarray(q),
+                    np.asarray(lamp, bool),
+                    checks or StreamChecks(),
+                )
+            )
+        except (OSError, BrokenPipeError):
+            raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
         deadline = time.monotonic() + (
             timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0
         )
         self._stream = {
+            "id": rid,
             "deadline": deadline,
             "t": float(t[0]),
             "q": tuple(float(v) for v in q[0]),
@@ -577,6 +899,10 @@ class UrRtdeArm:
                 raise StreamFault(
                     "disconnect", st["t"], f"{self.host}: the driver process died"
                 ) from None
+            if msg is not None and msg[0] != st["id"]:
+                continue  # a late reply to a request given up on
+            if msg is not None:
+                msg = msg[1:]
             if msg is None:
                 if time.monotonic() > st["deadline"]:
                     self._stream = None
@@ -610,6 +936,7 @@ class UrRtdeArm:
                 st.update(
                     stopping=(msg[1], float(msg[2]), msg[3]),
                     t=float(msg[2]),
+                    lamp=False,
                     seen=time.monotonic(),
                     started=True,
                 )
@@ -619,8 +946,7 @@ class UrRtdeArm:
                 raise StreamFault(msg[1], msg[2], msg[3])
             if msg[0] == "error":
                 raise StreamFault("error", st["t"], msg[1])
-            _, t_reached, cycles, late, p50, p99, pmax = msg
-            return StreamResult(t_reached, cycles, late, p50, p99, pmax)
+            return StreamResult(*msg[1:])
 
     def request_stop(self) -> None:
         """Ask the running stream to stop at its next cycle (servoStop, lamp off); its

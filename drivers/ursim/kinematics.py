@@ -9,10 +9,17 @@ checks (``tests/drivers/test_ursim.py``), the way uvd's preflight would check a 
 UR10e: a = 0, -0.6127, -0.57155, 0, 0, 0 m; d = 0.1807, 0, 0, 0.17415, 0.11985, 0.11655 m;
 alpha = pi/2, 0, 0, pi/2, -pi/2, 0 (standard DH: Rz(q) Tz(d) Tx(a) Rx(alpha)). Joint speed
 limits 120 deg/s (base, shoulder) and 180 deg/s (elbow, wrists), as UR publishes them.
+
+A real arm's calibrated kinematics differ from the nominal numbers by small deltas (UR's
+calibration: ``delta_a``, ``delta_d``, ``delta_alpha``, ``delta_theta``, added to the
+nominal DH, theta to the joint angle). :class:`Dh` holds such a set; the simulator takes
+``sim.kinematics`` deltas so a dry run can show uvd's preflight refusing an arm whose
+kinematics are not uvd's model.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,22 +50,60 @@ def _dh(a: float, d: float, alpha: float, theta: float) -> NDArray[np.float64]:
     )
 
 
-def flange_in_dh_base(q: NDArray[np.float64]) -> NDArray[np.float64]:
+@dataclass(frozen=True)
+class Dh:
+    """A DH parameter set (metres, radians; six each); ``theta`` is added to the joint angle."""
+
+    a: tuple[float, ...] = DH_A
+    d: tuple[float, ...] = DH_D
+    alpha: tuple[float, ...] = DH_ALPHA
+    theta: tuple[float, ...] = (0.0,) * 6
+
+    @classmethod
+    def with_deltas(cls, deltas: Mapping[str, Sequence[float]] | None) -> Dh:
+        """The nominal UR10e plus calibration deltas (keys ``delta_a``, ``delta_d``,
+        ``delta_alpha``, ``delta_theta``; a missing key is zeros)."""
+        if not deltas:
+            return cls()
+        unknown = set(deltas) - {"delta_a", "delta_d", "delta_alpha", "delta_theta"}
+        if unknown:
+            raise ValueError(f"unknown kinematics keys {sorted(unknown)}")
+
+        def add(base: tuple[float, ...], key: str) -> tuple[float, ...]:
+            dv = [float(v) for v in deltas.get(key, (0.0,) * 6)]
+            if len(dv) != 6 or not all(np.isfinite(dv)):
+                raise ValueError(f"{key}: six finite numbers")
+            return tuple(b + x for b, x in zip(base, dv, strict=True))
+
+        return cls(
+            add(DH_A, "delta_a"),
+            add(DH_D, "delta_d"),
+            add(DH_ALPHA, "delta_alpha"),
+            add((0.0,) * 6, "delta_theta"),
+        )
+
+
+NOMINAL = Dh()
+
+
+def flange_in_dh_base(q: NDArray[np.float64], dh: Dh = NOMINAL) -> NDArray[np.float64]:
     """DH base -> flange, 4x4, for joint angles ``q`` (6,) [rad]."""
     t = np.eye(4)
     for i in range(6):
-        t = t @ _dh(DH_A[i], DH_D[i], DH_ALPHA[i], float(q[i]))
+        t = t @ _dh(dh.a[i], dh.d[i], dh.alpha[i], float(q[i]) + dh.theta[i])
     return t
 
 
-def _axes_origins(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _axes_origins(
+    q: NDArray[np.float64], dh: Dh = NOMINAL
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Each joint's axis (z of frame i-1) and origin in the DH base, and the flange's origin."""
     t = np.eye(4)
     z = np.zeros((7, 3))
     o = np.zeros((7, 3))
     for i in range(6):
         z[i], o[i] = t[:3, 2], t[:3, 3]
-        t = t @ _dh(DH_A[i], DH_D[i], DH_ALPHA[i], float(q[i]))
+        t = t @ _dh(dh.a[i], dh.d[i], dh.alpha[i], float(q[i]) + dh.theta[i])
     z[6], o[6] = t[:3, 2], t[:3, 3]
     return z, o
 
@@ -107,6 +152,7 @@ def solve_flange(
     seed: NDArray[np.float64],
     max_iterations: int = 50,
     tol: float = 1e-6,
+    dh: Dh = NOMINAL,
 ) -> IkStep:
     """Full 6-D IK of the flange (the DH base frame) by damped least squares from ``seed``.
 
@@ -115,13 +161,13 @@ def solve_flange(
     """
     q = np.clip(np.asarray(seed, np.float64).copy(), -2 * np.pi, 2 * np.pi)
     for _ in range(max_iterations):
-        cur = flange_in_dh_base(q)
+        cur = flange_in_dh_base(q, dh)
         dp = T_dh_flange[:3, 3] - cur[:3, 3]
         dw = _rotation_log(T_dh_flange[:3, :3] @ cur[:3, :3].T)
         err = np.concatenate([dp, dw])
         if float(np.linalg.norm(err)) < tol:
             return IkStep(q, True)
-        z, o = _axes_origins(q)
+        z, o = _axes_origins(q, dh)
         jac = np.zeros((6, 6))
         for i in range(6):
             jac[:3, i] = np.cross(z[i], o[6] - o[i])

@@ -3,19 +3,42 @@
 from __future__ import annotations
 
 import json
+import secrets
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
 
-from drivers.ursim.server import FAULT_PORT, RTDE_PORT
+from drivers.ursim.server import DASHBOARD_PORT, FAULT_PORT, RTDE_PORT
 from uvd.errors import DriverError
 
 
+def new_serial() -> str:
+    """A serial number no other simulator has: the identity a dry run checks (digits only,
+    as ur_rtde requires)."""
+    return "2023" + "".join(secrets.choice("0123456789") for _ in range(12))
+
+
+def dashboard_serial(host: str, timeout_s: float = 2.0) -> str:
+    """The serial number the controller's dashboard on ``host`` reports."""
+    with socket.create_connection((host, DASHBOARD_PORT), timeout=timeout_s) as s:
+        f = s.makefile("rwb")
+        f.readline()  # the welcome line
+        f.write(b"get serial number\n")
+        f.flush()
+        return f.readline().decode(errors="replace").strip()
+
+
 class SimulatorProcess:
-    """``uvd sim-robot`` on ``host``; ``fault(...)`` sends fault-channel commands."""
+    """``uvd sim-robot`` on ``host``; ``fault(...)`` sends fault-channel commands.
+
+    It starts with a fresh serial number (:attr:`serial`) and checks that the dashboard
+    answering on ``host`` reports it: a stale simulator holding the ports is never driven.
+    Its stderr goes to ``log_path`` (a file nobody has to read for it not to block), or is
+    discarded."""
 
     def __init__(
         self,
@@ -24,6 +47,11 @@ class SimulatorProcess:
         start_timeout_s: float = 15.0,
         initial_q: Sequence[float] | None = None,
         inputs_high: Sequence[int] = (),
+        speed_slider: float = 1.0,
+        remote_control: bool = True,
+        kinematics: Mapping[str, Sequence[float]] | None = None,
+        lamp_output: int = 0,
+        log_path: Path | None = None,
     ):
         if not host.startswith("127."):
             raise DriverError(
@@ -37,6 +65,15 @@ class SimulatorProcess:
         )
         for n in inputs_high:
             extra += ["--input-high", str(int(n))]
+        self.serial = new_serial()
+        extra += ["--serial", self.serial, "--speed-slider", repr(float(speed_slider))]
+        extra += ["--lamp-output", str(int(lamp_output))]
+        if not remote_control:
+            extra.append("--no-remote-control")
+        if kinematics:
+            extra += ["--kinematics", json.dumps({k: list(v) for k, v in kinematics.items()})]
+        self.log_path = log_path
+        self._log: IO[bytes] | None = open(log_path, "ab") if log_path is not None else None  # noqa: SIM115 - kept open for the child's life, closed in stop()
         self.proc = subprocess.Popen(
             [
                 sys.executable,
@@ -50,17 +87,14 @@ class SimulatorProcess:
                 *extra,
             ],
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=self._log if self._log is not None else subprocess.DEVNULL,
         )
         deadline = time.monotonic() + start_timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                err = (
-                    (self.proc.stderr.read().decode() if self.proc.stderr else "")
-                    .strip()
-                    .splitlines()
-                )
-                raise DriverError(f"simulator on {host} exited: {err[-1] if err else 'no output'}")
+                err = self._log_tail()
+                self._close_log()
+                raise DriverError(f"simulator on {host} exited: {err or 'no output'}")
             try:
                 with socket.create_connection((host, RTDE_PORT), timeout=0.2):
                     pass
@@ -68,7 +102,15 @@ class SimulatorProcess:
                     pass
                 time.sleep(0.1)
                 if self.proc.poll() is not None:  # the ports belong to another simulator
+                    self._close_log()
                     raise DriverError(f"{host}: the simulator's ports are taken by another process")
+                got = dashboard_serial(host)
+                if got != self.serial:
+                    self.stop()
+                    raise DriverError(
+                        f"{host}: the controller answering there reports serial {got!r}, not "
+                        "the simulator just started: a stale simulator holds the ports"
+                    )
                 return
             except OSError:
                 time.sleep(0.05)
@@ -88,6 +130,25 @@ class SimulatorProcess:
         out: dict[str, Any] = json.loads(self.fault("state brief" if brief else "state"))
         return out  # the simulator answers "state" with a JSON object
 
+    def record(self) -> dict[str, Any]:
+        """The brief state with ``output_changes`` and ``q_trace`` (``state record``)."""
+        out: dict[str, Any] = json.loads(self.fault("state record"))
+        return out
+
+    def _log_tail(self) -> str:
+        if self.log_path is None:
+            return ""
+        try:
+            lines = Path(self.log_path).read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
+
+    def _close_log(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             try:
@@ -99,6 +160,7 @@ class SimulatorProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(3.0)
+        self._close_log()
 
     def __enter__(self) -> SimulatorProcess:
         return self

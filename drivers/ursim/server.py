@@ -12,14 +12,29 @@ Run it as its own process (``uvd sim-robot``): in the same process ur_rtde's con
 which hold the GIL while blocking on socket reads, deadlock it. Several instances run side by
 side on 127.0.0.1, 127.0.0.2, ...
 
-Fault injection: a text port (default 30099) takes one command per line and answers ``ok``:
+Fault injection: a text port (default 30099) takes one command per line and answers ``ok``
+(or one line starting ``error:`` for a command it does not take; nothing a client sends
+stops the controller loop):
 ``protective_stop``, ``estop``, ``release`` (clears both), ``drop`` (closes every client
-connection), ``freeze MS`` (RTDE output stops for MS milliseconds), ``di N 0|1`` (a standard
-digital input, e.g. the door interlock), ``state`` (one JSON line: the controller's state,
+connection), ``freeze MS`` (RTDE output stops for MS milliseconds, 0 to 60000), ``di N 0|1``
+(a standard digital input 0-7, e.g. the door interlock), ``speed F`` (the pendant's speed
+slider, 0 < F <= 1: servoJ and moves progress at F, reported in ``target_speed_fraction``),
+``push J RAD`` (an external push: joint J's actual position, 0-based, offset by RAD, at most
+0.5), ``stick N 0|1|off`` (standard digital output N stuck at that level whatever is
+commanded, while a program runs: the controller's "low when no program runs" still acts),
+``state`` (one JSON line: the controller's state,
 the time on its clock of every change of the digital outputs, of every fault, of every
 cycle that served a new servoJ command and of every servoJ command's arrival, the largest
 servo tracking error, and RTDE output gaps over 20 ms; ``state brief`` leaves out the servoJ
-times), ``reset_stats``, ``quit``.
+times; ``state record`` is the brief state with ``output_changes``, ``[t, bits, q1..q6]`` for
+every change of the digital outputs, and ``q_trace``, ``[t, q1..q6, lamp]`` every 10 ms of
+every servoJ stream, lamp being output 0's level or the one ``lamp N`` names),
+``reset_stats``, ``quit``.
+
+A servoJ target more than ``SERVO_JUMP_RAD`` from the last one (or from the arm, for the
+first) is a protective stop, as a real controller's. The dashboard reports the serial
+number it was started with (a dry run gives each simulator a nonce and checks it) and
+``is in remote control`` as started (``--no-remote-control``).
 
 One real-time thread (SCHED_FIFO when allowed) runs the 500 Hz cycle and serves every RTDE
 connection as an event loop; the dashboard, script and fault ports have threads of their own.
@@ -49,6 +64,13 @@ DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT, FAULT_PORT = 29999, 30003, 30004, 30099
 CONTROLLER_VERSION = (5, 11, 0, 108249)
 SERIAL = "20235500001"
 PERIOD_S = 0.002
+#: A servoJ target this far (rad, any joint) from the previous one is a protective stop (at
+#: the fastest joint's 3.14 rad/s a 2 ms step is 6 mrad).
+SERVO_JUMP_RAD = 0.05
+#: q_trace: one row every this many cycles of a stream (10 ms: 100 Hz).
+TRACE_EVERY = 5
+#: The most rows of output_changes and q_trace kept (the oldest go).
+RECORD_ROWS = 200_000
 
 # robot / safety / runtime codes (UR's RTDE guide)
 ROBOT_MODE_RUNNING, ROBOT_MODE_IDLE, ROBOT_MODE_POWER_OFF = 7, 5, 3
@@ -58,6 +80,7 @@ RUNTIME_STOPPED, RUNTIME_PLAYING = 1, 2
 # control-script commands (ur_rtde 1.6) the simulator carries out
 CMD_MOVEJ, CMD_MOVEL, CMD_SPEEDJ, CMD_SERVOJ, CMD_SPEED_STOP, CMD_SERVO_STOP = 1, 3, 9, 11, 15, 16
 CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_STOPJ, CMD_SET_WATCHDOG, CMD_STOP_SCRIPT = 31, 33, 34, 35, 255
+CMD_SET_PAYLOAD, CMD_SET_TCP, CMD_GET_TCP_OFFSET = 17, 29, 40
 #: commands the script serves without a done handshake (ur_rtde 1.6's list)
 REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 
@@ -109,6 +132,20 @@ class State:
     output_gaps: list[tuple[float, float]] = field(
         default_factory=list
     )  # (sim time, ms) of RTDE output gaps > 20 ms
+    dout_cmd: int = 0  # the outputs as commanded (dout is what they are: stuck ones differ)
+    stuck: dict[int, int] = field(default_factory=dict)  # output -> level it is stuck at
+    slider: float = 1.0  # the pendant's speed slider (target_speed_fraction)
+    tcp: list[float] = field(default_factory=lambda: [0.0] * 6)  # TCP offset, flange frame
+    payload: float = 0.0
+    payload_cog: list[float] = field(default_factory=lambda: [0.0] * 3)
+    output_changes: list[list[float]] = field(default_factory=list)
+    q_trace: list[list[float]] = field(default_factory=list)
+    cycles: int = 0
+    diverged: bool = False  # a stuck output differs from the command now
+
+
+class _BadCommand(ValueError):
+    """A fault-channel command with bad arguments: answered ``error: ...``, nothing changed."""
 
 
 #: one output field's value: (is a vector, its getter), see ``_output_getter``
@@ -181,19 +218,33 @@ class Sim:
         fault_port: int = FAULT_PORT,
         initial_q: list[float] | None = None,
         din: int = 0,
+        serial: str = SERIAL,
+        remote_control: bool = True,
+        speed_slider: float = 1.0,
+        kinematics: dict[str, list[float]] | None = None,
+        lamp_output: int = 0,
     ):
-        from drivers.ursim.kinematics import MAX_ACC, MAX_VEL, flange_in_dh_base
+        from drivers.ursim.kinematics import MAX_ACC, MAX_VEL, Dh, flange_in_dh_base
 
         self.host, self.fault_port = host, fault_port
+        self.serial, self.remote_control = serial, remote_control
+        self.lamp_output = lamp_output
+        self.dh = Dh.with_deltas(kinematics)
         self.lock = threading.RLock()
         self.s = State()
         if initial_q is not None:  # a controller keeps its pose across restarts of uvd
             self.s.q = np.asarray(initial_q, np.float64).copy()
             self.s.target = self.s.q.copy()
         self.s.din = din
+        self.s.slider = speed_slider
         self.vmax = np.asarray(MAX_VEL)
         self.amax = np.asarray(MAX_ACC) * 2.0
-        self._fk = flange_in_dh_base
+        dh = self.dh
+
+        def fk(q: np.ndarray) -> np.ndarray:
+            return flange_in_dh_base(q, dh)
+
+        self._fk = fk
         self.stopping = threading.Event()
         self.clients: list[socket.socket] = []
         self.input_owner: dict[str, int] = {}
@@ -211,9 +262,23 @@ class Sim:
         return time.monotonic() - self.s.t0
 
     def _set_dout(self, bits: int) -> None:
-        if bits != self.s.dout:
-            self.s.dout = bits
-            self.s.dout_log.append((self.now(), bits))
+        """The outputs as commanded; stuck outputs keep their level while a program runs."""
+        s = self.s
+        s.dout_cmd = bits
+        eff = bits
+        if s.runtime_state == RUNTIME_PLAYING:
+            for n, level in s.stuck.items():
+                eff = (eff | (1 << n)) if level else (eff & ~(1 << n))
+        if eff != bits and not s.diverged:  # the moment a stuck output differs from the command
+            s.fault_log.append((self.now(), f"outputs {eff} differ from the command {bits}"))
+        s.diverged = eff != bits
+        if eff != s.dout:
+            s.dout = eff
+            t = self.now()
+            s.dout_log.append((t, eff))
+            s.output_changes.append([t, float(eff), *s.q.tolist()])
+            if len(s.output_changes) > RECORD_ROWS:
+                del s.output_changes[: RECORD_ROWS // 10]
 
     def _program_stop(self, why: str) -> None:
         """The program stops. The controller's I/O setup uvd requires (and the simulator
@@ -235,9 +300,12 @@ class Sim:
         )
         self._program_stop("safety stop")
 
-    def tcp_pose(self, q: np.ndarray) -> list[float]:
-        """UR's base frame is the DH base turned by pi about z; pose as [x, y, z, rx, ry, rz]."""
+    def tcp_pose(self, q: np.ndarray, tcp: list[float] | None = None) -> list[float]:
+        """UR's base frame is the DH base turned by pi about z; pose as [x, y, z, rx, ry, rz]
+        of the flange, or of the TCP offset ``tcp`` (flange frame) when given."""
         t = np.diag([-1.0, -1.0, 1.0, 1.0]) @ self._fk(q)
+        if tcp is not None and any(tcp):
+            t = t @ self._pose_matrix(list(tcp))
         r = t[:3, :3]
         ang = float(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
         if ang < 1e-9:
@@ -267,7 +335,7 @@ class Sim:
                 s.mode = "idle"
                 self._command_done()
             else:
-                v = min(s.move_speed, float(np.min(self.vmax)))
+                v = min(s.move_speed, float(np.min(self.vmax))) * s.slider
                 a = s.move_acc
                 # speed allowed by the remaining distance (brake in time)
                 vnorm = float(np.linalg.norm(err))
@@ -287,10 +355,13 @@ class Sim:
         elif s.mode == "servoj":
             # servoJ tracks its target through a first-order lag set by lookahead and gain:
             # tau = lookahead / 3 * 300 / gain, about the 34 ms reported for 0.1 s and 300
+            # the pendant's slider scales the servo's progress (a real controller's
+            # trajectory time runs at the slider's fraction)
             tau = max(s.servo_lookahead, 0.03) / 3.0 * 300.0 / max(s.servo_gain, 100.0)
-            lam = min(1.0, dt / tau)
+            lam = min(1.0, dt * s.slider / tau)
             want = s.q + lam * (s.target - s.q)
-            qd = np.clip((want - s.q) / dt, -self.vmax, self.vmax)
+            vmax = self.vmax * s.slider
+            qd = np.clip((want - s.q) / dt, -vmax, vmax)
             qd = np.clip(qd, s.qd - self.amax * dt, s.qd + self.amax * dt)
             s.q = s.q + qd * dt
             s.qd = qd
@@ -401,7 +472,14 @@ class Sim:
             s.out_int[0] = 0  # busy until done
         d = s.in_double
         if cmd == CMD_SERVOJ:
-            s.target = np.array(d[0:6])
+            new = np.array(d[0:6])
+            ref = s.target if s.mode == "servoj" else s.q
+            if not np.isfinite(new).all() or float(np.abs(new - ref).max()) > SERVO_JUMP_RAD:
+                # a real controller refuses a target it cannot reach in one cycle
+                s.fault_log.append((self.now(), "servoJ target jump"))
+                self._safety_stop(SAFETY_PROTECTIVE_STOP)
+                return
+            s.target = new
             s.servo_time, s.servo_lookahead, s.servo_gain = d[8], d[9], d[10]
             if s.mode != "servoj":
                 s.mode = "servoj"
@@ -439,6 +517,18 @@ class Sim:
             s.watchdog_hz = max(d[0], 0.0)
             s.last_input = self.now()
             s.out_int[0] = 2
+        elif cmd == CMD_SET_PAYLOAD:
+            s.payload = float(d[0])
+            if any(d[1:4]):  # all zero: the script keeps the current centre of gravity
+                s.payload_cog = [float(v) for v in d[1:4]]
+            s.out_int[0] = 2
+        elif cmd == CMD_SET_TCP:
+            s.tcp = [float(v) for v in d[0:6]]
+            self._tcp_cache = (None, [])
+            s.out_int[0] = 2
+        elif cmd == CMD_GET_TCP_OFFSET:
+            s.out_double[0:6] = list(s.tcp)
+            s.out_int[0] = 2
         elif cmd == CMD_PROTECTIVE_STOP:
             self._safety_stop(SAFETY_PROTECTIVE_STOP)
         elif cmd == CMD_STOP_SCRIPT:
@@ -464,6 +554,11 @@ class Sim:
             self._script()
             self._step(dt)
             s.out_int[2] = 1 if s.mode in ("movej", "movel") else 0
+            s.cycles += 1
+            if s.mode == "servoj" and s.cycles % TRACE_EVERY == 0:
+                s.q_trace.append([self.now(), *s.q.tolist(), float(s.dout >> self.lamp_output & 1)])
+                if len(s.q_trace) > RECORD_ROWS:
+                    del s.q_trace[: RECORD_ROWS // 10]
 
     def _rt_loop(self) -> None:
         """The controller's real-time thread: the 500 Hz cycle and every RTDE connection.
@@ -499,10 +594,17 @@ class Sim:
                 )  # motion follows the wall clock, even when late
                 stalled = now - last - PERIOD_S
                 last = now
-                self._tick(dt, stalled)
+                try:
+                    self._tick(dt, stalled)
+                except Exception:  # noqa: BLE001 - nothing may stop the controller's cycle
+                    log.exception("controller cycle")
                 for c in clients:
                     if not c.closed:
-                        self._rtde_send_outputs(c, now)
+                        try:
+                            self._rtde_send_outputs(c, now)
+                        except Exception:  # noqa: BLE001 - that client's recipe failed: drop it
+                            log.exception("RTDE output")
+                            c.close()
                 nxt += PERIOD_S
                 if nxt < time.monotonic() - PERIOD_S:
                     nxt = time.monotonic()  # far behind (a stall): resume the cycle from now
@@ -572,9 +674,9 @@ class Sim:
             if low == "polyscopeversion":
                 return "URSoftware 5.11.0.108249 (Nov 21 2021)"
             if low == "get serial number":
-                return SERIAL
+                return self.serial
             if low == "is in remote control":
-                return "true"
+                return "true" if self.remote_control else "false"
             if low == "robotmode":
                 names = {7: "RUNNING", 5: "IDLE", 3: "POWER_OFF"}
                 return f"Robotmode: {names.get(s.robot_mode, 'RUNNING')}"
@@ -645,6 +747,7 @@ class Sim:
                         self.s.runtime_state = RUNTIME_PLAYING
                         self.s.out_int[0] = 1
                         self.s.cmd_active = 0
+                        self._set_dout(self.s.dout_cmd)  # stuck outputs take their level
                         self.s.mode = "idle"
                 buf = b""
 
@@ -660,6 +763,12 @@ class Sim:
         if not chunk:
             c.close()
             return
+        try:
+            # acknowledge at once: a client's next small write (ur_rtde sets no TCP_NODELAY
+            # on its IO link) would otherwise wait for the delayed ACK, up to 40 ms
+            c.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
+        except OSError:
+            pass
         arrived = self.now()
         c.rbuf += chunk
         while len(c.rbuf) >= 3:
@@ -671,7 +780,12 @@ class Sim:
                 break
             body = bytes(c.rbuf[3:size])
             del c.rbuf[:size]
-            self._rtde_package(c, chr(kind), body, arrived)
+            try:
+                self._rtde_package(c, chr(kind), body, arrived)
+            except Exception:  # noqa: BLE001 - a malformed package: drop that client, not the loop
+                log.warning("malformed RTDE package %r: connection closed", chr(kind))
+                c.close()
+                return
 
     def _rtde_package(self, c: _RtdeClient, k: str, body: bytes, arrived: float) -> None:
         if k == "V":
@@ -794,7 +908,7 @@ class Sim:
         s = self.s
         if s.safety_mode != SAFETY_NORMAL and value & mask:
             return  # outputs stay low while stopped
-        self._set_dout((s.dout & ~mask) | (value & mask))
+        self._set_dout((s.dout_cmd & ~mask) | (value & mask))
 
     def _output_getter(self, name: str) -> tuple[bool, Callable[[], Any]]:
         """A recipe field's value as a function, looked up once when the recipe is set up
@@ -806,7 +920,7 @@ class Sim:
             return True, lambda: s.qd.tolist()
         if name == "target_qdd":
             return True, lambda: s.qdd.tolist()
-        if name in ("actual_TCP_pose", "target_TCP_pose"):
+        if name in ("actual_TCP_pose", "target_TCP_pose", "payload_cog", "tcp_offset"):
             return True, lambda: self._output_value(name)
         if name.startswith("output_int_register_"):
             i = int(name.rsplit("_", 1)[1]) % 48
@@ -824,6 +938,9 @@ class Sim:
             "safety_status_bits",
             "actual_digital_input_bits",
             "actual_digital_output_bits",
+            "speed_scaling",
+            "target_speed_fraction",
+            "payload",
         ) or name.startswith(("input_int_register_", "input_double_register_")):
             return False, lambda: self._output_value(name)
         const = self._output_value(name)  # the fields the simulator holds constant
@@ -843,7 +960,7 @@ class Sim:
             return s.qdd.tolist()
         if name in ("actual_TCP_pose", "target_TCP_pose"):
             if self._tcp_cache[0] is not s.q:
-                self._tcp_cache = (s.q, self.tcp_pose(s.q))
+                self._tcp_cache = (s.q, self.tcp_pose(s.q, s.tcp))
             return self._tcp_cache[1]
         if name == "robot_mode":
             return s.robot_mode
@@ -876,8 +993,16 @@ class Sim:
             return s.in_int[int(name.rsplit("_", 1)[1]) % 48]
         if name.startswith("input_double_register_"):
             return s.in_double[int(name.rsplit("_", 1)[1]) % 48]
-        if name in ("speed_scaling", "target_speed_fraction"):
-            return 1.0
+        if name == "speed_scaling":
+            return 1.0  # the runtime scaling (no limit slows this arm); the slider is below
+        if name == "target_speed_fraction":
+            return s.slider
+        if name == "payload":
+            return s.payload
+        if name == "payload_cog":
+            return list(s.payload_cog)
+        if name == "tcp_offset":
+            return list(s.tcp)
         if name == "joint_mode":
             return [253] * 6  # JOINT_RUNNING_MODE
         if name == "joint_temperatures":
@@ -900,64 +1025,138 @@ class Sim:
     def _faults(self, conn: socket.socket) -> None:
         f = conn.makefile("rb")
         for raw in f:
+            if len(raw) > 4096:
+                conn.sendall(b"error: line too long\n")
+                continue
             words = raw.decode(errors="replace").split()
             if not words:
                 continue
-            w = words[0]
-            reply = "ok"
-            with self.lock:
-                if w == "protective_stop":
-                    self._safety_stop(SAFETY_PROTECTIVE_STOP)
-                elif w == "estop":
-                    self._safety_stop(SAFETY_ROBOT_EMERGENCY_STOP)
-                elif w == "release":
-                    self.s.safety_mode = SAFETY_NORMAL
-                    self.s.mode = "idle"
-                elif w == "drop":
-                    self.s.fault_log.append((self.now(), "connections dropped"))
-                    for c in list(self.clients):
-                        if c is not conn:
-                            try:
-                                c.shutdown(socket.SHUT_RDWR)
-                            except OSError:
-                                pass
-                elif w == "freeze" and len(words) == 2:
-                    self.s.fault_log.append((self.now(), "output frozen"))
-                    self.s.freeze_until = time.monotonic() + float(words[1]) / 1000.0
-                elif w == "di" and len(words) == 3:
-                    n, level = int(words[1]), int(words[2])
-                    self.s.fault_log.append((self.now(), f"digital input {n} = {level}"))
-                    self.s.din = (self.s.din | (1 << n)) if level else (self.s.din & ~(1 << n))
-                elif w == "state":  # "state brief": without the servo log
-                    s = self.s
-                    st = {
-                        "t": self.now(),
-                        "q": s.q.tolist(),
-                        "safety_mode": s.safety_mode,
-                        "runtime_state": s.runtime_state,
-                        "dout": s.dout,
-                        "din": s.din,
-                        "dout_log": s.dout_log[-200:],
-                        "fault_log": s.fault_log[-50:],
-                        "servo_count": len(s.servo_log),
-                        "servo_err_max": s.servo_err_max,
-                        "output_gaps_ms": s.output_gaps[-50:],
-                    }
-                    if words[1:] != ["brief"]:
-                        st["servo_log"] = s.servo_log[-100000:]
-                        st["arrival_log"] = s.arrival_log[-100000:]
-                    reply = json.dumps(st)
-                elif w == "reset_stats":
-                    self.s.servo_log.clear()
-                    self.s.arrival_log.clear()
-                    self.s.servo_err_max = 0.0
-                elif w == "quit":
-                    conn.sendall(b"ok\n")
-                    self.stopping.set()
-                    return
-                else:
-                    reply = f"unknown command '{w}'"
+            try:
+                reply = self._fault_command(conn, words)
+            except _BadCommand as e:
+                reply = f"error: {e}"
+            except Exception as e:  # noqa: BLE001 - a command may fail; the controller must not
+                log.exception("fault command %r", words)
+                reply = f"error: {type(e).__name__}: {e}"
+            if reply is None:  # quit
+                conn.sendall(b"ok\n")
+                self.stopping.set()
+                return
             conn.sendall((reply + "\n").encode())
+
+    def _fault_command(self, conn: socket.socket, words: list[str]) -> str | None:
+        """One fault-channel command: its reply, or None for ``quit``; bad arguments raise
+        :class:`_BadCommand` before anything changes."""
+        w, args = words[0], words[1:]
+
+        def need(n: int, usage: str) -> None:
+            if len(args) != n:
+                raise _BadCommand(f"usage: {usage}")
+
+        def number(v: str, what: str, lo: float, hi: float) -> float:
+            try:
+                x = float(v)
+            except ValueError:
+                raise _BadCommand(f"{what} {v!r}: a number from {lo:g} to {hi:g}") from None
+            if not (np.isfinite(x) and lo <= x <= hi):
+                raise _BadCommand(f"{what} {v!r}: a number from {lo:g} to {hi:g}")
+            return x
+
+        def index(v: str, what: str, hi: int) -> int:
+            if not v.isdigit() or not 0 <= int(v) <= hi:
+                raise _BadCommand(f"{what} {v!r}: an integer from 0 to {hi}")
+            return int(v)
+
+        with self.lock:
+            s = self.s
+            if w == "protective_stop":
+                self._safety_stop(SAFETY_PROTECTIVE_STOP)
+            elif w == "estop":
+                self._safety_stop(SAFETY_ROBOT_EMERGENCY_STOP)
+            elif w == "release":
+                s.safety_mode = SAFETY_NORMAL
+                s.mode = "idle"
+            elif w == "drop":
+                s.fault_log.append((self.now(), "connections dropped"))
+                for c in list(self.clients):
+                    if c is not conn:
+                        try:
+                            c.shutdown(socket.SHUT_RDWR)
+                        except OSError:
+                            pass
+            elif w == "freeze":
+                need(1, "freeze MS")
+                ms = number(args[0], "MS", 0.0, 60000.0)
+                s.fault_log.append((self.now(), "output frozen"))
+                s.freeze_until = time.monotonic() + ms / 1000.0
+            elif w == "di":
+                need(2, "di N 0|1")
+                n = index(args[0], "N", 7)
+                if args[1] not in ("0", "1"):
+                    raise _BadCommand(f"level {args[1]!r}: 0 or 1")
+                level = int(args[1])
+                s.fault_log.append((self.now(), f"digital input {n} = {level}"))
+                s.din = (s.din | (1 << n)) if level else (s.din & ~(1 << n))
+            elif w == "speed":
+                need(1, "speed FRACTION")
+                fr = number(args[0], "FRACTION", 0.0, 1.0)
+                if fr <= 0.0:
+                    raise _BadCommand("FRACTION must be above 0")
+                s.fault_log.append((self.now(), f"speed slider {fr:g}"))
+                s.slider = fr
+            elif w == "push":
+                need(2, "push J RAD")
+                j = index(args[0], "J", 5)
+                rad = number(args[1], "RAD", -0.5, 0.5)
+                s.fault_log.append((self.now(), f"push joint {j} by {rad:g} rad"))
+                s.q = s.q.copy()
+                s.q[j] += rad
+            elif w == "stick":
+                need(2, "stick N 0|1|off")
+                n = index(args[0], "N", 7)
+                if args[1] not in ("0", "1", "off"):
+                    raise _BadCommand(f"level {args[1]!r}: 0, 1 or off")
+                s.fault_log.append((self.now(), f"output {n} stuck {args[1]}"))
+                if args[1] == "off":
+                    s.stuck.pop(n, None)
+                else:
+                    s.stuck[n] = int(args[1])
+                self._set_dout(s.dout_cmd)
+            elif w == "state":  # "state brief": without the servo log; "state record": with
+                if args not in ([], ["brief"], ["record"]):
+                    raise _BadCommand("usage: state [brief|record]")
+                st: dict[str, Any] = {
+                    "t": self.now(),
+                    "q": s.q.tolist(),
+                    "safety_mode": s.safety_mode,
+                    "runtime_state": s.runtime_state,
+                    "dout": s.dout,
+                    "din": s.din,
+                    "serial": self.serial,
+                    "speed_slider": s.slider,
+                    "dout_log": s.dout_log[-200:],
+                    "fault_log": s.fault_log[-50:],
+                    "servo_count": len(s.servo_log),
+                    "servo_err_max": s.servo_err_max,
+                    "output_gaps_ms": s.output_gaps[-50:],
+                }
+                if not args:
+                    st["servo_log"] = s.servo_log[-100000:]
+                    st["arrival_log"] = s.arrival_log[-100000:]
+                if args == ["record"]:
+                    st["lamp_output"] = self.lamp_output
+                    st["output_changes"] = [[round(v, 6) for v in r] for r in s.output_changes]
+                    st["q_trace"] = [[round(v, 6) for v in r] for r in s.q_trace]
+                return json.dumps(st)
+            elif w == "reset_stats":
+                s.servo_log.clear()
+                s.arrival_log.clear()
+                s.servo_err_max = 0.0
+            elif w == "quit":
+                return None
+            else:
+                raise _BadCommand(f"unknown command '{w[:40]}'")
+        return "ok"
 
     def start(self) -> None:
         self._listen(DASHBOARD_PORT, self._dashboard)
@@ -974,11 +1173,108 @@ class Sim:
             pass
 
 
+def sim_options(
+    host: str,
+    fault_port: int,
+    any_address: bool,
+    initial_q: str | None,
+    inputs_high: list[int],
+    serial: str | None,
+    remote_control: bool,
+    speed_slider: float,
+    kinematics: str | None,
+    lamp_output: int,
+) -> dict[str, Any]:
+    """``uvd sim-robot``'s options checked, as :func:`main`'s keyword arguments; a bad one
+    raises :class:`~uvd.errors.ConfigError` (one line, exit 2) before anything starts."""
+    import ipaddress
+    import math
+
+    from drivers.ursim.kinematics import Dh
+    from uvd.errors import ConfigError
+
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ConfigError(f"--host {host!r}: an IPv4 address, e.g. 127.0.0.2") from None
+    if not host.startswith("127.") and not any_address:
+        raise ConfigError(f"--host {host}: loopback only (127.x.y.z) unless --any-address is given")
+    if not 1024 <= fault_port <= 65535 or fault_port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT):
+        raise ConfigError(
+            f"--fault-port {fault_port}: a port from 1024 to 65535 other than 29999, 30003, 30004"
+        )
+    q0 = None
+    if initial_q:
+        try:
+            q0 = [float(v) for v in initial_q.split(",")]
+        except ValueError:
+            q0 = []
+        if len(q0) != 6 or not all(math.isfinite(v) and abs(v) <= 2 * math.pi for v in q0):
+            raise ConfigError(
+                f"--initial-q {initial_q!r}: six finite joint angles in rad within +-2 pi, "
+                "comma-separated"
+            )
+    din = 0
+    for n in inputs_high:
+        if not 0 <= n <= 7:
+            raise ConfigError(f"--input-high {n}: a standard digital input is 0 to 7")
+        din |= 1 << n
+    if serial is not None and not (serial.isdigit() and len(serial) <= 20):
+        raise ConfigError(f"--serial {serial!r}: digits only (ur_rtde checks), at most 20")
+    if not (math.isfinite(speed_slider) and 0.0 < speed_slider <= 1.0):
+        raise ConfigError(f"--speed-slider {speed_slider}: a fraction above 0, at most 1")
+    if not 0 <= lamp_output <= 7:
+        raise ConfigError(f"--lamp-output {lamp_output}: a standard digital output is 0 to 7")
+    kin = None
+    if kinematics:
+        try:
+            kin = json.loads(kinematics)
+            if not isinstance(kin, dict):
+                raise ValueError("a JSON object")
+            Dh.with_deltas(kin)
+        except ValueError as e:
+            raise ConfigError(f"--kinematics: {e}") from None
+    taken = check_ports_free(host, fault_port)
+    if taken is not None:
+        raise ConfigError(f"--host {host}: {taken}; is another simulator running there?")
+    return {
+        "host": host,
+        "fault_port": fault_port,
+        "initial_q": q0,
+        "din": din,
+        "serial": serial or SERIAL,
+        "remote_control": remote_control,
+        "speed_slider": speed_slider,
+        "kinematics": kin,
+        "lamp_output": lamp_output,
+    }
+
+
+def check_ports_free(host: str, fault_port: int) -> str | None:
+    """None when the simulator's five ports are free on ``host``, else a line saying which is
+    taken (checked before anything is printed)."""
+    for port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT, fault_port):
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            srv.bind((host, port))
+        except OSError as e:
+            return f"{host}:{port} is in use or cannot be bound ({e.strerror or e})"
+        finally:
+            srv.close()
+    return None
+
+
 def main(
     host: str = "127.0.0.1",
     fault_port: int = FAULT_PORT,
     initial_q: list[float] | None = None,
     din: int = 0,
+    serial: str = SERIAL,
+    remote_control: bool = True,
+    speed_slider: float = 1.0,
+    kinematics: dict[str, list[float]] | None = None,
+    lamp_output: int = 0,
 ) -> int:
     # above the driver's 80: the simulator stands in for a controller on its own machine,
     # which the client's threads (ur_rtde's receive threads wake on each package) cannot delay
@@ -990,7 +1286,17 @@ def main(
     import sys
 
     sys.setswitchinterval(0.0002)  # short GIL slices: no thread waits long for the 500 Hz loops
-    sim = Sim(host, fault_port, initial_q, din)
+    sim = Sim(
+        host,
+        fault_port,
+        initial_q,
+        din,
+        serial,
+        remote_control,
+        speed_slider,
+        kinematics,
+        lamp_output,
+    )
     gc.collect()
     gc.freeze()
     gc.disable()  # no collector pauses in the 500 Hz loops; the state holds no reference cycles

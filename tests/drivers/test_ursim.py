@@ -212,6 +212,10 @@ def test_reconnect_after_a_controller_restart() -> None:
         arm.connect()
         st = arm.state()
         assert st.connected and st.safety_mode == 1
-        arm.move_j(np.array(st.q) + [0.05, 0, 0, 0, 0, 0], 1.0, 1.4)
+        # every motion is a checked, streamed trajectory (there is no unchecked moveJ)
+        t = np.arange(0.0, 1.0, 0.002)
+        s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
+        q = np.array(st.q) + np.outer(s, [0.05, 0, 0, 0, 0, 0])
+        arm.execute(t, q, np.zeros(len(t), bool))
         assert abs(arm.state().q[0] - st.q[0] - 0.05) < 1e-3
         arm.disconnect()

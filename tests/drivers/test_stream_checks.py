@@ -1,0 +1,254 @@
+"""What the stream loop checks every cycle (the lamp gate on the measured pose, tracking,
+speed scaling, lamp read-back, the start pose), the preflight readings, the simulator's new
+fault commands and its robustness to bad ones, all against the controller simulator
+driven by the real ur_rtde client."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from drivers.arm import Preflight, StreamChecks, StreamFault, UrRtdeArm
+from drivers.ursim.launch import SimulatorProcess, dashboard_serial
+from drivers.ursim.server import RTDE_PORT
+from uvd.errors import DriverError
+from uvd.lamp_rule import LampGate
+
+pytestmark = pytest.mark.slow
+
+HOST = "127.0.0.73"
+FAULTS = 30199
+
+
+def sweep(q0: np.ndarray, seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(0.0, seconds, 0.002)
+    q = q0 + np.sin(2 * np.pi * 0.25 * t)[:, None] * np.array([0.2, 0.1, 0.1, 0.1, 0.1, 0.1])
+    return t, q
+
+
+def stream_with_fault(command: str, at_s: float) -> tuple[StreamFault, dict]:
+    """Stream a sweep with the lamp scheduled on in two windows, send ``command`` to the
+    fault channel at ``at_s``, return the fault and the simulator's record."""
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        try:
+            t, q = sweep(np.array(arm.state().q))
+            lamp = ((t > 0.3) & (t < 0.6)) | (t > 1.0)
+            arm.start_execute(t, q, lamp)
+            time.sleep(at_s)
+            assert sim.fault(command) == "ok"
+            with pytest.raises(StreamFault) as e:
+                while True:
+                    arm.poll_execute(0.2)
+            return e.value, sim.record()
+        finally:
+            arm.disconnect()
+
+
+def lamp_low_after(rec: dict, t_fault: float) -> float:
+    """Seconds from ``t_fault`` (simulator clock) until output 0 went low for good."""
+    if rec["dout"] & 1:
+        return float("inf")
+    changes = [(t, int(bits)) for t, bits, *_ in rec["output_changes"]]
+    before = [bits for t, bits in changes if t < t_fault]
+    low_since: float | None = None if before and before[-1] & 1 else t_fault
+    for t, bits in changes:
+        if t >= t_fault:
+            if bits & 1:
+                low_since = None
+            elif low_since is None:
+                low_since = t
+    assert low_since is not None
+    return low_since - t_fault
+
+
+def fault_time(rec: dict, text: str) -> float:
+    return next(t for t, what in rec["fault_log"] if text in what)
+
+
+@pytest.mark.timing
+def test_a_push_is_a_tracking_fault() -> None:
+    e, rec = stream_with_fault("push 0 0.05", 0.8)
+    assert e.kind == "tracking", e
+    assert lamp_low_after(rec, fault_time(rec, "push")) <= 0.010
+
+
+@pytest.mark.timing
+def test_the_speed_slider_below_one_is_a_speed_scaling_fault() -> None:
+    e, rec = stream_with_fault("speed 0.5", 0.8)
+    assert e.kind == "speed-scaling", e
+    assert lamp_low_after(rec, fault_time(rec, "speed slider")) <= 0.010
+
+
+@pytest.mark.timing
+@pytest.mark.parametrize("level,at", [(1, 0.8), (0, 1.3)])
+def test_a_stuck_lamp_output_is_a_lamp_mismatch(level: int, at: float) -> None:
+    e, rec = stream_with_fault(f"stick 0 {level}", at)
+    assert e.kind == "lamp-mismatch", e
+    # from the moment the output differs from the command to the lamp low: the script is
+    # stopped and the controller drops its outputs
+    assert lamp_low_after(rec, fault_time(rec, "differ from the command")) <= 0.010
+    assert rec["dout"] & 1 == 0
+
+
+@pytest.mark.timing
+def test_the_stream_refuses_to_start_away_from_its_first_sample() -> None:
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        q0 = np.array(arm.state().q)
+        t, q = sweep(q0 + [0.006, 0, 0, 0, 0, 0], 0.5)
+        with pytest.raises(StreamFault) as e:
+            arm.execute(t, q, np.zeros(len(t), bool))
+        assert e.value.kind == "start-pose" and "nothing moved" in e.value.detail
+        assert np.allclose(sim.state(brief=True)["q"], q0)
+        arm.disconnect()
+
+
+@pytest.mark.timing
+def test_the_gate_keeps_the_lamp_off_where_the_measured_pose_is_off_the_target() -> None:
+    """A target under the lamp at the start pose only: the schedule says on throughout, the
+    gate lets the lamp on only while the measured lamp is within 5 mm / 5 deg of it."""
+    from drivers.ursim.kinematics import DH_A, DH_ALPHA, DH_D
+
+    tail = np.eye(4)
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        q0 = np.array(arm.state().q)
+        g0 = LampGate(
+            np.array(DH_A),
+            np.array(DH_D),
+            np.array(DH_ALPHA),
+            np.zeros(6),
+            tail,
+            np.zeros((0, 3)),
+            np.zeros((0, 3)),
+            0.1,
+            0.005,
+            5.0,
+            0.05,
+        )
+        pose = g0.lamp_pose(q0)
+        p, z = pose[:3, 3], pose[:3, 2]
+        target = p + 0.1 * z  # 0.1 m along the lamp's axis, facing it
+        gate = LampGate(**{**g0.__dict__, "points": target[None], "normals": -z[None]})
+        assert gate.allows(q0)
+        t, q = sweep(q0, 2.0)
+        res = arm.execute(t, q, np.ones(len(t), bool), checks=StreamChecks(gate=gate))
+        assert 0 < res.gated_cycles < len(t)
+        assert 0 < res.lamp_on_s < t[-1]
+        rec = sim.record()
+        arm.disconnect()
+    for row in rec["q_trace"]:
+        if row[7]:  # lamp high: the measured pose passes the rule (one cycle of latency)
+            d = gate.lamp_pose(np.array(row[1:7]))
+            h = float((d[:3, 3] - target) @ -z)
+            assert abs(h - 0.1) < 0.006 and -(d[:3, 2] @ -z) > np.cos(np.radians(5.5))
+
+
+def test_preflight_reads_modes_slider_serial_and_sets_tcp_and_payload() -> None:
+    checks = StreamChecks(
+        tcp=(0.0, 0.0, 0.1, 0.0, 0.0, 0.0), payload_kg=2.0, payload_cog_m=(0, 0, 0.05)
+    )
+    with SimulatorProcess(HOST, FAULTS, speed_slider=0.5) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        pf = arm.preflight(checks)
+        arm.disconnect()
+        assert isinstance(pf, Preflight)
+        assert pf.robot_mode == 7 and pf.safety_mode == 1 and pf.remote_control is True
+        assert pf.speed_slider == 0.5
+        assert pf.serial == sim.serial == dashboard_serial(HOST)
+        assert pf.tcp_offset == (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+        assert pf.payload_kg == 2.0 and pf.payload_cog_m == (0.0, 0.0, 0.05)
+    with SimulatorProcess(HOST, FAULTS, remote_control=False):
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        pf = arm.preflight(checks)
+        arm.disconnect()
+        # in local control the controller takes no script: nothing is set, and it says why
+        assert pf.remote_control is False and pf.tcp_offset is None
+        assert "remote control" in pf.detail["tcp"]
+
+
+def test_a_stale_simulator_on_the_ports_is_never_driven() -> None:
+    with SimulatorProcess(HOST, FAULTS):
+        with pytest.raises(DriverError, match="ports|stale"):
+            SimulatorProcess(HOST, FAULTS)
+
+
+def test_bad_fault_commands_answer_an_error_and_the_controller_runs_on() -> None:
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        t0 = sim.state(brief=True)["t"]
+        for bad in (
+            "di 99 1",
+            "di x y",
+            "di 1",
+            "freeze -5",
+            "freeze nan",
+            "speed 0",
+            "speed 2",
+            "push 9 0.1",
+            "push 0 inf",
+            "stick 0 2",
+            "state nonsense",
+            "x" * 5000,
+            "\x00\xff garbage",
+        ):
+            assert sim.fault(bad).startswith("error:"), bad
+        # malformed RTDE packages close that connection only
+        with socket.create_connection((HOST, RTDE_PORT), timeout=2) as raw:
+            raw.sendall(b"\x00\x05O\x01\x02" + b"\x00\x04U\x07" + b"\x00\x03I")
+            time.sleep(0.1)
+        time.sleep(0.05)
+        st = sim.state(brief=True)
+        assert st["t"] > t0 and sim.proc.poll() is None
+        # the 500 Hz loop runs on: a fresh client gets state
+        arm = UrRtdeArm(HOST)
+        arm.connect()
+        assert arm.state().connected and arm.state().safety_mode == 1
+        arm.disconnect()
+
+
+@pytest.mark.parametrize(
+    "args,what",
+    [
+        (["--fault-port", "99999"], "--fault-port"),
+        (["--fault-port", "30004"], "--fault-port"),
+        (["--initial-q", "nan,0,0,0,0,0"], "--initial-q"),
+        (["--initial-q", "1,2,3"], "--initial-q"),
+        (["--host", "not-an-ip"], "--host"),
+        (["--speed-slider", "0"], "--speed-slider"),
+        (["--kinematics", '{"delta_a": [1]}'], "--kinematics"),
+        (["--serial", "12ab"], "--serial"),
+    ],
+)
+def test_sim_robot_refuses_bad_options_in_one_line(args: list[str], what: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "app", "sim-robot", "--host", "127.0.0.74", *args],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and what in lines[0], r.stderr
+
+
+def test_sim_robot_refuses_a_host_in_use() -> None:
+    with SimulatorProcess(HOST, FAULTS):
+        r = subprocess.run(
+            [sys.executable, "-m", "app", "sim-robot", "--host", HOST, "--fault-port", "30199"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    assert r.returncode == 2 and r.stdout == ""
+    assert len(r.stderr.strip().splitlines()) == 1 and "in use" in r.stderr
