@@ -328,10 +328,10 @@ def _run(
         prior = load_json(rd.path / "run.json")
         if record.outcome == "DONE":
             raise ConfigError(f"{rd.path}: this run is already DONE; nothing to resume")
+        last_q = read_progress(rd.path / "progress.json").last_q  # every file checked first
         cfg = load_config(rd.path / "config.yaml")
         dry_run = record.mode == "dry"
         work = restore_work(rd)
-        last_q = read_progress(rd.path / "progress.json").last_q
     else:
         cfg = load_config(config_path)
         last_q = None
@@ -491,6 +491,10 @@ def _run(
             state, reason = (machine.state if machine else State.FAULT), None
             if state not in FINAL:
                 state = State.ABORTED
+            if state != State.DONE and machine is not None:  # why, as the machine said it
+                reason = machine.abort_reason or (
+                    machine.transitions[-1].reason if machine.transitions else str(state)
+                )
         if reason is not None:
             rd.log(f"{state}: {reason}")
         summary = machine.summary() if machine is not None else {}
