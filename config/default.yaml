@@ -115,6 +115,8 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
     max_iterations: 6           # speed corrections after the first dose map
     speed_solver: lp            # lp: every knot's speed at once, least lamp time (then corrections);
                                 # iterative: slow the knots near under-dosed samples, map after map
+    object_max_fraction: null   # x required: bound on the objects' samples (lp); coverage yields where
+                                # they conflict; null = no bound (0.1 costs coverage: docs/design.md)
   sample_hz: 500.0              # trajectory.csv rate (the e-series servo rate)
   lamp_on_tolerance_m: 0.005    # lamp on only within this of the standoff...
   lamp_on_angle_deg: 5.0        # ...and facing the surface within this
@@ -141,6 +143,14 @@ robot:                          # the UR controller (uvd run)
   connect_timeout_s: 20.0
   stale_state_s: 0.05           # controller state older than this stops the stream (lamp off)
   watchdog_hz: 25.0             # the control script stops the program (outputs low) below this command rate
+  payload_kg: 2.0               # lamp + camera mass, kg: uvd sets it on the controller and preflight checks it
+  payload_cog_m: [0.0, 0.0, 0.05]  # payload centre of gravity, flange frame, m
+  max_kinematics_error_m: 0.002 # preflight: controller TCP pose vs uvd's FK of the same q (m); more: refused
+  kinematics: null              # calibration DH deltas {delta_a, delta_d, delta_alpha, delta_theta}: 6 each, m / rad
+  track_tol_rad: 0.01           # stream: measured q off the commanded path (within the servo lag) -> FAULT tracking
+  presence_inputs: []           # digital inputs high while nobody is near (PIR / scanner); any low: FAULT presence
+  warning_output: null          # digital output for a beacon or beeper (reserved: the arming delay is not built yet)
+  serial: null                  # the controller's serial number; a real run refuses any other controller
 
 run:                            # uvd run
   site: site                    # Zenoh key uvd/<site>/<robot_name>/...; letters, digits, - and _
@@ -184,3 +194,6 @@ sim:                            # dry runs: controller simulator + simulated cam
   seed: 0
   stale_state_s: 0.2            # the Python simulator pauses where a controller never does: dry runs
   watchdog_hz: 10.0             # tolerate that instead of robot.stale_state_s / robot.watchdog_hz
+  speed_slider: 1.0             # the simulated pendant's speed slider at start (below 1: preflight refuses)
+  remote_control: true          # the simulated pendant in remote control (false: preflight refuses)
+  kinematics: null              # the simulated arm's calibration deltas (same form as robot.kinematics)

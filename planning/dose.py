@@ -220,6 +220,10 @@ class DoseReport:
     iterations: int
     solver: str = "iterative"  # how the speeds were set: 'lp' (then corrected) or 'iterative'
     lp_ms: float = 0.0  # the linear programme: matrix and solve
+    #: the bound on the non-target samples' dose the programme held (None: none)
+    spill_bound_mJ_cm2: float | None = None
+    #: (N,) samples the programme left under the dose for the spill bound
+    short_by_spill: NDArray[np.bool_] | None = None
 
     @property
     def target_area_m2(self) -> float:
@@ -249,7 +253,19 @@ class DoseReport:
             else 0.0,
             "iterations": self.iterations,
             "solver": self.solver,
+            "spill_bound_mJ_cm2": self.spill_bound_mJ_cm2,
+            "under_required": self.under_required(),
         }
+
+    def under_required(self) -> dict[str, int]:
+        """Samples the cleaning points stand for left under D, by cause: ``spill_bound``
+        (the programme yielded to the objects' bound), ``model`` (the rest: what the speed
+        limits or the correction loop's last map leave short)."""
+        short = self.reachable & (self.dose < self.required * (1 - 1e-9))
+        by_spill = (
+            short & self.short_by_spill if self.short_by_spill is not None else np.zeros_like(short)
+        )
+        return {"spill_bound": int(by_spill.sum()), "model": int((short & ~by_spill).sum())}
 
 
 def dose_map_compiled(

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,6 +38,11 @@ LP_WIDTH = 160
 #: Every how many samples the programme constrains (measured on the benchmark table: 2
 #: gives the same lamp time to 0.1% in half the solve; 4 leaves 41 of 7,497 samples short).
 ROW_STRIDE = 2
+#: the spill bound's matrix: the dose map's cut-off (planning.dose.CUTOFF_M) and more groups
+SPILL_CUTOFF_M, SPILL_WIDTH = 0.3, 1024
+#: with a spill bound, what a target sample's dose is worth: this many times its share of
+#: the reference timing's lamp time (a sample dearer than that is left under D, reported)
+SLACK_PRICE = 20.0
 
 
 @dataclass(frozen=True)
@@ -48,6 +54,11 @@ class LpResult:
     lost: int  # (sample, pose) contributions beyond LP_WIDTH groups
     solve_ms: float
     lamp_s_model: float  # T . w, the model's lamp time
+    #: per sample given: left under the dose by the spill bound (the programme's slack)
+    yielded: NDArray[np.bool_] | None = None
+    spill_rows: int = 0  # object samples bounded
+    #: object samples whose bound the lamp cannot hold at the speed cap (bounded at the cap's)
+    spill_over_at_cap: int = 0
 
 
 def lp_time_scales(
@@ -64,10 +75,19 @@ def lp_time_scales(
     radius_m: float,
     radiance: float,
     required: float,
+    spill: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None,
 ) -> LpResult | None:
     """Time multipliers per group, or None when HiGHS finds no solution (the caller keeps
     the reference timing and its correction loop). ``dt`` per pose: the time it stands for
-    at the reference pace."""
+    at the reference pace.
+
+    ``spill``: (object points, their normals, the most dose each may get). Their dose is
+    then a constraint, ``A_obj w <= bound``, and the target's a soft one: each sample's
+    shortfall is a slack variable priced at ``SLACK_PRICE`` times the sample's share of the
+    reference lamp time per D, so coverage yields where the bound makes a sample dear;
+    the samples it yields on are ``LpResult.yielded``. An object sample over the bound even
+    at the speed cap is bounded at what the cap gives it (the lamp cannot be slower than
+    off, and the programme does not switch it off)."""
     from scipy.optimize import linprog
     from scipy.sparse import csr_matrix
 
@@ -78,33 +98,59 @@ def lp_time_scales(
         return None
     c = np.ascontiguousarray(poses[:, :3, 3], np.float64)
     ez = np.ascontiguousarray(poses[:, :3, 2], np.float64)
-    cols, vals, lost = dose_matrix(
-        np.ascontiguousarray(points, np.float64),
-        np.ascontiguousarray(normals, np.float64),
-        c,
-        ez,
-        np.ascontiguousarray(dt, np.float64),
-        np.ascontiguousarray(group, np.int64),
-        np.ascontiguousarray(group_b, np.int64),
-        np.ascontiguousarray(frac_b, np.float64),
-        float(radius_m),
-        float(np.pi * radiance),
-        LP_CUTOFF_M,
-        LP_WIDTH,
-    )
-    used = cols >= 0
-    rows_idx = np.repeat(np.arange(len(points)), used.sum(axis=1))
-    a = csr_matrix((vals[used], (rows_idx, cols[used])), shape=(len(points), n_groups))
+
+    def matrix(
+        p: NDArray[np.float64],
+        n: NDArray[np.float64],
+        cutoff: float = LP_CUTOFF_M,
+        width: int = LP_WIDTH,
+    ) -> tuple[csr_matrix, int]:
+        cols, vals, lost_ = dose_matrix(
+            np.ascontiguousarray(p, np.float64),
+            np.ascontiguousarray(n, np.float64),
+            c,
+            ez,
+            np.ascontiguousarray(dt, np.float64),
+            np.ascontiguousarray(group, np.int64),
+            np.ascontiguousarray(group_b, np.int64),
+            np.ascontiguousarray(frac_b, np.float64),
+            float(radius_m),
+            float(np.pi * radiance),
+            cutoff,
+            width,
+        )
+        used = cols >= 0
+        rows_idx = np.repeat(np.arange(len(p)), used.sum(axis=1))
+        m = csr_matrix((vals[used], (rows_idx, cols[used])), shape=(len(p), n_groups))
+        return m, int(lost_)
+
+    a, lost = matrix(points, normals)
     # samples that even the slowest allowed speed cannot dose are left out (and reported short)
     best = a @ w_hi
     ok = best >= required
     # every other sample: neighbours 1 cm apart get nearly the same dose, and the half
     # halves the solve (what it misses, the planner's dose map and corrections catch)
     rows = np.flatnonzero(ok)[::ROW_STRIDE]
+    a_full = a
     a = a[rows]
     t_group = np.bincount(group, (1.0 - frac_b) * dt, minlength=n_groups) + np.bincount(
         group_b, frac_b * dt, minlength=n_groups
     )
+    if spill is not None and len(spill[0]) and a.shape[0] > 0:
+        return _with_spill(
+            a_full,
+            ok,
+            rows,
+            np.asarray(t_group, np.float64),
+            w_lo,
+            w_hi,
+            required,
+            spill,
+            lost,
+            t0,
+            matrix,
+            n_groups,
+        )
     if a.shape[0] == 0:
         return LpResult(
             np.clip(np.ones(n_groups), w_lo, w_hi),
@@ -134,4 +180,62 @@ def lp_time_scales(
         int(lost),
         (time.perf_counter() - t0) * 1e3,
         float(t_group @ w),
+    )
+
+
+def _with_spill(
+    a_full: Any,
+    ok: NDArray[np.bool_],
+    rows: NDArray[np.int64],
+    t_group: NDArray[np.float64],
+    w_lo: NDArray[np.float64],
+    w_hi: NDArray[np.float64],
+    required: float,
+    spill: tuple[NDArray[np.float64], NDArray[np.float64], float],
+    lost: int,
+    t0: float,
+    matrix: Any,
+    n_groups: int,
+) -> LpResult | None:
+    """The programme with the objects' dose bounded and the target's dose soft (see
+    :func:`lp_time_scales`): variables w (n_groups) then one slack per constrained row."""
+    from scipy.optimize import linprog
+    from scipy.sparse import eye, hstack, vstack
+
+    # the objects' dose over the dose map's whole reach: cut off at the target's 0.15 m, the
+    # programme would slow the lamp just past it, where the bound does not see it
+    a_obj, _ = matrix(spill[0], spill[1], SPILL_CUTOFF_M, SPILL_WIDTH)
+    bound = np.maximum(float(spill[2]), a_obj @ w_lo)  # what the cap gives, where it is over
+    over_at_cap = int((a_obj @ w_lo > spill[2]).sum())
+    a = a_full[rows]
+    m = a.shape[0]
+    # a sample is worth SLACK_PRICE times its share of the reference lamp time per D: a
+    # sample that costs more (only the spill bound makes one so dear) is left short
+    price = SLACK_PRICE * float(t_group.sum()) / max(1, int(ok.sum())) / required
+    cost = np.concatenate([t_group, np.full(m, price)])
+    a_ub = vstack(
+        [hstack([-a, -eye(m, format="csr")]), hstack([a_obj, np.zeros((a_obj.shape[0], m))])]
+    ).tocsr()
+    b_ub = np.concatenate([np.full(m, -required), bound])
+    bounds = np.concatenate(
+        [np.stack([w_lo, w_hi], axis=1), np.stack([np.zeros(m), np.full(m, required)], axis=1)]
+    )
+    res = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if res.status != 0 or res.x is None:
+        return None
+    w = np.clip(np.asarray(res.x[:n_groups], np.float64), w_lo, w_hi)
+    w[t_group == 0] = w_lo[t_group == 0]
+    # every sample the programme can dose, constrained or not, that its solution leaves short
+    yielded = ok & (a_full @ w < required * (1 - 1e-6))
+    return LpResult(
+        w,
+        int(m),
+        int((~ok).sum()),
+        int(a.nnz + a_obj.nnz),
+        lost,
+        (time.perf_counter() - t0) * 1e3,
+        float(t_group @ w),
+        yielded=yielded,
+        spill_rows=int(a_obj.shape[0]),
+        spill_over_at_cap=over_at_cap,
     )

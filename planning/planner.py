@@ -581,6 +581,7 @@ class DoseTimingConfig:
     keep_out_m: float  # samples this near a keep-out point are not the target's
     vel: NDArray[np.float64]  # (6,) rad/s, the scaled joint limits of the re-timed strokes
     acc: NDArray[np.float64]  # (6,) rad/s^2
+    object_max_fraction: float | None = None  # of D, on the non-target samples (lp only)
 
     @classmethod
     def from_planning(
@@ -605,6 +606,7 @@ class DoseTimingConfig:
             max_lamp_speed_m_s=cfg.max_lamp_speed_m_s,
             spacing_m=spacing_m,
             keep_out_m=keep_out_m,
+            object_max_fraction=dc.object_max_fraction,
             vel=vel,
             acc=acc,
         )
@@ -654,10 +656,23 @@ def dose_timing(
         )
     )
     lp = None
+    spilled = np.zeros(len(pts), bool)  # left under D by the spill bound
     if dc.speed_solver == "lp":
-        lp = lp_speeds(traj, timing, arm, lamp, pts[reach], nrm[reach], stride, dt, v_start, dc)
+        spill = (
+            (nt, np.tile([0.0, 0.0, 1.0], (len(nt), 1)), D * dc.object_max_fraction)
+            if dc.object_max_fraction is not None and len(nt)
+            else None
+        )
+        lp = lp_speeds(
+            traj, timing, arm, lamp, pts[reach], nrm[reach], stride, dt, v_start, dc, spill
+        )
         if lp is not None:
             traj = schedule()
+            if lp.yielded is not None:
+                spilled[np.flatnonzero(reach)[lp.yielded]] = True
+    # the correction loop doses what the programme left short by its model, not what it left
+    # short for the spill bound
+    correct = reach & ~spilled
     # a correction slows the knots near a short sample by the shortfall to this power. After
     # the programme the shortfalls are small (under 3%, where acceleration rounds the speed
     # changes) and one strong correction ends them (measured on the benchmark table: gain 5,
@@ -669,7 +684,7 @@ def dose_timing(
         idx = np.flatnonzero(traj.lamp)[::stride]
         poses = arm.poses(traj.q[idx], "lamp") if len(idx) else np.zeros((0, 4, 4))
         dose = dose_map(lamp, poses, dt, pts, nrm)
-        short = np.flatnonzero(reach & (dose < D))
+        short = np.flatnonzero(correct & (dose < D))
         if len(short) == 0 or it == dc.max_iterations or len(idx) == 0:
             break
         factor = _slow_down_factors(traj, timing, idx, poses, pts, dose, short, gain, dc)
@@ -701,6 +716,12 @@ def dose_timing(
         iterations=it,
         solver="lp" if lp is not None else "iterative",
         lp_ms=lp.solve_ms if lp is not None else 0.0,
+        spill_bound_mJ_cm2=(
+            D * dc.object_max_fraction
+            if dc.object_max_fraction is not None and lp is not None and lp.yielded is not None
+            else None
+        ),
+        short_by_spill=spilled,
     )
     return traj, report
 
@@ -843,6 +864,7 @@ def lp_speeds(
     dt: float,
     v_start: float,
     dc: DoseTimingConfig,
+    spill: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None,
 ) -> LpResult | None:
     """Every knot's lamp speed (and every lone point's dwell) at once from the linear
     programme of ``planning.dose_lp``, then the strokes re-timed with them (in place:
@@ -907,6 +929,7 @@ def lp_speeds(
         lamp.radius_m,
         lamp.radiance,
         dc.required_mJ_cm2 * dc.margin,
+        spill,
     )
     if res is None:
         return None
