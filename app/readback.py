@@ -72,9 +72,12 @@ class Progress(_Model):
 
 def _one_line(path: Path, e: ValidationError) -> str:
     err = e.errors()[0]
-    where = ".".join(str(x) for x in err["loc"]) or "(top level)"
+    where = ".".join(
+        str(x) if isinstance(x, int) or str(x).isidentifier() else repr(x) for x in err["loc"]
+    )
+    where = where or "(top level)"
     more = f" (and {len(e.errors()) - 1} more)" if len(e.errors()) > 1 else ""
-    msg = str(err["msg"]).removeprefix("Value error, ")
+    msg = " ".join(str(err["msg"]).removeprefix("Value error, ").split())
     return f"{path}: {where}: {msg}{more}"
 
 
