@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.config import UvdConfig
-from drivers.arm import StreamFault, StreamProgress, StreamResult
+from drivers.arm import STATE_TIMEOUT_S, StateTimeout, StreamFault, StreamProgress, StreamResult
 from planning.capture import capture_configuration
 from planning.planner import Plan, Trajectory, build_arm, build_world, plan, plan_transfer
 from uvd import __version__
@@ -156,6 +156,10 @@ class Hooks:
         """Read the lamp output back (None: cannot be read)."""
         return None
 
+    def expected_serial(self) -> str | None:
+        """The controller serial number the run must find (None: any)."""
+        return None
+
 
 class Machine:
     def __init__(
@@ -196,6 +200,11 @@ class Machine:
         self.ended: float | None = None
         self._connected = False
         self._motion_done = False
+        self._home_replanned = False
+        self._state_ok = time.monotonic()  # when the current streak of misses began
+        self._state_misses = 0
+        self.preflight: dict[str, Any] | None = None  # the readings and the failed items
+        self.lamp_readback: list[dict[str, Any]] = []  # every read-back over RTDE
 
     # ----------------------------------------------------------------- outside
     @property
@@ -278,6 +287,13 @@ class Machine:
                 return self._fault(*fault)
             getattr(self, f"_step_{self.state.lower()}")()
         except StreamFault as e:
+            if e.kind == "start-pose" and self._motion == "home" and not self._home_replanned:
+                # the arm is not where the home move was planned from: plan again from the
+                # measured q (nothing moved)
+                self._home_replanned = True
+                self._motion, self._job = None, None
+                self.log_line(f"home move: {e.detail}; planning it again from the arm's pose")
+                return
             self._take_progress(
                 e.t_reached, None, False
             )  # the waypoints passed before it count as done
@@ -310,10 +326,25 @@ class Machine:
                 self._stream_done(r)
             return None
         try:
-            st = self.arm.state()
+            st = self.arm.state(STATE_TIMEOUT_S)  # bounded: a tick never waits longer
+        except StateTimeout as e:
+            # late this tick: its reply is dropped, the next tick asks again; a heartbeat
+            # fault takes five unanswered requests in a row over heartbeat_timeout_s (a tick
+            # starved by a worker holding the interpreter is not the driver's silence)
+            self._state_misses += 1
+            if self._state_misses == 1:
+                self._state_ok = time.monotonic()
+            if (
+                self._state_misses >= 5
+                and time.monotonic() - self._state_ok > self.cfg.run.heartbeat_timeout_s
+            ):
+                self._connected = False
+                return ("heartbeat", f"driver heartbeat lost: {e}")
+            return None
         except UvdError as e:
             self._connected = False
             return ("disconnect", f"driver heartbeat lost: {e}")
+        self._state_misses = 0
         self.work.q, self.work.tcp = st.q, st.tcp_pose
         self.work.lamp = bool(st.digital_out >> self.cfg.robot.lamp_output & 1)
         if not st.connected:
@@ -352,6 +383,7 @@ class Machine:
             }
         )
         if dst in FINAL:
+            self.read_lamp_back(f"{dst} (from {src})")  # every way out reads the lamp back
             self.ended = time.time()
             self._pool.shutdown(wait=False, cancel_futures=True)
         self._publish()
@@ -411,12 +443,27 @@ class Machine:
                     f"lamp off could not be sent ({e}); "
                     "the controller drops outputs when its program stops"
                 )
-        off = self.hooks.lamp_output_off()
+        off = self.read_lamp_back(str(self.state))
         if off is False:
             self.log_line("WARNING: the lamp output reads ON after the motion ended")
         elif off is True:
-            self.log_line("lamp output read back: off")
+            self.log_line("lamp output read back over RTDE: off")
+        else:
+            self.log_line("WARNING: the lamp output could not be read back")
         self._motion = None
+
+    def read_lamp_back(self, where: str) -> bool | None:
+        """The lamp output read back over RTDE (True: off; None: it could not be read);
+        every read-back is kept for run.json."""
+        off: bool | None = None
+        if self._connected and not self.arm.streaming:
+            try:
+                bits = self.arm.state(1.0).digital_out
+                off = not (bits >> self.cfg.robot.lamp_output & 1)
+            except UvdError:
+                off = None
+        self.lamp_readback.append({"time": time.time(), "where": where, "off": off})
+        return off
 
     # ----------------------------------------------------------------- status
     def _publish(self) -> None:
@@ -488,8 +535,18 @@ class Machine:
         return True, job.result()
 
     def _start_motion(self, what: str, traj: Trajectory) -> None:
+        from app.preflight import stream_checks
+
         self._motion, self._motion_traj = what, traj
-        self.arm.start_execute(traj.t, traj.q, traj.lamp)
+        targets = None
+        p = self.work.plan
+        if what == "clean" and p is not None and p.waypoints:
+            targets = (
+                np.array([w.target.point for w in p.waypoints]),
+                np.array([w.target.normal for w in p.waypoints]),
+            )
+        checks = stream_checks(self.cfg, self.mode == "dry", targets)
+        self.arm.start_execute(traj.t, traj.q, traj.lamp, checks=checks)
 
     def _stream_done(self, r: StreamResult) -> None:
         self._take_progress(r.t_reached, None, False)
@@ -499,6 +556,10 @@ class Machine:
             "period_ms_p50": r.period_ms_p50,
             "period_ms_p99": r.period_ms_p99,
             "period_ms_max": r.period_ms_max,
+            "checks_us_p50": round(r.checks_us_p50, 1),
+            "checks_us_max": round(r.checks_us_max, 1),
+            "lamp_on_s": round(r.lamp_on_s, 3),
+            "gated_cycles": r.gated_cycles,
         }
         self._motion_done = True
 
@@ -510,10 +571,34 @@ class Machine:
         )
 
     def _step_connect(self) -> None:
-        done, _ = self._job_result(lambda: self.arm.connect(self.cfg.robot.connect_timeout_s))
+        from app.preflight import preflight_problems, stream_checks
+
+        def job() -> Any:
+            self.arm.connect(self.cfg.robot.connect_timeout_s)
+            return self.arm.preflight(stream_checks(self.cfg, self.mode == "dry", None))
+
+        done, pf = self._job_result(job)
         if not done:
             return
         self._connected = True
+        problems = preflight_problems(self.cfg, pf, self.hooks.expected_serial())
+        self.preflight = {
+            "readings": {k: v for k, v in pf.__dict__.items()},
+            "problems": problems,
+            "sched_fifo": getattr(self.arm, "sched_fifo", None),
+        }
+        for line in problems:
+            self.log_line(f"preflight: {line}")
+        if problems:
+            return self._fault(
+                "preflight",
+                problems[0]
+                + (f" (and {len(problems) - 1} more: see the log)" if len(problems) > 1 else ""),
+            )
+        self.log_line(
+            "preflight: robot mode, safety, remote control, slider, TCP, payload, "
+            "kinematics and serial as required"
+        )
         if self.resuming:
             left = self.points_total() - len(self.work.done)
             self._go(

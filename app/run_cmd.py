@@ -36,6 +36,7 @@ from app.lifecycle import PARENT_ENV, RunStopped, StopSignals, current_stop
 from app.machine import FINAL, Hooks, Machine, State, Work
 from app.readback import load_json, read_progress, read_run_record
 from app.rundir import RunDir, new_run_id
+from app.fleet.robot import remote_abort
 from app.status import StatusBus
 from uvd.errors import ConfigError, DriverError, UvdError
 
@@ -48,6 +49,10 @@ INJECTABLE = {
     "estop": "estop",
     "disconnect": "drop",
     "interlock": None,
+    "speed-scaling": "speed 0.5",  # the pendant slider to 50%
+    "push": "push 0 0.05",  # an external push: joint 1 (the base) by 0.05 rad
+    "lamp-stuck-low": None,  # the lamp output stuck at that level (robot.lamp_output)
+    "lamp-stuck-high": None,
 }
 EXIT = {State.DONE: 0, State.FAULT: 3, State.ABORTED: 4}
 
@@ -173,8 +178,17 @@ class RunHooks(Hooks):
     def inject(self, kind: str) -> None:
         if self.sim is None:
             return
-        cmd = INJECTABLE[kind] or f"di {self.cfg.robot.interlock_input} 0"
+        lo = self.cfg.robot.lamp_output
+        cmd = INJECTABLE[kind] or {
+            "lamp-stuck-low": f"stick {lo} 0",
+            "lamp-stuck-high": f"stick {lo} 1",
+        }.get(kind, f"di {self.cfg.robot.interlock_input} 0")
         self.sim.fault(cmd)
+
+    def expected_serial(self) -> str | None:
+        """A dry run: the nonce its own simulator was started with; a real run:
+        ``robot.serial`` when set."""
+        return self.sim.serial if self.sim is not None else self.cfg.robot.serial
 
     def lamp_output_off(self) -> bool | None:
         if self.sim is None:
@@ -400,6 +414,7 @@ def _run(
     bus: StatusBus | None = None
     error: BaseException | None = None
     lamp_after = None
+    lamp_rtde: bool | None = None
     t_start = time.monotonic()
     with contextlib.ExitStack() as closing:
         # From here on every path out closes the bus (its Zenoh threads would keep the
@@ -408,6 +423,8 @@ def _run(
             bus = closing.enter_context(
                 StatusBus(cfg.status, cfg.run.site, cfg.run.robot_name, resolve_path)
             )
+            # a remote abort (the dashboard's control/abort) takes the SIGINT path
+            bus.serve_fleet(jobs.path, lambda why: remote_abort(stop, why))
             if bus.warning:
                 rd.log(f"WARNING: {bus.warning}")
                 print(f"uvd: warning: {bus.warning}", file=sys.stderr)
@@ -424,6 +441,11 @@ def _run(
                     cfg.sim.fault_port,
                     initial_q=last_q,
                     inputs_high=() if il is None else (il,),
+                    speed_slider=cfg.sim.speed_slider,
+                    remote_control=cfg.sim.remote_control,
+                    kinematics=cfg.sim.kinematics.model_dump() if cfg.sim.kinematics else None,
+                    lamp_output=cfg.robot.lamp_output,
+                    log_path=rd.path / "simulator.log",  # its stderr, never a full pipe
                 )
                 stop.check()
                 camera = SimCameraSource(cfg)
@@ -445,6 +467,7 @@ def _run(
                 cfg.robot.servo_gain,
                 stale,
                 wd,
+                presence_inputs=cfg.robot.presence_inputs,
             )
             hooks = RunHooks(cfg, rd, camera, sim)
 
@@ -478,6 +501,7 @@ def _run(
             error = e
         finally:
             stop.on_stop = None
+            lamp_rtde = _final_readback(machine)
             lamp_after = _shut_down(cfg, rd, machine, arm, sim, camera)
 
         if isinstance(error, RunStopped | KeyboardInterrupt):
@@ -511,6 +535,12 @@ def _run(
                 "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
                 "faults": summary.get("faults", []),
                 "lamp_output_off_after": lamp_after,
+                # the lamp output read back over RTDE on every way out (off: True / False;
+                # None: it could not be read)
+                "lamp_readback": machine.lamp_readback if machine else [],
+                "lamp_off_rtde": lamp_rtde,
+                "preflight": machine.preflight if machine else None,
+                "sched_fifo": getattr(arm, "sched_fifo", None),
                 "stream": machine.work.stream if machine else None,
                 "inject": inject_spec,
                 **({"reason": reason} if reason else {}),
@@ -568,6 +598,8 @@ def _run(
         )
         if lamp_after is not None:
             print(f"lamp output at the end: {'off' if lamp_after else 'ON'}")
+        if lamp_rtde is not None:
+            print(f"lamp output read back over RTDE: {'off' if lamp_rtde else 'ON'}")
         for pj in sorted(rd.path.glob("plan*/plan.json")):
             try:
                 dz = json.loads(pj.read_text()).get("dose")
@@ -586,7 +618,27 @@ def _run(
     print(rd.path)
     if isinstance(error, ConfigError):
         return 2
+    if lamp_rtde is None and machine is not None and machine.transitions:
+        print("uvd: the lamp output could not be read back over RTDE", file=sys.stderr)
+        if state == State.DONE:
+            return 3  # DONE needs the lamp seen off (FAULT is 3 already, ABORTED stays 4)
+    if lamp_rtde is False:
+        print("uvd: WARNING: the lamp output reads ON after the run", file=sys.stderr)
+        return 3
     return EXIT[state]
+
+
+def _final_readback(machine: Machine | None) -> bool | None:
+    """The lamp output over RTDE as the run ends (True: off; None: it could not be read):
+    the machine's read-back at its final state, or one now when it never got there."""
+    if machine is None:
+        return None
+    try:
+        if machine.state not in FINAL or not machine.lamp_readback:
+            machine.read_lamp_back("shutdown")
+    except Exception:  # noqa: BLE001 - a read-back that fails is reported as not read
+        return None
+    return machine.lamp_readback[-1]["off"] if machine.lamp_readback else None
 
 
 def _shut_down(
@@ -607,11 +659,11 @@ def _shut_down(
 
         def arm_off() -> None:
             try:
-                if arm._conn is not None and not arm.streaming:
+                if arm.connected and not arm.streaming:
                     arm.lamp(False)
             except DriverError:
                 pass
-            arm.disconnect()
+            arm.disconnect()  # stops a running stream first
 
         steps.append(arm_off)
     if sim is not None:
@@ -619,7 +671,7 @@ def _shut_down(
         def sim_record() -> None:
             nonlocal lamp_after
             try:
-                sst = sim.state(brief=True)
+                sst = sim.record()  # with output_changes and q_trace
                 lamp_after = not (int(sst["dout"]) >> cfg.robot.lamp_output & 1)
                 rd.write_json("simulator.json", sst)  # the controller's own record
             except (OSError, ValueError, KeyError):

@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, StringConstraints, field_validator
 
+from drivers.config import KinematicsDeltas
 from uvd.frozen import Frozen
 
 #: site and robot names are Zenoh key chunks: no '/', '*', '$', '?' or '#'
@@ -56,6 +57,9 @@ class StatusConfig(Frozen):
         1.0, gt=0.0, le=10.0, description="otherwise (plus one per transition)"
     )
     zenoh: ZenohConfig = ZenohConfig()
+    # uvd dashboard: a file holding the operators' bearer token for remote abort (16+
+    # characters); none: the dashboard sends no abort
+    dashboard_token_file: str | None = None
 
 
 class SimSceneConfig(Frozen):
@@ -87,6 +91,9 @@ class SimConfig(Frozen):
     # run therefore tolerates these instead of robot.stale_state_s / robot.watchdog_hz
     stale_state_s: float = Field(0.2, ge=0.01, le=1.0)
     watchdog_hz: float = Field(10.0, ge=2.0, le=500.0)
+    speed_slider: float = Field(1.0, gt=0.0, le=1.0, description="the pendant slider at start")
+    remote_control: bool = True
+    kinematics: KinematicsDeltas | None = None  # the simulated arm's calibration deltas
 
     @field_validator("host")
     @classmethod
