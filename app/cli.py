@@ -285,8 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--inject",
         metavar="FAULT@FRACTION",
-        help="dry runs: protective-stop, estop, disconnect or interlock when FRACTION of the "
-        "trajectory is done",
+        help="dry runs: protective-stop, estop, disconnect, interlock, speed-scaling, push, "
+        "lamp-stuck-low or lamp-stuck-high when FRACTION of the trajectory is done",
     )
     r.add_argument(
         "--resume",
@@ -321,8 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["perception", "selection", "planning", "streaming", "coverage"],
-        help="which benchmark (default: every one, one summary table)",
+        choices=["perception", "selection", "planning", "streaming", "coverage", "fleet"],
+        help="which benchmark (default: every one but fleet, one summary table)",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument(
@@ -370,6 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     f.add_argument("--dir", help="models folder (default: <project>/models)")
     f.set_defaults(fn=cmd_fetch_models)
+
+    from app.fleet.cli import add_parsers  # router, dashboard, fleet certs, fleet-sim
+
+    add_parsers(sub)
     return p
 
 

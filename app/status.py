@@ -124,6 +124,22 @@ class StatusBus:
         with self._lock:
             self._summary = summary
 
+    def serve_fleet(self, jobs_path: Path, on_abort: Callable[[str], None] | None) -> None:
+        """The fleet queryables (``jobs``, ``report/<run id>``, ``control/abort``):
+        :class:`app.fleet.robot.FleetQueryables`; undeclared with the session."""
+        if not self.enabled:
+            return
+        from app.fleet.robot import FleetQueryables
+
+        def run_id() -> str:
+            with self._lock:
+                return str(self._summary.get("run_id", ""))
+
+        try:
+            self._fleet = FleetQueryables(self._session, self.prefix, jobs_path, on_abort, run_id)
+        except Exception as e:  # any Zenoh failure: status is not safety-critical
+            log.warning("fleet queryables not declared: %s", e)
+
     def __enter__(self) -> StatusBus:
         return self
 

@@ -181,6 +181,7 @@ status:                         # status on Zenoh (not safety-critical)
     listen: []
     multicast_scouting: true
     config_file: null           # a Zenoh JSON5 config (TLS, access control); keys above override it
+  dashboard_token_file: null    # uvd dashboard: file with the bearer token for remote abort
 
 sim:                            # dry runs: controller simulator + simulated camera
   host: 127.0.0.1               # loopback only

@@ -1,0 +1,554 @@
+"""``uvd dashboard``: the operations desk's web page, fed by Zenoh (an ASGI app under uvicorn).
+
+- It subscribes to ``uvd/*/*/status`` and ``uvd/*/*/events`` and to the robots' liveliness
+  tokens (``uvd/*/*/alive``, with history: robots already running are seen at once); any
+  publisher of schema-valid status (``app/schemas/status.schema.json``) is a robot. A
+  sample that is not JSON, fails the schema, or names another robot than its key is counted
+  per key and shown as such; it changes no robot.
+- Late joiners: when a robot's token appears, its ``run`` queryable is asked for the run's
+  summary (the prompt, and the state before the next status sample).
+- ``GET /`` the page (one HTML file, no build step); ``GET /events`` Server-Sent Events,
+  each a JSON list of updates, sent as soon as the Zenoh sample arrives;
+  ``GET /api/robots``; ``GET /api/robots/<site>/<robot>/jobs`` (the robot's ``jobs``
+  queryable); ``GET /robots/<site>/<robot>/runs/<run id>/report`` (fetched from the robot
+  through Zenoh: the files live on the robot); ``POST /api/robots/<site>/<robot>/abort``
+  with ``Authorization: Bearer <token>`` (``status.dashboard_token_file``): a Zenoh query
+  on ``control/abort``. A wrong or missing token is refused (401) and logged; with no token
+  configured, abort is off (403). Nothing starts a run from here.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+import logging
+import re
+import threading
+import time
+from collections import deque
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from app.status import SCHEMA_PATH, zenoh_config
+from uvd.errors import ConfigError
+
+log = logging.getLogger("uvd.dashboard")
+
+NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+RUN_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+ACTIVE = {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "SELECT", "PLAN", "EXECUTE", "VERIFY"}
+LOG_LEN = 200
+QUERY_TIMEOUT_S = 5.0
+
+
+def _validators() -> tuple[Any, Any]:
+    """Compiled validators of the status and event messages (fastjsonschema: ~20 us a
+    sample, so 200 robots at 20 Hz cost under a tenth of a core)."""
+    import fastjsonschema
+
+    s = json.loads(SCHEMA_PATH.read_text())
+
+    def one(name: str) -> Any:
+        sub = {"$schema": "http://json-schema.org/draft-07/schema#", **s["$defs"][name]}
+        return fastjsonschema.compile({**sub, "$defs": s["$defs"]})
+
+    return one("status"), one("event")
+
+
+def parse_key(key: str) -> tuple[str, str] | None:
+    parts = key.split("/")
+    if len(parts) < 4 or parts[0] != "uvd" or not (NAME.match(parts[1]) and NAME.match(parts[2])):
+        return None
+    return parts[1], parts[2]
+
+
+class Fleet:
+    """Robots, the event log and bad-sample counts; thread-safe (Zenoh calls in from its own
+    threads). :meth:`drain` hands the pending updates to the event stream."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.robots: dict[str, dict[str, Any]] = {}
+        self.log: deque[dict[str, Any]] = deque(maxlen=LOG_LEN)
+        self.invalid: dict[str, int] = {}
+        self.invalid_total = 0
+        self._last_invalid_log: dict[str, float] = {}
+        self._pending: list[dict[str, Any]] = []
+        self.notify: Any = None  # called (from any thread) when _pending becomes non-empty
+        self.check_status, self.check_event = _validators()
+        self.on_new_robot: Any = None
+
+    def _entry(self, site: str, robot: str) -> dict[str, Any]:
+        k = f"{site}/{robot}"
+        e = self.robots.get(k)
+        if e is None:
+            e = self.robots[k] = {
+                "site": site,
+                "robot": robot,
+                "online": False,
+                "state": None,
+                "run_id": "",
+                "prompt": "",
+                "progress": 0.0,
+                "points_done": 0,
+                "points_total": 0,
+                "lamp": False,
+                "faults": [],
+                "last_seen": None,
+                "seq": None,
+                "sent": None,
+                "invalid": 0,
+            }
+        return e
+
+    def _push(self, item: dict[str, Any]) -> None:
+        first = not self._pending
+        self._pending.append(item)
+        if first and self.notify is not None:
+            self.notify()
+
+    def _log(self, kind: str, site: str, robot: str, detail: str, t: float | None = None) -> None:
+        ev = {
+            "kind": kind,
+            "site": site,
+            "robot": robot,
+            "detail": detail,
+            "time": t or time.time(),
+        }
+        self.log.append(ev)
+        self._push({"type": "log", "event": ev})
+
+    def _bad(self, key: str, why: str) -> None:
+        now = time.time()
+        self.invalid[key] = self.invalid.get(key, 0) + 1
+        self.invalid_total += 1
+        sr = parse_key(key)
+        if sr is not None and f"{sr[0]}/{sr[1]}" in self.robots:
+            self.robots[f"{sr[0]}/{sr[1]}"]["invalid"] += 1
+        self._push(
+            {"type": "invalid", "key": key, "count": self.invalid[key], "total": self.invalid_total}
+        )
+        if now - self._last_invalid_log.get(key, 0.0) >= 1.0:  # at most one line a second
+            self._last_invalid_log[key] = now
+            site, robot = sr if sr else ("?", "?")
+            self._log("invalid", site, robot, f"{key}: {why} ({self.invalid[key]} so far)", now)
+
+    @staticmethod
+    def _decode(payload: bytes) -> Any:
+        return json.loads(payload.decode("utf-8"))
+
+    def on_status(self, key: str, payload: bytes) -> None:
+        import fastjsonschema
+
+        with self.lock:
+            sr = parse_key(key)
+            if sr is None:
+                self._bad(key, "not a uvd/<site>/<robot>/status key")
+                return
+            try:
+                msg = self._decode(payload)
+                self.check_status(msg)
+            except (ValueError, UnicodeDecodeError):
+                self._bad(key, "not JSON")
+                return
+            except fastjsonschema.JsonSchemaException as err:
+                self._bad(key, f"schema: {getattr(err, 'message', err)}")
+                return
+            if (msg["site"], msg["robot"]) != sr:
+                self._bad(key, f"names {msg['site']}/{msg['robot']}, not its key's robot")
+                return
+            e = self._entry(*sr)
+            new = e["last_seen"] is None
+            faults = [f["kind"] for f in msg["faults"]]
+            if e["state"] is not None and msg["state"] != e["state"]:
+                pass  # the robot's own transition event says it in the log
+            e.update(
+                online=True if e["online"] or new else e["online"],
+                state=msg["state"],
+                run_id=msg["run_id"],
+                progress=msg["progress"],
+                points_done=msg["points_done"],
+                points_total=msg["points_total"],
+                lamp=msg["lamp"],
+                faults=faults,
+                last_seen=time.time(),
+                seq=msg["seq"],
+                sent=msg["time"],
+            )
+            self._push({"type": "robot", "robot": dict(e)})
+        if new and self.on_new_robot is not None:
+            self.on_new_robot(*sr)
+
+    def on_event(self, key: str, payload: bytes) -> None:
+        import fastjsonschema
+
+        with self.lock:
+            sr = parse_key(key)
+            try:
+                msg = self._decode(payload)
+                self.check_event(msg)
+            except (ValueError, UnicodeDecodeError):
+                self._bad(key, "not JSON")
+                return
+            except fastjsonschema.JsonSchemaException as err:
+                self._bad(key, f"schema: {getattr(err, 'message', err)}")
+                return
+            if sr is None or (msg["site"], msg["robot"]) != sr:
+                self._bad(key, "names another robot than its key")
+                return
+            detail = msg["detail"]
+            if msg["kind"] == "transition":
+                detail = f"{msg.get('from', '?')} -> {msg.get('to', '?')}: {detail}"
+            elif msg["kind"] == "fault":
+                detail = f"{msg.get('fault', '?')}: {detail}"
+            self._log(msg["kind"], sr[0], sr[1], detail, msg["time"])
+
+    def on_alive(self, key: str, alive: bool) -> None:
+        sr = parse_key(key)
+        if sr is None:
+            return
+        with self.lock:
+            e = self._entry(*sr)
+            if e["online"] == alive:
+                return
+            e["online"] = alive
+            if alive:
+                e["last_seen"] = time.time()
+            self._log(
+                "online" if alive else "offline",
+                sr[0],
+                sr[1],
+                "liveliness token " + ("declared" if alive else "gone"),
+            )
+            self._push({"type": "robot", "robot": dict(e)})
+        if alive and self.on_new_robot is not None:
+            self.on_new_robot(*sr)
+
+    def on_run(self, site: str, robot: str, summary: dict[str, Any]) -> None:
+        with self.lock:
+            e = self._entry(site, robot)
+            if not isinstance(summary, dict) or not summary:
+                return
+            e["prompt"] = str(summary.get("prompt", e["prompt"]))
+            if e["state"] is None and "state" in summary:
+                e.update(
+                    state=summary["state"],
+                    run_id=summary.get("run_id", ""),
+                    points_done=summary.get("points_done", 0),
+                    points_total=summary.get("points_planned", 0),
+                )
+            self._push({"type": "robot", "robot": dict(e)})
+
+    def note(self, kind: str, site: str, robot: str, detail: str) -> None:
+        with self.lock:
+            self._log(kind, site, robot, detail)
+
+    def drain(self) -> list[dict[str, Any]]:
+        with self.lock:
+            out, self._pending = self._pending, []
+        return out
+
+    def snapshot(self) -> dict[str, Any]:
+        with self.lock:
+            robots = [public(e) for e in self.robots.values()]
+            return {
+                "robots": sorted(robots, key=lambda r: (r["site"], r["robot"])),
+                "log": list(self.log),
+                "invalid": dict(self.invalid),
+                "invalid_total": self.invalid_total,
+            }
+
+
+def public(e: dict[str, Any]) -> dict[str, Any]:
+    """The ``/api/robots`` row."""
+    keys = (
+        "site",
+        "robot",
+        "online",
+        "state",
+        "run_id",
+        "prompt",
+        "progress",
+        "points_done",
+        "points_total",
+        "lamp",
+        "faults",
+        "last_seen",
+        "invalid",
+    )
+    return {k: e[k] for k in keys}
+
+
+class Hub:
+    """The Zenoh side of the dashboard: the session, the subscribers, the queries."""
+
+    def __init__(self, session: Any, fleet: Fleet):
+        import zenoh
+
+        self.session, self.fleet = session, fleet
+        self._asking: set[str] = set()
+        fleet.on_new_robot = self._ask_run
+        self._subs = [
+            session.declare_subscriber(
+                "uvd/*/*/status", lambda s: fleet.on_status(str(s.key_expr), s.payload.to_bytes())
+            ),
+            session.declare_subscriber(
+                "uvd/*/*/events", lambda s: fleet.on_event(str(s.key_expr), s.payload.to_bytes())
+            ),
+            session.liveliness().declare_subscriber(
+                "uvd/*/*/alive",
+                lambda s: fleet.on_alive(str(s.key_expr), s.kind == zenoh.SampleKind.PUT),
+                history=True,
+            ),
+        ]
+
+    def _ask_run(self, site: str, robot: str) -> None:
+        k = f"{site}/{robot}"
+        if k in self._asking:
+            return
+        self._asking.add(k)
+
+        def ask() -> None:
+            try:
+                ok, body = self.get(f"uvd/{site}/{robot}/run", 2.0)
+                if ok:
+                    self.fleet.on_run(site, robot, json.loads(body))
+            except (ValueError, UnicodeDecodeError):
+                pass
+            finally:
+                self._asking.discard(k)
+
+        threading.Thread(target=ask, daemon=True, name=f"run-{k}").start()
+
+    def get(
+        self, key: str, timeout: float = QUERY_TIMEOUT_S, payload: str | None = None
+    ) -> tuple[bool, bytes]:
+        """The first reply to a query: (ok, body); (False, b"") when nobody answered."""
+        kw: dict[str, Any] = {"timeout": timeout}
+        if payload is not None:
+            kw["payload"] = payload
+        for r in self.session.get(key, **kw):
+            if r.ok is not None:
+                return True, r.ok.payload.to_bytes()
+            return False, r.err.payload.to_bytes()
+        return False, b""
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def read_token(path: str | None, resolve: Any = None) -> str | None:
+    if not path:
+        return None
+    p = resolve(path) if resolve else Path(path)
+    try:
+        tok = p.read_text().strip()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: status.dashboard_token_file: cannot be read ({e})") from None
+    if len(tok) < 16:
+        raise ConfigError(f"{p}: status.dashboard_token_file: the token is under 16 characters")
+    return tok
+
+
+def page() -> str:
+    return resources.files("app.fleet").joinpath("dashboard.html").read_text()
+
+
+def build_app(hub: Hub, fleet: Fleet, token: str | None) -> Any:
+    from starlette.applications import Starlette
+    from starlette.concurrency import run_in_threadpool
+    from starlette.requests import Request
+    from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+    from starlette.routing import Route
+
+    listeners: set[asyncio.Queue[list[dict[str, Any]]]] = set()
+    state: dict[str, Any] = {}
+
+    def flush() -> None:
+        items = fleet.drain()
+        if items:
+            for q in list(listeners):
+                q.put_nowait(items)
+
+    def notify() -> None:  # from a Zenoh thread
+        loop = state.get("loop")
+        if loop is not None:
+            loop.call_soon_threadsafe(flush)
+
+    async def index(_r: Request) -> Response:
+        return HTMLResponse(page(), headers={"Cache-Control": "no-store"})
+
+    async def events(request: Request) -> Response:
+        q: asyncio.Queue[list[dict[str, Any]]] = asyncio.Queue()
+        snap = fleet.snapshot()
+
+        async def stream() -> Any:
+            listeners.add(q)
+            try:
+                yield f"event: snapshot\ndata: {json.dumps(snap)}\n\n"
+                while True:
+                    try:
+                        items = await asyncio.wait_for(q.get(), 15.0)
+                    except TimeoutError:
+                        yield ": keep-alive\n\n"
+                        continue
+                    rows = [
+                        {
+                            **i,
+                            "robot": public(i["robot"])
+                            | {"seq": i["robot"]["seq"], "sent": i["robot"]["sent"]},
+                        }
+                        if i["type"] == "robot"
+                        else i
+                        for i in items
+                    ]
+                    yield f"data: {json.dumps(rows)}\n\n"
+            finally:
+                listeners.discard(q)
+
+        return StreamingResponse(
+            stream(),
+            media_type="text/event-stream",
+            headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"},
+        )
+
+    async def robots(_r: Request) -> Response:
+        snap = fleet.snapshot()
+        return JSONResponse({"robots": snap["robots"], "invalid_total": snap["invalid_total"]})
+
+    def names(r: Request) -> tuple[str, str] | None:
+        site, robot = r.path_params["site"], r.path_params["robot"]
+        return (site, robot) if NAME.match(site) and NAME.match(robot) else None
+
+    async def jobs(r: Request) -> Response:
+        sr = names(r)
+        if sr is None:
+            return JSONResponse({"error": "site and robot: letters, digits, - and _"}, 400)
+        ok, body = await run_in_threadpool(hub.get, f"uvd/{sr[0]}/{sr[1]}/jobs")
+        if not ok:
+            return JSONResponse(
+                {
+                    "error": f"{sr[0]}/{sr[1]} did not answer",
+                    "detail": body.decode(errors="replace"),
+                },
+                504 if not body else 502,
+            )
+        return Response(body, media_type="application/json")
+
+    async def report(r: Request) -> Response:
+        sr, run_id = names(r), r.path_params["run_id"]
+        name = r.path_params.get("name", "report.html")
+        if sr is None or not RUN_ID.match(run_id) or name not in ("report.html", "run.json"):
+            return JSONResponse({"error": "bad site, robot, run id or file name"}, 400)
+        key = f"uvd/{sr[0]}/{sr[1]}/report/{run_id}" + ("" if name == "report.html" else f"/{name}")
+        ok, body = await run_in_threadpool(hub.get, key)
+        if not ok:
+            why = body.decode(errors="replace") or "the robot did not answer (offline?)"
+            return JSONResponse({"error": why}, 404 if body else 504)
+        media = "text/html" if name == "report.html" else "application/json"
+        return Response(body, media_type=media)
+
+    async def abort(r: Request) -> Response:
+        sr = names(r)
+        who = r.client.host if r.client else "?"
+        if sr is None:
+            return JSONResponse({"error": "site and robot: letters, digits, - and _"}, 400)
+        if token is None:
+            return JSONResponse(
+                {"error": "abort is off: no status.dashboard_token_file configured"}, 403
+            )
+        got = r.headers.get("authorization", "")
+        if not (
+            got.startswith("Bearer ") and hmac.compare_digest(got[7:].encode(), token.encode())
+        ):
+            log.warning("abort of %s/%s refused: wrong or missing token (from %s)", *sr, who)
+            fleet.note("refused", sr[0], sr[1], f"abort refused: wrong or missing token ({who})")
+            return JSONResponse(
+                {"error": "wrong or missing bearer token"},
+                401,
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+        fleet.note("abort", sr[0], sr[1], f"abort sent by the operator ({who})")
+        ok, body = await run_in_threadpool(
+            hub.get,
+            f"uvd/{sr[0]}/{sr[1]}/control/abort",
+            QUERY_TIMEOUT_S,
+            json.dumps({"by": f"dashboard operator at {who}"}),
+        )
+        if not ok:
+            fleet.note("abort", sr[0], sr[1], "abort not answered by the robot")
+            return JSONResponse({"error": "the robot did not answer the abort"}, 504)
+        return Response(body, media_type="application/json")
+
+    async def startup() -> None:
+        state["loop"] = asyncio.get_running_loop()
+        fleet.notify = notify
+        flush()
+
+    routes = [
+        Route("/", index),
+        Route("/events", events),
+        Route("/api/robots", robots),
+        Route("/api/robots/{site}/{robot}/jobs", jobs),
+        Route("/api/robots/{site}/{robot}/abort", abort, methods=["POST"]),
+        Route("/robots/{site}/{robot}/runs/{run_id}/report", report),
+        Route("/robots/{site}/{robot}/runs/{run_id}/{name}", report),
+    ]
+    from contextlib import asynccontextmanager
+
+    @asynccontextmanager
+    async def lifespan(_app: Any) -> Any:
+        await startup()
+        yield
+
+    return Starlette(routes=routes, lifespan=lifespan)
+
+
+def parse_listen(listen: str) -> tuple[str, int]:
+    host, sep, port = listen.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--listen {listen!r}: HOST:PORT, e.g. 127.0.0.1:8080")
+    return host.strip("[]"), int(port)
+
+
+def serve(listen: str, connect: list[str], config_path: str | None) -> int:
+    import uvicorn
+    import zenoh
+
+    from app.config import load_config, resolve_path
+    from app.fleet.router import check_endpoint
+
+    host, port = parse_listen(listen)
+    for ep in connect:
+        check_endpoint(ep, "--connect")
+    cfg = load_config(config_path)
+    zc = cfg.status.zenoh
+    if connect:
+        zc = zc.model_copy(
+            update={"mode": "client", "connect": tuple(connect), "multicast_scouting": False}
+        )
+    token = read_token(cfg.status.dashboard_token_file, resolve_path)
+    try:
+        session = zenoh.open(zenoh_config(zc, resolve_path))
+    except ConfigError:
+        raise
+    except Exception as e:  # broad on purpose: zenoh raises its own error types
+        raise ConfigError(f"status.zenoh: the Zenoh session could not be opened ({e})") from None
+    fleet = Fleet()
+    hub = Hub(session, fleet)
+    try:
+        app = build_app(hub, fleet, token)
+        print(
+            f"uvd dashboard: http://{host}:{port}/ (abort {'on' if token else 'off'})", flush=True
+        )
+        server = uvicorn.Server(
+            uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on")
+        )
+        server.run()
+        if not server.started:
+            raise ConfigError(f"--listen {listen}: cannot listen there (in use, or not local)")
+    finally:
+        hub.close()
+    return 0
