@@ -68,9 +68,9 @@ class DoseConfig(Frozen):
     #: thinned as the target's samples) may get, as a share of required_mJ_cm2: a constraint
     #: of the linear programme, where coverage yields on a conflict; null (the default): no
     #: bound. Not on by default: measured on the kiosk scene (docs/benchmarks.md), 0.1 takes
-    #: the free surface dosed at D from 60% to 36% while the objects' true dose only falls
-    #: from 0.59 to 0.26 D (the lamp cannot hold 0.1 at its speed cap without switching off,
-    #: which the programme does not do yet)
+    #: the free surface dosed at D from 60% to 15% while the objects' true dose only falls
+    #: from 0.59 to 0.23 D (the lamp cannot hold 0.1 at its speed cap without switching off
+    #: over an interval, which the programme does not do yet)
     object_max_fraction: float | None = Field(None, ge=0.0, le=10.0)
 
 
