@@ -257,6 +257,20 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
         if h.get("lamp_output_off_after") is not None:
             lamp = "off" if h["lamp_output_off_after"] else "ON"
             parts.append(f"<p>lamp output at the end (read from the controller): {lamp}</p>")
+        if "lamp_off_rtde" in h:
+            rb = h["lamp_off_rtde"]
+            lamp = "not readable" if rb is None else ("off" if rb else "ON")
+            parts.append(f"<p>lamp output read back over RTDE at the end: {lamp}</p>")
+            rows = [
+                [r.get("where", ""), {True: "off", False: "ON", None: "not read"}[r.get("off")]]
+                for r in h.get("lamp_readback", [])
+            ]
+            if rows:
+                parts.append(_table(rows, ["lamp read-back", "output"]))
+        if h.get("preflight") and h["preflight"].get("problems"):
+            parts.append(
+                _table([[p] for p in h["preflight"]["problems"]], ["preflight: failed item"])
+            )
         parts.append(
             _table(
                 [
