@@ -1036,11 +1036,22 @@ def plan_transfer(
 KNOT_FRACTIONS = (0.1, 0.5, 0.9)
 
 
+#: Waypoints closer than this (lamp travel, m) get no extra knots between them: the spline's
+#: swing off a segment grows with the segment's length, and below this it stays well inside
+#: ``lamp_on_tolerance_m``; dense plans (thousands of points) then have a quarter of the
+#: knots and of TOPPRA's grid. Every segment of a plan at the paper's 70 mm spacing is longer.
+KNOT_MIN_SEGMENT_M = 0.03
+
+
 def stroke_knots(ws: list[Waypoint], ik: LampIk) -> NDArray[np.float64]:
     """Joint knots of a stroke: the waypoints, and IK solutions on the straight lamp line
-    between neighbours (the lamp's axis interpolated), each seeded by the previous knot."""
+    between neighbours (the lamp's axis interpolated), each seeded by the previous knot
+    (on segments of at least ``KNOT_MIN_SEGMENT_M``)."""
     out = [ws[0].q]
     for a, b in zip(ws[:-1], ws[1:], strict=True):
+        if np.linalg.norm(b.target.position - a.target.position) < KNOT_MIN_SEGMENT_M:
+            out.append(b.q)
+            continue
         for f in KNOT_FRACTIONS:
             pos = (1 - f) * a.target.position + f * b.target.position
             ax = (1 - f) * a.target.axis + f * b.target.axis
