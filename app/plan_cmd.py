@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -261,6 +262,14 @@ def plan_png(p: Plan, path: Path, points: NDArray[np.float64]) -> None:
     plt.close(fig)
 
 
+#: From this many points a plan takes seconds: each stage is reported on stderr as it ends.
+LONG_PLAN_POINTS = 500
+
+
+def _stage_done(stage: str, ms: float) -> None:
+    print(f"uvd plan: {stage} done ({ms / 1e3:.1f} s)", file=sys.stderr, flush=True)
+
+
 def run_plan(
     points_csv: Path, frame_dir: Path | None, cfg: UvdConfig, out_dir: Path, quiet: bool
 ) -> int:
@@ -294,6 +303,7 @@ def run_plan(
             keep_out=keep_out,
             keep_out_m=cfg.selection.buffer,
             surface=surface,
+            progress=None if quiet or len(pts) < LONG_PLAN_POINTS else _stage_done,
         )
         if not result.waypoints:
             why = result.unreachable[0][1] if result.unreachable else "no pose found"

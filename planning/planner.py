@@ -204,14 +204,17 @@ class StrokeTiming:
 class _Laps:
     """The stages' times (ms) of one plan, each from the end of the one before."""
 
-    def __init__(self) -> None:
+    def __init__(self, progress: Callable[[str, float], None] | None = None) -> None:
         self.ms: dict[str, float] = {}
         self._t0 = time.perf_counter()
+        self._progress = progress
 
     def __call__(self, name: str) -> None:
         now = time.perf_counter()
         self.ms[name] = (now - self._t0) * 1e3
         self._t0 = now
+        if self._progress is not None:
+            self._progress(name, self.ms[name])
 
 
 def checked_inputs(
@@ -496,6 +499,7 @@ def plan(
     keep_out_m: float = 0.0,
     surface: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
     nontarget_samples: NDArray[np.float64] | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> Plan:
     """Plan the disinfection of ``points`` (base frame) with outward unit ``normals``,
     starting at ``start_q`` (default ``home_q``; a start near a surface first backs the lamp
@@ -505,8 +509,9 @@ def plan(
     The stages, each timed in ``Plan.timings_ms``: setup (:class:`PlanContext`), ordering
     (:func:`end_configurations`, :func:`visiting_order`), ik (:func:`solve_waypoints`),
     strokes (:func:`group_strokes`), paths_and_timing (:func:`lay_pieces`), sampling
-    (:class:`Sampler`), dose (:func:`dose_timing`, with the dose model)."""
-    lap = _Laps()
+    (:class:`Sampler`), dose (:func:`dose_timing`, with the dose model). ``progress`` is
+    told each stage's name and time (ms) as it ends (``uvd plan`` shows long plans')."""
+    lap = _Laps(progress)
     points, normals = checked_inputs(points, normals)
     ctx = PlanContext.build(cfg, arm, cloud)
     lap("setup")
