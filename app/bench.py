@@ -276,6 +276,75 @@ def bench_planning(runs: int, config: str | None) -> dict[str, Any]:
     }
 
 
+#: ``uvd bench planning``'s sizes: a large surface (the 1.2 x 0.6 m table) at finer spacing.
+SCALE_SIZES = (150, 500, 1500, 5000)
+
+
+def scale_points(n: int) -> Any:
+    """About ``n`` points on the benchmark table, on a square grid (spacing sqrt(A / n))."""
+    return bench_table_points(float((0.6 * 1.2 / n) ** 0.5))
+
+
+def _scale_case(n: int, config: str | None) -> dict[str, Any]:
+    """One plan of about ``n`` points after a warm-up plan, in this process (run by
+    :func:`bench_planning_scale` in a fresh one, so that its peak memory is its own)."""
+    import resource
+    import time
+
+    import numpy as np
+
+    from app.config import load_config
+    from planning.config import BoxObstacle
+    from planning.planner import build_arm, plan
+
+    base = load_config(config).planning
+    table = BoxObstacle(name="table", size_m=(0.6, 1.2, 0.05), center_m=(0.8, 0.0, -0.026))
+    cfg = base.model_copy(update={"obstacles": (*base.obstacles, table)})
+    arm = build_arm(cfg)
+    warm = bench_table_points()
+    plan(warm, np.tile([0.0, 0.0, 1.0], (len(warm), 1)), cfg, arm=arm)  # kernels loaded
+    pts = scale_points(n)
+    t0 = time.perf_counter()
+    p = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg, arm=arm)
+    ms = (time.perf_counter() - t0) * 1e3
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    return {
+        "points": len(pts),
+        "spacing_mm": round(1e3 * (0.6 * 1.2 / n) ** 0.5, 1),
+        "plan_ms": round(ms, 1),
+        "stages_ms": {k: round(v, 1) for k, v in p.timings_ms.items()},
+        "peak_rss_mb": round(rss, 1),
+        "unreachable": len(p.unreachable),
+        "duration_s": round(p.trajectory.duration_s, 1),
+        "covered_fraction": p.dose.summary()["covered_fraction"] if p.dose else None,
+    }
+
+
+def bench_planning_scale(
+    config: str | None, sizes: tuple[int, ...] = SCALE_SIZES
+) -> list[dict[str, Any]]:
+    """Plan time and peak memory per size, each size in a fresh process (a process's peak
+    resident memory only grows: one per size is the honest figure)."""
+    import json
+    import subprocess
+    import sys
+
+    out = []
+    for n in sizes:
+        code = (
+            "import json, sys; from app.bench import _scale_case; "
+            f"print(json.dumps(_scale_case({int(n)}, {config!r})))"
+        )
+        r = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=1800
+        )
+        if r.returncode != 0:
+            tail = (r.stderr.strip().splitlines() or ["no output"])[-1]
+            raise ConfigError(f"bench planning: the {n}-point plan failed ({tail})")
+        out.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    return out
+
+
 def bench_streaming(
     seconds: float, config: str | None, with_perception: bool = True
 ) -> dict[str, Any]:
@@ -640,6 +709,7 @@ def run(
         return 0
     if what == "planning":
         res = bench_planning(runs, config)
+        res["scale"] = bench_planning_scale(config)
         if as_json:
             return _print_json(res)
         else:
@@ -704,6 +774,19 @@ def run(
                 f"{100 * ts['gap_to_reference_max']:.2f}%",
             )
             Console(width=110).print(t)
+            sc = Table(title="planning at scale: the same table, finer spacing (one plan each)")
+            for col in ("points", "spacing (mm)", "plan (s)", "peak memory (MB)", "covered"):
+                sc.add_column(col, justify="right")
+            for c in res["scale"]:
+                cov = c["covered_fraction"]
+                sc.add_row(
+                    str(c["points"]),
+                    f"{c['spacing_mm']:.0f}",
+                    f"{c['plan_ms'] / 1e3:.1f}",
+                    f"{c['peak_rss_mb']:.0f}",
+                    "-" if cov is None else f"{100 * cov:.1f}%",
+                )
+            Console(width=110).print(sc)
         return 0
     raise ConfigError(
         f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, streaming)"
