@@ -587,14 +587,12 @@ class Machine:
             "problems": problems,
             "sched_fifo": getattr(self.arm, "sched_fifo", None),
         }
-        for line in problems:
-            self.log_line(f"preflight: {line}")
-        if problems:
-            return self._fault(
-                "preflight",
-                problems[0]
-                + (f" (and {len(problems) - 1} more: see the log)" if len(problems) > 1 else ""),
-            )
+        if len(problems) == 1:  # one line: the fault's own
+            return self._fault("preflight", problems[0])
+        if problems:  # one line each, then the fault that counts them
+            for line in problems:
+                self.log_line(f"preflight: {line}")
+            return self._fault("preflight", f"{len(problems)} items failed: " + "; ".join(problems))
         self.log_line(
             "preflight: robot mode, safety, remote control, slider, TCP, payload, "
             "kinematics and serial as required"

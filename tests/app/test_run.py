@@ -425,3 +425,92 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     meta = json.loads((Path(r.stdout.strip().splitlines()[-1]) / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 5
+
+
+def lamp_on_errors(run_dir: Path) -> tuple[float, float]:
+    """Over every q_trace row of the simulator's record with the lamp high: the largest
+    distance (m) of the measured lamp from the standoff over its nearest cleaning point and
+    the largest facing error (deg)."""
+    from app.config import load_config
+    from app.plan_cmd import read_points_csv
+    from app.preflight import stream_checks
+    from uvd.lamp_rule import lamp_errors
+
+    cfg = load_config(run_dir / "config.yaml")
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    qt = np.array(sim["q_trace"])
+    on = qt[qt[:, 7] > 0.5] if len(qt) else qt
+    if not len(on):
+        return 0.0, 0.0
+    pts, nrm = read_points_csv(run_dir / "perception" / "cleaning_points.csv")
+    gate = stream_checks(cfg, True, (pts, nrm)).gate
+    assert gate is not None
+    dist, ang = lamp_errors(gate, on[:, 1:7])
+    return float(dist.max()), float(ang.max())
+
+
+def lamp_low_ms_after(sim: dict[str, Any], t0: float) -> float:
+    """Milliseconds from ``t0`` (simulator clock) until output 0 went low for good."""
+    ch = [(t, int(bits)) for t, bits, *_ in sim["output_changes"]]
+    before = [b for t, b in ch if t < t0]
+    low: float | None = None if before and before[-1] & 1 else t0
+    for t, b in ch:
+        if t >= t0:
+            if b & 1:
+                low = None
+            elif low is None:
+                low = t
+    assert low is not None and sim["dout"] & 1 == 0
+    return 1000.0 * (low - t0)
+
+
+@pytest.mark.slow
+@pytest.mark.timing  # streams in real time on the controller simulator
+@pytest.mark.parametrize(
+    "inject,kind,event",
+    [
+        ("push", "tracking", "push joint"),
+        ("speed-scaling", "speed-scaling", "speed slider"),
+        ("lamp-stuck-high", "lamp-mismatch", "differ from the command"),
+        ("lamp-stuck-low", "lamp-mismatch", "differ from the command"),
+    ],
+)
+def test_new_faults_end_in_fault_with_the_lamp_low_and_on_target(
+    tmp_path: Path, inject: str, kind: str, event: str
+) -> None:
+    host = {"push": "127.0.0.26", "speed-scaling": "127.0.0.27"}.get(inject, "127.0.0.28")
+    cfg = run_config(tmp_path, None, host)
+    r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", f"{inject}@0.3")
+    assert r.returncode == 3, r.stdout + r.stderr
+    run_dir = Path(r.stdout.strip().splitlines()[-1])
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["outcome"] == "FAULT" and meta["faults"][0]["kind"] == kind, meta["faults"]
+    assert meta["history"][-1]["lamp_off_rtde"] is True
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    t0 = next(t for t, what in sim["fault_log"] if event in what)
+    assert lamp_low_ms_after(sim, t0) <= 10.0
+    dist, ang = lamp_on_errors(run_dir)
+    assert dist <= 0.005 and ang <= 5.0, (dist, ang)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "sim_over,item",
+    [
+        ({"speed_slider": 0.5}, "speed slider at 50%"),
+        ({"kinematics": {"delta_d": [0.003, 0, 0, 0, 0, 0]}}, "kinematics:"),
+        ({"remote_control": False}, "remote control is off"),
+    ],
+)
+def test_preflight_refuses_before_any_motion(
+    tmp_path: Path, sim_over: dict[str, Any], item: str
+) -> None:
+    cfg = run_config(tmp_path, None, "127.0.0.29", sim=sim_over)
+    r = uvd("run", "--config", str(cfg), "--dry-run", timeout=120)
+    assert r.returncode == 3, r.stdout + r.stderr
+    run_dir = Path(r.stdout.strip().splitlines()[-1])
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["faults"][0]["kind"] == "preflight" and item in meta["faults"][0]["detail"]
+    assert sum(f"preflight: {item}" in line for line in r.stdout.splitlines()) == 1
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    assert sim["servo_count"] == 0 and sim["q_trace"] == []  # nothing moved
