@@ -739,8 +739,10 @@ class UrRtdeArm:
         deadline = time.monotonic() + timeout_s
         try:
             while True:
-                left = deadline - time.monotonic()
-                if left <= 0 or not self._conn.poll(left):
+                # a caller starved of the interpreter past the deadline still takes a reply
+                # that is already there (poll(0)): only the driver's silence times out
+                left = max(0.0, deadline - time.monotonic())
+                if not self._conn.poll(left):
                     raise StateTimeout(
                         f"{self.host}: no answer to {what} within {1000 * timeout_s:.0f} ms"
                     )
