@@ -50,9 +50,10 @@ def parse_robots(spec: str) -> list[tuple[str, str]]:
 def access_control(robots: list[tuple[str, str]]) -> dict[str, Any]:
     """Zenoh 1.x ``access_control``: default deny; each robot may publish, declare
     queryables and its liveliness token, and reply, under its own ``uvd/<site>/<robot>/**``
-    only, and receive queries there; the dashboard may subscribe to ``uvd/**`` and query
-    (the abort queryable included) and receives everything under ``uvd/**``. Flows are the
-    router's: ``ingress`` is what a client sends it, ``egress`` what it forwards to a client.
+    only, and receive queries there (and the subscriptions' declarations); the dashboard
+    may subscribe to ``uvd/**`` and query (the abort queryable included) and receives
+    everything under ``uvd/**``. Flows are the router's: ``ingress`` is what a client sends
+    it, ``egress`` what it forwards to a client.
     """
     rules: list[dict[str, Any]] = [
         {
@@ -97,12 +98,22 @@ def access_control(robots: list[tuple[str, str]]) -> dict[str, Any]:
                 "messages": ["query"],
                 "key_exprs": keys,
             },
+            {
+                # the dashboard's subscriptions (``uvd/*/*/status``: wider than the robot's
+                # keys), declared to the robot: without them its publishers see no
+                # subscriber and send nothing. It learns only that someone listens.
+                "id": f"robot-subs.{rid}",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": ["uvd/**"],
+            },
         ]
         subjects.append({"id": f"robot.{rid}", "cert_common_names": [robot_cn(site, robot)]})
         policies.append(
             {
                 "id": f"robot.{rid}",
-                "rules": [f"robot-in.{rid}", f"robot-out.{rid}"],
+                "rules": [f"robot-in.{rid}", f"robot-out.{rid}", f"robot-subs.{rid}"],
                 "subjects": [f"robot.{rid}"],
             }
         )

@@ -79,6 +79,7 @@ class Fleet:
         self.notify: Any = None  # called (from any thread) when _pending becomes non-empty
         self.check_status, self.check_event = _validators()
         self.on_new_robot: Any = None
+        self._asked: dict[str, str] = {}  # robot -> the run id whose summary was asked for
 
     def _entry(self, site: str, robot: str) -> dict[str, Any]:
         k = f"{site}/{robot}"
@@ -160,12 +161,14 @@ class Fleet:
                 self._bad(key, f"names {msg['site']}/{msg['robot']}, not its key's robot")
                 return
             e = self._entry(*sr)
-            new = e["last_seen"] is None
+            k = f"{sr[0]}/{sr[1]}"
+            # a new run: its summary (the prompt) from the robot's ``run`` queryable
+            new = bool(msg["run_id"]) and self._asked.get(k) != msg["run_id"]
+            if new:
+                self._asked[k] = msg["run_id"]
             faults = [f["kind"] for f in msg["faults"]]
-            if e["state"] is not None and msg["state"] != e["state"]:
-                pass  # the robot's own transition event says it in the log
             e.update(
-                online=True if e["online"] or new else e["online"],
+                online=True if e["online"] or e["last_seen"] is None else e["online"],
                 state=msg["state"],
                 run_id=msg["run_id"],
                 progress=msg["progress"],
@@ -229,7 +232,8 @@ class Fleet:
     def on_run(self, site: str, robot: str, summary: dict[str, Any]) -> None:
         with self.lock:
             e = self._entry(site, robot)
-            if not isinstance(summary, dict) or not summary:
+            if not isinstance(summary, dict) or not summary.get("prompt"):
+                self._asked.pop(f"{site}/{robot}", None)  # not there yet: ask again
                 return
             e["prompt"] = str(summary.get("prompt", e["prompt"]))
             if e["state"] is None and "state" in summary:
