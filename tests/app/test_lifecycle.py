@@ -78,6 +78,47 @@ def simulators(host: str) -> list[int]:
     return out
 
 
+def handles_sigterm(pid: int, seconds: float = 30.0) -> None:
+    """Wait until the process catches SIGTERM (its SigCgt mask in /proc): uvd's first line
+    installs the handler, about 50 ms after exec on a quiet machine."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            return
+        cgt = next((ln.split()[1] for ln in status.splitlines() if ln.startswith("SigCgt")), "0")
+        if int(cgt, 16) >> (signal.SIGTERM - 1) & 1:
+            return
+        time.sleep(0.005)
+    pytest.fail(f"process {pid} never caught SIGTERM")
+
+
+def children_of(pid: int) -> list[int]:
+    """Live processes a uvd run started (they carry ``UVD_PARENT_PID=<its pid>``: the
+    simulator, the arm's driver process), whoever their parent is now."""
+    mark = f"UVD_PARENT_PID={pid}".encode()
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            env = (d / "environ").read_bytes().split(b"\0")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if mark in env and state != "Z":
+            out.append(int(d.name))
+    return out
+
+
+def wait_no_children(pid: int, seconds: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and children_of(pid):
+        time.sleep(0.1)
+    return children_of(pid)
+
+
 def wait_gone(host: str, seconds: float = 10.0) -> list[int]:
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline and simulators(host):
@@ -146,13 +187,14 @@ def test_simulator_that_does_not_start_ends_in_fault_not_a_hang(tmp_path: Path) 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("after_s", [0.1, 0.5, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("after_s", [0.0, 0.1, 0.5, 1.0, 2.0, 4.0])
 def test_sigterm_while_a_dry_run_starts_exits_4_and_leaves_no_simulator(
     tmp_path: Path, after_s: float
 ) -> None:
-    host = f"127.0.0.{80 + int(after_s * 2)}"
+    host = f"127.0.0.{80 + int(after_s * 10)}"
     cfg = config(tmp_path, sim={"host": host})
     p = start("run", "--config", str(cfg), "--dry-run", "--quiet")
+    handles_sigterm(p.pid)  # counted from uvd's first line (before it, Python is starting)
     time.sleep(after_s)
     p.send_signal(signal.SIGTERM)
     try:
@@ -165,6 +207,7 @@ def test_sigterm_while_a_dry_run_starts_exits_4_and_leaves_no_simulator(
     for rec in run_records(tmp_path):  # nothing written, or a record that says ABORTED
         assert rec["outcome"] == "ABORTED" and "SIGTERM" in rec["reason"]
     assert wait_gone(host) == []
+    assert wait_no_children(p.pid) == []
 
 
 @pytest.mark.slow
@@ -182,6 +225,7 @@ def test_sigkill_of_a_dry_run_takes_its_simulator_and_the_record_is_interrupted(
     p.kill()
     p.wait(10)
     assert wait_gone(host) == [], "the simulator outlived its run (no parent-death signal)"
+    assert wait_no_children(p.pid) == [], "a child of the run outlived it"
     r = uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json")
     (job,) = json.loads(r.stdout)
     assert job["outcome"] == "INTERRUPTED" and str(p.pid) in job["reason"]
