@@ -44,7 +44,7 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     from app.config import load_config
     from app.overlay import perception_overlay
     from app.perceive import OutputDir, build_stack, perceive, summary, write_perception
-    from app.select_stage import cleaning_points_csv, draw_selection, select
+    from app.select_stage import draw_selection, select, write_selection
     from drivers.frame_files import load_frame
     from perception.detection import split_phrases
 
@@ -73,7 +73,7 @@ def cmd_perceive(args: argparse.Namespace) -> int:
             )
             img = draw_selection(img, result, sel, cfg.selection.buffer)
             write_perception(result, out, img)
-            out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
+            write_selection(out, sel)  # cleaning points and the buffer's points
             s = summary(result, stack, cfg)
             s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
             s["timings_ms"]["select"] = round(select_ms, 2)

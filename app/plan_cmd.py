@@ -288,8 +288,9 @@ def run_plan(
     if frame_dir is not None:
         from app.machine import surface_samples
 
-        nt = np.load(frame_dir / "nontarget_points.npy")
-        keep_out = nt[np.isfinite(nt).all(axis=1)]
+        from app.select_stage import buffer_points
+
+        keep_out = buffer_points(frame_dir)
         surface = surface_samples(
             np.load(frame_dir / "target_points.npy"), pts, nrm, pc.dose.sample_spacing_m
         )

@@ -110,7 +110,7 @@ class RunHooks(Hooks):
     def select(self, result: Any) -> Any:
         from app.overlay import perception_overlay
         from app.perceive import OutputDir, summary, write_perception
-        from app.select_stage import cleaning_points_csv, draw_selection, select
+        from app.select_stage import draw_selection, select, write_selection
 
         sel, ms = select(result, self.cfg)
         self.stage_ms["select"] = ms
@@ -127,7 +127,7 @@ class RunHooks(Hooks):
             write_perception(
                 result, out, draw_selection(img, result, sel, self.cfg.selection.buffer)
             )
-            out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
+            write_selection(out, sel)  # cleaning points and the buffer's points
             s = summary(result, self._stack, self.cfg)
             s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
             s["timings_ms"]["select"] = round(ms, 2)
@@ -282,8 +282,9 @@ def restore_work(rd: RunDir) -> Work:
     pts, nrm = read_points_csv(per / "cleaning_points.csv")
     prog = read_progress(rd.path / "progress.json")
     w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))  # scene_cloud checks the .npy
-    nt = np.load(per / "nontarget_points.npy")
-    w.keep_out = nt[np.isfinite(nt).all(axis=1)]
+    from app.select_stage import buffer_points
+
+    w.keep_out = buffer_points(per)  # what the lamp keeps away from (selection.buffer_from)
     tc = np.load(per / "target_points.npy")
     w.target_cloud = tc[np.isfinite(tc).all(axis=1)]
     w.done = set(prog.done)

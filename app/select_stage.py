@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -48,6 +50,23 @@ def select(result: PerceptionResult, cfg: UvdConfig) -> tuple[Selection, float]:
         flags,
     )
     return sel, (time.perf_counter() - t0) * 1e3
+
+
+def write_selection(out: Any, sel: Selection) -> None:
+    """``cleaning_points.csv`` and ``buffer_points.npy`` (the down-sampled points the buffer
+    was taken from: with ``selection.buffer_from: objects`` the objects only; the lamp is off
+    near them and their dose is the spill) into ``out`` (an OutputDir)."""
+    out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
+    np.save(out.path("buffer_points.npy"), np.asarray(sel.nontarget_down, np.float64))
+
+
+def buffer_points(folder: Path) -> NDArray[np.float64]:
+    """The buffer's points of a perception folder: ``buffer_points.npy``, or for a folder
+    written before it existed every non-target point (the paper's rule)."""
+    f = folder / "buffer_points.npy"
+    nt = np.load(f if f.is_file() else folder / "nontarget_points.npy")
+    out: NDArray[np.float64] = np.asarray(nt, np.float64)[np.isfinite(nt).all(axis=1)]
+    return out
 
 
 def cleaning_points_csv(sel: Selection) -> str:

@@ -34,6 +34,7 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
         "nontarget_points.npy",
         "summary.json",
         "cleaning_points.csv",
+        "buffer_points.npy",
     }
     for m in ("target_mask.png", "nontarget_mask.png"):
         img = cv2.imread(str(out / m), cv2.IMREAD_UNCHANGED)
@@ -43,6 +44,9 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
     pts = np.load(out / "target_points.npy")
     assert pts.shape == (s["counts"]["target_points"], 3)
     assert np.load(out / "nontarget_points.npy").shape[0] == s["counts"]["nontarget_points"]
+    # the buffer's points (selection.buffer_from: objects) are some of the non-target points
+    buf = np.load(out / "buffer_points.npy")
+    assert buf.shape == (s["counts"]["selection_nontarget_down"], 3)
     assert s["counts"]["target_mask_px"] == int(
         (cv2.imread(str(out / "target_mask.png"), 0) > 0).sum()
     )
