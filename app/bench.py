@@ -304,14 +304,16 @@ def _scale_case(n: int, config: str | None) -> dict[str, Any]:
     warm = bench_table_points()
     plan(warm, np.tile([0.0, 0.0, 1.0], (len(warm), 1)), cfg, arm=arm)  # kernels loaded
     pts = scale_points(n)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     p = plan(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), cfg, arm=arm)
     ms = (time.perf_counter() - t0) * 1e3
+    cpu_s = time.process_time() - c0  # all threads: on a loaded machine, nearer a quiet wall
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     return {
         "points": len(pts),
         "spacing_mm": round(1e3 * (0.6 * 1.2 / n) ** 0.5, 1),
         "plan_ms": round(ms, 1),
+        "plan_cpu_s": round(cpu_s, 2),
         "stages_ms": {k: round(v, 1) for k, v in p.timings_ms.items()},
         "peak_rss_mb": round(rss, 1),
         "unreachable": len(p.unreachable),
@@ -775,7 +777,14 @@ def run(
             )
             Console(width=110).print(t)
             sc = Table(title="planning at scale: the same table, finer spacing (one plan each)")
-            for col in ("points", "spacing (mm)", "plan (s)", "peak memory (MB)", "covered"):
+            for col in (
+                "points",
+                "spacing (mm)",
+                "plan (s)",
+                "CPU (s)",
+                "peak memory (MB)",
+                "covered",
+            ):
                 sc.add_column(col, justify="right")
             for c in res["scale"]:
                 cov = c["covered_fraction"]
@@ -783,6 +792,7 @@ def run(
                     str(c["points"]),
                     f"{c['spacing_mm']:.0f}",
                     f"{c['plan_ms'] / 1e3:.1f}",
+                    f"{c['plan_cpu_s']:.1f}",
                     f"{c['peak_rss_mb']:.0f}",
                     "-" if cov is None else f"{100 * cov:.1f}%",
                 )
