@@ -202,10 +202,33 @@ def _format_error(err: ErrorDetails, root: type[BaseModel]) -> str:
     return f"{key}: {msg}{shown}"
 
 
+def _non_finite(node: Any, where: str = "") -> tuple[str, float] | None:
+    """The first NaN or infinity in a YAML tree, with its dotted key (list items by index)."""
+    import math
+
+    if isinstance(node, float) and not math.isfinite(node):
+        return where or "(top level)", node
+    items = (
+        node.items()
+        if isinstance(node, dict)
+        else enumerate(node)
+        if isinstance(node, list)
+        else ()
+    )
+    for k, v in items:
+        found = _non_finite(v, f"{where}.{k}" if where else str(k))
+        if found is not None:
+            return found
+    return None
+
+
 def load_config(path: str | os.PathLike[str] | None = None) -> UvdConfig:
     """Load ``config/default.yaml`` with ``path`` laid over it."""
     default = _read_yaml(DEFAULT_CONFIG)
     user = _read_yaml(Path(path)) if path is not None else {}
+    bad = _non_finite(user)
+    if bad is not None:  # .nan / .inf: never a meaningful setting (null means "none")
+        raise ConfigError(f"{path}: {bad[0]}: must be a finite number (got {bad[1]})")
     merged = _merge(default, user)
     try:
         return UvdConfig.model_validate_json(json.dumps(merged), strict=True)

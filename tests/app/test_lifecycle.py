@@ -477,3 +477,21 @@ def test_progress_schema_rejects_nan_joint_angles(tmp_path: Path) -> None:
         read_progress(p)
     p.write_text('{"done": [0, 2], "unreachable": {"1": "no IK"}, "last_q": null}')
     assert read_progress(p).done == [0, 2]
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("planning: {home_q: [.nan, 0, 0, 0, 0, 0]}", "planning.home_q.0"),
+        ("run: {capture: {look_from_m: [0.4, .inf, 1]}}", "run.capture.look_from_m.1"),
+    ],
+)
+def test_config_with_nan_or_infinity_is_one_line(tmp_path: Path, text: str, key: str) -> None:
+    from app.config import load_config
+    from uvd.errors import ConfigError
+
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=f"{key}: must be a finite number"):
+        load_config(p)

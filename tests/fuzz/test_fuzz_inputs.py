@@ -212,9 +212,13 @@ def test_config_loader(tmp_path_factory: Any, tree: Any, junk: str) -> None:
     p = tmp_path_factory.mktemp("cfg") / "c.yaml"
     p.write_text(yaml.safe_dump(tree) + junk)
     try:
-        load_config(str(p))
+        cfg = load_config(str(p))
     except Exception as e:  # noqa: BLE001  # the property: only uvd's own errors
         user_error(e, p)
+    else:  # a config that loads holds no NaN or infinity anywhere
+        from app.config import _non_finite, config_as_dict
+
+        assert _non_finite(config_as_dict(cfg)) is None
 
 
 # --- resume folders -------------------------------------------------------------------------
