@@ -211,6 +211,19 @@ def test_sigterm_while_a_dry_run_starts_exits_4_and_leaves_no_simulator(
 
 
 @pytest.mark.slow
+def test_ctrl_c_while_a_dry_run_starts_exits_4(tmp_path: Path) -> None:
+    host = "127.0.0.79"
+    cfg = config(tmp_path, sim={"host": host})
+    p = start("run", "--config", str(cfg), "--dry-run", "--quiet")
+    handles_sigterm(p.pid)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 4 and "SIGINT" in err and "Traceback" not in err, err
+    assert wait_gone(host) == [] and wait_no_children(p.pid) == []
+
+
+@pytest.mark.slow
 def test_sigkill_of_a_dry_run_takes_its_simulator_and_the_record_is_interrupted(
     tmp_path: Path,
 ) -> None:
