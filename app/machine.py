@@ -58,6 +58,28 @@ class State(enum.StrEnum):
 FINAL = (State.DONE, State.FAULT, State.ABORTED)
 MOTION = (State.HOME, State.EXECUTE)
 
+#: The allowed transitions (from -> to); FAULT and ABORTED are reachable from every state
+#: that is not final. Any other transition raises :class:`IllegalTransition`.
+TRANSITIONS: dict[State, frozenset[State]] = {
+    State.IDLE: frozenset({State.CONNECT}),
+    # a resume plans at once, or captures again (HOME first) when the scene may have changed
+    State.CONNECT: frozenset({State.HOME, State.PLAN}),
+    State.HOME: frozenset({State.CAPTURE}),
+    State.CAPTURE: frozenset({State.PERCEIVE}),
+    State.PERCEIVE: frozenset({State.SELECT, State.CAPTURE}),  # no target: capture again
+    State.SELECT: frozenset({State.PLAN, State.CAPTURE}),
+    State.PLAN: frozenset({State.EXECUTE}),
+    State.EXECUTE: frozenset({State.VERIFY}),
+    State.VERIFY: frozenset({State.DONE}),
+    State.DONE: frozenset(),
+    State.FAULT: frozenset(),
+    State.ABORTED: frozenset(),
+}
+
+
+class IllegalTransition(RuntimeError):
+    """A transition the table does not allow: a bug in the machine, never a run's outcome."""
+
 
 @dataclass(frozen=True)
 class Fault:
@@ -174,6 +196,7 @@ class Machine:
         resume: Work | None = None,
         inject: tuple[str, float] | None = None,
         run_dir: str = "",
+        recapture: str | None = None,
     ):
         self.cfg, self.arm, self.hooks, self.bus = cfg, arm, hooks, bus
         self.run_dir = run_dir
@@ -185,6 +208,9 @@ class Machine:
         self.stages_s: dict[str, float] = {}
         self.work = resume or Work()
         self.resuming = resume is not None
+        #: a resume after a fault that may have changed the scene: why it captures again
+        self.recapture = recapture if resume is not None else None
+        self._kept: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.inject, self.injected = inject, False
         self.abort_reason: str | None = None
         self.arm_model = build_arm(cfg.planning)
@@ -203,6 +229,7 @@ class Machine:
         self._home_replanned = False
         self._state_ok = time.monotonic()  # when the current streak of misses began
         self._state_misses = 0
+        self._stale = False
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
         self.lamp_readback: list[dict[str, Any]] = []  # every read-back over RTDE
 
@@ -282,9 +309,12 @@ class Machine:
         try:
             if self.abort_reason is not None:
                 return self._abort(self.abort_reason)
+            self._stale = False
             fault = self._guards()
             if fault is not None:
                 return self._fault(*fault)
+            if self._stale:  # no fresh state this tick: no step on an old one
+                return
             getattr(self, f"_step_{self.state.lower()}")()
         except StreamFault as e:
             if e.kind == "start-pose" and self._motion == "home" and not self._home_replanned:
@@ -302,6 +332,8 @@ class Machine:
             self._fault(
                 getattr(e, "kind", type(e).__name__.replace("Error", "").lower() or "error"), str(e)
             )
+        except IllegalTransition:
+            raise  # a bug: not to be taken as a run's FAULT
         except Exception as e:  # broad on purpose: anything unexpected stops safely, reported
             log.exception("unexpected error in %s", self.state)
             self._fault("error", f"{type(e).__name__}: {e}")
@@ -340,6 +372,7 @@ class Machine:
             ):
                 self._connected = False
                 return ("heartbeat", f"driver heartbeat lost: {e}")
+            self._stale = True
             return None
         except UvdError as e:
             self._connected = False
@@ -362,6 +395,11 @@ class Machine:
     def _go(self, dst: State, reason: str) -> None:
         now = time.monotonic()
         src = self.state
+        allowed = TRANSITIONS[src] | (
+            {State.FAULT, State.ABORTED} if src not in FINAL else frozenset()
+        )
+        if dst not in allowed:
+            raise IllegalTransition(f"{src} -> {dst} is not an allowed transition ({reason})")
         self.stages_s[str(src)] = self.stages_s.get(str(src), 0.0) + (now - self.entered)
         if src == State.EXECUTE or (src in MOTION and self._motion is not None):
             self._lamp_off_after_motion()
@@ -597,6 +635,20 @@ class Machine:
             "preflight: robot mode, safety, remote control, slider, TCP, payload, "
             "kinematics and serial as required"
         )
+        if self.resuming and self.recapture:
+            # the door was opened (or the arm stopped hard, or the link was down): the scene
+            # may have changed. Points done stay done (their dose was delivered); the new
+            # plan covers the fresh cleaning points not within voxel_target_m of a done one
+            w = self.work
+            if w.points is not None and w.normals is not None:
+                idx = sorted(w.done)
+                self._kept = (w.points[idx], w.normals[idx])
+            w.done, w.unreachable = set(), {}
+            w.capture_attempts = 0
+            return self._go(
+                State.HOME,
+                f"resume after {self.recapture}: the scene may have changed, capture again",
+            )
         if self.resuming:
             left = self.points_total() - len(self.work.done)
             self._go(
@@ -683,6 +735,21 @@ class Machine:
                 f"{self.cfg.run.min_cleaning_points})"
             )
         w.points, w.normals = np.asarray(sel.points), np.asarray(sel.normals)
+        if self._kept is not None:  # a re-capture on resume: the done points first, kept done
+            from scipy.spatial import cKDTree
+
+            kp, kn = self._kept
+            fresh = np.ones(len(w.points), bool)
+            if len(kp):
+                d, _ = cKDTree(kp).query(w.points)
+                fresh = d > self.cfg.selection.voxel_target_m
+            w.points = np.vstack([kp, w.points[fresh]])
+            w.normals = np.vstack([kn, w.normals[fresh]])
+            w.done = set(range(len(kp)))
+            self.log_line(
+                f"re-capture: {len(kp)} points done before, {int(fresh.sum())} fresh of "
+                f"{len(fresh)} new"
+            )
         w.cloud = np.vstack([w.perception.target_cloud.points, w.perception.nontarget_cloud.points])
         w.keep_out = np.asarray(sel.nontarget_down)
         w.target_cloud = np.asarray(w.perception.target_cloud.points)

@@ -173,6 +173,19 @@ class RunHooks(Hooks):
 
             save_frame_folder(work.frame, self.rd.sub("capture"))
             return
+        if what == "selection" and work.points is not None and work.normals is not None:
+            # the run's cleaning points as planned (after a re-capture on resume: the done
+            # ones first, then the fresh ones), so progress.json's indices match the file
+            from app.select_stage import CSV_HEADER
+
+            rows = [CSV_HEADER] + [
+                ",".join(f"{v:.6f}" for v in (*p, *n))
+                for p, n in zip(work.points, work.normals, strict=True)
+            ]
+            csv = self.rd.path / "perception" / "cleaning_points.csv"
+            tmp = csv.with_name(".cleaning_points.csv.tmp")
+            tmp.write_text("\n".join(rows) + "\n")
+            tmp.replace(csv)
         self.rd.write_json("progress.json", progress_json(work))
 
     def inject(self, kind: str) -> None:
@@ -297,6 +310,39 @@ def restore_work(rd: RunDir) -> Work:
     return w
 
 
+#: faults after which the scene may have changed: a resume captures and perceives again
+RECAPTURE_AFTER = ("interlock", "estop", "disconnect", "preflight", "presence", "heartbeat")
+
+
+def recapture_reason(prior: dict[str, Any]) -> str | None:
+    """Why a resume must capture again (the last attempt's first fault), or None: after an
+    interlock (the door was opened), an emergency stop, a lost link or driver (uvd cannot
+    tell how long it was down, so every one counts as longer than 2 s) or a preflight
+    refusal. After a protective stop, tracking, speed-scaling or a requested stop the scene
+    is taken as unchanged."""
+    hist = prior.get("history") or []
+    faults = hist[-1].get("faults", []) if hist and isinstance(hist[-1], dict) else []
+    kind = faults[0].get("kind") if faults and isinstance(faults[0], dict) else None
+    return str(kind) if kind in RECAPTURE_AFTER else None
+
+
+def _check_real_run(cfg: UvdConfig, src: Path | str) -> None:
+    """A real run plans real scenes in the base frame: a live camera (``realsense``; a file
+    or the simulated camera would plan recorded or rendered points as if they were the
+    scene in front of the arm) and a camera pose (the wrist's, or a fixed camera's
+    ``T_base_camera``)."""
+    if cfg.camera.source != "realsense":
+        raise ConfigError(
+            f"{src}: camera.source: '{cfg.camera.source}' is for dry runs (a real run needs "
+            "the live camera: realsense); add --dry-run, or set camera.source: realsense"
+        )
+    if cfg.camera.mount == "fixed" and cfg.camera.T_base_camera is None:
+        raise ConfigError(
+            f"{src}: camera.T_base_camera: a real run with camera.mount: fixed needs the "
+            "camera's pose in the base frame (4x4), or mount: wrist"
+        )
+
+
 def _check_inputs_exist(cfg: UvdConfig, dry_run: bool, src: Path | str) -> None:
     """What a run reads that can be checked before its folder exists: the camera's file."""
     if dry_run or cfg.camera.source != "file":
@@ -352,12 +398,9 @@ def _run(
         last_q = None
     src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
     inject = parse_inject(inject_spec, cfg, dry_run)
-    if not dry_run and cfg.camera.source == "simulated":
-        raise ConfigError(
-            f"{src}: camera.source: 'simulated' is for dry runs; add --dry-run, or set "
-            "camera.source to realsense or file for a real run"
-        )
     _check_inputs_exist(cfg, dry_run, src)
+    if not dry_run:
+        _check_real_run(cfg, src)
     stop.check()  # nothing written yet: a stop here leaves nothing behind
     mode = "dry" if dry_run else "real"
     jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")
@@ -487,6 +530,7 @@ def _run(
                 resume=work,
                 inject=inject,
                 run_dir=str(rd.path),
+                recapture=recapture_reason(prior) if work is not None else None,
             )
             stop.check()
             stop.on_stop = machine.request_abort
@@ -544,6 +588,7 @@ def _run(
                 "sched_fifo": getattr(arm, "sched_fifo", None),
                 "stream": machine.work.stream if machine else None,
                 "inject": inject_spec,
+                "recaptured": machine.recapture if machine else None,
                 **({"reason": reason} if reason else {}),
             },
         ]

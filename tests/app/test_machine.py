@@ -1,0 +1,226 @@
+"""The run's state machine with a scripted arm and camera (no simulator, no perception):
+preflight, ABORTED, heartbeat loss, the driver lost mid-stream, resume after an interlock
+re-captures, and the transition table."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.config import UvdConfig
+from app.machine import Hooks, IllegalTransition, Machine, State, Work
+from app.preflight import T_BASE_DH, pose_vector, tcp_offset, uvd_dh
+from drivers.arm import (
+    ArmState,
+    Preflight,
+    StateTimeout,
+    StreamChecks,
+    StreamFault,
+    StreamProgress,
+    StreamResult,
+)
+from uvd.lamp_rule import dh_lamp
+
+pytestmark = pytest.mark.fast
+
+
+class Bus:
+    def __init__(self) -> None:
+        self.events: list[dict[str, Any]] = []
+
+    def event(self, e: dict[str, Any]) -> None:
+        self.events.append(e)
+
+    def status(self, _m: dict[str, Any]) -> None:
+        pass
+
+    def set_summary(self, _s: dict[str, Any]) -> None:
+        pass
+
+
+class ScriptedArm:
+    """The Arm protocol's methods, answering from a script."""
+
+    def __init__(self, cfg: UvdConfig, slider: float = 1.0) -> None:
+        self.cfg, self.slider = cfg, slider
+        self.q = tuple(float(v) for v in cfg.planning.home_q)
+        self.streaming = False
+        self.streams: list[tuple[np.ndarray, StreamChecks | None]] = []
+        self.stream_script: list[Any] = []  # what poll_execute answers, in turn
+        self.state_timeouts = 0  # the next n state requests time out
+        self.lamp_calls: list[bool] = []
+        self.sched_fifo = True
+
+    def connect(self, timeout_s: float = 20.0) -> None:
+        pass
+
+    def preflight(self, checks: StreamChecks, timeout_s: float = 15.0) -> Preflight:
+        a, d, al, th = uvd_dh(self.cfg)
+        tail = np.asarray(self.cfg.planning.T_flange_lamp)
+        tcp = pose_vector(T_BASE_DH @ dh_lamp(np.asarray(self.q), a, d, al, th, tail))
+        return Preflight(
+            7, 1, True, None, self.slider, 1.0, self.q, tcp, tcp_offset(self.cfg),
+            self.cfg.robot.payload_kg, self.cfg.robot.payload_cog_m,
+        )  # fmt: skip
+
+    def state(self, timeout_s: float = 1.0) -> ArmState:
+        if self.state_timeouts:
+            self.state_timeouts -= 1
+            raise StateTimeout("no answer to state within 50 ms")
+        return ArmState(self.q, (0.0,) * 6, 7, 1, False, False, 1, 0, True)
+
+    def lamp(self, on: bool, timeout_s: float = 1.0) -> None:
+        self.lamp_calls.append(on)
+
+    def start_execute(self, t: Any, q: Any, lamp: Any, timeout_s: Any = None, checks: Any = None):
+        self.streams.append((np.asarray(q), checks))
+        self.streaming = True
+        self._last_q = tuple(float(v) for v in np.asarray(q)[-1])
+
+    def poll_execute(self, wait_s: float = 0.0) -> StreamProgress | StreamResult:
+        r = self.stream_script.pop(0) if self.stream_script else StreamResult(1.0, 10, 0, 2, 2, 2)
+        if isinstance(r, BaseException):
+            self.streaming = False
+            raise r
+        if isinstance(r, StreamResult):
+            self.streaming = False
+            self.q = self._last_q
+        return r
+
+    def request_stop(self) -> None:
+        self.stream_script.insert(0, StreamFault("stopped", 0.0, "stop requested by uvd"))
+
+    def abandon_stream(self) -> None:
+        self.streaming = False
+
+
+class Cloud:
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+class ScriptedHooks(Hooks):
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self.captures = 0
+
+    def capture(self, T_base_camera: Any) -> Any:
+        self.captures += 1
+        return SimpleNamespace(width=640, height=480)
+
+    def perceive(self, frame: Any) -> Any:
+        return SimpleNamespace(
+            target_cloud=Cloud(self.points), nontarget_cloud=Cloud(self.points[:0])
+        )
+
+    def select(self, perception: Any) -> Any:
+        n = np.tile([0.0, 0.0, 1.0], (len(self.points), 1))
+        return SimpleNamespace(points=self.points, normals=n, nontarget_down=np.zeros((0, 3)))
+
+
+def machine(cfg: UvdConfig | None = None, arm: ScriptedArm | None = None, **kw: Any) -> Machine:
+    cfg = cfg or UvdConfig()
+    pts = np.array([[0.8, 0.0, 0.0], [0.8, 0.07, 0.0], [0.8, 0.14, 0.0]])
+    return Machine(
+        cfg, arm or ScriptedArm(cfg), kw.pop("hooks", ScriptedHooks(pts)), Bus(), "r", "dry",
+        lambda _s: None, **kw,
+    )  # fmt: skip
+
+
+def run_until(m: Machine, stop: Any, limit_s: float = 30.0) -> None:
+    deadline = time.monotonic() + limit_s
+    while not stop(m) and not m.finished and time.monotonic() < deadline:
+        m.tick()
+        time.sleep(0.002)
+
+
+def test_an_illegal_transition_raises() -> None:
+    m = machine()
+    with pytest.raises(IllegalTransition):
+        m._go(State.EXECUTE, "straight to motion")
+
+
+def test_preflight_failure_faults_before_any_motion() -> None:
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg, slider=0.5)
+    m = machine(cfg, arm)
+    run_until(m, lambda m: False)
+    assert m.state == State.FAULT and m.faults[0].kind == "preflight"
+    assert "speed slider at 50%" in m.faults[0].detail and not arm.streams
+    assert m.lamp_readback and m.lamp_readback[-1]["off"] is True
+
+
+def test_abort_while_connecting_ends_aborted_with_the_lamp_read_back() -> None:
+    m = machine()
+    m.tick()  # IDLE -> CONNECT
+    m.request_abort("stopped by SIGTERM")
+    m.tick()
+    assert m.state == State.ABORTED and m.lamp_readback
+
+
+def test_heartbeat_loss_between_motions() -> None:
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg)
+    m = machine(cfg, arm)
+    run_until(m, lambda m: m.state == State.HOME)
+    arm.state_timeouts = 1000
+    run_until(m, lambda m: False, 5.0)
+    assert m.state == State.FAULT and m.faults[0].kind == "heartbeat"
+
+
+def test_one_late_state_answer_is_not_a_fault() -> None:
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg)
+    m = machine(cfg, arm)
+    run_until(m, lambda m: m.state == State.HOME)
+    arm.state_timeouts = 2
+    run_until(m, lambda m: m.state == State.CAPTURE, 20.0)
+    assert not m.faults
+
+
+def test_the_driver_lost_mid_stream_faults_and_home_is_replanned_on_start_pose() -> None:
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg)
+    arm.stream_script = [StreamFault("start-pose", 0.0, "joint 1 is 6.0 mrad from ...")]
+    m = machine(cfg, arm)
+    run_until(m, lambda m: len(arm.streams) >= 2)
+    assert m.state == State.HOME and not m.faults  # planned again from the measured q
+    arm.stream_script = [StreamProgress(0.1, arm.q, False, 0.0)] * 3 + [
+        StreamFault("disconnect", 0.2, "the driver process died")
+    ]
+    run_until(m, lambda m: False, 10.0)
+    assert m.state == State.FAULT and m.faults[0].kind == "disconnect"
+
+
+def test_resume_after_an_interlock_captures_again_and_keeps_done_points() -> None:
+    cfg = UvdConfig()
+    old = np.array([[0.8, 0.0, 0.0], [0.5, 0.3, 0.0]])
+    w = Work(points=old, normals=np.tile([0.0, 0.0, 1.0], (2, 1)))
+    w.done = {0}
+    hooks = ScriptedHooks(np.array([[0.8, 0.02, 0.0], [0.8, 0.3, 0.0], [0.9, 0.3, 0.0]]))
+    m = machine(cfg, resume=w, recapture="interlock", hooks=hooks)
+    run_until(m, lambda m: m.state == State.PLAN)
+    assert hooks.captures == 1 and [t.dst for t in m.transitions][:3] == [
+        "CONNECT",
+        "HOME",
+        "CAPTURE",
+    ]
+    # the done point stays done, first; the new point within voxel_target_m of it is dropped
+    assert m.work.points is not None and len(m.work.points) == 3
+    assert np.allclose(m.work.points[0], old[0]) and m.work.done == {0}
+
+
+def test_resume_after_a_protective_stop_plans_without_capturing() -> None:
+    cfg = UvdConfig()
+    w = Work(points=np.array([[0.8, 0.0, 0.0]]), normals=np.array([[0.0, 0.0, 1.0]]))
+    hooks = ScriptedHooks(np.zeros((1, 3)))
+    m = machine(cfg, resume=w, recapture=None, hooks=hooks)
+    run_until(m, lambda m: m.state == State.PLAN)
+    assert hooks.captures == 0
