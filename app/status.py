@@ -136,7 +136,9 @@ class StatusBus:
                 return str(self._summary.get("run_id", ""))
 
         try:
-            self._fleet = FleetQueryables(self._session, self.prefix, jobs_path, on_abort, run_id)
+            self._fleet: FleetQueryables | None = FleetQueryables(
+                self._session, self.prefix, jobs_path, on_abort, run_id
+            )
         except Exception as e:  # any Zenoh failure: status is not safety-critical
             log.warning("fleet queryables not declared: %s", e)
 
@@ -148,6 +150,10 @@ class StatusBus:
 
     def close(self) -> None:
         """Idempotent: the second call does nothing."""
+        fleet = getattr(self, "_fleet", None)
+        if fleet is not None and self._session is not None:  # the report fetched first
+            self._fleet = None
+            fleet.linger(self._status)
         s, self._session, self.enabled = self._session, None, False
         if s is not None:
             try:

@@ -38,6 +38,7 @@ log = logging.getLogger("uvd.dashboard")
 
 NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 RUN_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+FINAL = {"DONE", "FAULT", "ABORTED"}
 ACTIVE = {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "SELECT", "PLAN", "EXECUTE", "VERIFY"}
 LOG_LEN = 200
 QUERY_TIMEOUT_S = 5.0
@@ -80,6 +81,8 @@ class Fleet:
         self.check_status, self.check_event = _validators()
         self.on_new_robot: Any = None
         self._asked: dict[str, str] = {}  # robot -> the run id whose summary was asked for
+        self._kept: dict[str, str] = {}  # robot -> the ended run whose report was fetched
+        self.on_final: Any = None
 
     def _entry(self, site: str, robot: str) -> dict[str, Any]:
         k = f"{site}/{robot}"
@@ -180,9 +183,14 @@ class Fleet:
                 seq=msg["seq"],
                 sent=msg["time"],
             )
+            final = msg["state"] in FINAL and self._kept.get(k) != msg["run_id"]
+            if final:
+                self._kept[k] = msg["run_id"]
             self._push({"type": "robot", "robot": dict(e)})
         if new and self.on_new_robot is not None:
             self.on_new_robot(*sr)
+        if final and self.on_final is not None:
+            self.on_final(sr[0], sr[1], msg["run_id"])
 
     def on_event(self, key: str, payload: bytes) -> None:
         import fastjsonschema
@@ -294,6 +302,9 @@ class Hub:
         self.session, self.fleet = session, fleet
         self._asking: set[str] = set()
         fleet.on_new_robot = self._ask_run
+        fleet.on_final = self._keep
+        self._cache: dict[str, bytes] = {}
+        self._cache_lock = threading.Lock()
         self._subs = [
             session.declare_subscriber(
                 "uvd/*/*/status", lambda s: fleet.on_status(str(s.key_expr), s.payload.to_bytes())
@@ -325,6 +336,37 @@ class Hub:
                 self._asking.discard(k)
 
         threading.Thread(target=ask, daemon=True, name=f"run-{k}").start()
+
+    def _keep(self, site: str, robot: str, run_id: str) -> None:
+        """A run ended: its history and report are fetched while the robot's process is
+        still up (it exits soon after writing the report), and kept for when it is gone."""
+
+        def keep() -> None:
+            pre = f"uvd/{site}/{robot}"
+            end = time.time() + 60.0
+            while time.time() < end:
+                self.cached_get(f"{pre}/jobs", 1.0)
+                if self.cached_get(f"{pre}/report/{run_id}", 1.0)[0]:
+                    return
+                with self.fleet.lock:
+                    if not self.fleet.robots[f"{site}/{robot}"]["online"]:
+                        return
+                time.sleep(0.1)
+
+        threading.Thread(target=keep, daemon=True, name=f"keep-{site}/{robot}").start()
+
+    def cached_get(self, key: str, timeout: float = QUERY_TIMEOUT_S) -> tuple[bool, bytes]:
+        """:meth:`get`, kept: a robot that is off (between runs, its process is gone)
+        is answered from the last reply it gave (history and reports do not change)."""
+        ok, body = self.get(key, timeout)
+        with self._cache_lock:
+            if ok:
+                self._cache[key] = body
+                while len(self._cache) > 500:
+                    self._cache.pop(next(iter(self._cache)))
+            elif key in self._cache:
+                return True, self._cache[key]
+        return ok, body
 
     def get(
         self, key: str, timeout: float = QUERY_TIMEOUT_S, payload: str | None = None
@@ -430,7 +472,7 @@ def build_app(hub: Hub, fleet: Fleet, token: str | None) -> Any:
         sr = names(r)
         if sr is None:
             return JSONResponse({"error": "site and robot: letters, digits, - and _"}, 400)
-        ok, body = await run_in_threadpool(hub.get, f"uvd/{sr[0]}/{sr[1]}/jobs")
+        ok, body = await run_in_threadpool(hub.cached_get, f"uvd/{sr[0]}/{sr[1]}/jobs")
         if not ok:
             return JSONResponse(
                 {
@@ -447,7 +489,7 @@ def build_app(hub: Hub, fleet: Fleet, token: str | None) -> Any:
         if sr is None or not RUN_ID.match(run_id) or name not in ("report.html", "run.json"):
             return JSONResponse({"error": "bad site, robot, run id or file name"}, 400)
         key = f"uvd/{sr[0]}/{sr[1]}/report/{run_id}" + ("" if name == "report.html" else f"/{name}")
-        ok, body = await run_in_threadpool(hub.get, key)
+        ok, body = await run_in_threadpool(hub.cached_get, key)
         if not ok:
             why = body.decode(errors="replace") or "the robot did not answer (offline?)"
             return JSONResponse({"error": why}, 404 if body else 504)

@@ -17,6 +17,7 @@ import json
 import logging
 import os
 import signal
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,8 @@ JOBS_SCHEMA = "uvd.jobs/1"
 REPORT_FILES = {"report.html": "text/html", "run.json": "application/json"}
 #: the most records one ``jobs`` reply carries
 JOBS_LIMIT = 100
+#: at the end of a watched run, the longest wait for the dashboard to fetch the report (s)
+LINGER_S = 2.0
 
 
 def _reply(query: Any, body: str | bytes, encoding: str = "application/json") -> None:
@@ -61,6 +64,8 @@ class FleetQueryables:
         self.on_abort = on_abort
         self.run_id = run_id
         self.aborts = 0
+        self._served: set[str] = set()  # run ids whose report.html a query has fetched
+        self._served_now = threading.Condition()
         self._decl = [
             session.declare_queryable(f"{prefix}/jobs", self._on_jobs),
             session.declare_queryable(f"{prefix}/report/**", self._on_report),
@@ -103,6 +108,24 @@ class FleetQueryables:
             _reply_err(query, f"run {run_id}: {name} not written (yet)")
             return
         _reply(query, data, REPORT_FILES[name])
+        if name == "report.html":
+            with self._served_now:
+                self._served.add(run_id)
+                self._served_now.notify_all()
+
+    def linger(self, status_pub: Any, max_s: float = LINGER_S) -> None:
+        """At the run's end, while a dashboard subscribes to this robot's status: wait (at
+        most ``max_s``) until it has fetched the run's report, which lives on the robot and
+        could not be fetched once this process is gone. The lamp is already off."""
+        run_id = self.run_id()
+        try:
+            watched = bool(status_pub.matching_status.matching)
+        except Exception:  # any Zenoh failure: no one to wait for
+            watched = False
+        if not run_id or not watched:
+            return
+        with self._served_now:
+            self._served_now.wait_for(lambda: run_id in self._served, timeout=max_s)
 
     def _on_abort(self, query: Any) -> None:
         self.aborts += 1
