@@ -13,7 +13,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.uvd-installed
 
-.PHONY: setup sysdeps venv models demo test check lint clean
+.PHONY: setup sysdeps browser venv models demo test check lint clean
 
 setup: sysdeps venv models
 
@@ -42,7 +42,15 @@ models: $(STAMP)
 demo: setup
 	@$(BIN)/uvd run --config config/kiosk.yaml --dry-run
 
-test: setup
+# the fleet's browser test (tests/fleet) drives Debian's chromium with chromium-driver
+browser:
+	@if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then \
+	  echo "installing chromium and chromium-driver (apt-get)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	fi
+
+test: setup browser
 	@$(BIN)/python -m pytest -q
 
 lint: venv
