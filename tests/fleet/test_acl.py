@@ -95,11 +95,9 @@ def test_access_control_and_bad_input(tmp_path: Path, procs: Procs) -> None:
             pb.put(bad)
         until("3 bad samples counted", lambda: _invalid(base) == 3, 5)
         after = api(base)["/".join(B)]
-        assert (
-            after["invalid"] == 3
-            and after["seq" if "seq" in after else "state"]
-            == before["seq" if "seq" in before else "state"]
-        )
+        assert after["invalid"] == 3
+        keys = ("state", "progress", "points_done")
+        assert {k: after[k] for k in keys} == {k: before[k] for k in keys}
         code, page = http(base + "/")
         assert code == 200 and b"EventSource" in page
 
