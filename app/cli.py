@@ -286,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--inject",
         metavar="FAULT@FRACTION",
         help="dry runs: protective-stop, estop, disconnect, interlock, speed-scaling, push, "
-        "lamp-stuck-low or lamp-stuck-high when FRACTION of the trajectory is done",
+        "lamp-stuck-low, lamp-stuck-high or presence when FRACTION of the trajectory is done",
     )
     r.add_argument(
         "--resume",

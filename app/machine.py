@@ -230,6 +230,9 @@ class Machine:
         self._state_ok = time.monotonic()  # when the current streak of misses began
         self._state_misses = 0
         self._stale = False
+        self._arming_since: float | None = None
+        self._warning_on = False
+        self.lamp_on_s = 0.0  # lamp-on time of this attempt's streams so far
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
         self.lamp_readback: list[dict[str, Any]] = []  # every read-back over RTDE
 
@@ -389,6 +392,9 @@ class Machine:
         il = self.cfg.robot.interlock_input
         if il is not None and not (st.digital_in >> il & 1):
             return ("interlock", f"door interlock (digital input {il}) is open")
+        for n in self.cfg.robot.presence_inputs:
+            if not st.digital_in >> n & 1:
+                return ("presence", f"presence input {n} low: someone is near")
         return None
 
     # ----------------------------------------------------------------- transitions
@@ -473,6 +479,16 @@ class Machine:
     def _lamp_off_after_motion(self) -> None:
         """Every way out of a motion state: lamp off, and read back where it can be."""
         self.work.lamp = False
+        tr = self._motion_traj
+        if self._motion == "clean" and tr is not None:
+            upto = tr.t <= self.work.t_reached + 1e-9
+            self.lamp_on_s += float(np.count_nonzero(tr.lamp[upto])) * 0.002
+        if self._warning_on and self._connected and not self.arm.streaming:
+            try:
+                self.arm.set_output(self.cfg.robot.warning_output or 0, False)
+                self._warning_on = False
+            except UvdError as e:
+                self.log_line(f"warning output could not be switched off ({e})")
         if self._connected and not self.arm.streaming:
             try:
                 self.arm.lamp(False)
@@ -584,6 +600,13 @@ class Machine:
                 np.array([w.target.normal for w in p.waypoints]),
             )
         checks = stream_checks(self.cfg, self.mode == "dry", targets)
+        if what == "clean":
+            budget = self._lamp_budget()
+            if budget <= 0:
+                raise StreamFault("lamp-time", 0.0, "run.max_lamp_on_s is used up")
+            from dataclasses import replace
+
+            checks = replace(checks, lamp_budget_s=budget)
         self.arm.start_execute(traj.t, traj.q, traj.lamp, checks=checks)
 
     def _stream_done(self, r: StreamResult) -> None:
@@ -836,6 +859,8 @@ class Machine:
         if self._motion is None:
             if w.plan is None:
                 raise PlanningError("nothing to execute: the run has no plan")
+            if not self._armed():
+                return
             self._motion_done = False
             self._start_motion("clean", w.plan.trajectory)
             return
@@ -846,6 +871,31 @@ class Machine:
                 f"trajectory done ({w.t_reached:.1f} s); {len(w.done)} points done"
                 + (f", {missed} not" if missed else ""),
             )
+
+    def _armed(self) -> bool:
+        """The arming delay before the lamp's stream (``run.arming_delay_s``): the warning
+        output (``robot.warning_output``) on, the lamp off, the guards (door, presence)
+        checked every tick; True once it has passed. The warning stays on while the lamp's
+        stream runs and goes off with it."""
+        delay = self.cfg.run.arming_delay_s
+        if self._arming_since is None:
+            self._arming_since = time.monotonic()
+            wo = self.cfg.robot.warning_output
+            if wo is not None:
+                self.arm.set_output(wo, True)
+                self._warning_on = True
+            if delay > 0:
+                self.log_line(
+                    f"arming: {delay:g} s with the warning"
+                    + (f" output {wo} on" if wo is not None else " (no warning output set)")
+                    + ", the lamp off"
+                )
+        return time.monotonic() - self._arming_since >= delay
+
+    def _lamp_budget(self) -> float:
+        """Lamp-on time left in this attempt (s): ``run.max_lamp_on_s`` less what the
+        streams so far had on (the schedule up to the time each reached)."""
+        return self.cfg.run.max_lamp_on_s - self.lamp_on_s
 
     def _step_verify(self) -> None:
         w = self.work

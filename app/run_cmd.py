@@ -53,6 +53,7 @@ INJECTABLE = {
     "push": "push 0 0.05",  # an external push: joint 1 (the base) by 0.05 rad
     "lamp-stuck-low": None,  # the lamp output stuck at that level (robot.lamp_output)
     "lamp-stuck-high": None,
+    "presence": None,  # the first of robot.presence_inputs goes low
 }
 EXIT = {State.DONE: 0, State.FAULT: 3, State.ABORTED: 4}
 
@@ -78,6 +79,10 @@ def parse_inject(spec: str | None, cfg: UvdConfig, dry: bool) -> tuple[str, floa
     if kind == "interlock" and cfg.robot.interlock_input is None:
         raise ConfigError(
             f"--inject {spec}: robot.interlock_input is null; set the interlock's digital input"
+        )
+    if kind == "presence" and not cfg.robot.presence_inputs:
+        raise ConfigError(
+            f"--inject {spec}: robot.presence_inputs is empty; set the presence sensors' inputs"
         )
     return kind, f
 
@@ -192,9 +197,11 @@ class RunHooks(Hooks):
         if self.sim is None:
             return
         lo = self.cfg.robot.lamp_output
+        pin = self.cfg.robot.presence_inputs
         cmd = INJECTABLE[kind] or {
             "lamp-stuck-low": f"stick {lo} 0",
             "lamp-stuck-high": f"stick {lo} 1",
+            "presence": f"di {pin[0] if pin else 0} 0",
         }.get(kind, f"di {self.cfg.robot.interlock_input} 0")
         self.sim.fault(cmd)
 
@@ -484,7 +491,7 @@ def _run(
                     cfg.sim.host,
                     cfg.sim.fault_port,
                     initial_q=last_q,
-                    inputs_high=() if il is None else (il,),
+                    inputs_high=(() if il is None else (il,)) + tuple(cfg.robot.presence_inputs),
                     speed_slider=cfg.sim.speed_slider,
                     remote_control=cfg.sim.remote_control,
                     kinematics=cfg.sim.kinematics.model_dump() if cfg.sim.kinematics else None,

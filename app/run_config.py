@@ -31,6 +31,12 @@ class RunConfig(Frozen):
     heartbeat_timeout_s: float = Field(0.5, gt=0.05, le=5.0)
     max_replans: int = Field(1, ge=0, le=5)
     min_cleaning_points: int = Field(1, ge=1, le=100000)
+    arming_delay_s: float = Field(
+        8.0, ge=0.0, le=120.0, description="warning output on, lamp off, before the lamp's stream"
+    )
+    max_lamp_on_s: float = Field(
+        1800.0, gt=0.0, le=36000.0, description="lamp-on time per attempt of a run, s"
+    )
     capture: CaptureConfig = CaptureConfig()
 
 

@@ -149,7 +149,7 @@ robot:                          # the UR controller (uvd run)
   kinematics: null              # calibration DH deltas {delta_a, delta_d, delta_alpha, delta_theta}: 6 each, m / rad
   track_tol_rad: 0.01           # stream: measured q off the commanded path (within the servo lag) -> FAULT tracking
   presence_inputs: []           # digital inputs high while nobody is near (PIR / scanner); any low: FAULT presence
-  warning_output: null          # digital output for a beacon or beeper (reserved: the arming delay is not built yet)
+  warning_output: null          # digital output for a beacon or beeper: on during the arming delay and the lamp's stream
   serial: null                  # the controller's serial number; a real run refuses any other controller
 
 run:                            # uvd run
@@ -161,6 +161,8 @@ run:                            # uvd run
   heartbeat_timeout_s: 0.5      # the driver must report this often, or the run faults
   max_replans: 1                # re-plans around unreachable points
   min_cleaning_points: 1        # fewer than this = no target found: capture again
+  arming_delay_s: 8.0           # before the lamp's stream: robot.warning_output on, lamp off, guards checked (s)
+  max_lamp_on_s: 1800.0         # lamp-on time per attempt; past it the lamp goes off: FAULT lamp-time (s)
   capture:
     look_from_m: [0.35, 0.0, 0.75]  # wrist camera position for the capture (base frame)
     look_at_m: [0.8, 0.0, 0.0]      # ...looking at this point

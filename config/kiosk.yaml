@@ -9,9 +9,12 @@ run:
   capture:
     look_from_m: [0.45, 0.0, 0.80]
     look_at_m: [0.78, 0.0, 0.0]
+  arming_delay_s: 3.0           # the door is closed and interlocked: a short warning suffices
+  max_lamp_on_s: 300.0          # one table needs about 50 s
 
 robot:
   interlock_input: 0            # the cabinet door: high while closed
+  warning_output: 1             # the cabinet's "in use" light
 
 planning:
   ordering: zigzag

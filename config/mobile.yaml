@@ -9,6 +9,12 @@ run:
   capture:
     look_from_m: [0.35, 0.0, 0.80]
     look_at_m: [0.85, 0.0, 0.0]
+  arming_delay_s: 8.0           # beside a bed: the exit delay of commercial UV robots, beacon on
+  max_lamp_on_s: 600.0          # one table needs about 90 s
+
+robot:                          # no door: presence sensing instead
+  presence_inputs: [1]          # a presence scanner / PIR: high while nobody is near
+  warning_output: 1             # a beacon and beeper
 
 planning:
   obstacles:                    # the base under the arm and the floor (base frame, metres)

@@ -109,6 +109,9 @@ class StreamChecks:
     payload_kg: float | None = None
     payload_cog_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_tol_rad: float = START_TOL_RAD
+    #: lamp-on time this stream may use (s; the run's ``run.max_lamp_on_s`` less what it
+    #: used); past it: lamp off, FAULT ``lamp-time``. None: no limit
+    lamp_budget_s: float | None = None
 
 
 def servo_lag_s(lookahead_s: float, gain: float) -> float:
@@ -468,6 +471,12 @@ def _stream_worker(
                     return fault("lamp-mismatch", "the controller refused the lamp output write")
                 lamp_on = want
             lamp_cycles += lamp_on
+            if chk.lamp_budget_s is not None and lamp_cycles * PERIOD_S > chk.lamp_budget_s:
+                return fault(
+                    "lamp-time",
+                    f"the lamp has been on {lamp_cycles * PERIOD_S:.1f} s, the run's limit "
+                    "(run.max_lamp_on_s) is reached",
+                )
             k_reached = kq
             if k % PROGRESS_EVERY == 0:
                 # the caller keeps t_reached even if this process dies; q for status and resume
@@ -636,6 +645,9 @@ def _driver_main(
                 )
             elif op == "lamp":
                 ok = io.setStandardDigitalOut(lamp_output, bool(req[2]))
+                conn.send((rid, "ok" if ok is not False else "error", "output write refused"))
+            elif op == "output":
+                ok = io.setStandardDigitalOut(int(req[2]), bool(req[3]))
                 conn.send((rid, "ok" if ok is not False else "error", "output write refused"))
             elif op == "preflight":
                 conn.send((rid, "ok", _preflight(host, recv, req[2])))
@@ -815,6 +827,12 @@ class UrRtdeArm:
 
     def lamp(self, on: bool, timeout_s: float = 1.0) -> None:
         self._call(("lamp", bool(on)), timeout_s)
+
+    def set_output(self, n: int, on: bool, timeout_s: float = 1.0) -> None:
+        """A standard digital output other than the lamp's (a warning beacon)."""
+        if n == self.lamp_output:
+            raise DriverError(f"output {n} is the lamp's: use lamp()")
+        self._call(("output", int(n), bool(on)), timeout_s)
 
     def read_outputs(self, timeout_s: float = 1.0) -> int:
         """The controller's standard digital output bits, read back over RTDE."""

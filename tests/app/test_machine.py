@@ -53,6 +53,7 @@ class ScriptedArm:
         self.stream_script: list[Any] = []  # what poll_execute answers, in turn
         self.state_timeouts = 0  # the next n state requests time out
         self.lamp_calls: list[bool] = []
+        self.outputs: list[tuple[int, bool]] = []
         self.sched_fifo = True
 
     def connect(self, timeout_s: float = 20.0) -> None:
@@ -75,6 +76,9 @@ class ScriptedArm:
 
     def lamp(self, on: bool, timeout_s: float = 1.0) -> None:
         self.lamp_calls.append(on)
+
+    def set_output(self, n: int, on: bool, timeout_s: float = 1.0) -> None:
+        self.outputs.append((n, on))
 
     def start_execute(self, t: Any, q: Any, lamp: Any, timeout_s: Any = None, checks: Any = None):
         self.streams.append((np.asarray(q), checks))

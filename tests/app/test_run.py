@@ -514,3 +514,29 @@ def test_preflight_refuses_before_any_motion(
     assert sum(f"preflight: {item}" in line for line in r.stdout.splitlines()) == 1
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["servo_count"] == 0 and sim["q_trace"] == []  # nothing moved
+
+
+@pytest.mark.slow
+@pytest.mark.timing  # streams in real time on the controller simulator
+def test_arming_delay_warns_before_the_lamp_and_presence_faults(tmp_path: Path) -> None:
+    cfg = run_config(
+        tmp_path,
+        None,
+        "127.0.0.30",
+        robot={"presence_inputs": [1], "warning_output": 2},
+        run={"arming_delay_s": 2.0},
+    )
+    r = uvd("run", "--config", str(cfg), "--dry-run", "--inject", "presence@0.3")
+    assert r.returncode == 3, r.stdout + r.stderr
+    run_dir = Path(r.stdout.strip().splitlines()[-1])
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["faults"][0]["kind"] == "presence", meta["faults"]
+    sim = json.loads((run_dir / "simulator.json").read_text())
+    ch = [(t, int(b)) for t, b, *_ in sim["output_changes"]]
+    warn_on = next(t for t, b in ch if b & 4)
+    lamp_on = next(t for t, b in ch if b & 1)
+    # the warning output came on at least the arming delay before the lamp first did
+    assert lamp_on - warn_on >= 2.0, (warn_on, lamp_on)
+    t0 = next(t for t, what in sim["fault_log"] if "digital input 1 = 0" in what)
+    assert lamp_low_ms_after(sim, t0) <= 10.0
+    assert sim["dout"] & 5 == 0  # lamp and warning off at the end

@@ -68,21 +68,28 @@ def lamp_low_after(rec: dict, t_fault: float) -> float:
     return low_since - t_fault
 
 
+def lamp_was_on(rec: dict, t: float) -> bool:
+    before = [int(bits) for tc, bits, *_ in rec["output_changes"] if tc < t]
+    return bool(before and before[-1] & 1)
+
+
 def fault_time(rec: dict, text: str) -> float:
     return next(t for t, what in rec["fault_log"] if text in what)
 
 
 @pytest.mark.timing
 def test_a_push_is_a_tracking_fault() -> None:
-    e, rec = stream_with_fault("push 0 0.05", 0.8)
+    e, rec = stream_with_fault("push 0 0.05", 1.3)  # the lamp on (scheduled from 1.0 s)
     assert e.kind == "tracking", e
+    assert lamp_was_on(rec, fault_time(rec, "push"))
     assert lamp_low_after(rec, fault_time(rec, "push")) <= 0.010
 
 
 @pytest.mark.timing
 def test_the_speed_slider_below_one_is_a_speed_scaling_fault() -> None:
-    e, rec = stream_with_fault("speed 0.5", 0.8)
+    e, rec = stream_with_fault("speed 0.5", 1.3)
     assert e.kind == "speed-scaling", e
+    assert lamp_was_on(rec, fault_time(rec, "speed slider"))
     assert lamp_low_after(rec, fault_time(rec, "speed slider")) <= 0.010
 
 
