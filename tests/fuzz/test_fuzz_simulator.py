@@ -20,7 +20,7 @@ from drivers.ursim.launch import SimulatorProcess
 
 pytestmark = pytest.mark.slow
 
-HOST = "127.0.0.73"
+HOST = "127.0.0.173"
 RTDE, DASHBOARD = 30004, 29999
 
 
