@@ -321,8 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["perception", "selection", "planning", "streaming", "coverage", "fleet"],
-        help="which benchmark (default: every one but fleet, one summary table)",
+        choices=["perception", "selection", "planning", "streaming", "coverage"],
+        help="which benchmark (default: every one, one summary table)",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument(
@@ -377,6 +377,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: How long a finished ``uvd run`` waits for worker threads still busy (a plan being computed
+#: when the run was stopped) before it exits without them.
+STRAY_THREAD_GRACE_S = 2.0
+
+
+def _exit_past_stray_threads(code: int) -> None:
+    """After ``uvd run`` has recorded its outcome and closed everything it opened: a worker
+    thread still computing (a long plan when the run was stopped) would hold the interpreter
+    at exit until it is done; give it a moment, then exit without it."""
+    import os
+    import threading
+    import time
+
+    deadline = time.monotonic() + STRAY_THREAD_GRACE_S
+    while time.monotonic() < deadline:
+        busy = [
+            t
+            for t in threading.enumerate()
+            if t is not threading.main_thread() and not t.daemon and t.is_alive()
+        ]
+        if not busy:
+            return
+        time.sleep(0.05)
+    log.debug("exiting past %d busy worker threads", len(busy))
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -406,7 +436,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     try:
-        return int(args.fn(args))
+        code = int(args.fn(args))
+        if args.command == "run" and argv is None:  # as a program, not called from Python
+            _exit_past_stray_threads(code)
+        return code
     except UvdError as e:
         print(f"uvd: error: {e}", file=sys.stderr)
         return e.exit_code

@@ -144,11 +144,12 @@ def test_missing_camera_file_is_found_before_the_run_folder_exists(tmp_path: Pat
 
 @pytest.mark.slow
 def test_start_up_failure_with_zenoh_on_exits_and_records_fault(tmp_path: Path) -> None:
-    """The hang: a start-up error with a Zenoh session open. No controller at the address:
-    FAULT (exit 3) within seconds, run.json and the job record FAULT with the reason."""
+    """The hang: a start-up error with a Zenoh session open (a real run, no RealSense on
+    this machine, no controller at the address): FAULT (exit 3) within seconds, run.json and
+    the job record FAULT with the reason."""
     cfg = config(
         tmp_path,
-        camera={"source": "file", "file": str(PCD)},
+        camera={"source": "realsense"},
         robot={"host": "127.0.0.98", "connect_timeout_s": 2},
         status={
             "enabled": True,
@@ -161,10 +162,10 @@ def test_start_up_failure_with_zenoh_on_exits_and_records_fault(tmp_path: Path) 
     assert r.returncode == 3, r.stderr
     assert "Traceback" not in r.stderr
     (rec,) = run_records(tmp_path)
-    assert rec["outcome"] == "FAULT"
+    assert rec["outcome"] == "FAULT" and rec["reason"]
     r = uvd("jobs", "--runs-dir", str(tmp_path / "runs"), "--json")
     (job,) = json.loads(r.stdout)
-    assert job["outcome"] == "FAULT" and job["ended"] is not None
+    assert job["outcome"] == "FAULT" and job["ended"] is not None and job["reason"]
 
 
 @pytest.mark.slow
@@ -508,3 +509,17 @@ def test_config_with_nan_or_infinity_is_one_line(tmp_path: Path, text: str, key:
     p.write_text(text)
     with pytest.raises(ConfigError, match=f"{key}: must be a finite number"):
         load_config(p)
+
+
+@pytest.mark.slow
+def test_a_busy_worker_thread_does_not_hold_a_finished_run_at_exit() -> None:
+    """A plan still computing in a worker when the run was stopped: the process exits about
+    STRAY_THREAD_GRACE_S after the run has recorded its outcome, with the run's exit code."""
+    code = (
+        "import threading, time; from app.cli import _exit_past_stray_threads; "
+        "threading.Thread(target=time.sleep, args=(120,)).start(); "
+        "_exit_past_stray_threads(4)"
+    )
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 4 and time.monotonic() - t0 < 20, r.stderr
