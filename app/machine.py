@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.config import UvdConfig
+from drivers.protocols import Arm
 from drivers.arm import STATE_TIMEOUT_S, StateTimeout, StreamFault, StreamProgress, StreamResult
 from planning.capture import capture_configuration
 from planning.planner import Plan, Trajectory, build_arm, build_world, plan, plan_transfer
@@ -187,7 +188,7 @@ class Machine:
     def __init__(
         self,
         cfg: UvdConfig,
-        arm: Any,
+        arm: Arm,
         hooks: Hooks,
         bus: Any,
         run_id: str,
@@ -648,6 +649,11 @@ class Machine:
             "problems": problems,
             "sched_fifo": getattr(self.arm, "sched_fifo", None),
         }
+        if self.preflight["sched_fifo"] is False:  # once per run
+            self.log_line(
+                "WARNING: the driver runs without SCHED_FIFO (needs rtprio or CAP_SYS_NICE): "
+                "its 500 Hz loop can be delayed by the rest of the machine"
+            )
         if len(problems) == 1:  # one line: the fault's own
             return self._fault("preflight", problems[0])
         if problems:  # one line each, then the fault that counts them

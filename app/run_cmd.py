@@ -38,6 +38,8 @@ from app.readback import load_json, read_progress, read_run_record
 from app.rundir import RunDir, new_run_id
 from app.fleet.robot import remote_abort
 from app.status import StatusBus
+from drivers.cameras import FileSource, RealSenseSource, SimulatedSource
+from drivers.protocols import Camera
 from uvd.errors import ConfigError, DriverError, UvdError
 
 if TYPE_CHECKING:
@@ -230,64 +232,42 @@ def progress_json(w: Work) -> dict[str, Any]:
     }
 
 
-class SimCameraSource:
-    """The simulated camera; the pose is given per capture (the wrist camera's, from the arm)."""
+class SimCameraSource(SimulatedSource):
+    """The simulated camera (``drivers.cameras``) as the config describes it; the pose is
+    given per capture (the wrist camera's, from the arm), else ``camera.T_base_camera``."""
 
     def __init__(self, cfg: UvdConfig):
-        from drivers.sim_camera import SimulatedCamera, d435_intrinsics, hospital_table_scene
-
         sc = cfg.sim.scene
-        self.cfg = cfg
-        self.cam = SimulatedCamera(
-            scene=hospital_table_scene(
-                sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects
-            ),
-            intrinsics=d435_intrinsics(cfg.camera.width, cfg.camera.height),
-            noise=cfg.sim.camera_noise,
-            seed=cfg.sim.seed,
+        fixed = cfg.camera.transform()
+        super().__init__(
+            sc.table_center_m,
+            sc.table_top_z_m,
+            sc.table_size_m,
+            sc.objects,
+            cfg.camera.width,
+            cfg.camera.height,
+            cfg.sim.camera_noise,
+            cfg.sim.seed,
+            None if fixed is None else np.asarray(fixed, np.float64),
         )
 
-    def capture(self, T: NDArray[np.float64] | None) -> Any:
-        fixed = self.cfg.camera.transform()
-        self.cam.T_base_camera = np.asarray(
-            T if T is not None else fixed if fixed is not None else self.cam.T_base_camera
+
+def real_camera(cfg: UvdConfig) -> Camera:
+    """A D435i (pyrealsense2), or a frame file (dry runs and tools; a real run refuses it at
+    the door): the pose is the wrist camera's, per capture, or the fixed one."""
+    fixed = cfg.camera.transform()
+    pose = None if fixed is None else np.asarray(fixed, np.float64)
+    if cfg.camera.source == "realsense":
+        return RealSenseSource(
+            cfg.camera.width,
+            cfg.camera.height,
+            tuple(cfg.camera.realsense_filters),
+            cfg.camera.realsense_serial,
+            pose,
         )
-        return self.cam.capture()
-
-
-class RealCameraSource:
-    """A D435i (pyrealsense2) or a frame file; the pose is the wrist camera's or the fixed one."""
-
-    def __init__(self, cfg: UvdConfig):
-        self.cfg = cfg
-        self.rs: Any = None
-        if cfg.camera.source == "realsense":
-            from drivers.realsense import RealSenseCamera, RealSenseConfig
-
-            self.rs = RealSenseCamera(
-                RealSenseConfig(
-                    width=cfg.camera.width,
-                    height=cfg.camera.height,
-                    filters=cfg.camera.realsense_filters,
-                    serial=cfg.camera.realsense_serial,
-                )
-            )
-            self.rs.connect()
-        elif cfg.camera.source == "file" and not cfg.camera.file:
-            raise ConfigError("camera.file: camera.source is 'file' but no file is given")
-
-    def capture(self, T: NDArray[np.float64] | None) -> Any:
-        pose = T if T is not None else self.cfg.camera.transform()
-        if self.rs is not None:
-            self.rs.T_base_camera = pose
-            return self.rs.capture()
-        from drivers.frame_files import load_frame
-
-        return load_frame(resolve_path(self.cfg.camera.file or ""), T_base_camera=pose)
-
-    def close(self) -> None:
-        if self.rs is not None:
-            self.rs.disconnect()
+    if not cfg.camera.file:
+        raise ConfigError("camera.file: camera.source is 'file' but no file is given")
+    return FileSource(resolve_path(cfg.camera.file), pose)
 
 
 def restore_work(rd: RunDir) -> Work:
@@ -458,7 +438,7 @@ def _run(
     rd.log(f"run {rd.run_id} attempt {attempts} ({mode}){' resume' if work else ''}")
 
     sim: SimulatorProcess | None = None
-    camera: SimCameraSource | RealCameraSource | None = None
+    camera: Camera | None = None
     arm: UrRtdeArm | None = None
     machine: Machine | None = None
     hooks: RunHooks | None = None
@@ -502,7 +482,7 @@ def _run(
                 camera = SimCameraSource(cfg)
                 host = cfg.sim.host
             else:
-                camera = RealCameraSource(cfg)
+                camera = real_camera(cfg)
                 host = cfg.robot.host
             stop.check()
             stale, wd = (
@@ -700,7 +680,7 @@ def _shut_down(
     machine: Machine | None,
     arm: UrRtdeArm | None,
     sim: SimulatorProcess | None,
-    camera: SimCameraSource | RealCameraSource | None,
+    camera: Camera | None,
 ) -> bool | None:
     """Lamp off, arm disconnected, simulator stopped and reaped, camera closed: each step
     runs even if one before it fails. Returns whether the simulator's lamp output is off."""

@@ -115,7 +115,9 @@ class RealSenseCamera:
         for _ in range(c.warmup_frames if c.recording is None else 0):
             pipe.wait_for_frames(c.timeout_ms)
 
-    def capture(self) -> RgbdFrame:
+    def capture(self, T_base_camera: NDArray[np.float64] | None = None) -> RgbdFrame:
+        """One aligned, filtered frame; its pose ``T_base_camera`` when given, else the
+        camera's own."""
         if self._pipe is None:
             raise DriverError("RealSense: not connected")
         rs = self._rs
@@ -140,7 +142,7 @@ class RealSenseCamera:
             color=np.ascontiguousarray(np.asanyarray(col.get_data()), dtype=np.uint8),
             depth_m=depth_m,
             intrinsics=CameraIntrinsics(k.fx, k.fy, k.ppx, k.ppy, k.width, k.height),
-            T_base_camera=self.T_base_camera,
+            T_base_camera=T_base_camera if T_base_camera is not None else self.T_base_camera,
             timestamp_s=float(col.get_timestamp()) / 1000.0,
             source=f"realsense {self._serial}".strip(),
         )

@@ -157,11 +157,19 @@ class SimulatedCamera:
             color[m] = c
         return np.where(valid, t, np.nan), inst, color, shade
 
-    def capture(self) -> RgbdFrame:
+    def capture(self, T_base_camera: NDArray[np.float64] | None = None) -> RgbdFrame:
+        """One rendered frame from ``T_base_camera`` (4x4) when given, else from
+        ``pose_source`` or the camera's own ``T_base_camera``."""
         import open3d as o3d
 
         k = self.intrinsics
-        pose = self.pose_source() if self.pose_source is not None else self.T_base_camera
+        pose = (
+            T_base_camera
+            if T_base_camera is not None
+            else self.pose_source()
+            if self.pose_source is not None
+            else self.T_base_camera
+        )
         pose = np.asarray(pose, np.float64)
         h, w = k.height, k.width
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
