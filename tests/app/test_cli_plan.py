@@ -112,3 +112,6 @@ def test_bench_planning_json() -> None:
     ]  # the benchmark table's dose: the whole table covered, lamp on within 1.5x the bound
     assert d["covered_fraction"] >= 0.99 and d["lamp_on_s"] <= 1.5 * d["lower_bound_s"]
     assert res["tsp_200"]["gap_to_reference_max"] <= 0.03
+    # issue 17: the sizes, each with its time and peak memory (goal: 5,000 points in 2 GB)
+    assert [c["points"] for c in res["scale"]] == [153, 512, 1485, 5000]
+    assert all(c["plan_ms"] > 0 and c["peak_rss_mb"] < 2048 for c in res["scale"])
