@@ -399,7 +399,9 @@ def bench_streaming(
         sim.fault("reset_stats")
         try:
             steal0 = _steal_ms()
-            res = arm.execute(t, q, lamp)
+            # the per-cycle checks as a clean stream has them: the lamp gate over 500
+            # targets (FK of the measured q and the lamp rule every cycle), tracking
+            res = arm.execute(t, q, lamp, checks=_bench_checks(load_config(config)))
             steal = _steal_ms() - steal0
             st = sim.state()
             floor = _timer_floor(seconds)  # the same machine and load, no stream
@@ -424,6 +426,9 @@ def bench_streaming(
             "max": round(float(periods.max()), 3),
         },
         "tracking_error_rad_max": round(float(st["servo_err_max"]), 5),
+        # the driver's per-cycle checks (FK + lamp gate over 500 targets, tracking,
+        # speed scaling, lamp read-back), as it timed them, us
+        "checks_us": {"p50": round(res.checks_us_p50, 1), "max": round(res.checks_us_max, 1)},
         "perception_runs_meanwhile": loops[0],
         # the driver's own loop, as it timed itself
         "driver": {
@@ -436,6 +441,17 @@ def bench_streaming(
         # CPU time the hypervisor took from this virtual machine during the stream (/proc/stat)
         "steal_ms_during_stream": round(steal, 1),
     }
+
+
+def _bench_checks(cfg: Any) -> Any:
+    """The stream checks of a clean stream with 500 targets on a 0.7 m square table."""
+    import numpy as np
+
+    from app.preflight import stream_checks
+
+    g = np.linspace(-0.35, 0.35, 23)
+    pts = np.array([[0.8 + x, y, 0.0] for x in g for y in g])[:500]
+    return stream_checks(cfg, True, (pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1))))
 
 
 def _steal_ms() -> float:
