@@ -23,7 +23,8 @@ commands (see :class:`StreamChecks`):
 - speed scaling: the controller's slider times its runtime scaling below 0.999: FAULT
   ``speed-scaling`` (the trajectory's timing, and with it the dose, would not hold);
 - lamp read-back: the digital output bit must equal the command (one cycle of latency is
-  allowed); two cycles more of mismatch: FAULT ``lamp-mismatch``;
+  allowed); two cycles more of mismatch (one, for an output high while commanded low):
+  FAULT ``lamp-mismatch``;
 - before the first command: every joint within ``start_tol_rad`` (5 mrad) of the first
   sample, or FAULT ``start-pose`` with nothing moved.
 
@@ -438,7 +439,9 @@ def _stream_worker(
                 settling = ts <= lamp_changed_ts + 2.5 * PERIOD_S
                 if bit != lamp_on and not (settling and bit == lamp_prev):
                     mismatch += 1
-                    if mismatch >= LAMP_MISMATCH_CYCLES:
+                    # the lamp on while uvd commands it off is the dangerous direction: past
+                    # the latency allowance one package suffices (off while on: two)
+                    if mismatch >= LAMP_MISMATCH_CYCLES or (bit and not lamp_on):
                         return fault(
                             "lamp-mismatch",
                             f"digital output {lamp_output} reads {'high' if bit else 'low'} "
