@@ -647,6 +647,14 @@ def run(
         runs = {"selection": 20, "planning": 5}.get(what, 10)
     if runs < 1:
         raise ConfigError(f"--runs: {runs} is out of range (allowed: >= 1)")
+    if what == "fleet":  # fleet-sim -> router -> dashboard (issue 19): app/fleet/bench.py
+        from app.fleet.bench import bench_fleet, print_table
+
+        res = bench_fleet()
+        if as_json:
+            return _print_json(res)
+        print_table(res)
+        return 0
     if what == "coverage":  # one view of each shipped scene (issue 15): app/coverage.py
         from app.coverage import bench_coverage
 
@@ -815,5 +823,6 @@ def run(
             Console(width=110).print(sc)
         return 0
     raise ConfigError(
-        f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, streaming)"
+        f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, "
+        "streaming, coverage, fleet)"
     )

@@ -321,7 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "what",
         nargs="?",
-        choices=["perception", "selection", "planning", "streaming", "coverage"],
+        choices=["perception", "selection", "planning", "streaming", "coverage", "fleet"],
         help="which benchmark (default: every one, one summary table)",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
