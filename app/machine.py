@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +36,11 @@ from drivers.arm import STATE_TIMEOUT_S, StateTimeout, StreamFault, StreamProgre
 from planning.capture import capture_configuration
 from planning.planner import Plan, Trajectory, build_arm, build_world, plan, plan_transfer
 from uvd import __version__
+from uvd.frame import RgbdFrame
+
+if TYPE_CHECKING:
+    from app.perceive import PerceptionResult
+    from selection.pipeline import Selection
 from uvd.errors import PlanningError, UvdError
 
 log = logging.getLogger(__name__)
@@ -112,9 +117,9 @@ class Transition:
 class Work:
     """What the run has produced and done; the run folder keeps it (``progress.json``)."""
 
-    frame: Any = None
-    perception: Any = None
-    selection: Any = None
+    frame: RgbdFrame | None = None
+    perception: PerceptionResult | None = None
+    selection: Selection | None = None
     points: NDArray[np.float64] | None = None  # the run's cleaning points (base frame)
     normals: NDArray[np.float64] | None = None
     cloud: NDArray[np.float64] | None = None  # collision scene from perception
@@ -234,6 +239,8 @@ class Machine:
         self._arming_since: float | None = None
         self._warning_on = False
         self.lamp_on_s = 0.0  # lamp-on time of this attempt's streams so far
+        self.tick_ms_max = 0.0  # the longest tick (ms) and the state it ended in
+        self.tick_ms_max_state = ""
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
         self.lamp_readback: list[dict[str, Any]] = []  # every read-back over RTDE
 
@@ -302,14 +309,26 @@ class Machine:
             "points_done": len(self.work.done),
             "faults": [f.as_dict() for f in self.faults],
             "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()},
+            "tick_ms_max": round(self.tick_ms_max, 2),
+            "tick_ms_max_state": self.tick_ms_max_state,
             "run_dir": self.run_dir,
         }
 
     # ----------------------------------------------------------------- the tick
     def tick(self) -> None:
-        """One step: guards, then the current state's step. Never blocks for long."""
+        """One step: guards, then the current state's step. Never blocks for long (its
+        longest is kept: ``tick_ms_max``)."""
         if self.finished:
             return
+        t0 = time.perf_counter()
+        try:
+            self._tick()
+        finally:
+            ms = (time.perf_counter() - t0) * 1e3
+            if ms > self.tick_ms_max:
+                self.tick_ms_max, self.tick_ms_max_state = ms, str(self.state)
+
+    def _tick(self) -> None:
         try:
             if self.abort_reason is not None:
                 return self._abort(self.abort_reason)
@@ -779,9 +798,12 @@ class Machine:
                 f"re-capture: {len(kp)} points done before, {int(fresh.sum())} fresh of "
                 f"{len(fresh)} new"
             )
-        w.cloud = np.vstack([w.perception.target_cloud.points, w.perception.nontarget_cloud.points])
+        per = w.perception
+        if per is None:
+            raise PlanningError("a selection came back without its perception")
+        w.cloud = np.vstack([per.target_cloud.points, per.nontarget_cloud.points])
         w.keep_out = np.asarray(sel.nontarget_down)
-        w.target_cloud = np.asarray(w.perception.target_cloud.points)
+        w.target_cloud = np.asarray(per.target_cloud.points)
         self.hooks.saved("selection", w)
         self._go(State.PLAN, f"{len(sel.points)} cleaning points")
 

@@ -178,7 +178,8 @@ class RunHooks(Hooks):
         if what == "capture":
             from drivers.frame_files import save_frame_folder
 
-            save_frame_folder(work.frame, self.rd.sub("capture"))
+            if work.frame is not None:
+                save_frame_folder(work.frame, self.rd.sub("capture"))
             return
         if what == "selection" and work.points is not None and work.normals is not None:
             # the run's cleaning points as planned (after a re-capture on resume: the done
@@ -563,6 +564,7 @@ def _run(
                 "outcome": str(state),
                 "wall_s": round(wall, 2),
                 "stages_s": summary.get("stages_s", {}),
+                "tick_ms_max": summary.get("tick_ms_max"),  # the machine's longest tick
                 "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()} if hooks else {},
                 "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
                 "faults": summary.get("faults", []),
