@@ -42,12 +42,18 @@ models: $(STAMP)
 demo: setup
 	@$(BIN)/uvd run --config config/kiosk.yaml --dry-run
 
-# the fleet's browser test (tests/fleet) drives Debian's chromium with chromium-driver
+# the fleet's browser test (tests/fleet) drives Debian's chromium with chromium-driver;
+# its namespace test needs iproute2 (ip netns)
 browser:
 	@if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then \
 	  echo "installing chromium and chromium-driver (apt-get)"; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	fi
+	@if ! command -v ip >/dev/null; then \
+	  echo "installing iproute2 (apt-get; the namespace test's ip netns)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq iproute2 >/dev/null; \
 	fi
 
 test: setup browser
