@@ -464,11 +464,12 @@ def _run(
             from drivers.arm import UrRtdeArm
 
             if dry_run:
-                from drivers.ursim.launch import SimulatorProcess
+                from drivers.ursim.launch import start_on_free_host
 
                 il = cfg.robot.interlock_input
                 os.environ[PARENT_ENV] = str(os.getpid())  # the simulator dies with this run
-                sim = SimulatorProcess(
+                # its own port set: sim.host, or the next loopback address nobody holds
+                sim = start_on_free_host(
                     cfg.sim.host,
                     cfg.sim.fault_port,
                     initial_q=last_q,
@@ -481,7 +482,7 @@ def _run(
                 )
                 stop.check()
                 camera = SimCameraSource(cfg)
-                host = cfg.sim.host
+                host = sim.host
             else:
                 camera = real_camera(cfg)
                 host = cfg.robot.host

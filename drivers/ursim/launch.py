@@ -12,8 +12,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-from drivers.ursim.server import DASHBOARD_PORT, FAULT_PORT, RTDE_PORT
+from drivers.ursim.server import DASHBOARD_PORT, FAULT_PORT, RTDE_PORT, SCRIPT_PORT
 from uvd.errors import DriverError
+
+#: How many loopback addresses a dry run tries for a port set nobody holds (127.0.0.x up).
+FREE_HOST_TRIES = 16
 
 
 def new_serial() -> str:
@@ -167,3 +170,47 @@ class SimulatorProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def ports_held(host: str, fault_port: int = FAULT_PORT) -> bool:
+    """Whether anything accepts connections on one of the simulator's ports on ``host``."""
+    for port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT, fault_port):
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def next_loopback(host: str) -> str:
+    """The loopback address after ``host`` (127.a.b.c -> 127.a.b.c+1, wrapping within .1-.254)."""
+    parts = [int(v) for v in host.split(".")]
+    parts[3] = parts[3] % 254 + 1
+    return ".".join(str(v) for v in parts)
+
+
+def start_on_free_host(host: str, fault_port: int = FAULT_PORT, **kwargs: Any) -> SimulatorProcess:
+    """A simulator on ``host``, or on the next loopback address whose port set nobody holds.
+
+    ur_rtde's ports are fixed (29999, 30003, 30004), so a dry run finds its own port set by
+    address. An address whose ports answer (an orphaned or another run's simulator) is
+    skipped without being driven; the started child is then recognised by its serial number
+    (:class:`SimulatorProcess`), so a process that takes the ports in between is never driven
+    either. Raises :class:`DriverError` when no address of ``FREE_HOST_TRIES`` is free.
+    """
+    tried: list[str] = []
+    cur = host
+    for _ in range(FREE_HOST_TRIES):
+        if not ports_held(cur, fault_port):
+            try:
+                return SimulatorProcess(cur, fault_port, **kwargs)
+            except DriverError as e:
+                if "taken" not in str(e) and "stale" not in str(e):
+                    raise
+        tried.append(cur)
+        cur = next_loopback(cur)
+    raise DriverError(
+        f"{host}: the simulator's ports are held on {len(tried)} loopback addresses "
+        f"({tried[0]} to {tried[-1]}): stop the other simulators (uvd sim-robot)"
+    )

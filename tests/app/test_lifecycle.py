@@ -170,15 +170,27 @@ def test_start_up_failure_with_zenoh_on_exits_and_records_fault(tmp_path: Path) 
 
 @pytest.mark.slow
 def test_simulator_that_does_not_start_ends_in_fault_not_a_hang(tmp_path: Path) -> None:
+    from drivers.ursim.launch import FREE_HOST_TRIES, next_loopback
+
     host = "127.0.0.93"
-    with socket.socket() as held:  # the fault port is taken: the simulator cannot start
-        held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        held.bind((host, 30099))
-        held.listen()
+    # the fault port is taken on every address the dry run would try: no simulator can start
+    held, cur = [], host
+    try:
+        for _ in range(FREE_HOST_TRIES):
+            s = socket.socket()
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((cur, 30099))
+            s.listen()
+            held.append(s)
+            cur = next_loopback(cur)
         cfg = config(tmp_path, sim={"host": host})
         t0 = time.monotonic()
         r = uvd("run", "--config", str(cfg), "--dry-run", "--quiet", timeout=90)
         assert time.monotonic() - t0 < 60
+    finally:
+        for s in held:
+            s.close()
+    assert "ports are held on 16 loopback addresses" in r.stderr, r.stderr
     assert r.returncode in (2, 3), r.stderr
     assert "Traceback" not in r.stderr
     recs = run_records(tmp_path)
