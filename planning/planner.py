@@ -32,6 +32,7 @@ from planning.robot import ArmModel, arm_spec
 from planning.timing import MARGIN, Piece, dwell_piece, move_piece, stroke_piece
 from planning.waypoints import LampTarget, lamp_targets
 from uvd.errors import PlanningError
+from uvd.lamp_rule import rule_many
 
 if TYPE_CHECKING:  # (imported where used: they load the compiled kernels)
     from planning.dose import DoseReport, LampModel
@@ -124,16 +125,18 @@ def lamp_on_mask(
     pts = np.array([t.point for t in targets])
     nrm = np.array([t.normal for t in targets])
     _, j = cKDTree(pts).query(p)
-    rel = p - pts[j]
-    height = (rel * nrm[j]).sum(axis=1)
-    lateral = np.linalg.norm(rel - height[:, None] * nrm[j], axis=1)
-    facing = -(z * nrm[j]).sum(axis=1)
-    on: NDArray[np.bool_] = (
-        clear
-        & (np.abs(height - cfg.standoff_m) <= cfg.lamp_on_tolerance_m)
-        & (facing >= np.cos(np.radians(cfg.lamp_on_angle_deg)))
-        & (lateral <= lateral_m)
+    # the rule itself is uvd.lamp_rule's, the one the driver applies to the measured pose
+    rule = rule_many(
+        p,
+        z,
+        pts[j],
+        nrm[j],
+        cfg.standoff_m,
+        cfg.lamp_on_tolerance_m,
+        cfg.lamp_on_angle_deg,
+        lateral_m,
     )
+    on: NDArray[np.bool_] = clear & rule
     return on
 
 

@@ -37,3 +37,15 @@ def test_cache_folder_changes_with_any_kernel_file(
         assert numba.config.CACHE_DIR == str(second) and not first.exists()
     finally:
         numba.config.CACHE_DIR = before
+
+
+def test_every_file_with_compiled_kernels_is_in_the_digest() -> None:
+    # a kernel file left out of KERNEL_FILES would keep stale machine code after a change
+    root = Path(jc.__file__).resolve().parents[1]
+    users = {
+        str(p.relative_to(root))
+        for pkg in ("uvd", "perception", "selection", "planning", "drivers", "app")
+        for p in (root / pkg).rglob("*.py")
+        if "from uvd.jit import" in p.read_text() or p.name == "jit.py"
+    }
+    assert users <= set(jc.KERNEL_FILES), sorted(users - set(jc.KERNEL_FILES))

@@ -25,6 +25,8 @@ KERNEL_FILES = (
     "selection/kernels.py",
     "planning/fk_kernel.py",
     "planning/dose_kernel.py",
+    "planning/tsp_kernel.py",
+    "uvd/lamp_rule.py",
 )
 
 _ROOT = Path(__file__).resolve().parents[1]

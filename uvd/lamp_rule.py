@@ -54,6 +54,28 @@ def dh_lamp(
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def rule_at(
+    p: NDArray[np.float64],
+    z: NDArray[np.float64],
+    c: NDArray[np.float64],
+    n: NDArray[np.float64],
+    standoff_m: float,
+    tol_m: float,
+    cos_angle: float,
+    lateral_m: float,
+) -> bool:
+    """The rule itself, the one place it is written: lamp at ``p`` with axis ``z`` over the
+    target point ``c`` with outward unit normal ``n`` (each (3,))."""
+    rx, ry, rz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+    h = rx * n[0] + ry * n[1] + rz * n[2]
+    lx, ly, lz = rx - h * n[0], ry - h * n[1], rz - h * n[2]
+    lateral = np.sqrt(lx * lx + ly * ly + lz * lz)
+    facing = -(z[0] * n[0] + z[1] * n[1] + z[2] * n[2])
+    ok: bool = abs(h - standoff_m) <= tol_m and facing >= cos_angle and lateral <= lateral_m
+    return ok
+
+
 @njit(cache=True, nogil=True)
 def rule_one(
     p: NDArray[np.float64],
@@ -76,14 +98,24 @@ def rule_one(
         dd = dx * dx + dy * dy + dz * dz
         if dd < best:
             best, j = dd, i
-    rx, ry, rz = p[0] - points[j, 0], p[1] - points[j, 1], p[2] - points[j, 2]
-    nx, ny, nz = normals[j, 0], normals[j, 1], normals[j, 2]
-    h = rx * nx + ry * ny + rz * nz
-    lx, ly, lz = rx - h * nx, ry - h * ny, rz - h * nz
-    lateral = np.sqrt(lx * lx + ly * ly + lz * lz)
-    facing = -(z[0] * nx + z[1] * ny + z[2] * nz)
-    ok: bool = abs(h - standoff_m) <= tol_m and facing >= cos_angle and lateral <= lateral_m
-    return ok
+    return rule_at(p, z, points[j], normals[j], standoff_m, tol_m, cos_angle, lateral_m)
+
+
+@njit(cache=True, nogil=True)
+def _rule_rows(
+    p: NDArray[np.float64],
+    z: NDArray[np.float64],
+    c: NDArray[np.float64],
+    n: NDArray[np.float64],
+    standoff_m: float,
+    tol_m: float,
+    cos_angle: float,
+    lateral_m: float,
+) -> NDArray[np.bool_]:
+    out = np.zeros(p.shape[0], np.bool_)
+    for k in range(p.shape[0]):
+        out[k] = rule_at(p[k], z[k], c[k], n[k], standoff_m, tol_m, cos_angle, lateral_m)
+    return out
 
 
 def rule_many(
@@ -97,17 +129,18 @@ def rule_many(
     lateral_m: float,
 ) -> NDArray[np.bool_]:
     """The rule for N poses (``p``, ``z`` (N, 3)) given each one's nearest target (the
-    planner finds those with a k-d tree). Same arithmetic as :func:`rule_one`."""
-    rel = p - nearest_points
-    height = (rel * nearest_normals).sum(axis=1)
-    lateral = np.linalg.norm(rel - height[:, None] * nearest_normals, axis=1)
-    facing = -(z * nearest_normals).sum(axis=1)
-    out: NDArray[np.bool_] = (
-        (np.abs(height - standoff_m) <= tol_m)
-        & (facing >= np.cos(np.radians(angle_deg)))
-        & (lateral <= lateral_m)
+    planner finds those with a k-d tree): :func:`rule_at` on every row."""
+    f = np.float64
+    return _rule_rows(
+        np.ascontiguousarray(p, f),
+        np.ascontiguousarray(z, f),
+        np.ascontiguousarray(nearest_points, f),
+        np.ascontiguousarray(nearest_normals, f),
+        float(standoff_m),
+        float(tol_m),
+        float(np.cos(np.radians(angle_deg))),
+        float(lateral_m),
     )
-    return out
 
 
 @dataclass(frozen=True)
