@@ -95,8 +95,11 @@ class SimConfig(Frozen):
     # the simulator's controller loop is Python, sharing the CPU with perception and the
     # driver: its state can pause tens of ms where a real controller's never does. A dry
     # run therefore tolerates these instead of robot.stale_state_s / robot.watchdog_hz
+    # (5 Hz, 200 ms, since 2026-12-15: dry runs on a 2-core VM saw the driver starved ~150 ms
+    # at a stream's start, which a 10 Hz watchdog turned into false program-stopped and
+    # tracking FAULTs; a real run sets robot.watchdog_hz, 25 Hz, on the controller)
     stale_state_s: float = Field(0.2, ge=0.01, le=1.0)
-    watchdog_hz: float = Field(10.0, ge=2.0, le=500.0)
+    watchdog_hz: float = Field(5.0, ge=2.0, le=500.0)
     speed_slider: float = Field(1.0, gt=0.0, le=1.0, description="the pendant slider at start")
     remote_control: bool = True
     kinematics: KinematicsDeltas | None = None  # the simulated arm's calibration deltas

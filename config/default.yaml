@@ -196,7 +196,7 @@ sim:                            # dry runs: controller simulator + simulated cam
   camera_noise: true
   seed: 0
   stale_state_s: 0.2            # the Python simulator pauses where a controller never does: dry runs
-  watchdog_hz: 10.0             # tolerate that instead of robot.stale_state_s / robot.watchdog_hz
+  watchdog_hz: 5.0              # tolerate that instead of robot.stale_state_s / robot.watchdog_hz (5: 150 ms driver stalls seen)
   speed_slider: 1.0             # the simulated pendant's speed slider at start (below 1: preflight refuses)
   remote_control: true          # the simulated pendant in remote control (false: preflight refuses)
   kinematics: null              # the simulated arm's calibration deltas (same form as robot.kinematics)
