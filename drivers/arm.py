@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 
 from drivers.rt import realtime_priority, wait_until
 from uvd.errors import DriverError
-from uvd.lamp_rule import LampGate, dh_lamp, rule_one
+from uvd.lamp_rule import LampGate, gate_allows
 
 
 #: Cycles between progress reports to the caller (50 ms: status at 20 Hz during motion).
@@ -320,17 +320,7 @@ def _stream_worker(
     gate = chk.gate
     if gate is not None:  # compile (or load) the kernels before the loop, not in a cycle
         cos_angle = float(np.cos(np.radians(gate.angle_deg)))
-        tw = dh_lamp(q[0], gate.a, gate.d, gate.alpha, gate.theta, gate.tail)
-        rule_one(
-            tw[:3, 3],
-            tw[:3, 2],
-            gate.points,
-            gate.normals,
-            gate.standoff_m,
-            gate.tol_m,
-            cos_angle,
-            gate.lateral_m,
-        )
+        gate_allows(gate, q[0], cos_angle)
     window = max(1, int(round(chk.track_window_s / PERIOD_S)))
     lamp_bit = 1 << lamp_output
     presence_mask = sum(1 << n for n in presence_inputs)
@@ -451,17 +441,7 @@ def _stream_worker(
                     mismatch = 0
             want = bool(lamp[kq]) and k < n_traj  # the lamp is off while settling
             if want and gate is not None:
-                tl = dh_lamp(qa, gate.a, gate.d, gate.alpha, gate.theta, gate.tail)
-                if not rule_one(
-                    tl[:3, 3],
-                    tl[:3, 2],
-                    gate.points,
-                    gate.normals,
-                    gate.standoff_m,
-                    gate.tol_m,
-                    cos_angle,
-                    gate.lateral_m,
-                ):
+                if not gate_allows(gate, qa, cos_angle):
                     want = False
                     gated += 1
             checks_s.append(time.perf_counter() - c0)

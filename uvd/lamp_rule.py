@@ -170,17 +170,44 @@ class LampGate:
         return gate_allows(self, np.asarray(q, np.float64))
 
 
-def gate_allows(g: LampGate, q: NDArray[np.float64]) -> bool:
-    t = dh_lamp(q, g.a, g.d, g.alpha, g.theta, g.tail)
+@njit(cache=True, nogil=True)
+def lamp_allows(
+    q: NDArray[np.float64],
+    a: NDArray[np.float64],
+    d: NDArray[np.float64],
+    alpha: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    tail: NDArray[np.float64],
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    standoff_m: float,
+    tol_m: float,
+    cos_angle: float,
+    lateral_m: float,
+) -> bool:
+    """FK of the measured ``q`` and the rule, in one compiled call (the driver's 2 ms cycle)."""
+    t = dh_lamp(q, a, d, alpha, theta, tail)
+    return rule_one(
+        t[:3, 3].copy(), t[:3, 2].copy(), points, normals, standoff_m, tol_m, cos_angle, lateral_m
+    )
+
+
+def gate_allows(g: LampGate, q: NDArray[np.float64], cos_angle: float | None = None) -> bool:
+    """Whether the lamp may be on at ``q`` (6,); ``cos_angle`` precomputed by a hot loop."""
+    ca = float(np.cos(np.radians(g.angle_deg))) if cos_angle is None else cos_angle
     return bool(
-        rule_one(
-            t[:3, 3],
-            t[:3, 2],
+        lamp_allows(
+            np.asarray(q, np.float64),
+            g.a,
+            g.d,
+            g.alpha,
+            g.theta,
+            g.tail,
             g.points,
             g.normals,
             g.standoff_m,
             g.tol_m,
-            float(np.cos(np.radians(g.angle_deg))),
+            ca,
             g.lateral_m,
         )
     )
