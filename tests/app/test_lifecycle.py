@@ -334,17 +334,51 @@ def test_plan_with_no_reachable_point_exits_2_and_writes_nothing(tmp_path: Path)
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.slow
-def test_sigterm_while_perceive_writes_leaves_no_staging_folder(tmp_path: Path) -> None:
-    out = tmp_path / "o"
-    p = start("perceive", str(PCD), "--prompt", "table", "--out", str(out), "--quiet")
-    time.sleep(3.0)  # models loading or perceiving
-    p.send_signal(signal.SIGTERM)
+def _sigterm_at_step(out: Path, step: str) -> subprocess.Popen[str]:
+    """Start ``uvd -v perceive`` and send SIGTERM when its debug log names ``step``: a point in
+    the work that is known, not a guessed sleep (a fast machine finished in under 3 s)."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "app", "-v", "perceive", str(PCD), "--prompt", "table"]
+        + ["--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert p.stderr is not None
+    seen = []
+    for line in p.stderr:
+        seen.append(line)
+        if f"step {step}" in line:
+            p.send_signal(signal.SIGTERM)
+            break
+    else:
+        raise AssertionError(f"no 'step {step}' in the log: {''.join(seen)[-2000:]}")
     p.communicate(timeout=60)
+    return p
+
+
+@pytest.mark.slow
+def test_sigterm_while_perceive_loads_models_leaves_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    p = _sigterm_at_step(out, "loading models")
     assert p.returncode != 0
     left = [x.name for x in tmp_path.iterdir() if x.name.startswith(".")]
     assert left == [], left
     assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.slow
+def test_sigterm_while_perceive_writes_leaves_nothing_or_the_whole_folder(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    p = _sigterm_at_step(out, "writing outputs")
+    left = [x.name for x in tmp_path.iterdir() if x.name.startswith(".")]
+    assert left == [], left  # never a staging folder
+    if out.exists() and any(out.iterdir()):  # the signal came after the one rename: all of it
+        names = {x.name for x in out.iterdir()}
+        assert {"summary.json", "overlay.png"} <= names, names
+        json.loads((out / "summary.json").read_text())
+    else:
+        assert p.returncode != 0
 
 
 # --- in process: the pieces ----------------------------------------------------------------
