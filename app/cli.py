@@ -176,6 +176,14 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return monitor(cfg, args.site, args.once, args.json, args.wait)
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from app import calibrate
+
+    if args.what == "hand-eye":
+        return calibrate.hand_eye(args.config, args.dry_run, args.out, args.views, args.quiet)
+    return calibrate.check(args.config, args.dry_run, args.quiet)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from app import bench
 
@@ -298,6 +306,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     j = sub.add_parser("jobs", help="the job records (SQLite in run.runs_dir)")
     j.add_argument("--config", help="YAML file laid over config/default.yaml (for run.runs_dir)")
+    ca = sub.add_parser(
+        "calibrate", help="the wrist camera's mount from a ChArUco board (hand-eye), and its check"
+    )
+    cas = ca.add_subparsers(dest="what", required=True, parser_class=_Parser)
+    he = cas.add_parser("hand-eye", help="visit viewpoints around the board and solve AX = XB")
+    he.add_argument("--out", required=True, help="output folder: calibration.yaml, report.html")
+    he.add_argument("--views", type=int, help="viewpoints, 5 to 60 (default calibration.views)")
+    ck = cas.add_parser(
+        "check", help="fresh views with the calibrated mount: exit 3 over calibration.check_max_mm"
+    )
+    for x in (he, ck):
+        x.add_argument("--config", help="YAML file laid over config/default.yaml")
+        x.add_argument(
+            "--dry-run", action="store_true", help="controller simulator and simulated camera"
+        )
+        x.add_argument("--quiet", action="store_true", help="no progress lines")
+        x.set_defaults(fn=cmd_calibrate)
+
     j.add_argument("--runs-dir", help="the folder holding jobs.sqlite (default: run.runs_dir)")
     j.add_argument(
         "--limit", type=int, default=50, help="newest first, at most this many (default 50)"

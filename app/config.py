@@ -21,7 +21,7 @@ import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
 from pydantic_core import ErrorDetails
 
-from app.run_config import RunConfig, SimConfig, StatusConfig
+from app.run_config import CalibrationConfig, CalibrationResult, RunConfig, SimConfig, StatusConfig
 from drivers.config import RobotConfig
 from perception.config import PerceptionConfig
 from planning.config import PlanningConfig
@@ -112,6 +112,8 @@ class UvdConfig(Frozen):
     status: StatusConfig = StatusConfig()
     sim: SimConfig = SimConfig()
     report: ReportConfig = ReportConfig()
+    calibration: CalibrationConfig = CalibrationConfig()  # uvd calibrate (issue 18)
+    calibration_result: CalibrationResult | None = None  # written by uvd calibrate
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:

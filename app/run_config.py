@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, StringConstraints, field_validator
+import numpy as np
+from pydantic import Field, StringConstraints, ValidationInfo, field_validator
 
 from drivers.config import KinematicsDeltas
 from uvd.frozen import Frozen
@@ -84,6 +85,99 @@ class SimSceneConfig(Frozen):
         return v
 
 
+Matrix4 = tuple[tuple[float, float, float, float], ...]
+
+
+def _rigid4(v: Matrix4) -> Matrix4:
+    t = np.asarray(v, np.float64)
+    if (
+        t.shape != (4, 4)
+        or not np.allclose(t[3], [0, 0, 0, 1])
+        or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6)
+        or np.linalg.det(t[:3, :3]) < 0
+    ):
+        raise ValueError("must be a rigid transform: 4 rows of 4, a rotation, last row 0 0 0 1")
+    return v
+
+
+class BoardConfig(Frozen):
+    """The ChArUco board (OpenCV's ``cv2.aruco.CharucoBoard``): squares across (x) and down
+    (y), the sides of a square and of a marker (m), the ArUco dictionary, and OpenCV's
+    pre-4.6 pattern (``legacy_pattern``: boards printed from older OpenCV or from calib.io
+    with an even number of rows)."""
+
+    squares_x: int = Field(9, ge=3, le=40)
+    squares_y: int = Field(6, ge=3, le=40)
+    square_m: float = Field(0.03, gt=0.005, le=0.3)
+    marker_m: float = Field(0.022, gt=0.003, le=0.3)
+    dictionary: str = "DICT_5X5_100"
+    legacy_pattern: bool = False
+
+    @field_validator("dictionary")
+    @classmethod
+    def _dictionary(cls, v: str) -> str:
+        from perception.charuco import DICTIONARIES
+
+        if v not in DICTIONARIES:
+            raise ValueError(
+                f"'{v}' is not an ArUco dictionary (allowed: {', '.join(DICTIONARIES)})"
+            )
+        return v
+
+    @field_validator("marker_m")
+    @classmethod
+    def _marker(cls, v: float, info: ValidationInfo) -> float:
+        sq = info.data.get("square_m")
+        if sq is not None and v >= sq:
+            raise ValueError(f"must be smaller than square_m ({sq})")
+        return v
+
+
+class CalibrationConfig(Frozen):
+    """``uvd calibrate``: the board, where it roughly lies, the viewpoints and the checks."""
+
+    board: BoardConfig = BoardConfig()
+    board_center_m: Vec3 = (0.8, 0.0, 0.0)  # the board's centre, roughly (base frame, m)
+    views: int = Field(15, ge=5, le=60, description="viewpoints of uvd calibrate hand-eye")
+    distance_m: tuple[float, float] = (0.33, 0.52)  # camera to board centre, range
+    tilt_deg: tuple[float, float] = (12.0, 38.0)  # view direction off the board's normal
+    roll_deg: float = Field(40.0, ge=0.0, le=90.0)  # about the optical axis, +/-
+    min_corners: int = Field(12, ge=4, le=1000)  # a view with fewer is left out
+    max_reprojection_px: float = Field(1.0, gt=0.0, le=10.0)  # a view above is left out
+    min_views: int = Field(5, ge=3, le=60)  # usable views the solvers need
+    min_rotation_spread_deg: float = Field(10.0, gt=0.0, le=90.0)  # about a second axis
+    settle_s: float = Field(0.3, ge=0.0, le=5.0)  # the arm still this long before a capture
+    check_views: int = Field(3, ge=2, le=20)  # uvd calibrate check
+    check_max_mm: float = Field(2.0, gt=0.0, le=100.0)  # corner spread over: exit 3
+
+    @field_validator("distance_m", "tilt_deg")
+    @classmethod
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0.0 <= v[0] <= v[1]:
+            raise ValueError("must be [low, high] with 0 <= low <= high")
+        return v
+
+
+class MethodResidual(Frozen):
+    rotation_deg: float
+    translation_mm: float
+
+
+class CalibrationResult(Frozen):
+    """What ``uvd calibrate`` wrote with the mount (a record; nothing reads it to plan)."""
+
+    date: str
+    mount: Literal["wrist", "fixed"] = "wrist"
+    method: str
+    dry_run: bool = False
+    views_used: int
+    views_left_out: tuple[str, ...] = ()
+    residual_rotation_deg: float
+    residual_translation_mm: float
+    board_spread_mm: float  # max over corners of their base-frame spread across views
+    methods: dict[str, MethodResidual] = {}
+
+
 class SimConfig(Frozen):
     """A dry run: the controller simulator and the simulated camera."""
 
@@ -103,6 +197,18 @@ class SimConfig(Frozen):
     speed_slider: float = Field(1.0, gt=0.0, le=1.0, description="the pendant slider at start")
     remote_control: bool = True
     kinematics: KinematicsDeltas | None = None  # the simulated arm's calibration deltas
+    # the simulated wrist camera's true mount (flange <- optical frame, 4 rows of 4); null:
+    # planning.T_flange_camera (the simulator's camera sits where uvd's model says)
+    T_flange_camera_true: Matrix4 | None = None
+    # where the simulated calibration board really lies: calibration.board_center_m moved
+    # by this (m, base frame) and turned by board_yaw_deg about z (the rough pose is rough)
+    board_offset_m: Vec3 = (0.012, -0.008, 0.0)
+    board_yaw_deg: float = Field(4.0, ge=-180.0, le=180.0)
+
+    @field_validator("T_flange_camera_true")
+    @classmethod
+    def _true_mount(cls, v: Matrix4 | None) -> Matrix4 | None:
+        return None if v is None else _rigid4(v)
 
     @field_validator("host")
     @classmethod

@@ -200,3 +200,28 @@ sim:                            # dry runs: controller simulator + simulated cam
   speed_slider: 1.0             # the simulated pendant's speed slider at start (below 1: preflight refuses)
   remote_control: true          # the simulated pendant in remote control (false: preflight refuses)
   kinematics: null              # the simulated arm's calibration deltas (same form as robot.kinematics)
+  T_flange_camera_true: null    # the simulated wrist camera's true mount (4 rows of 4); null = planning.T_flange_camera
+  board_offset_m: [0.012, -0.008, 0.0]  # the simulated board lies at calibration.board_center_m + this...
+  board_yaw_deg: 4.0            # ...turned by this about z (the rough pose is rough)
+
+calibration:                    # uvd calibrate hand-eye / check (ChArUco board, OpenCV's solvers)
+  board:                        # OpenCV's cv2.aruco.CharucoBoard: 9 x 6 squares of 30 mm is 270 x 180 mm (fits A4)
+    squares_x: 9
+    squares_y: 6
+    square_m: 0.03              # measure the print: its scale is the calibration's scale
+    marker_m: 0.022
+    dictionary: DICT_5X5_100    # any cv2.aruco DICT_* name
+    legacy_pattern: false       # true: boards from OpenCV before 4.6 (even rows)
+  board_center_m: [0.8, 0.0, 0.0] # roughly where the board lies, face up (base frame)
+  views: 15                     # viewpoints (--views overrides), 5 to 60
+  distance_m: [0.33, 0.52]      # camera to board centre
+  tilt_deg: [12.0, 38.0]        # view direction off the board's normal
+  roll_deg: 40.0                # about the optical axis, +/-
+  min_corners: 12               # a view with fewer board corners is left out (and listed)
+  max_reprojection_px: 1.0      # ...or with a larger reprojection error
+  min_views: 5                  # fewer usable views: exit 2
+  min_rotation_spread_deg: 10.0 # the views' rotations about their second axis; less: exit 2
+  settle_s: 0.3                 # the arm still this long before each capture
+  check_views: 3                # uvd calibrate check
+  check_max_mm: 2.0             # a board corner's base-frame spread over this: exit 3
+calibration_result: null        # written by uvd calibrate into its overlay (a record)

@@ -4,7 +4,8 @@
 The builders here (:func:`box`, :func:`cylinder`, :func:`tube`) make Open3D meshes,
 :func:`scene_object` joins meshes into one object and :func:`place` turns and moves one.
 Both :mod:`drivers.sim_camera` (the default scene) and :mod:`drivers.sim_scenes` (the scene
-library) build from them.
+library) build from them. :func:`charuco_board` is a calibration board: a thin plate with
+OpenCV's own ChArUco image (``cv2.aruco.CharucoBoard.generateImage``) printed on its top.
 """
 
 from __future__ import annotations
@@ -42,6 +43,12 @@ class SceneObject:
     transparency: float = 0.0
     texture: str = ""
     surface: str = ""
+    #: an image printed on a plane of the object (a calibration board): (H, W) uint8 gray,
+    #: ``image_pose`` (4x4, base <- image plane: origin at the image's outer corner, x along
+    #: its width, y down its height, z into the object) and ``image_size_m`` (width, height)
+    image: NDArray[np.uint8] | None = None
+    image_pose: NDArray[np.float64] | None = None
+    image_size_m: tuple[float, float] = (0.0, 0.0)
 
 
 def box(
@@ -116,3 +123,53 @@ def place(o: SceneObject, at: tuple[float, float, float], yaw: float) -> SceneOb
     c, s = np.cos(yaw), np.sin(yaw)
     r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
     return dataclasses.replace(o, vertices=o.vertices @ r.T + np.asarray(at))
+
+
+#: texels per board square of the simulated calibration board's image
+BOARD_PX_PER_SQUARE = 120
+
+
+def charuco_board(
+    squares: tuple[int, int],
+    square_m: float,
+    marker_m: float,
+    dictionary: str,
+    legacy: bool,
+    center: tuple[float, float, float],
+    yaw: float = 0.0,
+    thickness_m: float = 0.003,
+) -> SceneObject:
+    """A ChArUco board lying face up on a surface at ``center`` (base frame, m): a plate of
+    ``thickness_m`` whose top face shows OpenCV's board image (``squares`` x, y; sides in m;
+    ``dictionary`` an OpenCV name such as 'DICT_5X5_100'), its x axis turned by ``yaw``
+    about base z. The image is slightly blurred (about 0.3 camera pixels at 0.4 m) so that a
+    one-ray-per-pixel render has edges as a lens gives them, not stair steps."""
+    import cv2
+
+    sx, sy = squares
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    b = cv2.aruco.CharucoBoard((sx, sy), square_m, marker_m, d)
+    b.setLegacyPattern(legacy)
+    px = BOARD_PX_PER_SQUARE
+    img = np.asarray(b.generateImage((sx * px, sy * px), marginSize=0, borderBits=1), np.uint8)
+    img = np.asarray(cv2.GaussianBlur(img, (0, 0), 0.3 * 0.4 / 615.0 / (square_m / px)), np.uint8)
+    w, h = sx * square_m, sy * square_m
+    margin = 0.6 * square_m  # white paper around the squares
+    c, s = np.cos(yaw), np.sin(yaw)
+    x_ax, z_ax = np.array([c, s, 0.0]), np.array([0.0, 0.0, -1.0])
+    y_ax = np.cross(z_ax, x_ax)
+    top = np.asarray(center, np.float64) + (0.0, 0.0, thickness_m)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2] = x_ax, y_ax, z_ax
+    pose[:3, 3] = top - x_ax * w / 2 - y_ax * h / 2
+    plate = box(
+        (w + 2 * margin, h + 2 * margin, thickness_m),
+        (top[0], top[1], top[2] - thickness_m / 2),
+        yaw,
+    )
+    return dataclasses.replace(
+        scene_object("charuco board", [plate], (250, 250, 250), BACKGROUND),
+        image=img,
+        image_pose=pose,
+        image_size_m=(w, h),
+    )

@@ -6,6 +6,9 @@ depth dropout on grazing surfaces, and a per-pixel ground-truth label image. The
 fixed (``T_base_camera``) or rides on the arm (``pose_source``: a callable giving the
 camera's pose, e.g. from the simulated controller's joint angles).
 
+A calibration board (:func:`drivers.meshes.charuco_board`, OpenCV's ChArUco image on a
+plate) is rendered with its image sampled at each ray's hit in the board's plane.
+
 The default scene: a white hospital over-bed table top (1.2 x 0.6 m, 30 mm thick) with an ear
 thermometer, a mobile phone and a pair of eyeglasses (thin frames) on it, shaped and sized
 like the real things, in front of the arm.
@@ -21,7 +24,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.meshes import BACKGROUND, TARGET, SceneObject, box, place, scene_object
+from drivers.meshes import (
+    BACKGROUND,
+    TARGET,
+    SceneObject,
+    box,
+    charuco_board,
+    place,
+    scene_object,
+)
 from drivers.sim_scenes import ear_thermometer, eyeglasses, mobile_phone
 from uvd.frame import CameraIntrinsics, RgbdFrame
 from uvd.geometry import look_at as _look_at
@@ -31,6 +42,7 @@ __all__ = [
     "TARGET",
     "SceneObject",
     "SimulatedCamera",
+    "charuco_board",
     "d435_intrinsics",
     "hospital_table_scene",
     "look_at",
@@ -71,6 +83,33 @@ def hospital_table_scene(
         dataclasses.replace(eyeglasses(), label=4), (cx - 0.0016, cy - 0.05 * sy, z), yaw=0.9
     )
     return [table, thermo, phone, glasses]
+
+
+def _sample_image(o: SceneObject, p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The brightness (0 to 1) of ``o``'s printed image at base-frame points ``p`` (N, 3):
+    bilinear in the image at the points' plane coordinates; 1 (the plate's white) off the
+    image or off its face."""
+    if o.image is None or o.image_pose is None:
+        return np.ones(len(p))
+    pose = o.image_pose
+    local = (p - pose[:3, 3]) @ pose[:3, :3]
+    img = o.image.astype(np.float64) / 255.0
+    h, w = img.shape
+    # continuous image coordinates (pixel i covers [i, i + 1)) -> sample indices
+    u = local[:, 0] / o.image_size_m[0] * w - 0.5
+    v = local[:, 1] / o.image_size_m[1] * h - 0.5
+    on = (np.abs(local[:, 2]) < 5e-4) & (u >= 0) & (v >= 0) & (u <= w - 1) & (v <= h - 1)
+    out = np.ones(len(p))
+    u0 = np.clip(np.floor(u[on]).astype(np.int64), 0, w - 2)
+    v0 = np.clip(np.floor(v[on]).astype(np.int64), 0, h - 2)
+    fu, fv = u[on] - u0, v[on] - v0
+    out[on] = (
+        img[v0, u0] * (1 - fu) * (1 - fv)
+        + img[v0, u0 + 1] * fu * (1 - fv)
+        + img[v0 + 1, u0] * (1 - fu) * fv
+        + img[v0 + 1, u0 + 1] * fu * fv
+    )
+    return out
 
 
 def d435_intrinsics(width: int = 640, height: int = 480) -> CameraIntrinsics:
@@ -154,6 +193,8 @@ class SimulatedCamera:
                         :, None
                     ]
                 )
+            if o.image is not None and o.image_pose is not None:
+                c = c * _sample_image(o, origin[m] + d_base[m] * t[m, None])[:, None]
             color[m] = c
         return np.where(valid, t, np.nan), inst, color, shade
 
