@@ -26,30 +26,53 @@ def _frames() -> list[tuple[str, Path, str]]:
 
 
 def bench_perception(runs: int, config: str | None) -> dict[str, Any]:
+    """Each shared frame through the config's perception at both segmenter precisions, fp32
+    and int8, their runs interleaved (one fp32 pass, one int8 pass, ...) so that a change of
+    machine load falls on both alike. A case per frame and precision; int8 is left out, with
+    a note, when its encoder has not been made (``uvd fetch-models`` makes it)."""
     from app.config import load_config
-    from app.perceive import build_stack, perceive
+    from app.models import build_segmenter
+    from app.perceive import PerceptionStack, build_stack, perceive
     from drivers.frame_files import load_frame
+    from uvd.errors import ModelFileError
 
     cfg = load_config(config)
     stack = build_stack(cfg)
+    stacks: dict[str, PerceptionStack] = {}
+    notes: list[str] = []
+    for prec in ("fp32", "int8"):
+        try:
+            seg = build_segmenter(cfg.perception.segmenter, prec)
+        except ModelFileError as e:
+            if prec == cfg.perception.segmenter.precision:
+                raise
+            notes.append(f"{prec} left out: {e}")
+            continue
+        stacks[prec] = PerceptionStack(stack.detector, seg, stack.model_files)
     cases = []
     for name, path, prompt in _frames():
         frame = load_frame(path, T_base_camera=cfg.camera.transform())
-        perceive(frame, prompt, stack, cfg)  # warm-up: first ONNX runs allocate
-        results = [perceive(frame, prompt, stack, cfg) for _ in range(runs)]
-        stages = {
-            k: statistics.median(r.stages_ms[k] for r in results) for k in results[0].stages_ms
-        }
-        cases.append(
-            {
-                "name": name,
-                "runs": runs,
-                "total_ms": round(statistics.median(r.total_ms for r in results), 1),
-                "stages_ms": {k: round(v, 1) for k, v in stages.items()},
-                "boxes": len(results[0].target_detections) + len(results[0].fine_detections),
-            }
-        )
-    return {"cases": cases}
+        results: dict[str, list[Any]] = {}
+        for prec, st in stacks.items():
+            perceive(frame, prompt, st, cfg)  # warm-up: first ONNX runs allocate
+            results[prec] = []
+        for _ in range(runs):
+            for prec, st in stacks.items():
+                results[prec].append(perceive(frame, prompt, st, cfg))
+        for prec, rs in results.items():
+            stages = {k: statistics.median(r.stages_ms[k] for r in rs) for k in rs[0].stages_ms}
+            cases.append(
+                {
+                    "name": name,
+                    "precision": prec,
+                    "encoder": str(stacks[prec].segmenter.encoder_path),
+                    "runs": runs,
+                    "total_ms": round(statistics.median(r.total_ms for r in rs), 1),
+                    "stages_ms": {k: round(v, 1) for k, v in stages.items()},
+                    "boxes": len(rs[0].target_detections) + len(rs[0].fine_detections),
+                }
+            )
+    return {"cases": cases, "notes": notes}
 
 
 def _selection_cases(config: str | None) -> list[tuple[str, Any, Any, tuple[int, int], Any, float]]:
@@ -529,7 +552,12 @@ def bench_summary(runs: int | None, config: str | None, load: str = "perception"
     t0 = time.monotonic()
     per = bench_perception(runs or 10, config)
     for c in per["cases"]:
-        row("perception", f"{c['name']}: whole pass (ms)", c["total_ms"], goal="")
+        row(
+            "perception",
+            f"{c['name']} ({c['precision']}): whole pass (ms)",
+            c["total_ms"],
+            goal="",
+        )
     sel = bench_selection(runs or 20, config)
     for c in sel["cases"]:
         row(
@@ -643,6 +671,15 @@ def run(
             )
         Console(width=140).print(t)
         return 0
+    if what == "calibration":  # dry hand-eye calibrations, 3 seeds (issue 18): app/calibrate.py
+        from app.calibrate import bench as bench_calibration
+        from app.calibrate import print_bench
+
+        res = bench_calibration(runs or 3, config)
+        if as_json:
+            return _print_json(res)
+        print_bench(res)
+        return 0
     if runs is None:
         runs = {"selection": 20, "planning": 5}.get(what, 10)
     if runs < 1:
@@ -670,7 +707,12 @@ def run(
         if as_json:
             return _print_json(res)
         else:
-            _print_table(f"perception, median of {runs} runs (ms)", res["cases"])
+            _print_table(
+                f"perception, median of {runs} runs (ms), fp32 and int8 encoder interleaved",
+                [{**c, "name": f"{c['name']} ({c['precision']})"} for c in res["cases"]],
+            )
+            for note in res["notes"]:
+                print(note)
         return 0
     if what == "selection":
         res = bench_selection(runs, config)
