@@ -72,6 +72,9 @@ class DoseConfig(Frozen):
     #: from 0.59 to 0.23 D (the lamp cannot hold 0.1 at its speed cap without switching off
     #: over an interval, which the programme does not do yet)
     object_max_fraction: float | None = Field(None, ge=0.0, le=10.0)
+    #: with object_max_fraction: the programme may switch the lamp off over part of a stroke
+    #: (flown at the speed cap there), so the bound holds where the cap alone cannot hold it
+    lamp_off_intervals: bool = True
 
 
 class PlanningConfig(Frozen):

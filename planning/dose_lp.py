@@ -59,6 +59,9 @@ class LpResult:
     spill_rows: int = 0  # object samples bounded
     #: object samples whose bound the lamp cannot hold at the speed cap (bounded at the cap's)
     spill_over_at_cap: int = 0
+    #: per group: the share of its time the lamp is on (u / w; None: on throughout). Only with
+    #: ``lamp_off``: the programme may switch the lamp off over a group, flown at the cap
+    on_fraction: NDArray[np.float64] | None = None
 
 
 def lp_time_scales(
@@ -76,6 +79,7 @@ def lp_time_scales(
     radiance: float,
     required: float,
     spill: tuple[NDArray[np.float64], NDArray[np.float64], float] | None = None,
+    lamp_off: bool = False,
 ) -> LpResult | None:
     """Time multipliers per group, or None when HiGHS finds no solution (the caller keeps
     the reference timing and its correction loop). ``dt`` per pose: the time it stands for
@@ -150,6 +154,7 @@ def lp_time_scales(
             t0,
             matrix,
             n_groups,
+            lamp_off,
         )
     if a.shape[0] == 0:
         return LpResult(
@@ -196,17 +201,35 @@ def _with_spill(
     t0: float,
     matrix: Any,
     n_groups: int,
+    lamp_off: bool = False,
 ) -> LpResult | None:
     """The programme with the objects' dose bounded and the target's dose soft (see
     :func:`lp_time_scales`): variables w (n_groups) then one slack per constrained row."""
-    from scipy.optimize import linprog
     from scipy.sparse import eye, hstack, vstack
 
     # the objects' dose over the dose map's whole reach: cut off at the target's 0.15 m, the
     # programme would slow the lamp just past it, where the bound does not see it
     a_obj, _ = matrix(spill[0], spill[1], SPILL_CUTOFF_M, SPILL_WIDTH)
-    bound = np.maximum(float(spill[2]), a_obj @ w_lo)  # what the cap gives, where it is over
     over_at_cap = int((a_obj @ w_lo > spill[2]).sum())
+    if lamp_off:
+        return _with_lamp_off(
+            a_full,
+            ok,
+            rows,
+            t_group,
+            w_lo,
+            w_hi,
+            required,
+            a_obj,
+            float(spill[2]),
+            lost,
+            t0,
+            n_groups,
+            over_at_cap,
+        )
+    from scipy.optimize import linprog
+
+    bound = np.maximum(float(spill[2]), a_obj @ w_lo)  # what the cap gives, where it is over
     a = a_full[rows]
     m = a.shape[0]
     # a sample is worth SLACK_PRICE times its share of the reference lamp time per D: a
@@ -238,4 +261,77 @@ def _with_spill(
         yielded=yielded,
         spill_rows=int(a_obj.shape[0]),
         spill_over_at_cap=over_at_cap,
+    )
+
+
+#: the lamp time's price beside the travel time's (1) when the programme may switch the lamp
+#: off: small, so that it never buys lamp time with travel time, only takes lamp time off
+#: where the travel is the same
+LAMP_PRICE = 0.1
+#: a group whose lamp-on share is under this is flown with the lamp off (the planner's rule)
+ON_SHARE_MIN = 0.5
+
+
+def _with_lamp_off(
+    a_full: Any,
+    ok: NDArray[np.bool_],
+    rows: NDArray[np.int64],
+    t_group: NDArray[np.float64],
+    w_lo: NDArray[np.float64],
+    w_hi: NDArray[np.float64],
+    required: float,
+    a_obj: Any,
+    bound: float,
+    lost: int,
+    t0: float,
+    n_groups: int,
+    over_at_cap: int,
+) -> LpResult | None:
+    """The spill programme with the lamp switchable (see :func:`lp_time_scales`): variables
+    w (n_groups), u (n_groups), then one slack per constrained row."""
+    from scipy.optimize import linprog
+    from scipy.sparse import csr_matrix, eye, hstack, vstack
+
+    a = a_full[rows]
+    m, n = a.shape[0], n_groups
+    price = SLACK_PRICE * float(t_group.sum()) / max(1, int(ok.sum())) / required
+    cost = np.concatenate([t_group, LAMP_PRICE * t_group, np.full(m, price)])
+    no = csr_matrix((a_obj.shape[0], n))
+    a_ub = vstack(
+        [
+            hstack([csr_matrix((m, n)), -a, -eye(m, format="csr")]),  # A u + s >= D
+            hstack([no, a_obj, csr_matrix((a_obj.shape[0], m))]),  # A_obj u <= bound
+            hstack([-eye(n, format="csr"), eye(n, format="csr"), csr_matrix((n, m))]),  # u <= w
+        ]
+    ).tocsr()
+    b_ub = np.concatenate([np.full(m, -required), np.full(a_obj.shape[0], bound), np.zeros(n)])
+    bounds = np.concatenate(
+        [
+            np.stack([w_lo, w_hi], axis=1),
+            np.stack([np.zeros(n), w_hi], axis=1),
+            np.stack([np.zeros(m), np.full(m, required)], axis=1),
+        ]
+    )
+    res = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if res.status != 0 or res.x is None:
+        return None
+    x = np.asarray(res.x, np.float64)
+    w = np.clip(x[:n], w_lo, w_hi)
+    w[t_group == 0] = w_lo[t_group == 0]
+    share = np.clip(x[n : 2 * n] / np.maximum(w, 1e-12), 0.0, 1.0)
+    share[t_group == 0] = 1.0
+    on = share >= ON_SHARE_MIN  # what the planner flies: the dose of that, for the report
+    yielded = ok & (a_full @ (w * on) < required * (1 - 1e-6))
+    return LpResult(
+        w,
+        int(m),
+        int((~ok).sum()),
+        int(a.nnz + a_obj.nnz),
+        lost,
+        (time.perf_counter() - t0) * 1e3,
+        float(t_group @ (w * on)),
+        yielded=yielded,
+        spill_rows=int(a_obj.shape[0]),
+        spill_over_at_cap=over_at_cap,
+        on_fraction=share,
     )

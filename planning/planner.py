@@ -184,6 +184,10 @@ class StrokeTiming:
     piece_at: list[int] = field(default_factory=list)
     knots: list[NDArray[np.float64] | None] = field(default_factory=list)
     speed: list[NDArray[np.float64]] = field(default_factory=list)
+    #: per stroke (absent: on throughout), the share of each knot's time the dose programme
+    #: wants the lamp on (``planning.dose_lp``); the sampler switches it off where the share,
+    #: interpolated between knots as the dose is, is under a half
+    on_share: dict[int, NDArray[np.float64]] = field(default_factory=dict)
 
     def starts(self) -> NDArray[np.float64]:
         """Each piece's start time and the end of the last, (n + 1,) s."""
@@ -488,7 +492,30 @@ class Sampler:
         )
         lamp = tr.lamp.copy()
         lamp[np.flatnonzero(tr.lamp)[~on]] = False
+        if self.timing.on_share:
+            _programme_off(self.timing, tr.t, tr.q, lamp)
         return Trajectory(tr.t, tr.q, tr.qd, tr.qdd, lamp)
+
+
+def _programme_off(
+    timing: StrokeTiming, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_]
+) -> None:
+    """The dose programme's lamp-off intervals (``timing.on_share``) applied to a sampled
+    trajectory's lamp schedule, in place: off only, never on."""
+    from planning.dose_lp import ON_SHARE_MIN
+
+    piece_of = np.searchsorted(timing.starts(), t, side="right") - 1
+    for si, share in timing.on_share.items():
+        sel = np.flatnonzero(lamp & (piece_of == timing.piece_at[si]))
+        qs = timing.knots[si]
+        if not len(sel):
+            continue
+        if qs is None:  # a dwell: one group
+            if share[0] < ON_SHARE_MIN:
+                lamp[sel] = False
+            continue
+        k0, k1, f = knot_share(qs, q[sel])
+        lamp[sel[(1.0 - f) * share[k0] + f * share[k1] < ON_SHARE_MIN]] = False
 
 
 def plan(
@@ -590,6 +617,7 @@ class DoseTimingConfig:
     vel: NDArray[np.float64]  # (6,) rad/s, the scaled joint limits of the re-timed strokes
     acc: NDArray[np.float64]  # (6,) rad/s^2
     object_max_fraction: float | None = None  # of D, on the non-target samples (lp only)
+    lamp_off: bool = True  # with the bound: the programme may switch the lamp off
 
     @classmethod
     def from_planning(
@@ -615,6 +643,7 @@ class DoseTimingConfig:
             spacing_m=spacing_m,
             keep_out_m=keep_out_m,
             object_max_fraction=dc.object_max_fraction,
+            lamp_off=dc.lamp_off_intervals,
             vel=vel,
             acc=acc,
         )
@@ -938,11 +967,17 @@ def lp_speeds(
         lamp.radiance,
         dc.required_mJ_cm2 * dc.margin,
         spill,
+        dc.lamp_off,
     )
     if res is None:
         return None
+    timing.on_share.clear()
     for si, qs in enumerate(timing.knots):
         g = first[si]
+        if res.on_fraction is not None:
+            share = res.on_fraction[g : g + (1 if qs is None else len(qs))]
+            if (share < 1.0 - 1e-6).any():
+                timing.on_share[si] = share.copy()
         if qs is None:
             timing.speed[si][0] = float(timing.speed[si][0]) * res.scale[g]
         else:

@@ -22,7 +22,9 @@ def _stroke(n: int = 60) -> np.ndarray:
     return poses
 
 
-def _solve(spill: tuple[np.ndarray, np.ndarray, float] | None):  # noqa: ANN202
+def _solve(  # noqa: ANN202
+    spill: tuple[np.ndarray, np.ndarray, float] | None, lamp_off: bool = False, w_lo: float = 0.02
+):
     poses = _stroke()
     n = len(poses)
     x = np.arange(0.02, 0.58, 0.01)
@@ -31,7 +33,7 @@ def _solve(spill: tuple[np.ndarray, np.ndarray, float] | None):  # noqa: ANN202
     g = np.arange(n, dtype=np.int64)
     res = lp_time_scales(
         pts, nrm, poses, np.full(n, 0.1), g, g, np.zeros(n), n,
-        np.full(n, 0.02), np.full(n, 50.0), LAMP.radius_m, LAMP.radiance, 10.0, spill,
+        np.full(n, w_lo), np.full(n, 50.0), LAMP.radius_m, LAMP.radiance, 10.0, spill, lamp_off,
     )  # fmt: skip
     assert res is not None
     return res, poses, pts, nrm
@@ -60,3 +62,30 @@ def test_the_bound_holds_and_coverage_yields_near_the_object() -> None:
     free_dose = dose_map_compiled(LAMP, poses, 0.1 * free.scale, pts, nrm)
     assert (free_dose >= 10.0 * 0.97).mean() >= 0.95
     assert (free_dose >= 10.0 * 0.97).mean() > (dose >= 10.0 * 0.97).mean()
+
+
+def test_the_lamp_switches_off_where_the_cap_alone_cannot_hold_the_bound() -> None:
+    from planning.dose_lp import ON_SHARE_MIN
+
+    obj = np.array([[0.3, 0.04, 0.0], [0.31, 0.04, 0.0]])  # beside the stroke: under the disc
+    onrm = np.tile([0.0, 0.0, 1.0], (2, 1))
+    bound = 1.0  # 0.1 of D = 10
+    # the reference pace is the cap's (0.1 s per 10 mm pose: 0.1 m/s)
+    capped, poses, pts, nrm = _solve((obj, onrm, bound), w_lo=1.0)
+    assert capped.on_fraction is None and capped.spill_over_at_cap == 2
+    at_cap = dose_map_compiled(LAMP, poses, 0.1 * capped.scale, obj, onrm)
+    assert at_cap.min() > bound  # the lamp on throughout: over the bound even at the cap
+    res, *_ = _solve((obj, onrm, bound), lamp_off=True, w_lo=1.0)
+    assert res.on_fraction is not None
+    on = res.on_fraction >= ON_SHARE_MIN
+    assert not on.all() and on.any()
+    dt = 0.1 * res.scale * on  # the lamp-off groups give no dose
+    got = dose_map_compiled(LAMP, poses, dt, obj, onrm)
+    assert got.max() <= bound * 1.05  # the matrix leaves out contributions past 0.3 m
+    off_x = poses[~on, 0, 3]
+    assert np.abs(off_x - 0.305).min() < 0.03  # off over the object
+    dose = dose_map_compiled(LAMP, poses, dt, pts, nrm)
+    # away from it and from the stroke's ends (dosed from one side only), the stroke doses
+    far = (np.abs(pts[:, 0] - 0.305) > 0.2) & (pts[:, 0] > 0.05) & (pts[:, 0] < 0.55)
+    assert (dose[far] >= 10.0 * 0.97).all(), dose[far]
+    assert res.yielded is not None and res.yielded[np.abs(pts[:, 0] - 0.305) < 0.02].all()
