@@ -54,9 +54,10 @@ def build_stack(cfg: UvdConfig) -> PerceptionStack:
         mp, vp = resolve_path(g.model_path), resolve_path(g.vocab_path)
         detector = GroundingDinoDetector(g, mp, vp)
         files.update(detector_model=mp, detector_vocab=vp)
-    enc, dec = resolve_path(pc.segmenter.encoder_path), resolve_path(pc.segmenter.decoder_path)
-    seg = SamSegmenter(enc, dec, pc.segmenter.num_threads)
-    files.update(segmenter_encoder=enc, segmenter_decoder=dec)
+    from app.models import build_segmenter
+
+    seg = build_segmenter(pc.segmenter)  # at perception.segmenter.precision
+    files.update(segmenter_encoder=seg.encoder_path, segmenter_decoder=seg.decoder_path)
     return PerceptionStack(detector=detector, segmenter=seg, model_files=files)
 
 

@@ -10,6 +10,8 @@ run folder.
 
 from __future__ import annotations
 
+import dataclasses
+
 import contextlib
 import json
 import os
@@ -251,6 +253,22 @@ class SimCameraSource(SimulatedSource):
             cfg.sim.seed,
             None if fixed is None else np.asarray(fixed, np.float64),
         )
+        # the simulated camera's true mount (sim.T_flange_camera_true, issue 18): the scene
+        # is rendered from where the camera really is; the frame keeps the pose uvd believes
+        true = cfg.sim.T_flange_camera_true
+        self._mount_error = (
+            None
+            if true is None or cfg.camera.mount != "wrist"
+            else np.linalg.inv(np.asarray(cfg.planning.T_flange_camera, np.float64))
+            @ np.asarray(true, np.float64)
+        )
+
+    def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
+        if T_base_camera is None or self._mount_error is None:
+            return super().capture(T_base_camera)
+        believed = np.asarray(T_base_camera, np.float64)
+        frame = super().capture(believed @ self._mount_error)
+        return dataclasses.replace(frame, T_base_camera=believed)
 
 
 def real_camera(cfg: UvdConfig) -> Camera:
@@ -566,6 +584,7 @@ def _run(
                 "wall_s": round(wall, 2),
                 "stages_s": summary.get("stages_s", {}),
                 "tick_ms_max": summary.get("tick_ms_max"),  # the machine's longest tick
+                "ticks": summary.get("ticks"),  # per state, and where slow ticks' time went
                 "stage_ms": {k: round(v, 1) for k, v in hooks.stage_ms.items()} if hooks else {},
                 "transitions": [t.__dict__ for t in machine.transitions] if machine else [],
                 "faults": summary.get("faults", []),
