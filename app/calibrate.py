@@ -51,7 +51,7 @@ from planning.handeye import (
     viewpoint_candidates,
     viewpoint_configurations,
 )
-from uvd.errors import ConfigError, DriverError
+from uvd.errors import ConfigError, DriverError, PlanningError
 
 if TYPE_CHECKING:
     from drivers.arm import UrRtdeArm
@@ -107,7 +107,7 @@ class View:
     viewpoint: Viewpoint
     q: NDArray[np.float64]  # measured at the capture, rad
     T_base_flange: NDArray[np.float64]
-    frame: RgbdFrame
+    frame: RgbdFrame | None  # None: not reached (no collision-free path there)
     detection: Detection
     still_rad: float  # the largest joint change across the capture, rad
 
@@ -284,7 +284,14 @@ def collect_views(
     views = []
     for i, (vp, q) in enumerate(plan):
         name = f"view_{i + 1:02d}"
-        s.move_to(q, name)
+        try:
+            s.move_to(q, name)
+        except PlanningError as e:  # no path there: the view is left out, the arm stays put
+            say(f"{name}: left out: not reached ({e})")
+            why = f"not reached ({e})"
+            nod = Detection(np.zeros(0, np.int32), np.zeros((0, 2)), 0, None, float("nan"), why)
+            views.append(View(name, vp, s.q(), np.eye(4), None, nod, 0.0))
+            continue
         q_before = s.settle()
         frame = s.capture(q_before)
         q_after = s.q()
@@ -303,7 +310,10 @@ def collect_views(
                 else f"left out: {d.reason}"
             )
         )
-    s.move_to(np.asarray(s.cfg.planning.home_q, np.float64), "home")
+    try:
+        s.move_to(np.asarray(s.cfg.planning.home_q, np.float64), "home")
+    except PlanningError as e:  # the views are taken: the arm stays where it is, said so
+        say(f"warning: no path home ({e}); the arm stays at the last viewpoint")
     return views
 
 
@@ -326,8 +336,8 @@ def usable(cfg: UvdConfig, views: Sequence[View]) -> tuple[list[int], list[str]]
     c = cfg.calibration
     if not any(v.detection.markers for v in views):
         spec = board_spec(cfg)
-        for v in views[:3]:
-            other = guess_dictionary(v.frame.color, spec)
+        for v in [v for v in views if v.frame is not None][:3]:
+            other = guess_dictionary(v.frame.color, spec) if v.frame is not None else None
             if other is not None:
                 raise ConfigError(
                     f"calibration.board.dictionary: {spec.dictionary} finds no marker in "
@@ -442,10 +452,8 @@ def write_report(
             if i in res_of
             else f"left out: {html.escape(d.reason)}"
         )
-        cells.append(
-            f"<figure><img src='views/{v.name}.jpg' width=320>"
-            f"<figcaption>{v.name}: {txt}</figcaption></figure>"
-        )
+        img = f"<img src='views/{v.name}.jpg' width=320>" if v.frame is not None else ""
+        cells.append(f"<figure>{img}<figcaption>{v.name}: {txt}</figcaption></figure>")
     X = best.T_flange_camera
     mat = "<br>".join(" ".join(f"{x: .6f}" for x in r) for r in X)
     path.write_text(
@@ -522,6 +530,8 @@ def hand_eye(
         import cv2
 
         for v in got:
+            if v.frame is None:
+                continue
             cv2.imwrite(
                 str(od.stage / "views" / f"{v.name}.jpg"),
                 draw_detection(v.frame.color, v.detection),
@@ -586,8 +596,8 @@ def hand_eye(
         f"({len(sol.left_out)} left out) in {time.monotonic() - t0:.1f} s"
     )
     if dry:
-        e = summary["true_mount_error"]
-        print(f"dry run: {e['mm']:.3f} mm and {e['deg']:.4f} deg from sim.T_flange_camera_true")
+        e_mm, e_deg = mount_error(best.T_flange_camera, true_mount(cfg))
+        print(f"dry run: {e_mm:.3f} mm and {e_deg:.4f} deg from sim.T_flange_camera_true")
     print(od.out / "calibration.yaml")
     return 0
 

@@ -198,6 +198,45 @@ class SimulatedCamera:
             color[m] = c
         return np.where(valid, t, np.nan), inst, color, shade
 
+    def _supersample_images(
+        self, color: NDArray[np.float64], inst: NDArray[np.int32], pose: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Where a printed image (a calibration board) is seen, and one pixel around it: the
+        colour averaged over 3 x 3 rays across each pixel, as a sensor pixel integrates its
+        area (one ray per pixel would alias the board's edges into stair steps that bias
+        sub-pixel corners by a tenth of a pixel)."""
+        import cv2
+        import open3d as o3d
+
+        printed = [i + 1 for i, o in enumerate(self.scene) if o.image is not None]
+        if not printed:
+            return color
+        m = np.isin(inst, printed)
+        if not m.any():
+            return color
+        m = cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        ys, xs = np.nonzero(m)
+        k = self.intrinsics
+        acc = np.zeros((len(ys), 1, 3))
+        offsets = (np.arange(3) + 0.5) / 3 - 0.5
+        for dv in offsets:
+            for du in offsets:
+                d_cam = np.stack(
+                    [(xs + du - k.cx) / k.fx, (ys + dv - k.cy) / k.fy, np.ones(len(xs))], axis=1
+                )[:, None, :]
+                d_base = d_cam @ pose[:3, :3].T
+                origin = np.broadcast_to(pose[:3, 3], d_base.shape)
+                rays = o3d.core.Tensor(
+                    np.concatenate([origin, d_base], axis=2).astype(np.float32),
+                    o3d.core.float32,
+                    o3d.core.Device("CPU:0"),
+                )
+                _, _, c, _ = self._shade(self._rs.cast_rays(rays), self._ids, d_base, origin)
+                acc += c
+        out = color.copy()
+        out[ys, xs] = acc[:, 0] / 9.0
+        return out
+
     def capture(self, T_base_camera: NDArray[np.float64] | None = None) -> RgbdFrame:
         """One rendered frame from ``T_base_camera`` (4x4) when given, else from
         ``pose_source`` or the camera's own ``T_base_camera``."""
@@ -223,6 +262,7 @@ class SimulatedCamera:
             o3d.core.Device("CPU:0"),
         )
         depth, inst, color, shade = self._shade(self._rs.cast_rays(rays), self._ids, d_base, origin)
+        color = self._supersample_images(color, inst, pose)
         if self._behind is not None:
             clear = np.zeros(len(self.scene) + 1)
             clear[1:] = [o.transparency for o in self.scene]

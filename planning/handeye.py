@@ -177,7 +177,7 @@ class MethodResult:
     @property
     def score_mm(self) -> float:
         """The translation residual plus the rotation residual at ``SCORE_LEVER_M``, mm."""
-        return self.translation_mm + np.radians(self.rotation_deg) * SCORE_LEVER_M * 1e3
+        return float(self.translation_mm + np.radians(self.rotation_deg) * SCORE_LEVER_M * 1e3)
 
 
 @dataclass(frozen=True)
