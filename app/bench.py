@@ -673,8 +673,14 @@ def run(
         return 0
     if what == "calibration":  # dry hand-eye calibrations, 3 seeds (issue 18): app/calibrate.py
         from app.calibrate import bench as bench_calibration
-        from app.calibrate import print_bench
+        from app.calibrate import bench_standoff, print_bench, print_standoff
 
+        if baseline:  # a kiosk dry run without calibration beside one with it
+            res = bench_standoff(config)
+            if as_json:
+                return _print_json(res)
+            print_standoff(res)
+            return 0
         res = bench_calibration(runs or 3, config)
         if as_json:
             return _print_json(res)

@@ -653,6 +653,17 @@ def check(config_path: str | None, dry: bool, quiet: bool = False) -> int:
     return 0
 
 
+def mount_offset(mm: float, deg: float) -> NDArray[np.float64]:
+    """A mount error of ``mm`` and ``deg`` (about a skew axis, along a skew direction), to
+    lay on the nominal mount: ``nominal @ mount_offset(3, 1.5)``."""
+    import cv2
+
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.array([1.0, 2.0, -1.0]) / np.sqrt(6.0) * np.radians(deg))[0]
+    T[:3, 3] = np.array([2.0, -2.0, 1.0]) / 3.0 * mm * 1e-3
+    return T
+
+
 def bench(
     runs: int, config: str | None, counts: Sequence[int] = (5, 10, 15, 25), say: Say | None = None
 ) -> dict[str, Any]:
@@ -663,13 +674,7 @@ def bench(
     say = say or (lambda m: print(m, file=sys.stderr, flush=True))
     base = load_config(config)
     nominal = np.asarray(base.planning.T_flange_camera, np.float64)
-    off = np.eye(4)
-    ax = np.array([1.0, 2.0, -1.0]) / np.sqrt(6.0)
-    import cv2
-
-    off[:3, :3] = cv2.Rodrigues(ax * np.radians(1.5))[0]
-    off[:3, 3] = np.array([2.0, -2.0, 1.0]) / 3.0 * 3e-3  # 3 mm
-    true = nominal @ off
+    true = nominal @ mount_offset(3.0, 1.5)
     rows: dict[int, list[tuple[float, float, str]]] = {k: [] for k in counts}
     wall = []
     for seed in range(runs):
@@ -737,4 +742,136 @@ def print_bench(res: dict[str, Any]) -> None:
     print(f"goal: {res['goal']}; 25-view collections took {res['collection_s']} s")
 
 
-__all__ = ["bench", "check", "hand_eye", "print_bench", "solve"]
+def lamp_standoffs(run_dir: Path, cfg: UvdConfig) -> NDArray[np.float64]:
+    """The lamp-to-surface distance (m) at each lamp-on sample of a dry run, measured from
+    the simulator's true geometry: the controller's own joint trace (``simulator.json``
+    ``q_trace``, 100 Hz, with the lamp output), FK of the lamp, and a ray along the lamp's
+    axis into the simulated scene (the surface it faces). NaN where the ray hits nothing."""
+    import json
+
+    import open3d as o3d
+
+    from drivers.sim_camera import hospital_table_scene
+    from planning.planner import build_arm
+
+    rec = json.loads((run_dir / "simulator.json").read_text())
+    tr = np.asarray(rec.get("q_trace") or [], np.float64).reshape(-1, 8)
+    on = tr[tr[:, 7] > 0.5]
+    if not len(on):
+        return np.zeros(0)
+    T = build_arm(cfg.planning).poses(on[:, 1:7], "lamp")
+    sc = cfg.sim.scene
+    rs = o3d.t.geometry.RaycastingScene()
+    for o in hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects):
+        rs.add_triangles(
+            o3d.core.Tensor(o.vertices.astype(np.float32)),
+            o3d.core.Tensor(o.triangles.astype(np.uint32)),
+        )
+    rays = np.concatenate([T[:, :3, 3], T[:, :3, 2]], axis=1).astype(np.float32)
+    t = rs.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    return np.where(np.isfinite(t), t, np.nan)
+
+
+def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = (
+            _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        )
+    return out
+
+
+def bench_standoff(config: str | None = None, say: Say | None = None) -> dict[str, Any]:
+    """Item 4 of issue 18, side by side: with the simulated mount 3 mm and 1.5 deg off the
+    nominal, a kiosk dry run without calibration and one with the overlay of a 15-view dry
+    calibration (each a ``uvd`` subprocess); the true lamp-to-surface distance at their
+    lamp-on samples against ``planning.standoff_m``."""
+    import subprocess
+
+    import yaml
+
+    from app.config import project_home
+
+    say = say or (lambda m: print(m, file=sys.stderr, flush=True))
+    src = Path(config) if config else project_home() / "config" / "kiosk.yaml"
+    user = yaml.safe_load(src.read_text()) or {}
+    base = load_config(src)
+    nominal = np.asarray(base.planning.T_flange_camera, np.float64)
+    true = nominal @ mount_offset(3.0, 1.5)
+
+    def uvd(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=1200
+        )
+
+    with tempfile.TemporaryDirectory(prefix="uvd-bench-standoff-") as tmp:
+        d = Path(tmp)
+        uncal = _deep_merge(
+            user,
+            {"sim": {"T_flange_camera_true": true.tolist()}, "run": {"runs_dir": str(d / "runs")}},
+        )
+        (d / "uncalibrated.yaml").write_text(yaml.safe_dump(uncal, sort_keys=False))
+        t0 = time.monotonic()
+        r = uvd("calibrate", "hand-eye", "--dry-run", "--config", str(d / "uncalibrated.yaml"),
+                "--out", str(d / "cal"), "--quiet")  # fmt: skip
+        if r.returncode != 0:
+            raise DriverError(f"bench standoff: the calibration failed: {r.stderr.strip()}")
+        cal_s = time.monotonic() - t0
+        over = yaml.safe_load((d / "cal" / "calibration.yaml").read_text())
+        cal = _deep_merge(uncal, {"planning": over["planning"]})
+        (d / "calibrated.yaml").write_text(yaml.safe_dump(cal, sort_keys=False))
+        say(f"calibrated in {cal_s:.0f} s")
+        rows = []
+        for name in ("uncalibrated", "calibrated"):
+            p = d / f"{name}.yaml"
+            r = uvd("run", "--dry-run", "--config", str(p), "--quiet")
+            run_dir = Path(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else None
+            cfg = load_config(p)
+            e = np.zeros(0)
+            if run_dir is not None and (run_dir / "simulator.json").is_file():
+                e = (lamp_standoffs(run_dir, cfg) - cfg.planning.standoff_m) * 1e3
+            e = e[np.isfinite(e)]
+            X = np.asarray(cfg.planning.T_flange_camera, np.float64)
+            mm, deg = mount_error(X, true)
+            row: dict[str, Any] = {
+                "run": name,
+                "exit": r.returncode,
+                "mount_error_mm": round(mm, 3),
+                "mount_error_deg": round(deg, 4),
+                "lamp_on_samples": len(e),
+            }
+            if len(e):
+                row.update(
+                    median_mm=round(float(np.median(e)), 2),
+                    p5_mm=round(float(np.percentile(e, 5)), 2),
+                    p95_mm=round(float(np.percentile(e, 95)), 2),
+                    min_mm=round(float(e.min()), 2),
+                    max_mm=round(float(e.max()), 2),
+                    within_2mm=round(float(np.mean(np.abs(e) <= 2.0)), 3),
+                    within_5mm=round(float(np.mean(np.abs(e) <= 5.0)), 3),
+                )
+            say(f"{name}: {row}")
+            rows.append(row)
+    return {
+        "config": str(src),
+        "true_offset": {"mm": 3.0, "deg": 1.5},
+        "standoff_m": base.planning.standoff_m,
+        "calibration_s": round(cal_s, 1),
+        "rows": rows,
+    }
+
+
+def print_standoff(res: dict[str, Any]) -> None:
+    print(
+        f"{res['config']}: lamp-to-surface distance minus the {res['standoff_m'] * 1e3:g} mm "
+        f"standoff at lamp-on samples (true geometry), mount {res['true_offset']['mm']} mm / "
+        f"{res['true_offset']['deg']} deg off nominal"
+    )
+    cols = ("run", "mount_error_mm", "mount_error_deg", "lamp_on_samples", "median_mm",
+            "p5_mm", "p95_mm", "min_mm", "max_mm", "within_2mm", "within_5mm")  # fmt: skip
+    print(" | ".join(cols))
+    for r in res["rows"]:
+        print(" | ".join(str(r.get(c, "")) for c in cols))
+
+
+__all__ = ["bench", "bench_standoff", "check", "hand_eye", "print_bench", "print_standoff", "solve"]

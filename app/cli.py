@@ -364,7 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--baseline",
         action="store_true",
-        help="coverage: the same cases with the rules before issue 15 beside today's",
+        help="coverage: the same cases with the rules before issue 15 beside today's; "
+        "calibration: a kiosk dry run without calibration beside one with it",
     )
     b.add_argument(
         "--runs", type=int, help="runs per case (default: 10 perception, 20 selection, 5 planning)"
