@@ -26,6 +26,7 @@ from uvd.geometry import look_at
 
 __all__ = [
     "METHODS",
+    "FixedCameraResult",
     "HandEyeResult",
     "MethodResult",
     "Viewpoint",
@@ -34,6 +35,7 @@ __all__ = [
     "pair_residuals",
     "point_spread_mm",
     "rotation_spread_deg",
+    "solve_fixed_camera",
     "solve_hand_eye",
     "viewpoint_candidates",
     "viewpoint_configurations",
@@ -288,3 +290,63 @@ def mount_error(X: NDArray[np.float64], X_true: NDArray[np.float64]) -> tuple[fl
     """(translation mm, rotation deg) between a mount and the true one."""
     dt = float(np.linalg.norm(X[:3, 3] - X_true[:3, 3])) * 1e3
     return dt, _angle_deg(X[:3, :3].T @ X_true[:3, :3])
+
+
+@dataclass(frozen=True)
+class FixedCameraResult:
+    """A fixed camera's calibration (the board on the flange): ``T_base_camera`` and
+    ``T_flange_board``, with the residual of ``T_base_flange_i T_flange_board =
+    T_base_camera T_camera_board_i`` over the views (RMS, deg and mm)."""
+
+    method: str
+    T_base_camera: NDArray[np.float64]
+    T_flange_board: NDArray[np.float64]
+    rotation_deg: float
+    translation_mm: float
+
+
+def solve_fixed_camera(
+    T_base_flange: Sequence[NDArray[np.float64]],
+    T_camera_board: Sequence[NDArray[np.float64]],
+) -> tuple[FixedCameraResult, ...]:
+    """A fixed camera seeing a board carried by the flange, by
+    ``cv2.calibrateRobotWorldHandEye`` (Shah and Li). OpenCV's equation is the eye-in-hand
+    one, ``cTw_i = cTg gTb_i bTw``; the eye-to-hand case maps onto it with the board's pose
+    in the camera for ``cTw_i``, the flange's pose in the base (``bTg_i``) in the slot of
+    ``gTb_i``: its ``cTg`` (gripper2cam) is then ``T_camera_base`` and its ``bTw`` (the
+    inverse of its base2world) ``T_flange_board``."""
+    import cv2
+
+    if len(T_base_flange) != len(T_camera_board) or len(T_base_flange) < 3:
+        raise ConfigError(f"fixed camera: {len(T_base_flange)} views; the solvers need 3")
+    Rw = [np.ascontiguousarray(T[:3, :3]) for T in T_camera_board]
+    tw = [np.ascontiguousarray(T[:3, 3].reshape(3, 1)) for T in T_camera_board]
+    Rb = [np.ascontiguousarray(T[:3, :3]) for T in T_base_flange]
+    tb = [np.ascontiguousarray(T[:3, 3].reshape(3, 1)) for T in T_base_flange]
+    out = []
+    for name, flag in (
+        ("shah", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH),
+        ("li", cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI),
+    ):
+        R_fb, t_fb, R_cb, t_cb = cv2.calibrateRobotWorldHandEye(Rw, tw, Rb, tb, method=flag)
+        W = np.eye(4)  # OpenCV's base2world, wTb: here T_board_flange
+        W[:3, :3], W[:3, 3] = R_fb, np.asarray(t_fb).reshape(3)
+        Z = _inv(W)  # T_flange_board
+        Xc = np.eye(4)  # T_camera_base
+        Xc[:3, :3], Xc[:3, 3] = R_cb, np.asarray(t_cb).reshape(3)
+        Y = _inv(Xc)
+        rot, tr = [], []
+        for F, C in zip(T_base_flange, T_camera_board, strict=True):
+            E = _inv(F @ Z) @ (Y @ C)
+            rot.append(_angle_deg(E[:3, :3]))
+            tr.append(float(np.linalg.norm(E[:3, 3])) * 1e3)
+        out.append(
+            FixedCameraResult(
+                name,
+                Y,
+                Z,
+                float(np.sqrt(np.mean(np.square(rot)))),
+                float(np.sqrt(np.mean(np.square(tr)))),
+            )
+        )
+    return tuple(out)

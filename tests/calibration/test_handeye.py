@@ -97,3 +97,23 @@ def test_viewpoints_are_spread_and_deterministic() -> None:
     assert d.max() - d.min() > 0.1
     rolls = np.degrees([v.roll_rad for v in a])
     assert rolls.min() < -20.0 and rolls.max() > 20.0
+
+
+def test_a_fixed_camera_and_the_board_on_the_flange_are_recovered() -> None:
+    from planning.handeye import solve_fixed_camera
+
+    T_base_camera = _pose([2.2, 0.1, -0.2], [0.9, 0.6, 0.8])
+    T_flange_board = _pose([0.05, -0.02, 0.3], [0.01, 0.02, 0.05])
+    rng = np.random.default_rng(5)
+    F, C = [], []
+    for _ in range(12):
+        f = _pose(
+            list(rng.normal(0, 0.4, 3) + [np.pi, 0, 0]), list(rng.normal([0.6, 0.2, 0.5], 0.1))
+        )
+        F.append(f)
+        C.append(np.linalg.inv(T_base_camera) @ f @ T_flange_board)
+    for r in solve_fixed_camera(F, C):
+        assert mount_error(r.T_base_camera, T_base_camera)[0] < 1e-6, r.method
+        assert mount_error(r.T_base_camera, T_base_camera)[1] < 1e-4
+        assert mount_error(r.T_flange_board, T_flange_board)[0] < 1e-6
+        assert r.translation_mm < 1e-6
