@@ -75,6 +75,16 @@ def true_mount(cfg: UvdConfig) -> NDArray[np.float64]:
     return np.asarray(m if m is not None else cfg.planning.T_flange_camera, np.float64)
 
 
+def fixed_truth(cfg: UvdConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A dry fixed camera's truth: (``T_flange_board``, ``T_base_camera``), the ``sim``
+    values, else the configured ones."""
+    fb = cfg.sim.T_flange_board_true or cfg.calibration.T_flange_board
+    bc = cfg.sim.T_base_camera_true or cfg.camera.T_base_camera
+    if bc is None:
+        raise ConfigError("camera.T_base_camera: a fixed camera needs its rough pose (4x4)")
+    return np.asarray(fb, np.float64), np.asarray(bc, np.float64)
+
+
 def calibration_scene(cfg: UvdConfig) -> list[Any]:
     """The dry run's scene: the table (its objects cleared, as a user clears it to
     calibrate) and the board where it really lies."""
@@ -164,12 +174,48 @@ class Session:
                 raise DriverError(f"the arm did not come to rest within {timeout_s:g} s")
 
     def capture(self, q: NDArray[np.float64]) -> RgbdFrame:
+        if self.dry and self.cfg.camera.mount == "fixed":
+            return self._fixed_sim_capture(q)
         if self.dry:
             pose = self.arm_model.pose(q, "flange") @ true_mount(self.cfg)
             frame: RgbdFrame = self.camera.capture(pose)
             return frame
         out: RgbdFrame = self.camera.capture(None)
         return out
+
+    def _fixed_sim_capture(self, q: NDArray[np.float64]) -> RgbdFrame:
+        """A dry fixed camera: the board where the flange really holds it
+        (``sim.T_flange_board_true``), rendered from the camera's true pose
+        (``sim.T_base_camera_true``)."""
+        import dataclasses
+
+        from drivers.meshes import charuco_board
+        from drivers.sim_camera import SimulatedCamera, d435_intrinsics, hospital_table_scene
+
+        cfg, b = self.cfg, self.cfg.calibration.board
+        T_fb, T_bc = fixed_truth(cfg)
+        board = charuco_board(
+            (b.squares_x, b.squares_y), b.square_m, b.marker_m, b.dictionary, b.legacy_pattern,
+            (0.0, 0.0, 0.0),
+        )  # fmt: skip
+        if board.image_pose is None:
+            raise DriverError("the simulated board has no image pose")
+        M = self.arm_model.pose(q, "flange") @ T_fb @ np.linalg.inv(board.image_pose)
+        board = dataclasses.replace(
+            board,
+            vertices=board.vertices @ M[:3, :3].T + M[:3, 3],
+            image_pose=M @ board.image_pose,
+        )
+        sc = cfg.sim.scene
+        table = hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, False)
+        cam = SimulatedCamera(
+            scene=[*table, board],
+            intrinsics=d435_intrinsics(cfg.camera.width, cfg.camera.height),
+            noise=cfg.sim.camera_noise,
+            seed=cfg.sim.seed + len(self.moves),
+        )
+        frame: RgbdFrame = cam.capture(T_bc)
+        return frame
 
 
 @contextlib.contextmanager
@@ -262,11 +308,35 @@ def plan_viewpoints(
     from planning.planner import build_world
 
     c = cfg.calibration
-    cands = viewpoint_candidates(
-        c.board_center_m, offset + 4 * n, c.distance_m, c.tilt_deg, c.roll_deg
-    )[offset:]
-    got = viewpoint_configurations(arm, build_world(arm, cfg.planning, None), cands, n, start_q)
+    fixed = None
+    dist = c.distance_m
+    if cfg.camera.mount == "fixed":
+        # relative poses: the camera around a board lying face up at the origin, then the
+        # flange holds the board where that puts it in front of the fixed camera
+        if cfg.camera.T_base_camera is None:
+            raise ConfigError(
+                "camera.T_base_camera: a fixed camera needs its rough pose (4x4) to aim the views"
+            )
+        w, h = c.board.squares_x * c.board.square_m, c.board.squares_y * c.board.square_m
+        T_tb = np.diag([1.0, -1.0, -1.0, 1.0])
+        T_tb[:3, 3] = (-w / 2, h / 2, 0.0)
+        fixed = (
+            np.asarray(cfg.camera.T_base_camera, np.float64),
+            np.asarray(c.T_flange_board, np.float64),
+            T_tb,
+        )
+        dist = (0.85 * c.fixed_distance_m, 1.15 * c.fixed_distance_m)
+    center = (0.0, 0.0, 0.0) if fixed is not None else c.board_center_m
+    cands = viewpoint_candidates(center, offset + 4 * n, dist, c.tilt_deg, c.roll_deg)[offset:]
+    world = build_world(arm, cfg.planning, None)
+    got = viewpoint_configurations(arm, world, cands, n, start_q, fixed)
     need = min(n, c.min_views)
+    if len(got) < need and fixed is not None:
+        raise ConfigError(
+            f"camera.T_base_camera: only {len(got)} of {len(cands)} board poses "
+            f"{c.fixed_distance_m} m in front of the fixed camera are reachable without "
+            f"collision (need {need}); check calibration.T_flange_board and fixed_distance_m"
+        )
     if len(got) < need:
         raise ConfigError(
             f"calibration.board_center_m: {list(c.board_center_m)}: only {len(got)} of "
@@ -494,9 +564,121 @@ def _check_real(cfg: UvdConfig, src: Path | str) -> None:
 def _mount_check(cfg: UvdConfig, src: Path | str) -> None:
     if cfg.camera.mount != "wrist":
         raise ConfigError(
-            f"{src}: camera.mount: fixed: uvd calibrate calibrates a wrist camera "
-            "(the fixed camera's calibrateRobotWorldHandEye is not built yet)"
+            f"{src}: camera.mount: fixed: uvd calibrate check checks a wrist camera's mount "
+            "(a fixed camera: run uvd calibrate hand-eye again and compare T_base_camera)"
         )
+
+
+def _finish_fixed(cfg: UvdConfig, got: Sequence[View], od: Any, dry: bool, date: str) -> str:
+    """A fixed camera: ``calibrateRobotWorldHandEye`` (Shah, Li), the least residual kept;
+    calibration.yaml (``camera: {T_base_camera}``), calibration.json and report.html staged.
+    Returns the summary line."""
+    import yaml
+
+    from planning.handeye import solve_fixed_camera
+
+    used, left = usable(cfg, got)
+    c = cfg.calibration
+    F = [got[i].T_base_flange for i in used]
+    C = [got[i].detection.T_camera_board for i in used]
+    Cs = [x for x in C if x is not None]
+    spread = rotation_spread_deg(F)
+    if spread[1] < c.min_rotation_spread_deg:
+        raise ConfigError(
+            f"the {len(used)} usable views' rotations span {spread[1]:.1f} deg about their "
+            f"second axis; the solvers need at least {c.min_rotation_spread_deg:g} "
+            "(calibration.min_rotation_spread_deg): widen calibration.tilt_deg or roll_deg"
+        )
+    results = solve_fixed_camera(F, Cs)
+    lever = 0.5e3 * np.pi / 180.0
+    best = min(results, key=lambda r: r.translation_mm + lever * r.rotation_deg)
+    corners = board_spec(cfg).corners_m()
+    worst = (
+        max(
+            float(
+                np.linalg.norm(
+                    board_points_base(f, np.eye(4), best.T_flange_board, corners)
+                    - board_points_base(best.T_base_camera, np.eye(4), cb, corners),
+                    axis=1,
+                ).max()
+            )
+            for f, cb in zip(F, Cs, strict=True)
+        )
+        * 1e3
+    )
+    rec = {
+        "date": date,
+        "mount": "fixed",
+        "method": best.method,
+        "dry_run": dry,
+        "views_used": len(used),
+        "views_left_out": list(left),
+        "residual_rotation_deg": round(best.rotation_deg, 5),
+        "residual_translation_mm": round(best.translation_mm, 4),
+        "board_spread_mm": round(worst, 4),
+        "methods": {
+            r.method: {
+                "rotation_deg": round(r.rotation_deg, 5),
+                "translation_mm": round(r.translation_mm, 4),
+            }
+            for r in results
+        },
+    }
+    rows = _matrix_rows(best.T_base_camera)
+    text = (
+        f"# uvd calibrate hand-eye, fixed camera ({'dry run' if dry else 'real'}), {date}\n"
+        "# a config overlay: the fixed camera's pose (base <- colour optical frame), 4 rows of 4\n"
+        "camera:\n  mount: fixed\n  T_base_camera:\n"
+        + "".join("    - [" + ", ".join(repr(v) for v in r) + "]\n" for r in rows)
+        + yaml.safe_dump({"calibration_result": rec}, sort_keys=False)
+    )
+    od.path("calibration.yaml").write_text(text)
+    load_config(od.path("calibration.yaml"))  # the overlay loads as a config, or nothing
+    summary: dict[str, Any] = {
+        "date": date,
+        "mount": "fixed",
+        "methods": {
+            r.method: {
+                "T_base_camera": r.T_base_camera.tolist(),
+                "T_flange_board": r.T_flange_board.tolist(),
+                "rotation_deg": r.rotation_deg,
+                "translation_mm": r.translation_mm,
+            }
+            for r in results
+        },
+        "best": best.method,
+        "rotation_spread_deg": list(spread),
+        "views": [
+            {"name": v.name, "ok": v.detection.ok, "reason": v.detection.reason} for v in got
+        ],
+    }
+    line = (
+        f"fixed camera, {best.method}: residual {best.rotation_deg:.4f} deg / "
+        f"{best.translation_mm:.3f} mm; {len(used)} of {len(got)} views"
+    )
+    if dry:
+        T_fb, T_bc = fixed_truth(cfg)
+        e = mount_error(best.T_base_camera, T_bc)
+        summary["true_error"] = {"mm": e[0], "deg": e[1]}
+        line += f"; dry run: {e[0]:.3f} mm and {e[1]:.4f} deg from sim.T_base_camera_true"
+    od.write_json("calibration.json", summary)
+    cells = "".join(
+        f"<figure><img src='views/{v.name}.jpg' width=320><figcaption>{v.name}: "
+        f"{'ok' if v.detection.ok else html.escape(v.detection.reason)}</figcaption></figure>"
+        for v in got
+        if v.frame is not None
+    )
+    table = "".join(
+        f"<tr><td>{r.method}</td><td>{r.rotation_deg:.4f}</td><td>{r.translation_mm:.3f}</td></tr>"
+        for r in results
+    )
+    od.path("report.html").write_text(
+        "<!doctype html><meta charset=utf-8><title>uvd calibrate hand-eye (fixed)</title>"
+        f"<h1>Fixed camera calibration</h1><p>{html.escape(line)}</p>"
+        "<table><tr><th>method</th><th>rotation deg</th><th>translation mm</th></tr>"
+        f"{table}</table><h2>Views</h2>{cells}\n"
+    )
+    return line
 
 
 def hand_eye(
@@ -510,7 +692,6 @@ def hand_eye(
     n = cfg.calibration.views if views is None else views
     if not 5 <= n <= 60:
         raise ConfigError(f"--views {n}: allowed 5 to 60")
-    _mount_check(cfg, src)
     if not dry:
         _check_real(cfg, src)
     od = OutputDir(Path(out))
@@ -519,12 +700,16 @@ def hand_eye(
         from planning.planner import build_arm
 
         plan = plan_viewpoints(cfg, build_arm(cfg.planning), n, np.asarray(cfg.planning.home_q))
-        say(f"{len(plan)} viewpoints around the board at {list(cfg.calibration.board_center_m)}")
+        where = (
+            "in front of the fixed camera"
+            if cfg.camera.mount == "fixed"
+            else f"around the board at {list(cfg.calibration.board_center_m)}"
+        )
+        say(f"{len(plan)} viewpoints {where}")
         with session(cfg, dry, od.stage, say) as s:
             got = collect_views(s, plan, say)
             moves = s.moves
         t_collect = time.monotonic() - t0
-        sol = solve(cfg, got)
         date = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
         (od.stage / "views").mkdir()
         import cv2
@@ -537,6 +722,13 @@ def hand_eye(
                 draw_detection(v.frame.color, v.detection),
                 [cv2.IMWRITE_JPEG_QUALITY, 85],
             )
+        if cfg.camera.mount == "fixed":
+            line = _finish_fixed(cfg, got, od, dry, date)
+            od.commit()
+            print(f"{line} in {time.monotonic() - t0:.1f} s")
+            print(od.out / "calibration.yaml")
+            return 0
+        sol = solve(cfg, got)
         write_report(od.path("report.html"), cfg, got, sol, dry, date)
         best = sol.result.best
         summary = {

@@ -149,6 +149,17 @@ class CalibrationConfig(Frozen):
     settle_s: float = Field(0.3, ge=0.0, le=5.0)  # the arm still this long before a capture
     check_views: int = Field(3, ge=2, le=20)  # uvd calibrate check
     check_max_mm: float = Field(2.0, gt=0.0, le=100.0)  # corner spread over: exit 3
+    # camera.mount fixed: the board on the flange, roughly (flange <- board frame: origin at
+    # the outer corner of the first square, z into the board; default: the 9 x 6 board
+    # centred on the flange's axis 10 mm out, facing out), and how far in front of the
+    # camera its centre is held (m)
+    T_flange_board: Matrix4 = (
+        (1.0, 0.0, 0.0, -0.135),
+        (0.0, -1.0, 0.0, 0.09),
+        (0.0, 0.0, -1.0, 0.01),
+        (0.0, 0.0, 0.0, 1.0),
+    )
+    fixed_distance_m: float = Field(0.45, gt=0.1, le=2.0)
 
     @field_validator("distance_m", "tilt_deg")
     @classmethod
@@ -156,6 +167,11 @@ class CalibrationConfig(Frozen):
         if not 0.0 <= v[0] <= v[1]:
             raise ValueError("must be [low, high] with 0 <= low <= high")
         return v
+
+    @field_validator("T_flange_board")
+    @classmethod
+    def _board_mount(cls, v: Matrix4) -> Matrix4:
+        return _rigid4(v)
 
 
 class MethodResidual(Frozen):
@@ -204,8 +220,13 @@ class SimConfig(Frozen):
     # by this (m, base frame) and turned by board_yaw_deg about z (the rough pose is rough)
     board_offset_m: Vec3 = (0.012, -0.008, 0.0)
     board_yaw_deg: float = Field(4.0, ge=-180.0, le=180.0)
+    # camera.mount fixed: where the simulated fixed camera really is (null:
+    # camera.T_base_camera) and the board really sits on the flange (null:
+    # calibration.T_flange_board); 4 rows of 4
+    T_base_camera_true: Matrix4 | None = None
+    T_flange_board_true: Matrix4 | None = None
 
-    @field_validator("T_flange_camera_true")
+    @field_validator("T_flange_camera_true", "T_base_camera_true", "T_flange_board_true")
     @classmethod
     def _true_mount(cls, v: Matrix4 | None) -> Matrix4 | None:
         return None if v is None else _rigid4(v)

@@ -216,6 +216,8 @@ calibration:                    # uvd calibrate hand-eye / check (ChArUco board,
     marker_m: 0.022
     dictionary: DICT_5X5_100    # any cv2.aruco DICT_* name
     legacy_pattern: false       # true: boards from OpenCV before 4.6 (even rows)
+  T_base_camera_true: null      # camera.mount fixed: the simulated camera's true pose; null = camera.T_base_camera
+  T_flange_board_true: null     # ...and the board's true place on the flange; null = calibration.T_flange_board
   board_center_m: [0.8, 0.0, 0.0] # roughly where the board lies, face up (base frame)
   views: 15                     # viewpoints (--views overrides), 5 to 60
   distance_m: [0.33, 0.52]      # camera to board centre
@@ -229,3 +231,9 @@ calibration:                    # uvd calibrate hand-eye / check (ChArUco board,
   check_views: 3                # uvd calibrate check
   check_max_mm: 2.0             # a board corner's base-frame spread over this: exit 3
 calibration_result: null        # written by uvd calibrate into its overlay (a record)
+  T_flange_board:               # camera.mount fixed: the board on the flange, roughly (flange <- board frame:
+    - [1.0, 0.0, 0.0, -0.135]   #   origin at the first square's outer corner, z into the board);
+    - [0.0, -1.0, 0.0, 0.09]    #   the 9 x 6 board centred on the flange axis, 10 mm out, facing out
+    - [0.0, 0.0, -1.0, 0.01]
+    - [0.0, 0.0, 0.0, 1.0]
+  fixed_distance_m: 0.45        # camera.mount fixed: the board's centre this far in front of the camera

@@ -102,11 +102,18 @@ def viewpoint_configurations(
     candidates: Sequence[Viewpoint],
     n: int,
     start_q: NDArray[np.float64],
+    T_fixed_board: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    | None = None,
 ) -> list[tuple[Viewpoint, NDArray[np.float64]]]:
     """The first ``n`` candidates the arm can reach (full 6-D IK of the flange for the camera
     at the viewpoint with ``arm.T_flange_camera``, collision-free in ``world``), each with its
     configuration (seeded by the previous one, so consecutive moves stay short), in the
-    candidates' order. Fewer when fewer are reachable."""
+    candidates' order. Fewer when fewer are reachable.
+
+    ``T_fixed_board`` (a fixed camera, the board on the flange): (``T_base_camera``,
+    ``T_flange_board``, ``T_target_board``): the candidates are then relative poses, the
+    camera's around a board at ``T_target_board`` in their frame, and the flange holds the
+    board where that puts it in front of the fixed camera."""
     T_cam_flange = np.linalg.inv(arm.T_flange_camera)
     out: list[tuple[Viewpoint, NDArray[np.float64]]] = []
     prev = np.asarray(start_q, np.float64)
@@ -114,9 +121,15 @@ def viewpoint_configurations(
     for vp in candidates:
         if len(out) >= n:
             break
-        T_flange = vp.T_base_camera() @ T_cam_flange
+        if T_fixed_board is None:
+            T_flange = vp.T_base_camera() @ T_cam_flange
+            toward = np.asarray(vp.target, np.float64)
+        else:
+            T_bc, T_fb, T_tb = T_fixed_board
+            T_flange = T_bc @ _inv(vp.T_base_camera()) @ T_tb @ _inv(T_fb)
+            toward = T_flange[:3, 3]
         best, best_cost = None, np.inf
-        for s in [prev, *canonical_seeds(np.asarray(vp.target, np.float64))]:
+        for s in [prev, *canonical_seeds(toward)]:
             r = solve_flange_pose(arm, T_flange, s)
             if not r.ok or world.in_collision(r.q):
                 continue

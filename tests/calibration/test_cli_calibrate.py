@@ -112,3 +112,29 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path) -> None:
     r = uvd("calibrate", "hand-eye", "--config", str(p), "--out", str(tmp_path / "c"))
     assert r.returncode == 2 and "add --dry-run" in r.stderr
     assert not (tmp_path / "c").exists()
+
+
+def test_a_fixed_camera_is_found_with_the_board_on_the_flange(tmp_path: Path) -> None:
+    from uvd.geometry import look_at
+
+    rough = look_at((0.95, 0.75, 0.7), (0.65, 0.15, 0.35))
+    true = rough @ _off(10.0, 2.0)  # the camera 10 mm and 2 degrees off its rough pose
+    p = tmp_path / "fixed.yaml"
+    p.write_text(
+        yaml.safe_dump(
+            {
+                "camera": {"mount": "fixed", "T_base_camera": rough.tolist()},
+                "sim": {"T_base_camera_true": true.tolist()},
+            }
+        )
+    )
+    out = tmp_path / "cal"
+    r = uvd("calibrate", "hand-eye", "--dry-run", "--config", str(p), "--out", str(out),
+            "--views", "6", "--quiet")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    overlay = load_config(out / "calibration.yaml")
+    assert overlay.camera.mount == "fixed" and overlay.camera.T_base_camera is not None
+    mm, deg = mount_error(np.asarray(overlay.camera.T_base_camera), true)
+    assert mm < 1.0 and deg < 0.2, (mm, deg)
+    assert overlay.calibration_result is not None
+    assert set(overlay.calibration_result.methods) == {"shah", "li"}
