@@ -515,7 +515,21 @@ def report_tables(cov: dict[str, Any]) -> list[tuple[list[str], list[list[Any]]]
 
 
 #: today's rules before issue 15, for ``uvd bench coverage --baseline``
-BASELINE = {"selection": {"buffer_from": "nontarget-mask"}}
+#: the rules before issue 15 (``uvd bench coverage --baseline``): the buffer from the whole
+#: non-target mask, the paper's 70 mm spacing, the dose only over the samples the cleaning
+#: points stand for outside the buffer, no bound on the objects
+BASELINE: dict[str, dict[str, Any]] = {
+    "selection": {"buffer_from": "nontarget-mask", "voxel_target_m": 0.07, "buffer_m": None},
+    "dose": {"required_margin_m": None, "object_max_fraction": None},
+}
+
+
+def baseline_config(cfg: Any) -> Any:
+    """``cfg`` with :data:`BASELINE`'s rules."""
+    sel = cfg.selection.model_copy(update=BASELINE["selection"])
+    dose = cfg.planning.dose.model_copy(update=BASELINE["dose"])
+    planning = cfg.planning.model_copy(update={"dose": dose})
+    return cfg.model_copy(update={"selection": sel, "planning": planning})
 
 
 def scene_case(cfg: Any) -> dict[str, Any]:
@@ -590,8 +604,7 @@ def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str
         base = load_config(path)
         variants = [("current", base)]
         if baseline:
-            upd = {k: getattr(base, k).model_copy(update=v) for k, v in BASELINE.items()}
-            variants.append(("baseline", base.model_copy(update=upd)))
+            variants.append(("baseline", baseline_config(base)))
         for rules, cfg in variants:
             cov = scene_case(cfg)
             cases.append(

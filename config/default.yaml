@@ -22,6 +22,14 @@ perception:
       color_outliers: true      # objects too flat for depth (a phone lying down) found by colour:
       color_min_delta: 25.0     #   CIELAB distance to the surface's median colour over this...
       color_mad_k: 6.0          #   ...and over its median + k robust deviations (texture raises it)
+      # the surface vocabulary (docs/perception.md): kinds found in the base frame (camera pose needed)
+      surface_tilt_deg: 20.0    # a pixel's normal within this of base z = horizontal
+      patch_step_m: 0.015       # no surface patch across a depth step larger than this
+      min_patch_px: 300         # smaller patches are left out
+      table_min_side_m: 0.25    # table / seat: short side of the footprint at least this
+      armrest_width_m: [0.04, 0.16] # armrests: strips this wide, 8 to 40 cm above the seat
+      rail_min_length_m: 0.3    # rails: pieces at least this long in plan view...
+      rail_max_width_m: 0.06    #   ...and at most this wide (issue 20: 15 to 60 mm bars)
       seed: 0
     grounding_dino:             # Hugging Face ONNX export contract (weights not shipped)
       model_path: models/grounding-dino/model.onnx
@@ -121,6 +129,8 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
     object_max_fraction: null   # x required: bound on the objects' samples (lp); coverage yields where
                                 # they conflict; null = no bound (0.1 costs coverage: docs/design.md)
     lamp_off_intervals: true    # with the bound: the programme may switch the lamp off over part of a stroke
+    required_margin_m: null     # m: every target sample this far from objects must get the dose; null: the
+                                # paper's rule (the samples the cleaning points stand for, outside the buffer)
   sample_hz: 500.0              # trajectory.csv rate (the e-series servo rate)
   lamp_on_tolerance_m: 0.005    # lamp on only within this of the standoff...
   lamp_on_angle_deg: 5.0        # ...and facing the surface within this
@@ -207,6 +217,9 @@ sim:                            # dry runs: controller simulator + simulated cam
   T_flange_camera_true: null    # the simulated wrist camera's true mount (4 rows of 4); null = planning.T_flange_camera
   board_offset_m: [0.012, -0.008, 0.0]  # the simulated board lies at calibration.board_center_m + this...
   board_yaw_deg: 4.0            # ...turned by this about z (the rough pose is rough)
+  T_base_camera_true: null      # camera.mount fixed: the simulated camera's true pose; null = camera.T_base_camera
+  T_flange_board_true: null     # ...and the board's true place on the flange; null = calibration.T_flange_board
+  board_dictionary: null        # the simulated board's ArUco dictionary; null = calibration.board.dictionary
 
 calibration:                    # uvd calibrate hand-eye / check (ChArUco board, OpenCV's solvers)
   board:                        # OpenCV's cv2.aruco.CharucoBoard: 9 x 6 squares of 30 mm is 270 x 180 mm (fits A4)
@@ -216,8 +229,6 @@ calibration:                    # uvd calibrate hand-eye / check (ChArUco board,
     marker_m: 0.022
     dictionary: DICT_5X5_100    # any cv2.aruco DICT_* name
     legacy_pattern: false       # true: boards from OpenCV before 4.6 (even rows)
-  T_base_camera_true: null      # camera.mount fixed: the simulated camera's true pose; null = camera.T_base_camera
-  T_flange_board_true: null     # ...and the board's true place on the flange; null = calibration.T_flange_board
   board_center_m: [0.8, 0.0, 0.0] # roughly where the board lies, face up (base frame)
   views: 15                     # viewpoints (--views overrides), 5 to 60
   distance_m: [0.33, 0.52]      # camera to board centre
@@ -230,10 +241,10 @@ calibration:                    # uvd calibrate hand-eye / check (ChArUco board,
   settle_s: 0.3                 # the arm still this long before each capture
   check_views: 3                # uvd calibrate check
   check_max_mm: 2.0             # a board corner's base-frame spread over this: exit 3
-calibration_result: null        # written by uvd calibrate into its overlay (a record)
   T_flange_board:               # camera.mount fixed: the board on the flange, roughly (flange <- board frame:
     - [1.0, 0.0, 0.0, -0.135]   #   origin at the first square's outer corner, z into the board);
     - [0.0, -1.0, 0.0, 0.09]    #   the 9 x 6 board centred on the flange axis, 10 mm out, facing out
     - [0.0, 0.0, -1.0, 0.01]
     - [0.0, 0.0, 0.0, 1.0]
   fixed_distance_m: 0.45        # camera.mount fixed: the board's centre this far in front of the camera
+calibration_result: null        # written by uvd calibrate into its overlay (a record)

@@ -75,6 +75,15 @@ class DoseConfig(Frozen):
     #: with object_max_fraction: the programme may switch the lamp off over part of a stroke
     #: (flown at the speed cap there), so the bound holds where the cap alone cannot hold it
     lamp_off_intervals: bool = True
+    #: the target samples that must get the dose: those farther than this from an object
+    #: (the report's free surface: report.free_margin_m is 0.01) under the lamp's disc from a
+    #: cleaning point, the programme deciding how the lamp doses what lies between the buffer
+    #: and the objects; null (the default): the paper's rule, the samples the cleaning points
+    #: stand for outside the selection buffer. Not the default: measured on the kiosk scene
+    #: (docs/benchmarks.md, "coverage against spill"), 0.01 takes the free surface at D from
+    #: 66% to 88% but the objects from 0.39 to 1.39 D and lamp time 2.2x: the lamp slows
+    #: beside the objects. With object_max_fraction it is the frontier between the two.
+    required_margin_m: float | None = Field(None, ge=0.0, le=0.5)
 
 
 class PlanningConfig(Frozen):

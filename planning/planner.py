@@ -618,6 +618,10 @@ class DoseTimingConfig:
     acc: NDArray[np.float64]  # (6,) rad/s^2
     object_max_fraction: float | None = None  # of D, on the non-target samples (lp only)
     lamp_off: bool = True  # with the bound: the programme may switch the lamp off
+    #: the target samples that must get the dose: farther than this from a keep-out point and
+    #: within the lamp's radius of a cleaning point; None: the paper's rule, the samples the
+    #: cleaning points stand for outside the buffer (``keep_out_m``)
+    required_margin_m: float | None = None
 
     @classmethod
     def from_planning(
@@ -644,6 +648,7 @@ class DoseTimingConfig:
             keep_out_m=keep_out_m,
             object_max_fraction=dc.object_max_fraction,
             lamp_off=dc.lamp_off_intervals,
+            required_margin_m=dc.required_margin_m,
             vel=vel,
             acc=acc,
         )
@@ -781,19 +786,24 @@ def _reachable(
     keep_out: NDArray[np.float64] | None,
     dc: DoseTimingConfig,
 ) -> NDArray[np.bool_]:
-    """The samples the cleaning points stand for: within a voxel's half-diagonal of a
-    waypoint's point (at most the lamp's radius), outside the non-target buffer (the
-    paper's buffer zone is not cleaned by design)."""
+    """The samples that must get the dose. With ``required_margin_m`` (the default): every
+    sample under the lamp's disc from some cleaning point and farther than the margin from
+    every keep-out point: the free surface up to the objects, the dose model deciding how
+    the lamp doses what lies between the buffer and them. Without: the paper's rule, the
+    samples the cleaning points stand for (a voxel's half-diagonal) outside the buffer (the
+    buffer zone not cleaned by design)."""
     from scipy.spatial import cKDTree
 
     wp = np.array([w.target.point for w in waypoints])
     radius = dc.lamp_radius_m
-    reach: NDArray[np.bool_] = (
-        cKDTree(wp).query(pts)[0] <= min(dc.spacing_m * np.sqrt(2) / 2, radius) + 1e-9
-    )
-    if keep_out is not None and len(keep_out) and dc.keep_out_m > 0:
-        near = cKDTree(keep_out).query(pts, distance_upper_bound=dc.keep_out_m)[0]
-        reach &= ~(near < dc.keep_out_m)
+    if dc.required_margin_m is None:
+        within, margin = min(dc.spacing_m * np.sqrt(2) / 2, radius), dc.keep_out_m
+    else:
+        within, margin = radius, dc.required_margin_m
+    reach: NDArray[np.bool_] = cKDTree(wp).query(pts)[0] <= within + 1e-9
+    if keep_out is not None and len(keep_out) and margin > 0:
+        near = cKDTree(keep_out).query(pts, distance_upper_bound=margin)[0]
+        reach &= ~(near < margin)
     return reach
 
 

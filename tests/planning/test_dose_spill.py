@@ -89,3 +89,23 @@ def test_the_lamp_switches_off_where_the_cap_alone_cannot_hold_the_bound() -> No
     far = (np.abs(pts[:, 0] - 0.305) > 0.2) & (pts[:, 0] > 0.05) & (pts[:, 0] < 0.55)
     assert (dose[far] >= 10.0 * 0.97).all(), dose[far]
     assert res.yielded is not None and res.yielded[np.abs(pts[:, 0] - 0.305) < 0.02].all()
+
+
+def test_required_margin_asks_the_dose_up_to_the_objects_not_the_buffer() -> None:
+    import dataclasses
+
+    from planning.config import PlanningConfig
+    from planning.planner import DoseTimingConfig, Waypoint, _reachable
+    from planning.waypoints import lamp_targets
+
+    pts = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.086, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    nrm = np.tile([0.0, 0.0, 1.0], (1, 1))
+    targets = lamp_targets(pts[:1], nrm, 0.038)
+    wps = [Waypoint(targets[0], np.zeros(6), np.eye(4), 0)]
+    keep_out = np.array([[0.1, 0.0, 0.0]])  # an object 100 mm from the cleaning point
+    dc = DoseTimingConfig.from_planning(PlanningConfig(), 0.07, np.ones(6), np.ones(6), 0.07)
+    paper = _reachable(pts, wps, keep_out, dc)
+    assert paper.tolist() == [True, False, False, False]  # the buffer's 70 mm and 35 mm spacing
+    new = _reachable(pts, wps, keep_out, dataclasses.replace(dc, required_margin_m=0.01))
+    # up to 10 mm from the object, within the lamp's radius (62.5 mm) of the cleaning point
+    assert new.tolist() == [True, True, False, False]
