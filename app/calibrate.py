@@ -97,7 +97,7 @@ def calibration_scene(cfg: UvdConfig) -> list[Any]:
         (b.squares_x, b.squares_y),
         b.square_m,
         b.marker_m,
-        b.dictionary,
+        cfg.sim.board_dictionary or b.dictionary,
         b.legacy_pattern,
         (float(center[0]), float(center[1]), float(center[2])),
         float(np.radians(cfg.sim.board_yaw_deg)),
@@ -195,7 +195,8 @@ class Session:
         cfg, b = self.cfg, self.cfg.calibration.board
         T_fb, T_bc = fixed_truth(cfg)
         board = charuco_board(
-            (b.squares_x, b.squares_y), b.square_m, b.marker_m, b.dictionary, b.legacy_pattern,
+            (b.squares_x, b.squares_y), b.square_m, b.marker_m,
+            cfg.sim.board_dictionary or b.dictionary, b.legacy_pattern,
             (0.0, 0.0, 0.0),
         )  # fmt: skip
         if board.image_pose is None:

@@ -225,6 +225,14 @@ class SimConfig(Frozen):
     # calibration.T_flange_board); 4 rows of 4
     T_base_camera_true: Matrix4 | None = None
     T_flange_board_true: Matrix4 | None = None
+    # the simulated board's ArUco dictionary (null: calibration.board.dictionary): a board
+    # that is not the one the config names
+    board_dictionary: str | None = None
+
+    @field_validator("board_dictionary")
+    @classmethod
+    def _sim_dictionary(cls, v: str | None) -> str | None:
+        return None if v is None else BoardConfig._dictionary(v)
 
     @field_validator("T_flange_camera_true", "T_base_camera_true", "T_flange_board_true")
     @classmethod

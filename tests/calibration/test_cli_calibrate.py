@@ -84,8 +84,11 @@ def test_a_dry_calibration_finds_the_true_mount_and_its_overlay_passes_the_check
 
 
 def test_a_board_of_another_dictionary_is_named_and_nothing_is_written(tmp_path: Path) -> None:
-    # the simulated board is DICT_5X5_100 (the default); the config says DICT_4X4_50
-    board = {"calibration": {"board": {"dictionary": "DICT_4X4_50"}}}
+    # the simulated board is DICT_5X5_100; the config says DICT_4X4_50
+    board = {
+        "calibration": {"board": {"dictionary": "DICT_4X4_50"}},
+        "sim": {"board_dictionary": "DICT_5X5_100", "T_flange_camera_true": TRUE.tolist()},
+    }
     out = tmp_path / "cal"
     r = uvd(
         "calibrate", "hand-eye", "--dry-run", "--config",
