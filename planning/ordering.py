@@ -72,40 +72,82 @@ def kicks_for(n: int) -> int:
     return int(min(20 * n, 3000 + n))
 
 
+#: The cost of a turn, in median neighbour spacings per unit of 1 - cos (a right angle: 1).
+TURN_WEIGHT = 0.05
+#: The cost of a metre from ``start`` to the first point, in metres of path: the approach is
+#: flown with the lamp off at travel speed, about ten times a dose sweep's.
+START_WEIGHT = 0.1
+
+
+def stall_for(n: int) -> int:
+    """Kicks in a row without a gain after which the search ends (counted, not timed): at
+    200 points the gains stop after a few hundred kicks (measured in docs/benchmarks.md),
+    and a larger path has more places for a kick to land."""
+    return 300 + n // 10
+
+
 def tsp(
     points: NDArray[np.float64],
     start: NDArray[np.float64] | None = None,
     kicks: int | None = None,
     seed: int = 0,
+    turn_weight: float | None = None,
+    stall: int | None = None,
 ) -> NDArray[np.int64]:
-    """An open travelling-salesman path over ``points`` from the one nearest ``start``.
+    """An open travelling-salesman path over ``points``, from the point nearest ``start``
+    or from the end of the boustrophedon rows nearer it, whichever path is cheaper.
 
-    O(n log n) construction (greedy edge matching over the ``NEIGHBOURS`` nearest
-    neighbours from a k-d tree), then 2-opt and Or-opt with neighbour lists and don't-look
-    bits, then iterated local search (``kicks`` double bridges, default :func:`kicks_for`).
-    Deterministic for a given ``seed``. Memory O(n k)."""
+    Two constructions, each taken to a local optimum by 2-opt and Or-opt with neighbour
+    lists and don't-look bits: greedy edge matching over the ``NEIGHBOURS`` nearest
+    neighbours from a k-d tree, from the point nearest ``start`` (O(n log n); the better
+    start on scattered points), and the rows of :func:`zigzag` at the median neighbour
+    spacing (O(n log n); on a grid, rows swept end to end where greedy edges leave a meander
+    of short runs). The cheaper goes on to iterated local search (``kicks`` double bridges,
+    default :func:`kicks_for`, ending after ``stall`` kicks in a row that gained nothing,
+    default :func:`stall_for`). The cost: the length, plus ``turn_weight`` (default
+    ``TURN_WEIGHT``) median neighbour spacings per unit of 1 - cos at each turn (of two paths
+    about as long, the straighter: the lamp slows at every corner, so a meander takes longer
+    to dose and leaves the dose programme more to correct; measured in docs/benchmarks.md),
+    plus ``START_WEIGHT`` times the distance from ``start`` to the first point (flown with
+    the lamp off, faster than a sweep). Deterministic for a given ``seed``. Memory O(n k)."""
     from scipy.spatial import cKDTree
 
-    from planning.tsp_kernel import greedy_path, local_search, perturbed_search
+    from planning.tsp_kernel import greedy_path, local_search, path_cost, perturbed_search
 
     pts = np.ascontiguousarray(points, np.float64)
     n = len(pts)
+    home = None if start is None else np.asarray(start, np.float64).reshape(3)
+    first = 0 if home is None or n == 0 else int(np.argmin(np.linalg.norm(pts - home, axis=1)))
     if n <= 2:
-        return np.arange(n, dtype=np.int64)
-    first = 0 if start is None else int(np.argmin(np.linalg.norm(pts - start, axis=1)))
+        return np.roll(np.arange(n, dtype=np.int64), -first)
     k = min(NEIGHBOURS, n - 1)
     tree = cKDTree(pts)
     dist, idx = tree.query(pts, k=k + 1)
     nbr = np.ascontiguousarray(idx[:, 1:], np.int64)
+    spacing = float(np.median(dist[:, 1]))
+    w = TURN_WEIGHT if turn_weight is None else float(turn_weight)
+    turn = w * spacing
     a = np.repeat(np.arange(n, dtype=np.int64), k)
     b = nbr.ravel()
     keep = a < b
     d = dist[:, 1:].ravel()[keep]
     a, b = a[keep], b[keep]
     srt = np.argsort(d, kind="stable")
-    order = greedy_path(pts, a[srt], b[srt], first)
-    local_search(pts, nbr, order, np.arange(n, dtype=np.int64), 100 * n)
+    everyone = np.arange(n, dtype=np.int64)
+    starts = [greedy_path(pts, a[srt], b[srt], first)]
+    if spacing > 0:
+        starts.append(zigzag(pts, spacing, start=home))
+    best, best_cost = starts[0], np.inf
+    for order in starts:
+        order = np.ascontiguousarray(order, np.int64)
+        local_search(pts, nbr, order, everyone, 100 * n, turn)
+        c = path_cost(pts, order, turn)
+        if home is not None:
+            c += START_WEIGHT * float(np.linalg.norm(pts[order[0]] - home))
+        if c < best_cost - 1e-12:
+            best, best_cost = order, c
     budget = kicks_for(n) if kicks is None else int(kicks)
     if budget > 0 and n >= 8:
-        order = perturbed_search(pts, nbr, order, budget, KICK_SPAN, seed, 100 * n)
-    return np.asarray(order, np.int64)
+        st = stall_for(n) if stall is None else int(stall)
+        best = perturbed_search(pts, nbr, best, budget, KICK_SPAN, seed, 100 * n, turn, st)
+    return np.asarray(best, np.int64)

@@ -13,6 +13,21 @@ def grid(nx: int, ny: int, spacing: float = 0.07) -> np.ndarray:
     return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
 
 
+def _row_starts(p: np.ndarray) -> tuple[int, int]:
+    """The two ends of :func:`zigzag`'s rows at the median neighbour spacing."""
+    from scipy.spatial import cKDTree
+
+    rows = zigzag(p, float(np.median(cKDTree(p).query(p, k=2)[0][:, 1])))
+    return int(rows[0]), int(rows[-1])
+
+
+def turns(p: np.ndarray, o: np.ndarray) -> int:
+    """Direction changes of more than 25 degrees along the path."""
+    d = np.diff(p[o], axis=0)
+    c = (d[1:] * d[:-1]).sum(1) / np.linalg.norm(d[1:], axis=1) / np.linalg.norm(d[:-1], axis=1)
+    return int((c < 0.9).sum())
+
+
 def test_zigzag_sweeps_rows_along_the_long_axis() -> None:
     p = grid(12, 5)
     o = zigzag(p, 0.07)
@@ -37,7 +52,8 @@ def test_tsp_within_3_percent_of_a_near_optimal_reference_at_200_points(seed: in
     p = rng.uniform(0, 1, (200, 3)) * [1.2, 0.6, 0.02]
     o = tsp(p, start=np.zeros(3))
     assert sorted(o.tolist()) == list(range(200))
-    assert o[0] == int(np.argmin(np.linalg.norm(p, axis=1)))
+    # from the point nearest the start, or from the end of the rows nearer it
+    assert o[0] in (int(np.argmin(np.linalg.norm(p, axis=1))), *_row_starts(p))
     ref = reference_path(p, int(o[0]), seconds=2.0)
     assert path_length(p, o) <= 1.03 * path_length(p, ref)
 
@@ -81,3 +97,47 @@ def test_tsp_scales_to_5000_points() -> None:
 
     small = np.random.default_rng(1).uniform(0, 1, (200, 3)) * [1.2, 0.6, 0.02]
     assert over_bound(p, o) < 1.02 * over_bound(small, tsp(small, start=np.zeros(3)))
+
+
+def test_tsp_sweeps_a_grid_in_rows_end_to_end() -> None:
+    """Issue 17: on the benchmark table's grid (9 x 17 points, 70 mm) from the arm's lamp
+    position, the shortest path is also the straightest: 9 rows along the long side (16
+    turns), not the meander of short runs that the greedy edges alone leave (57 turns,
+    the same length from the nearest point), which made the dose programme re-time it
+    three times instead of once."""
+    from app.bench import bench_table_points
+
+    p = bench_table_points() + [0.0, 0.0, 0.15]  # the lamp 150 mm above the table
+    home = np.array([0.45, 0.13, 0.55])
+    o = tsp(p, start=home)
+    assert sorted(o.tolist()) == list(range(len(p)))
+    assert path_length(p, o) == pytest.approx((len(p) - 1) * 0.07, rel=1e-9)
+    assert turns(p, o) == 2 * (9 - 1)
+    steps = np.abs(np.diff(p[o], axis=0))
+    assert (steps[:, 1] > 1e-9).sum() == 9 * 16  # the long moves run along y, the long side
+
+
+@pytest.mark.parametrize("jitter_mm", [0.5, 1.0])
+def test_tsp_prefers_straight_runs_on_a_jittered_grid(jitter_mm: float) -> None:
+    """A 30 mm grid of points as perception's voxels give them (each a millimetre or so
+    off its cell's centre): the length alone buys 1% by a meander of 90-degree turns; the
+    turn term sweeps rows instead (measured: a third of the turns or fewer)."""
+    x, y = np.meshgrid(np.arange(30) * 0.03, np.arange(18) * 0.03)
+    p = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    p += np.random.default_rng(3).normal(0, jitter_mm / 1e3, p.shape) * [1, 1, 0]
+    o = tsp(p, start=np.array([-0.1, -0.1, 0.3]))
+    o_len = tsp(p, start=np.array([-0.1, -0.1, 0.3]), turn_weight=0.0)
+    assert sorted(o.tolist()) == list(range(len(p)))
+    assert path_length(p, o) <= 1.02 * path_length(p, o_len)
+    assert turns(p, o) < 0.5 * turns(p, o_len)
+
+
+def test_tsp_starts_near_start_and_two_points() -> None:
+    p = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    assert tsp(p, start=np.array([0.9, 0.0, 0.0])).tolist() == [1, 0]
+    assert tsp(p, start=np.array([0.1, 0.0, 0.0])).tolist() == [0, 1]
+    rng = np.random.default_rng(5)
+    q = rng.uniform(0, 1, (80, 3)) * [1, 1, 0]
+    far = np.array([3.0, 3.0, 0.0])  # far away: the first point is the nearest or a row end
+    o = tsp(q, start=far)
+    assert o[0] in (int(np.argmin(np.linalg.norm(q - far, axis=1))), *_row_starts(q))
