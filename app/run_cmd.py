@@ -362,6 +362,55 @@ def _check_inputs_exist(cfg: UvdConfig, dry_run: bool, src: Path | str) -> None:
         )
 
 
+class LiveStatus:
+    """``uvd run``'s progress on stderr when stderr is a terminal and not ``--quiet``: one
+    live line, the stage and how long it has lasted (redrawn 4 times a second, gone at the
+    end); nothing otherwise, so a log file or a pipe gets only the log lines. Standard
+    output goes through the same console only when it is a terminal too."""
+
+    def __init__(self, quiet: bool) -> None:
+        self._live: Any = None
+        self._text = ""
+        if quiet or not sys.stderr.isatty():
+            return
+        from rich.console import Console
+        from rich.live import Live
+        from rich.spinner import Spinner
+
+        self._spinner = Spinner("dots", text="starting")
+        self._live = Live(
+            self._spinner,
+            console=Console(stderr=True),
+            transient=True,
+            refresh_per_second=4,
+            redirect_stdout=sys.stdout.isatty(),
+            redirect_stderr=True,
+        )
+
+    def __enter__(self) -> LiveStatus:
+        if self._live is not None:
+            self._live.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._live is not None:
+            self._live.stop()
+
+    def show(self, text: str) -> None:
+        if self._live is not None and text != self._text:
+            self._text = text
+            self._spinner.update(text=text)
+
+
+def stage_line(machine: Machine, now: float) -> str:
+    """The machine's state and its time in it (whole seconds); in EXECUTE, the share of the
+    points done."""
+    line = f"{machine.state} {now - machine.entered:.0f} s"
+    if machine.state == State.EXECUTE and machine.points_total():
+        line += f", {100 * machine.progress():.0f}% of {machine.points_total()} points"
+    return line
+
+
 def run(
     config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool
 ) -> int:
@@ -470,6 +519,8 @@ def _run(
         # From here on every path out closes the bus (its Zenoh threads would keep the
         # process alive), stops the simulator, and records an outcome: never RUNNING.
         try:
+            live = closing.enter_context(LiveStatus(quiet))
+            live.show("connecting to the status bus")
             bus = closing.enter_context(
                 StatusBus(cfg.status, cfg.run.site, cfg.run.robot_name, resolve_path)
             )
@@ -485,6 +536,7 @@ def _run(
                 from drivers.ursim.launch import start_on_free_host
 
                 il = cfg.robot.interlock_input
+                live.show("starting the simulator")
                 os.environ[PARENT_ENV] = str(os.getpid())  # the simulator dies with this run
                 # its own port set: sim.host, or the next loopback address nobody holds
                 sim = start_on_free_host(
@@ -505,6 +557,7 @@ def _run(
                 camera = real_camera(cfg)
                 host = cfg.robot.host
             stop.check()
+            live.show("connecting to the arm")
             stale, wd = (
                 (cfg.sim.stale_state_s, cfg.sim.watchdog_hz)
                 if dry_run
@@ -545,6 +598,7 @@ def _run(
             nxt = time.monotonic()
             while not machine.finished:
                 machine.tick()
+                live.show(stage_line(machine, time.monotonic()))
                 nxt += period
                 time.sleep(max(0.0, nxt - time.monotonic()))
                 if time.monotonic() - nxt > 1.0:
