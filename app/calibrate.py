@@ -954,14 +954,16 @@ def lamp_standoffs(run_dir: Path, cfg: UvdConfig) -> NDArray[np.float64]:
         return np.zeros(0)
     T = build_arm(cfg.planning).poses(on[:, 1:7], "lamp")
     sc = cfg.sim.scene
+    cpu = o3d.core.Device("CPU:0")
     rs = o3d.t.geometry.RaycastingScene()
     for o in hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects):
         rs.add_triangles(
-            o3d.core.Tensor(o.vertices.astype(np.float32)),
-            o3d.core.Tensor(o.triangles.astype(np.uint32)),
+            o3d.core.Tensor(o.vertices.astype(np.float32), o3d.core.float32, cpu),
+            o3d.core.Tensor(o.triangles.astype(np.uint32), o3d.core.uint32, cpu),
         )
     rays = np.concatenate([T[:, :3, 3], T[:, :3, 2]], axis=1).astype(np.float32)
-    t = rs.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    hit = rs.cast_rays(o3d.core.Tensor(rays, o3d.core.float32, cpu))
+    t = hit["t_hit"].numpy().astype(np.float64)
     return np.where(np.isfinite(t), t, np.nan)
 
 
