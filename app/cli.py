@@ -24,7 +24,8 @@ log = logging.getLogger("uvd")
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit 2, as for every bad input
-        self.exit(2, f"uvd: error: {message} (see 'uvd {self.prog.split()[-1]} --help')\n")
+        sub = self.prog.split()[1:]  # 'uvd run' -> see 'uvd run --help'; 'uvd' -> 'uvd --help'
+        self.exit(2, f"uvd: error: {message} (see '{' '.join(['uvd', *sub[-1:]])} --help')\n")
 
 
 @contextmanager
@@ -210,7 +211,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if not quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    return run(cfg, out, args.quick, args.json, args.seed, backends, say)
+    from app.evaluate import PRECISIONS
+
+    precs = tuple(p.strip() for p in args.precisions.split(",") if p.strip())
+    if [p for p in precs if p not in PRECISIONS] or len(set(precs)) != len(precs):
+        raise ConfigError(
+            f"--precisions {args.precisions!r}: allowed {', '.join(PRECISIONS)} "
+            "(comma-separated, each once)"
+        )
+    if args.poses is not None and not 1 <= args.poses <= 20:
+        raise ConfigError(f"--poses {args.poses}: allowed 1 to 20 (poses per target)")
+    return run(cfg, out, args.quick, args.json, args.seed, backends, say, precs, args.poses)
 
 
 def cmd_fetch_models(args: argparse.Namespace) -> int:
@@ -400,6 +411,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated: geometric, gt-boxes (default both)",
     )
     e.add_argument("--config", help="YAML file laid over config/default.yaml (perception settings)")
+    e.add_argument(
+        "--poses",
+        type=int,
+        default=None,
+        help="the first N of the 20 poses per target (a shorter run on the same frames)",
+    )
+    e.add_argument(
+        "--precisions",
+        default="",
+        help="comma-separated segmenter precisions, each scored (fp32,int8: their masks "
+        "compared too); default: the config's perception.segmenter.precision",
+    )
     e.set_defaults(fn=cmd_eval)
 
     f = sub.add_parser(

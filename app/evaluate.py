@@ -32,16 +32,24 @@ Scores, from the per-pixel instance image of the render, with the paper's defini
 * **with / without the non-target mask**: the target mask after removing the non-target mask
   (what uvd cleans), and the eroded target mask alone (the paper's "without NTM"). T is
   scored on the mask with it; ``T_without_ntm`` is in the JSON too.
+
+``--precisions fp32,int8`` runs every frame through the segmenter at both precisions (each
+encodes the frame once; the detectors' boxes are the same) and scores each, as backends
+``geometric (fp32)``, ``geometric (int8)``, ...; the JSON's ``agreement`` gives, per backend
+and target, the IoU of every mask the second precision decoded with the first's mask for the
+same box (``perception.segmenter.precision`` keeps int8 the default only when each is
+>= 0.97 and T and NT move by at most one point: docs/perception.md).
 """
 
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import cv2
 import numpy as np
@@ -62,6 +70,25 @@ MIN_SURFACE_PX = 200
 #: the paper's Table II (overall, with its per-target NT gains where it gives them)
 PAPER = {"T": 0.925, "NT_without_ntm": 0.915, "NT_with_ntm": 0.957}
 BACKENDS = ("geometric", "gt-boxes")
+PRECISIONS = ("fp32", "int8")
+#: the per-mask IoU with fp32 that an int8 default needs (issue 20)
+AGREEMENT_IOU = 0.97
+
+
+class _Recording:
+    """A segmenter that keeps every mask it decodes, keyed by the box and its prompts."""
+
+    def __init__(self, inner: Any):
+        self.inner = inner
+        self.masks: dict[tuple[float, ...], NDArray[np.bool_]] = {}
+
+    def encode(self, image_rgb: NDArray[np.uint8]) -> Any:
+        return self.inner.encode(image_rgb)
+
+    def decode(self, emb: Any, det: Any) -> NDArray[np.bool_]:
+        m: NDArray[np.bool_] = self.inner.decode(emb, det)
+        self.masks[(*det.box_xyxy, *det.points_xy.ravel().tolist())] = m
+        return m
 
 
 @dataclass(frozen=True)
@@ -96,19 +123,24 @@ def camera_poses(
     return out
 
 
-def protocol(seed: int = 0, quick: bool = False) -> list[FrameSpec]:
-    """The frames of the protocol, in a fixed order; the same seed gives the same frames."""
+def protocol(seed: int = 0, quick: bool = False, poses: int | None = None) -> list[FrameSpec]:
+    """The frames of the protocol, in a fixed order; the same seed gives the same frames.
+    ``poses``: the first that many poses of each target (the full protocol's first frames:
+    a subset of the same frames, for a shorter run)."""
     from drivers.sim_scenes import TARGETS
 
     specs = []
     for ti, (name, build) in enumerate(TARGETS.items()):
         t = build()
         rng = np.random.default_rng([seed, ti])
-        poses = camera_poses(t.look_at, 1 if quick else POSES_PER_TARGET, rng)
-        for pi, pose in enumerate(poses):
+        cams = camera_poses(t.look_at, 1 if quick else POSES_PER_TARGET, rng)
+        for pi, pose in enumerate(cams):
             for n in OBJECT_COUNTS:
                 names = tuple(str(x) for x in rng.choice(t.objects, n, replace=False))
-                specs.append(FrameSpec(name, pi, names, pose, int(rng.integers(2**31))))
+                if poses is None or pi < poses:
+                    specs.append(FrameSpec(name, pi, names, pose, int(rng.integers(2**31))))
+                else:
+                    rng.integers(2**31)  # the same draws: the frames stay the full run's
     return specs
 
 
@@ -300,41 +332,64 @@ def evaluate(
     seed: int = 0,
     backends: tuple[str, ...] = BACKENDS,
     progress: Callable[[str], None] | None = None,
+    precisions: tuple[str, ...] = (),
+    poses: int | None = None,
 ) -> tuple[dict[str, Any], dict[str, NDArray[np.uint8]]]:
-    """Run the protocol; the result (rows, overall, per-frame records) and sample figures."""
-    from app.perceive import PerceptionStack, build_stack, perceive
+    """Run the protocol; the result (rows, overall, per-frame records) and sample figures.
+
+    ``precisions``: the segmenter's, each scored as its own backend (see the module
+    docstring); empty: the config's only, backends named plainly."""
+    from app.models import build_segmenter
+    from app.perceive import PerceptionStack, perceive
     from drivers.sim_scenes import TARGETS
     from perception.geometric import GeometricDetector
 
     say = progress or (lambda _s: None)
-    stack = build_stack(cfg)
+    precs = precisions or (cfg.perception.segmenter.precision,)
+    segs = {p: build_segmenter(cfg.perception.segmenter, p) for p in precs}
+
+    def label(b: str, p: str) -> str:
+        return b if not precisions else f"{b} ({p})"
+
+    labels = tuple(label(b, p) for b in backends for p in precs)
+    agreement: dict[str, dict[str, list[float]]] = {}
     geometric = GeometricDetector(cfg.perception.detector.geometric)
-    specs = protocol(seed, quick)
+    specs = protocol(seed, quick, poses)
     prompts = {name: build().prompt for name, build in TARGETS.items()}
     records: list[FrameScore] = []
     # one success (with objects) and one failure per target and backend
     samples: dict[str, dict[str, dict[str, NDArray[np.uint8]]]] = {
-        b: {"ok": {}, "fail": {}} for b in backends
+        b: {"ok": {}, "fail": {}} for b in labels
     }
     t0 = time.monotonic()
     for k, spec in enumerate(specs):
         r = render(spec)
-        emb = stack.segmenter.encode(r.frame.color)
-        for b in backends:
+        embs = {p: segs[p].encode(r.frame.color) for p in precs}
+        first: dict[tuple[float, ...], NDArray[np.bool_]] = {}
+        for b, p in ((b, p) for b in backends for p in precs):
             det = geometric if b == "geometric" else GroundTruthBoxes(r)
+            rec_seg = _Recording(segs[p])
             res = perceive(
                 r.frame,
                 prompts[spec.target],
-                PerceptionStack(det, stack.segmenter),
+                PerceptionStack(det, cast(Any, rec_seg)),  # perceive needs encode/decode only
                 cfg,
-                embedding=emb,
+                embedding=embs[p],
             )
+            if p == precs[0]:
+                first = rec_seg.masks
+            else:  # every mask of this precision against the first's for the same box
+                ious = agreement.setdefault(label(b, p), {}).setdefault(spec.target, [])
+                for key, m in rec_seg.masks.items():
+                    if key in first:
+                        u = int((m | first[key]).sum())
+                        ious.append(float((m & first[key]).sum()) / u if u else 1.0)
             t_w, t_wo, nt_w, nt_wo = score(r, res.masks.target, res.masks.target_eroded)
             rec = FrameScore(
                 spec.target,
                 spec.pose,
                 spec.objects,
-                b,
+                label(b, p),
                 t_w or 0.0,
                 t_wo or 0.0,
                 nt_w,
@@ -346,7 +401,7 @@ def evaluate(
             records.append(rec)
             failed = {n for n, ok in nt_w.items() if not ok}
             good = rec.scored and rec.T == 1.0 and not failed
-            bucket = samples[b]["ok" if good else "fail"]
+            bucket = samples[label(b, p)]["ok" if good else "fail"]
             if spec.target not in bucket and (not good or spec.objects):
                 why = (
                     "ok"
@@ -359,13 +414,24 @@ def evaluate(
                 )
         if (k + 1) % 20 == 0 or k + 1 == len(specs):
             say(f"{k + 1}/{len(specs)} frames, {time.monotonic() - t0:.0f} s")
-    result = tabulate(records, prompts, backends)
+    result = tabulate(records, prompts, labels)
+    if len(precs) > 1:
+        result["agreement"] = {
+            lab: {
+                "against": precs[0],
+                "iou_required": AGREEMENT_IOU,
+                **_agree([v for vs in by_t.values() for v in vs]),
+                "targets": {t: _agree(vs) for t, vs in by_t.items()},
+            }
+            for lab, by_t in agreement.items()
+        }
     result["protocol"] = {
         "seed": seed,
         "quick": quick,
         "frames": len(specs),
-        "poses_per_target": 1 if quick else POSES_PER_TARGET,
+        "poses_per_target": 1 if quick else (poses or POSES_PER_TARGET),
         "object_counts": list(OBJECT_COUNTS),
+        "precisions": list(precs),
         "nt_tolerance_px": NT_TOLERANCE_PX,
         "min_visible_px": MIN_VISIBLE_PX,
         "seconds": round(time.monotonic() - t0, 1),
@@ -391,9 +457,22 @@ def evaluate(
             [samples[b][k].get(t, blank) for k in ("ok", "fail") for t in prompts],
             cols=len(prompts),
         )
-        for b in backends
+        for b in labels
     }
     return result, figs
+
+
+def _agree(ious: list[float]) -> dict[str, Any]:
+    a = np.asarray(ious, np.float64)
+    if not len(a):
+        return {"masks": 0}
+    return {
+        "masks": len(a),
+        "iou_min": round(float(a.min()), 4),
+        "iou_p5": round(float(np.percentile(a, 5)), 4),
+        "iou_mean": round(float(a.mean()), 4),
+        "share_at_least_required": round(float((a >= AGREEMENT_IOU).mean()), 4),
+    }
 
 
 def tabulate(
@@ -475,6 +554,20 @@ def markdown(result: dict[str, Any]) -> str:
         "failure; green tint: the target mask; red outline and fill: an object and its pixels "
         "the target mask covers).",
     ]
+    for lab, a in result.get("agreement", {}).items():
+        if not a.get("masks"):
+            continue
+        lines += [
+            "",
+            f"Masks of {lab} against {a['against']} for the same boxes: {a['masks']} masks, "
+            f"IoU min {a['iou_min']:.3f}, 5th percentile {a['iou_p5']:.3f}, mean "
+            f"{a['iou_mean']:.3f}; {100 * a['share_at_least_required']:.1f}% at >= "
+            f"{a['iou_required']} (by target: "
+            + ", ".join(
+                f"{t} min {v['iou_min']:.3f}" for t, v in a["targets"].items() if v.get("masks")
+            )
+            + ").",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -486,22 +579,25 @@ def run(
     seed: int,
     backends: tuple[str, ...],
     say: Callable[[str], None],
+    precisions: tuple[str, ...] = (),
+    poses: int | None = None,
 ) -> int:
     from app.perceive import OutputDir
 
     od = OutputDir(out)
     try:
-        result, figs = evaluate(cfg, quick, seed, backends, say)
+        result, figs = evaluate(cfg, quick, seed, backends, say, precisions, poses)
         od.write_json("results.json", result)
         od.path("table.md").write_text(markdown(result))
         for b, img in figs.items():
-            od.write_png(f"samples_{b}.png", img)
+            od.write_png(f"samples_{re.sub(r'[^a-z0-9-]+', '_', b).strip('_')}.png", img)
         od.commit()
     except BaseException:
         od.abort()
         raise
     if as_json:
-        print(json.dumps({k: result[k] for k in ("rows", "overall", "paper")}))
+        keys = ("rows", "overall", "paper", "agreement")
+        print(json.dumps({k: result[k] for k in keys if k in result}))
     else:
         print(markdown(result))
         print(out)

@@ -239,6 +239,7 @@ calibration:                    # uvd calibrate hand-eye / check (ChArUco board,
   min_views: 5                  # fewer usable views: exit 2
   min_rotation_spread_deg: 10.0 # the views' rotations about their second axis; less: exit 2
   settle_s: 0.3                 # the arm still this long before each capture
+  velocity_scale: 0.5           # the calibration's moves at this share of planning.velocity_scale
   check_views: 3                # uvd calibrate check
   check_max_mm: 2.0             # a board corner's base-frame spread over this: exit 3
   T_flange_board:               # camera.mount fixed: the board on the flange, roughly (flange <- board frame:

@@ -33,6 +33,14 @@ class GeometricDetectorConfig(Frozen):
     color_outliers: bool = True
     color_min_delta: float = Field(25.0, gt=0.0, le=200.0)
     color_mad_k: float = Field(6.0, gt=0.0, le=100.0)
+    # the surface vocabulary's models (perception/surfaces.py), base frame, metres
+    surface_tilt_deg: float = Field(20.0, gt=0.0, le=60.0)
+    patch_step_m: float = Field(0.015, gt=0.0, le=0.2)
+    min_patch_px: int = Field(300, ge=10)
+    table_min_side_m: float = Field(0.25, gt=0.0, le=5.0)
+    armrest_width_m: tuple[float, float] = (0.04, 0.16)
+    rail_min_length_m: float = Field(0.3, gt=0.0, le=5.0)
+    rail_max_width_m: float = Field(0.06, gt=0.0, le=1.0)
     seed: int = 0
 
     @model_validator(mode="after")

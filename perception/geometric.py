@@ -19,13 +19,21 @@ detector that needs none. It reads the scene from depth alone:
   surface's median distance plus ``color_mad_k`` robust deviations, so a textured surface
   raises its own threshold) join the object pixels.
 
-The prompt's words are ignored: any target phrase gives the support surface. An object with
-neither height nor a colour unlike the surface's (white paper on a white table) is
-invisible to it.
+The prompt's words name a **surface kind** (:mod:`perception.vocabulary`: table, rail, seat,
+chair, armrest, backrest, floor, bed, wall, handle); with the camera pose, the kind's geometric
+model in the base frame (:mod:`perception.surfaces`) picks the surface: the highest table-sized
+plane for a table, the bars above the bed for a rail, the seat and its armrests for a chair.
+Each part of the surface is then a support as above (its own plane, the objects on it). A
+phrase outside the vocabulary is a ConfigError (exit 2) that lists the kinds. Without a
+camera pose (a frame in the camera frame) the kinds cannot be told apart: the detector falls
+back to the largest plane, and says so once per detector (once per run). An object with
+neither height nor a colour unlike the surface's (white paper on a white table) is invisible
+to it.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import cv2
@@ -34,8 +42,12 @@ from numpy.typing import NDArray
 
 from perception.config import GeometricDetectorConfig
 from perception.detection import Detection, DetectionRole
+from perception.surfaces import find_surface
+from perception.vocabulary import Kind, require_kind
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -58,6 +70,8 @@ class SceneGeometry:
     surface: NDArray[np.bool_]  # plane inliers of the support region, (H, W)
     height_m: NDArray[np.float32]  # signed height above the plane, NaN without depth
     objects: tuple[SceneObject, ...]
+    parts: tuple[NDArray[np.bool_], ...] = ()  # the surface's parts (one box each); () = surface
+    kind: Kind | None = None  # None: the largest plane (no camera pose)
 
 
 def _fit_planes(
@@ -89,14 +103,31 @@ def _fit_planes(
     return planes
 
 
-def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
-    """Find the support surface and the objects on it."""
+def _plane_of(pts: NDArray[np.float32], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Least-squares plane (a, b, c, d) of the camera-frame points under ``mask``, the camera
+    on its positive side."""
+    q = pts[mask].astype(np.float64)
+    q = q[np.isfinite(q).all(axis=1)]
+    c = q.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((q - c).T))
+    n = vecs[:, 0]
+    plane: NDArray[np.float64] = np.r_[n, -float(n @ c)].astype(np.float64)
+    return -plane if plane[3] < 0 else plane
+
+
+def analyse(
+    frame: RgbdFrame, cfg: GeometricDetectorConfig, kind: Kind | None = None
+) -> SceneGeometry:
+    """Find the support surface and the objects on it: the surface ``kind`` names when the
+    camera pose is known (each part its own support), else the largest plane."""
     pts = frame.points_camera()
     valid = frame.valid_depth()
     if valid.sum() < 100:
         raise PerceptionError(
             f"{frame.source or 'frame'}: fewer than 100 depth pixels; no surface can be found"
         )
+    if kind is not None and frame.T_base_camera is not None:
+        return _analyse_kind(frame, cfg, kind, pts, valid)
     planes = _fit_planes(pts[valid].astype(np.float64), cfg)
     if not planes:
         raise PerceptionError(f"{frame.source or 'frame'}: no plane found in the depth image")
@@ -112,33 +143,120 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
         plane = upright[0]
     else:
         plane = planes[0]
+    height, surface, objects = _support(frame, cfg, pts, valid, plane, None)
+    return SceneGeometry(plane=plane, surface=surface, height_m=height, objects=tuple(objects))
 
+
+def _analyse_kind(
+    frame: RgbdFrame,
+    cfg: GeometricDetectorConfig,
+    kind: Kind,
+    pts: NDArray[np.float32],
+    valid: NDArray[np.bool_],
+) -> SceneGeometry:
+    found = find_surface(frame, kind, cfg)
+    parts: list[NDArray[np.bool_]] = []
+    objects: list[SceneObject] = []
+    first: tuple[NDArray[np.float64], NDArray[np.float32]] | None = None
+    for i, part in enumerate(found.parts):
+        if kind == "rail" or i > 0:  # bars, armrests: no plane; the part, objects by colour
+            hull = _hull(part)
+            above = (
+                color_outliers(frame.color, part, hull, cfg)
+                if cfg.color_outliers
+                else np.zeros(part.shape, bool)
+            )
+            h = np.full(part.shape, np.nan, np.float32)
+            objects += _components(above & ~part, h, cfg) if above.any() else []
+            parts.append(part)
+            continue
+        plane = _plane_of(pts, part)
+        height, surface, objs = _support(frame, cfg, pts, valid, plane, part)
+        parts.append(surface)
+        objects += objs
+        if first is None:
+            first = (plane, height)
+    if first is None:
+        plane = _plane_of(pts, found.parts[0])
+        with np.errstate(invalid="ignore"):
+            hh = (pts @ plane[:3].astype(np.float32) + np.float32(plane[3])).astype(np.float32)
+        first = (plane, hh)
+    union = np.zeros(valid.shape, bool)
+    for p in parts:
+        union |= p
+    # an object found twice (on the seat and on an armrest): the larger copy
+    objects.sort(key=lambda o: -o.area_px)
+    kept: list[SceneObject] = []
+    for o in objects:
+        if all((o.mask & k.mask).sum() < 0.5 * o.area_px for k in kept):
+            kept.append(o)
+    return SceneGeometry(
+        plane=first[0],
+        surface=union,
+        height_m=first[1],
+        objects=tuple(kept),
+        parts=tuple(parts),
+        kind=kind,
+    )
+
+
+def _hull(region: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    contours, _ = cv2.findContours(
+        region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    )
+    hull = np.zeros(region.shape, np.uint8)
+    cv2.fillPoly(hull, [cv2.convexHull(np.vstack(contours))], 1)
+    return hull.astype(bool)
+
+
+def _support(
+    frame: RgbdFrame,
+    cfg: GeometricDetectorConfig,
+    pts: NDArray[np.float32],
+    valid: NDArray[np.bool_],
+    plane: NDArray[np.float64],
+    seed_region: NDArray[np.bool_] | None,
+) -> tuple[NDArray[np.float32], NDArray[np.bool_], list[SceneObject]]:
+    """Height above ``plane``, the support region's inliers, and the objects standing on it.
+    The region: the connected patch of inliers overlapping ``seed_region`` most (the largest
+    when None), holes closed."""
     with np.errstate(invalid="ignore"):
         height = (pts @ plane[:3].astype(np.float32) + np.float32(plane[3])).astype(np.float32)
         inlier = valid & (np.abs(height) < cfg.plane_distance_m)
-    # the support region: the largest connected patch of inliers, holes closed
     closed = cv2.morphologyEx(inlier.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
     if n < 2:
         raise PerceptionError(
             f"{frame.source or 'frame'}: the plane has no connected support region"
         )
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if seed_region is None:
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    else:
+        overlap = np.bincount(lab[seed_region], minlength=n)
+        overlap[0] = 0
+        best = int(np.argmax(overlap)) if overlap.max() > 0 else 0
+        if best == 0:
+            raise PerceptionError(f"{frame.source or 'frame'}: the surface has no plane inliers")
     region = lab == best
+    if seed_region is not None:  # a plane reaches beyond its patch (a seat's plane, the floor's)
+        grown = cv2.dilate(seed_region.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+        region &= grown | _hull(seed_region)
     surface = region & inlier
 
     # the image hull of the support region: objects must stand inside it
-    contours, _ = cv2.findContours(
-        region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-    )
-    hull = np.zeros(region.shape, np.uint8)
-    cv2.fillPoly(hull, [cv2.convexHull(np.vstack(contours))], 1)
-
+    hull = _hull(region)
     with np.errstate(invalid="ignore"):
         above = valid & (height > cfg.min_object_height_m) & (height < cfg.max_object_height_m)
-    above &= hull.astype(bool)
+    above &= hull
     if cfg.color_outliers:
-        above |= color_outliers(frame.color, surface, hull.astype(bool), cfg)
+        above |= color_outliers(frame.color, surface, hull, cfg)
+    return height, surface, _components(above, height, cfg)
+
+
+def _components(
+    above: NDArray[np.bool_], height: NDArray[np.float32], cfg: GeometricDetectorConfig
+) -> list[SceneObject]:
+    """The objects: connected components of ``above`` of at least ``min_object_area_px``."""
     above_u8 = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(above_u8, connectivity=8)
     objects: list[SceneObject] = []
@@ -159,13 +277,20 @@ def analyse(frame: RgbdFrame, cfg: GeometricDetectorConfig) -> SceneGeometry:
                 box_xyxy=(float(x), float(y), float(x + w), float(y + h)),
                 area_px=area,
                 width_px=float(min(rw, rh)),
-                height_p90_m=float(np.nanpercentile(height[m], 90)),
+                height_p90_m=_p90(height[m]),
                 inner_xy=(float(x + ix - 1), float(y + iy - 1)),
                 mask=m,
             )
         )
     objects.sort(key=lambda o: -o.area_px)
-    return SceneGeometry(plane=plane, surface=surface, height_m=height, objects=tuple(objects))
+    return objects
+
+
+def _p90(h: NDArray[np.float32]) -> float:
+    """The 90th percentile of the heights, m; an object with no height at all (found by
+    colour on a bar, which has no plane) counts as 1 m (score 1)."""
+    h = h[np.isfinite(h)]
+    return float(np.percentile(h, 90)) if len(h) else 1.0
 
 
 def color_outliers(
@@ -233,13 +358,71 @@ class GeometricDetector:
 
     def __init__(self, cfg: GeometricDetectorConfig):
         self.cfg = cfg
-        self._cache: tuple[int, SceneGeometry] | None = None
+        self._cache: tuple[int, Kind | None, SceneGeometry] | None = None
+        self._kind: Kind | None = None
+        self._warned = False
 
-    def scene(self, frame: RgbdFrame) -> SceneGeometry:
-        """The analysis of ``frame``, computed once per frame object."""
-        if self._cache is None or self._cache[0] != id(frame):
-            self._cache = (id(frame), analyse(frame, self.cfg))
-        return self._cache[1]
+    def scene(self, frame: RgbdFrame, kind: Kind | None = None) -> SceneGeometry:
+        """The analysis of ``frame`` for ``kind`` (the last target pass's when None),
+        computed once per frame object and kind."""
+        kind = kind if kind is not None else self._kind
+        if frame.T_base_camera is None:
+            if kind is not None and not self._warned:
+                log.warning(
+                    "%s: no camera pose (frame in the camera frame): the surface kinds need "
+                    "the base frame, so the geometric detector takes the largest plane",
+                    frame.source or "frame",
+                )
+                self._warned = True
+            kind = None
+        if self._cache is None or self._cache[:2] != (id(frame), kind):
+            self._cache = (id(frame), kind, analyse(frame, self.cfg, kind))
+        return self._cache[2]
+
+    def _target(
+        self,
+        frame: RgbdFrame,
+        g: SceneGeometry,
+        part: NDArray[np.bool_],
+        objects: NDArray[np.bool_],
+        phrase: str,
+    ) -> Detection:
+        """One target box around a part of the surface, with point prompts on it (foreground)
+        and on the objects inside its box (background). Score: the share of the box's depth
+        pixels that are the part (1 for a bar, which has no plane of its own)."""
+        ys, xs = np.nonzero(part)
+        snap, w, h = self.cfg.border_snap_px, frame.width, frame.height
+        bx0 = 0 if xs.min() <= snap else int(xs.min())
+        by0 = 0 if ys.min() <= snap else int(ys.min())
+        bx1 = w if xs.max() + 1 >= w - snap else int(xs.max() + 1)
+        by1 = h if ys.max() + 1 >= h - snap else int(ys.max() + 1)
+        box = (float(bx0), float(by0), float(bx1), float(by1))
+        if g.kind == "rail":
+            score = 1.0
+        else:
+            valid = np.isfinite(g.height_m[by0:by1, bx0:bx1])
+            score = float(part[by0:by1, bx0:bx1].sum() / max(1, valid.sum()))
+            if g.parts:  # a kind's part is found by its model: a small one in a wide box too
+                score = max(score, 0.5)
+        n_pts = self.cfg.surface_prompt_points
+        if len(g.parts) > 1 and part is not g.parts[0]:
+            n_pts = max(4, n_pts // 4)
+        pos = _surface_points(part, n_pts, objects, self.cfg.object_box_pad_px)
+        neg = np.asarray(
+            [
+                o.inner_xy
+                for o in g.objects
+                if not g.parts or (bx0 <= o.inner_xy[0] < bx1 and by0 <= o.inner_xy[1] < by1)
+            ],
+            np.float32,
+        ).reshape(-1, 2)
+        return Detection(
+            box_xyxy=box,
+            score=min(1.0, score),
+            phrase=phrase,
+            points_xy=np.concatenate([pos, neg]).astype(np.float32),
+            point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(np.float32),
+        )
 
     def detect(
         self,
@@ -248,34 +431,17 @@ class GeometricDetector:
         box_threshold: float,
         role: DetectionRole = "target",
     ) -> list[Detection]:
-        g = self.scene(frame)
         if role == "target":
-            ys, xs = np.nonzero(g.surface)
-            snap, w, h = self.cfg.border_snap_px, frame.width, frame.height
-            bx0 = 0 if xs.min() <= snap else int(xs.min())
-            by0 = 0 if ys.min() <= snap else int(ys.min())
-            bx1 = w if xs.max() + 1 >= w - snap else int(xs.max() + 1)
-            by1 = h if ys.max() + 1 >= h - snap else int(ys.max() + 1)
-            box = (float(bx0), float(by0), float(bx1), float(by1))
-            valid = np.isfinite(g.height_m[by0:by1, bx0:bx1])
-            score = float(g.surface[by0:by1, bx0:bx1].sum() / max(1, valid.sum()))
+            self._kind = require_kind(phrase)
+            g = self.scene(frame, self._kind)
             objects = np.zeros(g.surface.shape, bool)
             for o in g.objects:
                 objects |= o.mask
-            pos = _surface_points(
-                g.surface, self.cfg.surface_prompt_points, objects, self.cfg.object_box_pad_px
-            )
-            neg = np.asarray([o.inner_xy for o in g.objects], np.float32).reshape(-1, 2)
-            det = Detection(
-                box_xyxy=box,
-                score=min(1.0, score),
-                phrase=phrase,
-                points_xy=np.concatenate([pos, neg]).astype(np.float32),
-                point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(
-                    np.float32
-                ),
-            )
-            return [det] if det.score >= box_threshold else []
+            out = [
+                self._target(frame, g, part, objects, phrase) for part in g.parts or (g.surface,)
+            ]
+            return [d for d in out if d.score >= box_threshold]
+        g = self.scene(frame)
         # the paper's fixed phrases pick their kind; any other fine phrase gets both kinds;
         # the non-target pass gets every object
         word = phrase.strip().lower()

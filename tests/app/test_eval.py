@@ -216,3 +216,53 @@ def test_uvd_bench_without_argument_runs_every_benchmark(shared_frame_paths, sta
             and x["alternative"] > 0
             and abs(x["ratio"] - x["alternative"] / x["ours"]) < 0.1 * x["ratio"]
         )
+
+
+def test_poses_take_the_first_frames_of_the_full_protocol() -> None:
+    full = protocol(seed=3)
+    few = protocol(seed=3, poses=2)
+    assert len(few) == 5 * 2 * 4
+    same = [s for s in full if s.pose < 2]
+    assert [(s.target, s.pose, s.objects, s.seed) for s in few] == [
+        (s.target, s.pose, s.objects, s.seed) for s in same
+    ]
+    assert all(np.array_equal(a.T_base_camera, b.T_base_camera) for a, b in zip(few, same))
+
+
+@pytest.mark.slow
+def test_uvd_eval_scores_both_precisions_and_their_mask_agreement(
+    tmp_path: Path,
+    stack,  # type: ignore[no-untyped-def]  # the fixture: the weights are there
+) -> None:
+    from app.models import int8_encoder_present
+    from app.config import project_home
+
+    if not int8_encoder_present(project_home() / "models"):
+        pytest.fail("int8 encoder missing: run 'make models' (make test does it)")
+    out = tmp_path / "ev"
+    r = uvd(
+        "eval", "--quick", "--backends", "geometric", "--precisions", "fp32,int8",
+        "--poses", "1", "--json", "--out", str(out),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(res["overall"]) == {"geometric (fp32)", "geometric (int8)"}
+    a = res["agreement"]["geometric (int8)"]
+    assert a["against"] == "fp32" and a["masks"] >= 20
+    assert 0.0 <= a["iou_min"] <= a["iou_p5"] <= a["iou_mean"] <= 1.0
+    assert set(a["targets"]) == {x["target"] for x in res["rows"]}
+    names = {p.name for p in out.iterdir()}
+    assert {"samples_geometric_fp32.png", "samples_geometric_int8.png"} <= names
+    assert "against fp32 for the same boxes" in (out / "table.md").read_text()
+
+
+@pytest.mark.slow
+def test_uvd_eval_bad_precision_or_poses_is_one_line(tmp_path: Path) -> None:
+    for args, word in (
+        (["--precisions", "fp16"], "allowed fp32, int8"),
+        (["--precisions", "fp32,fp32"], "each once"),
+        (["--poses", "0"], "allowed 1 to 20"),
+    ):
+        r = uvd("eval", "--quick", *args, "--out", str(tmp_path / "x"))
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and word in r.stderr, r.stderr
+    assert not (tmp_path / "x").exists()

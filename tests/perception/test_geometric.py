@@ -38,7 +38,7 @@ def test_finds_plane_and_objects() -> None:
     big, thin = g.objects
     assert big.box_xyxy == (60.0, 90.0, 120.0, 140.0)
     assert thin.width_px <= 5
-    targets = det.detect(f, "any words at all", 0.35)
+    targets = det.detect(f, "table", 0.35)
     assert len(targets) == 1 and targets[0].score > 0.8
     pos = targets[0].points_xy[targets[0].point_labels == 1]
     neg = targets[0].points_xy[targets[0].point_labels == 0]

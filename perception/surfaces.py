@@ -1,0 +1,384 @@
+"""Surface kinds as geometric models over the organised cloud in the arm's base frame.
+
+:func:`find_surface` reads one frame with a known camera pose and returns the pixels of the
+surface a :data:`perception.vocabulary.Kind` names, as one or more parts (a chair: its seat
+and each armrest). It works on per-pixel normals of the organised cloud (central differences
+of a smoothed cloud, base frame, z up) and on *patches*: connected pixels of like orientation
+without a depth step between neighbours, each with its height (median base z), its area in
+m^2 and its plan-view extent (the long and short side of its xy footprint, 2nd to 98th
+percentile along its principal axes).
+
+* table: the highest horizontal patch at least ``table_min_side_m`` on its short side
+  (objects on it, armrests and bars are narrower); when the floor is in view (a horizontal
+  patch 0.3 m or more below with at least 0.25 m^2) the table band (0.45 to 1.2 m above it) is
+  preferred;
+* seat: as table, with the seat band (0.35 to 0.65 m above the floor) preferred;
+* chair: the seat and its armrests; armrest: pieces 0.08 to 0.40 m above the seat and beside
+  it, long (0.2 m) and narrow (``armrest_width_m``) in plan view, at most 0.2 m tall;
+* backrest: the largest near-vertical patch within 0.6 m of the seat's centre reaching above
+  it;
+* floor: the lowest horizontal patch of at least 0.25 m^2 (the largest horizontal one when
+  none is that large);
+* bed: the highest large horizontal patch (0.1 m^2, 0.3 m on its short side);
+* rail: above the bed by 2 to 60 cm, the connected pieces long in plan view
+  (``rail_min_length_m``) and thin (:func:`plan_thickness` at most ``rail_max_width_m``: bars,
+  and bars meeting at posts or a corner, seen from any side above); the mattress and the
+  frame below are left out by height;
+* wall: the largest vertical patch; handle: what stands 1.5 to 12 cm out of it in
+  pieces smaller than 0.05 m^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.config import GeometricDetectorConfig
+from perception.vocabulary import Kind
+from uvd.errors import PerceptionError
+from uvd.frame import RgbdFrame
+
+#: band of a table top above the floor, m (hospital over-bed and bedside tables 0.7 to 1.1,
+#: desks 0.72 to 0.76, counters 0.9: with margin)
+TABLE_BAND_M = (0.45, 1.2)
+#: band of a chair seat above the floor, m (ANSI/BIFMA X5.1 seat height 0.38 to 0.53, bariatric
+#: and geriatric chairs up to 0.6)
+SEAT_BAND_M = (0.35, 0.65)
+FLOOR_MIN_AREA_M2 = 0.25
+
+
+@dataclass(frozen=True)
+class Patch:
+    mask: NDArray[np.bool_]
+    z_m: float  # median base z
+    area_m2: float
+    long_m: float
+    short_m: float
+    center_xy: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The parts of one surface kind, each a pixel mask of the frame."""
+
+    kind: Kind
+    parts: tuple[NDArray[np.bool_], ...]
+
+    @property
+    def mask(self) -> NDArray[np.bool_]:
+        out = np.zeros(self.parts[0].shape, bool)
+        for p in self.parts:
+            out |= p
+        return out
+
+
+def base_points(frame: RgbdFrame) -> NDArray[np.float32]:
+    """(H, W, 3) points in the base frame, NaN without depth."""
+    if frame.T_base_camera is None:
+        raise PerceptionError("a surface kind needs the camera pose (T_base_camera)")
+    T = np.asarray(frame.T_base_camera, np.float32)
+    p = frame.points_camera().astype(np.float32)
+    out: NDArray[np.float32] = (p @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    out[~frame.valid_depth()] = np.nan
+    return out
+
+
+def _smooth(p: NDArray[np.float32], k: int) -> NDArray[np.float32]:
+    ok = np.isfinite(p[..., 2])
+    w = cv2.blur(ok.astype(np.float32), (k, k))
+    q = np.where(ok[..., None], p, 0.0).astype(np.float32)
+    s = cv2.blur(q, (k, k))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (s / w[..., None]).astype(np.float32)
+    out[~ok | (w < 0.5)] = np.nan
+    return out
+
+
+def pixel_normals(p: NDArray[np.float32], step: int = 3) -> NDArray[np.float32]:
+    """Unit normals (H, W, 3) of an organised cloud, z of the normal >= 0; NaN at edges."""
+    ps = _smooth(p, 5)
+    n = np.full(p.shape, np.nan, np.float32)
+    dx = ps[step:-step, 2 * step :] - ps[step:-step, : -2 * step]
+    dy = ps[2 * step :, step:-step] - ps[: -2 * step, step:-step]
+    c = np.cross(dx, dy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c /= np.linalg.norm(c, axis=2, keepdims=True)
+    c *= np.where(c[..., 2:3] < 0, -1.0, 1.0).astype(np.float32)
+    n[step:-step, step:-step] = c
+    return n
+
+
+def _footprint(xy: NDArray[np.float32]) -> tuple[float, float]:
+    if len(xy) < 5:
+        return 0.0, 0.0
+    c = xy - xy.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov(c.T))
+    r = c @ vecs
+    ext = np.percentile(r, 98, axis=0) - np.percentile(r, 2, axis=0)
+    return float(ext.max()), float(ext.min())
+
+
+def plan_thickness(xy: NDArray[np.float32], cell_m: float = 0.005) -> float:
+    """How thick a piece is seen from above, m: twice the largest distance from its plan-view
+    footprint's edge (rasterised at ``cell_m``, gaps of a cell closed). A bar, or bars meeting
+    at a corner, is its bar's width; a box on the bar is its own width."""
+    if len(xy) < 5:
+        return 0.0
+    ij = np.floor((xy - xy.min(axis=0)) / cell_m).astype(np.int64)
+    occ = np.zeros((int(ij[:, 1].max()) + 7, int(ij[:, 0].max()) + 7), np.uint8)
+    occ[ij[:, 1] + 3, ij[:, 0] + 3] = 1
+    occ = np.asarray(cv2.morphologyEx(occ, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), np.uint8)
+    occ[[0, -1], :] = 0  # the closing's border rule fills the frame: the outside is empty
+    occ[:, [0, -1]] = 0
+    dt = cv2.distanceTransform(occ, cv2.DIST_L2, 3)
+    # a high percentile, not the maximum: mixed pixels at a bar's edges scatter into blobs
+    return float(2.0 * np.percentile(dt[occ > 0], 98) * cell_m)
+
+
+def patches(
+    p: NDArray[np.float32],
+    normals: NDArray[np.float32],
+    frame: RgbdFrame,
+    orientation: str,
+    cfg: GeometricDetectorConfig,
+    rng: np.random.Generator,
+) -> list[Patch]:
+    """Connected patches of horizontal (or vertical) pixels, largest first."""
+    nz = np.abs(normals[..., 2])
+    cos_t = np.cos(np.radians(cfg.surface_tilt_deg))
+    with np.errstate(invalid="ignore"):
+        ori = nz >= cos_t if orientation == "horizontal" else nz <= np.sin(np.radians(20.0))
+    z = _smooth(p, 3)
+    # no patch across a depth step: neighbours farther apart than ``patch_step_m``
+    step = np.zeros(nz.shape, bool)
+    for a in (0, 1):
+        d = np.linalg.norm(np.diff(z, axis=a), axis=2)
+        with np.errstate(invalid="ignore"):
+            big = ~(d <= cfg.patch_step_m)
+        if a == 0:
+            step[1:] |= big
+            step[:-1] |= big
+        else:
+            step[:, 1:] |= big
+            step[:, :-1] |= big
+    m = (ori & ~step).astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=4)
+    k = frame.intrinsics
+    zc = frame.depth_m.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        px_area = (
+            (zc / k.fx) * (zc / k.fy) / np.maximum(nz if orientation == "horizontal" else 1.0, 0.3)
+        )
+    out: list[Patch] = []
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] < cfg.min_patch_px:
+            continue
+        mk = lab == i
+        pts = p[mk]
+        if len(pts) > 3000:
+            pts = pts[rng.choice(len(pts), 3000, replace=False)]
+        long_m, short_m = _footprint(pts[:, :2])
+        out.append(
+            Patch(
+                mask=mk,
+                z_m=float(np.median(pts[:, 2])),
+                area_m2=float(np.nansum(px_area[mk])),
+                long_m=long_m,
+                short_m=short_m,
+                center_xy=(float(np.median(pts[:, 0])), float(np.median(pts[:, 1]))),
+            )
+        )
+    out.sort(key=lambda q: -q.area_m2)
+    return out
+
+
+def _floor(hs: list[Patch]) -> Patch | None:
+    big = [q for q in hs if q.area_m2 >= FLOOR_MIN_AREA_M2]
+    return min(big, key=lambda q: q.z_m) if big else None
+
+
+def _bed(hs: list[Patch]) -> Patch | None:
+    """The mattress: the highest large horizontal patch (at least 0.1 m^2 and 0.3 m on its
+    short side: a mattress is 0.9 m wide, and lies above the floor), else the largest."""
+    big = [q for q in hs if q.area_m2 >= 0.1 and q.short_m >= 0.3]
+    if big:
+        return max(big, key=lambda q: q.z_m)
+    return hs[0] if hs else None
+
+
+def _top(hs: list[Patch], band: tuple[float, float], cfg: GeometricDetectorConfig) -> Patch | None:
+    """The highest patch wide enough for a table or a seat; within ``band`` above the floor
+    preferred when the floor is in view and well below it."""
+    wide = [q for q in hs if q.short_m >= cfg.table_min_side_m and q.area_m2 >= 0.03]
+    if not wide:
+        return None
+    fl = _floor(hs)
+    if fl is not None:
+        above = [q for q in wide if q.z_m - fl.z_m >= 0.3]
+        inband = [q for q in above if band[0] <= q.z_m - fl.z_m <= band[1]]
+        if inband:
+            return max(inband, key=lambda q: q.z_m)
+    return max(wide, key=lambda q: q.z_m)
+
+
+def _armrests(
+    p: NDArray[np.float32], seat: Patch, cfg: GeometricDetectorConfig
+) -> list[NDArray[np.bool_]]:
+    """Pieces 8 to 40 cm above the seat, outside its image hull, within 0.6 m of its centre,
+    long (0.2 m) and narrow (``armrest_width_m``) in plan view and at most 0.2 m tall (the
+    backrest, as tall as the band, is not one)."""
+    with np.errstate(invalid="ignore"):
+        band = (p[..., 2] > seat.z_m + 0.08) & (p[..., 2] < seat.z_m + 0.40)
+    cs, _ = cv2.findContours(seat.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = np.zeros(band.shape, np.uint8)
+    cv2.fillPoly(hull, [cv2.convexHull(np.vstack(cs))], 1)
+    band_u8 = cv2.morphologyEx(band.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(band_u8, connectivity=8)
+    lo, hi = cfg.armrest_width_m
+    out = []
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] < cfg.min_patch_px:
+            continue
+        mk = lab == i
+        if hull[mk].mean() > 0.5:
+            continue
+        q = p[mk]
+        c = np.median(q[:, :2], axis=0)
+        if np.hypot(c[0] - seat.center_xy[0], c[1] - seat.center_xy[1]) > 0.6:
+            continue
+        long_m, _ = _footprint(q[:, :2])
+        tall = float(np.percentile(q[:, 2], 97) - np.percentile(q[:, 2], 3))
+        if long_m >= 0.2 and lo <= plan_thickness(q[:, :2]) <= hi and tall <= 0.2:
+            out.append(mk)
+    return out
+
+
+def _unlike(
+    color: NDArray[np.uint8], mask: NDArray[np.bool_], cfg: GeometricDetectorConfig
+) -> NDArray[np.bool_]:
+    """Pixels of ``mask`` whose CIELAB colour is far from the mask's median colour (by
+    ``color_min_delta``): what hangs on a bar in another colour."""
+    lab = cv2.cvtColor(color, cv2.COLOR_RGB2LAB).astype(np.float32)
+    lab[..., 0] *= 100.0 / 255.0
+    lab[..., 1:] -= 128.0
+    ref = np.median(lab[mask], axis=0)
+    d = np.linalg.norm(lab - ref, axis=2)
+    out: NDArray[np.bool_] = mask & (d > cfg.color_min_delta)
+    return out
+
+
+def _rails(
+    p: NDArray[np.float32],
+    hs: list[Patch],
+    color: NDArray[np.uint8],
+    cfg: GeometricDetectorConfig,
+) -> list[NDArray[np.bool_]]:
+    bed = _bed(hs)
+    ref = bed.z_m if bed is not None else float(np.nanpercentile(p[..., 2], 10))
+    with np.errstate(invalid="ignore"):
+        up = (p[..., 2] > ref + 0.02) & (p[..., 2] < ref + 0.6)
+    up_u8 = cv2.morphologyEx(up.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    up = up_u8.astype(bool)
+    if cfg.color_outliers and up.sum() > 100:  # tubes, a jacket hung on the bar: not the bar
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(up_u8, connectivity=8)
+        for i in range(1, n):
+            if stats[i, cv2.CC_STAT_AREA] >= cfg.min_patch_px:
+                up &= ~_unlike(color, lab == i, cfg)
+        opened = cv2.morphologyEx(up.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        up = opened.astype(bool)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(up.astype(np.uint8), connectivity=8)
+    out, short = [], []
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] < cfg.min_patch_px:
+            continue
+        mk = lab == i
+        xy = p[mk][:, :2]
+        if plan_thickness(xy) > cfg.rail_max_width_m:
+            continue
+        long_m, _ = _footprint(xy)
+        if long_m >= cfg.rail_min_length_m:
+            out.append(mk)
+        elif long_m >= 0.1:
+            short.append(mk)
+    # a bar that something hangs on is seen in pieces: shorter thin pieces join a rail found
+    return out + short if out else out
+
+
+def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> Surface:
+    """The parts of ``kind`` in ``frame`` (see the module docstring); PerceptionError when the
+    frame holds none."""
+    rng = np.random.default_rng(cfg.seed)
+    p = base_points(frame)
+    normals = pixel_normals(p)
+    hs = patches(p, normals, frame, "horizontal", cfg, rng)
+    where = frame.source or "frame"
+    parts: list[NDArray[np.bool_]] = []
+    if kind in ("table", "seat", "chair", "armrest", "backrest"):
+        top = _top(hs, TABLE_BAND_M if kind == "table" else SEAT_BAND_M, cfg)
+        if top is None:
+            raise PerceptionError(f"{where}: no horizontal surface of a {kind}'s size in view")
+        if kind in ("table", "seat", "chair"):
+            parts.append(top.mask)
+        if kind in ("chair", "armrest"):
+            parts += _armrests(p, top, cfg)
+        if kind == "backrest":
+            vs = patches(p, normals, frame, "vertical", cfg, rng)
+            near = []
+            for q in vs:
+                d = np.hypot(q.center_xy[0] - top.center_xy[0], q.center_xy[1] - top.center_xy[1])
+                if d <= 0.6 and q.z_m > top.z_m:
+                    near.append(q)
+            parts += [q.mask for q in near[:1]]
+    elif kind == "floor":
+        fl = _floor(hs) or (hs[0] if hs else None)
+        if fl is not None:
+            parts.append(fl.mask)
+    elif kind == "bed":
+        b = _bed(hs)
+        if b is not None:
+            parts.append(b.mask)
+    elif kind == "rail":
+        parts += _rails(p, hs, frame.color, cfg)
+    elif kind in ("wall", "handle"):
+        vs = patches(p, normals, frame, "vertical", cfg, rng)
+        if vs and kind == "wall":
+            parts.append(vs[0].mask)
+        elif vs:
+            parts += _handles(p, vs[0], frame, cfg)
+    if not parts:
+        raise PerceptionError(f"{where}: no {kind} found in view")
+    return Surface(kind, tuple(parts))
+
+
+def _handles(
+    p: NDArray[np.float32], wall: Patch, frame: RgbdFrame, cfg: GeometricDetectorConfig
+) -> list[NDArray[np.bool_]]:
+    pts = p[wall.mask]
+    c = pts.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((pts - c).T))
+    nrm = vecs[:, 0]
+    cam = np.asarray(frame.T_base_camera, np.float32)[:3, 3]
+    if (cam - c) @ nrm < 0:
+        nrm = -nrm
+    with np.errstate(invalid="ignore"):
+        off = (p - c) @ nrm
+        m = (off > 0.015) & (off < 0.12)
+    hull = np.zeros(m.shape, np.uint8)
+    cs, _ = cv2.findContours(wall.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.fillPoly(hull, [cv2.convexHull(np.vstack(cs))], 1)
+    m &= hull.astype(bool)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+    k = frame.intrinsics
+    out = []
+    for i in range(1, n):
+        mk = lab == i
+        if stats[i, cv2.CC_STAT_AREA] < cfg.min_object_area_px // 3:
+            continue
+        z = float(np.nanmedian(frame.depth_m[mk]))
+        if stats[i, cv2.CC_STAT_AREA] * (z / k.fx) * (z / k.fy) < 0.05:
+            out.append(mk)
+    return out
