@@ -16,6 +16,10 @@ robot:
   interlock_input: 0            # the cabinet door: high while closed
   warning_output: 1             # the cabinet's "in use" light
 
+selection:                      # cleaning points 50 mm apart (the paper's 70 mm left 40% of this tray under
+  voxel_target_m: 0.05          # the dose), the lamp kept 70 mm from objects as before (its disc's radius and
+  buffer_m: 0.07                # 7.5 mm): free surface at D 60% -> 66%, objects 0.59 -> 0.39 D (docs/benchmarks.md)
+
 planning:
   ordering: zigzag
   obstacles:                    # the cabinet around the arm (base frame, metres)
