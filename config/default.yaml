@@ -110,6 +110,7 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
                                 # median spacing of the points)
   stroke_max_joint_step_rad: 0.6
   retreat_m: 0.08               # lift along the normal before moving between strokes
+  join_low_m: 0.12              # strokes ending this close are joined at the standoff, lamp off (0: always lift)
   home_q: [3.1416, -1.3, 1.6, -1.87, -1.5708, 0.0]  # rad; arm over the workspace in front (+x)
   collision_resolution_m: 0.01  # octree cell of the perceived clouds
   check_step_rad: 0.01          # largest joint step between collision checks

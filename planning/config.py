@@ -101,6 +101,10 @@ class PlanningConfig(Frozen):
     stroke_max_gap_m: float | None = Field(None, gt=0.0, le=1.0)  # None: 1.6 x the points' spacing
     stroke_max_joint_step_rad: float = Field(0.6, gt=0.0, le=6.3)
     retreat_m: float = Field(0.08, ge=0.0, le=0.5)
+    #: strokes whose ends are this close (lamp positions, m) are joined by one straight move
+    #: at the standoff, the lamp off, where the checker allows it and the footprint stays
+    #: out of the buffer; 0: always retreat along the normal, travel, approach
+    join_low_m: float = Field(0.12, ge=0.0, le=0.5)
     home_q: tuple[float, float, float, float, float, float] = (
         3.1416,
         -1.3,

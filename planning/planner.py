@@ -401,6 +401,38 @@ def travel(
             pieces.append(ctx.move(a, b, where))
 
 
+def joinable_low(
+    ctx: PlanContext,
+    a: Waypoint,
+    b: Waypoint,
+    keep_out: NDArray[np.float64] | None,
+    keep_out_m: float,
+) -> bool:
+    """Whether the end of one stroke (``a``) may go straight to the start of the next
+    (``b``) at the standoff, the lamp off: lamp positions within ``planning.join_low_m`` and
+    normals within 10 degrees of each other, the lamp's footprint along the way no nearer a
+    keep-out point than the buffer (never low over an object), and the straight joint
+    segment collision-free at the checker's step."""
+    cfg = ctx.cfg
+    if cfg.join_low_m <= 0:
+        return False
+    pa, pb = a.target.position, b.target.position
+    if np.linalg.norm(pb - pa) > cfg.join_low_m or float(a.target.normal @ b.target.normal) < (
+        np.cos(np.radians(10.0))
+    ):
+        return False
+    if keep_out is not None and len(keep_out) and keep_out_m > 0:
+        from scipy.spatial import cKDTree
+
+        n = max(2, int(np.ceil(np.linalg.norm(pb - pa) / 0.01)) + 1)
+        f = np.linspace(0.0, 1.0, n)[:, None]
+        foot = (1 - f) * a.target.point + f * b.target.point
+        d, _ = cKDTree(keep_out).query(foot, distance_upper_bound=keep_out_m)
+        if (d < keep_out_m).any():
+            return False
+    return bool(ctx.world.segment_free(a.q, b.q, cfg.check_step_rad))
+
+
 def lay_pieces(
     ctx: PlanContext,
     waypoints: list[Waypoint],
@@ -410,12 +442,15 @@ def lay_pieces(
     home: NDArray[np.float64],
     spacing: float,
     v0: float,
+    keep_out: NDArray[np.float64] | None = None,
+    keep_out_m: float = 0.0,
 ) -> StrokeTiming:
     """Every piece of the plan in order: a back-off along the lamp axis from a start near a
     surface (``back_off``); per stroke the approach (a joint path to above its first
     waypoint, then along the normal), its lamp piece (a spline through its knots at the
     speed cap ``v0``, or a lone point's dwell of ``spacing / v0``), the retreat along the
-    normal; the joint path home."""
+    normal; the joint path home. Two strokes :func:`joinable_low` are joined by one straight
+    move at the standoff, the lamp off, instead of retreat, path and approach."""
     cfg, world = ctx.cfg, ctx.world
     timing = StrokeTiming([], waypoints, strokes)
     pieces = timing.pieces
@@ -425,14 +460,16 @@ def lay_pieces(
         if off is not None:
             pieces.append(ctx.move(start, off, "back off"))
             where_q = off
+    joined = False  # the stroke before ended with a low join to this one's first waypoint
     for si, stroke in enumerate(strokes):
         first, last = waypoints[stroke[0]], waypoints[stroke[-1]]
-        above = retreat_q(ctx, first)
-        travel(ctx, pieces, where_q, above, f"stroke {si + 1}: approach")
-        if np.abs(first.q - above).max() > 1e-9:
-            if not world.segment_free(above, first.q, cfg.check_step_rad):
-                raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
-            pieces.append(ctx.move(above, first.q, f"stroke {si + 1}: approach"))
+        if not joined:
+            above = retreat_q(ctx, first)
+            travel(ctx, pieces, where_q, above, f"stroke {si + 1}: approach")
+            if np.abs(first.q - above).max() > 1e-9:
+                if not world.segment_free(above, first.q, cfg.check_step_rad):
+                    raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
+                pieces.append(ctx.move(above, first.q, f"stroke {si + 1}: approach"))
         timing.piece_at.append(len(pieces))
         if len(stroke) > 1:
             qs = stroke_knots([waypoints[k] for k in stroke], ctx.ik)
@@ -445,6 +482,12 @@ def lay_pieces(
             timing.knots.append(None)
             timing.speed.append(np.array([spacing / v0]))
             pieces.append(dwell_piece(first.q, spacing / v0))
+        nxt = waypoints[strokes[si + 1][0]] if si + 1 < len(strokes) else None
+        joined = nxt is not None and joinable_low(ctx, last, nxt, keep_out, keep_out_m)
+        if joined and nxt is not None:
+            pieces.append(ctx.move(last.q, nxt.q, f"stroke {si + 1}: join low"))
+            where_q = nxt.q
+            continue
         up = retreat_q(ctx, last)
         if np.abs(up - last.q).max() > 1e-9:
             if not world.segment_free(last.q, up, cfg.check_step_rad):
@@ -556,7 +599,9 @@ def plan(
     strokes = group_strokes(ctx, waypoints, gap)
     lap("strokes")
     spacing, lamp_model, v0 = sweep_start(cfg, gap)
-    timing = lay_pieces(ctx, waypoints, strokes, start, start_q is not None, home, spacing, v0)
+    timing = lay_pieces(
+        ctx, waypoints, strokes, start, start_q is not None, home, spacing, v0, keep_out, keep_out_m
+    )
     lap("paths_and_timing")
     sampler = Sampler(ctx, timing, home, gap, keep_out, keep_out_m)
     traj = sampler()

@@ -205,3 +205,36 @@ def test_start_near_the_surface_backs_off_first() -> None:
     rise = lamp[:, 2] - lamp[0, 2]
     k = int(np.argmax(rise >= cfg.retreat_m - 1e-3))
     assert k > 0 and np.abs(lamp[: k + 1, :2] - lamp[0, :2]).max() < 0.005  # straight up first
+
+
+def _between_strokes_max_height(p: Plan, arm) -> float:  # noqa: ANN001
+    """The lamp's highest point between the end of the first lamp-on run and the start of
+    the last one."""
+    on = np.flatnonzero(p.trajectory.lamp)
+    gaps = np.flatnonzero(np.diff(on) > 1)
+    assert len(gaps) >= 1, "expected two lamp-on runs"
+    a, b = on[gaps[0]], on[gaps[0] + 1]
+    z = arm.poses(p.trajectory.q[a:b], "lamp")[:, 2, 3]
+    return float(z.max())
+
+
+def test_near_strokes_are_joined_low_unless_an_object_lies_between() -> None:
+    # two clusters of a row, 115 mm apart: two strokes (gap > 1.6 x 70 mm) within join_low_m
+    xs = [0.60, 0.67, 0.74, 0.855, 0.925, 0.995]
+    pts = np.array([[x, 0.0, 0.0] for x in xs])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    cfg = PlanningConfig(obstacles=(TABLE,), ordering="zigzag", dose=DoseConfig(enabled=False))
+    arm = build_arm(cfg)
+    low = plan(pts, nrm, cfg)
+    assert not low.unreachable
+    # joined at the standoff: never near the 80 mm retreat
+    assert _between_strokes_max_height(low, arm) < cfg.standoff_m + 0.02
+    obj = np.array([[0.80, 0.0, 0.01]])
+    lifted = plan(pts, nrm, cfg, keep_out=obj, keep_out_m=0.03)
+    assert _between_strokes_max_height(lifted, arm) > cfg.standoff_m + cfg.retreat_m - 0.01
+    assert lifted.trajectory.duration_s > low.trajectory.duration_s
+    off = plan(pts, nrm, cfg.model_copy(update={"join_low_m": 0.0}))
+    assert _between_strokes_max_height(off, arm) > cfg.standoff_m + cfg.retreat_m - 0.01
+    # no collision anywhere on the joined plan (the table is an obstacle)
+    world = CollisionWorld(low.arm, [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles])
+    assert not any(world.in_collision(q) for q in low.trajectory.q[::25])
