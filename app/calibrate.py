@@ -149,7 +149,11 @@ class Session:
             raise DriverError("not connected")
         q_now = self.q()
         t0 = time.monotonic()
-        traj = plan_transfer(q_now, q, self.cfg.planning, None, self.arm_model)
+        pc = self.cfg.planning
+        slow = pc.model_copy(
+            update={"velocity_scale": pc.velocity_scale * self.cfg.calibration.velocity_scale}
+        )
+        traj = plan_transfer(q_now, q, slow, None, self.arm_model)
         if traj.lamp.any():
             raise DriverError(f"{what}: a calibration move with the lamp on (refused)")
         t1 = time.monotonic()
@@ -869,7 +873,8 @@ def bench(
     nominal = np.asarray(base.planning.T_flange_camera, np.float64)
     true = nominal @ mount_offset(3.0, 1.5)
     rows: dict[int, list[tuple[float, float, str]]] = {k: [] for k in counts}
-    wall = []
+    wall: list[float] = []
+    failed: list[str] = []
     for seed in range(runs):
         cfg = base.model_copy(
             update={
@@ -888,9 +893,14 @@ def bench(
         plan = plan_viewpoints(
             cfg, build_arm(cfg.planning), max(counts), np.asarray(cfg.planning.home_q)
         )
-        with tempfile.TemporaryDirectory(prefix="uvd-bench-calibration-") as tmp:
-            with session(cfg, True, Path(tmp), lambda _m: None) as s:
-                got = collect_views(s, plan, lambda _m: None)
+        try:
+            with tempfile.TemporaryDirectory(prefix="uvd-bench-calibration-") as tmp:
+                with session(cfg, True, Path(tmp), lambda _m: None) as s:
+                    got = collect_views(s, plan, lambda _m: None)
+        except DriverError as e:  # (a loaded machine's stalled driver: a protective stop)
+            failed.append(f"seed {seed}: {e}")
+            say(f"seed {seed}: failed: {e}")
+            continue
         wall.append(time.monotonic() - t0)
         for k in counts:
             sol = solve(cfg, got[:k])
@@ -902,9 +912,11 @@ def bench(
                 f"{k} views {rows[k][-1][0]:.3f} mm {rows[k][-1][1]:.4f} deg" for k in counts
             )
         )
+    if not wall:
+        raise DriverError("bench calibration: every seed failed: " + "; ".join(failed))
     return {
         "true_offset": {"mm": 3.0, "deg": 1.5},
-        "seeds": runs,
+        "seeds": len(wall),
         "rows": [
             {
                 "views": k,
@@ -917,6 +929,7 @@ def bench(
             for k in counts
         ],
         "collection_s": [round(w, 1) for w in wall],
+        "failed": failed,
         "goal": "15 views: <= 0.5 mm and <= 0.1 deg",
     }
 
@@ -933,6 +946,8 @@ def print_bench(res: dict[str, Any]) -> None:
             f"{r['deg_max']:>8.4f}  {','.join(r['methods'])}"
         )
     print(f"goal: {res['goal']}; 25-view collections took {res['collection_s']} s")
+    for f in res.get("failed", []):
+        print(f"failed: {f}")
 
 
 def lamp_standoffs(run_dir: Path, cfg: UvdConfig) -> NDArray[np.float64]:

@@ -147,6 +147,9 @@ class CalibrationConfig(Frozen):
     min_views: int = Field(5, ge=3, le=60)  # usable views the solvers need
     min_rotation_spread_deg: float = Field(10.0, gt=0.0, le=90.0)  # about a second axis
     settle_s: float = Field(0.3, ge=0.0, le=5.0)  # the arm still this long before a capture
+    # the calibration's moves at this share of planning.velocity_scale (near a board, and
+    # a driver delayed by a loaded machine then jumps less between servo targets)
+    velocity_scale: float = Field(0.5, gt=0.0, le=1.0)
     check_views: int = Field(3, ge=2, le=20)  # uvd calibrate check
     check_max_mm: float = Field(2.0, gt=0.0, le=100.0)  # corner spread over: exit 3
     # camera.mount fixed: the board on the flange, roughly (flange <- board frame: origin at
