@@ -41,11 +41,11 @@ from perception.vocabulary import Kind
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
 
-#: band of a table top above the floor, m (hospital over-bed and bedside tables 0.7 to 1.1,
-#: desks 0.72 to 0.76, counters 0.9: with margin)
+#: band of a table top above the floor, m (over-bed and bedside tables 0.7 to 1.1, desks
+#: about 0.73, counters 0.9; nightstands from 0.5: with margin)
 TABLE_BAND_M = (0.45, 1.2)
-#: band of a chair seat above the floor, m (ANSI/BIFMA X5.1 seat height 0.38 to 0.53, bariatric
-#: and geriatric chairs up to 0.6)
+#: band of a chair seat above the floor, m (office chairs adjust over about 0.38 to 0.53,
+#: geriatric and bariatric chairs to 0.6; issue 20's band)
 SEAT_BAND_M = (0.35, 0.65)
 FLOOR_MIN_AREA_M2 = 0.25
 

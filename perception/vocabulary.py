@@ -7,10 +7,11 @@ chair'); the longest synonym found wins ('bedside table' is a table, 'bed rail' 
 phrase with none is an error: the geometric backend cannot know what it names, and says to
 use ``grounding-dino`` (an open-vocabulary detector, weights of the user's own) instead.
 
-The sizes and heights the models use come from real hospital furniture (see
-``docs/perception.md`` for the sources): tables and over-bed tables 0.7 to 1.1 m high, chair
-seats 0.35 to 0.65 m, armrests 0.18 to 0.30 m above the seat and 50 to 150 mm wide, bed
-side rails and grab bars 25 to 45 mm thick (grab bars: ADA 1 1/4 to 2 in, 32 to 51 mm).
+The sizes and heights the models use come from real furniture (``docs/perception.md`` gives
+each source): over-bed and bedside tables 0.7 to 1.1 m high (height-adjustable products),
+chair seats 0.35 to 0.65 m (office and geriatric chairs), armrests about 0.2 m above the seat
+and 50 to 150 mm wide, grab bars 1 1/4 to 2 in (32 to 51 mm, ADA 609.2.1), bed side rails
+at least 220 mm above the mattress (IEC 60601-2-52) on bars of 25 to 40 mm.
 """
 
 from __future__ import annotations
