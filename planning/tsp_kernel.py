@@ -57,7 +57,7 @@ def _turn(p: NDArray[np.float64], a: int, b: int, c: int, turn: float) -> float:
     nn = np.sqrt((ux * ux + uy * uy + uz * uz) * (vx * vx + vy * vy + vz * vz))
     if nn < 1e-24:
         return 0.0
-    return turn * (1.0 - (ux * vx + uy * vy + uz * vz) / nn)
+    return float(turn * (1.0 - (ux * vx + uy * vy + uz * vz) / nn))
 
 
 @njit(cache=True, nogil=True)
@@ -231,6 +231,14 @@ def _improves(
 
 
 @njit(cache=True, nogil=True)
+def _touch(span: NDArray[np.int64], lo: int, hi: int) -> None:
+    if lo < span[0]:
+        span[0] = lo
+    if hi > span[1]:
+        span[1] = hi
+
+
+@njit(cache=True, nogil=True)
 def _improve_node(
     p: NDArray[np.float64],
     nbr: NDArray[np.int64],
@@ -240,6 +248,7 @@ def _improve_node(
     turn: float,
     e: NDArray[np.int64],
     g: NDArray[np.float64],
+    span: NDArray[np.int64],
 ) -> int:
     """One improving 2-opt or Or-opt move touching node ``a``: a node next to the changed
     edges, whose don't-look bits to clear with ``a``'s; -1 if none was found. A move whose
@@ -267,6 +276,7 @@ def _improve_node(
             gain, p, order, pos, turn, e, g, (x, xs, y, ys, -1, -1), (x, y, xs, ys, -1, -1)
         ):
             _reverse(order, pos, lo + 1, hi)
+            _touch(span, lo + 1, hi)
             return int(x)
         # predecessor side: edges (x-, x), (y-, y) -> (x-, y-), (x, y)
         if lo >= 1:
@@ -284,6 +294,7 @@ def _improve_node(
                 (xp, yp, x, y, -1, -1),
             ):
                 _reverse(order, pos, lo, hi - 1)
+                _touch(span, lo, hi - 1)
                 return int(x)
     # Or-opt: a run of 1 to 3 nodes starting or ending at a, next to a neighbour of a
     slack = 12.0 * turn  # six nodes' turns change
@@ -326,6 +337,7 @@ def _improve_node(
                         (pv, nx, u, f, last, v),
                     ):
                         _move_run(order, pos, s, seg, j, False)
+                        _touch(span, min(s, j), max(s + seg - 1, j))
                         return int(u)
                     if removed - rev > EPS - slack and _improves(
                         removed - rev,
@@ -339,6 +351,7 @@ def _improve_node(
                         (pv, nx, u, last, f, v),
                     ):
                         _move_run(order, pos, s, seg, j, True)
+                        _touch(span, min(s, j), max(s + seg - 1, j))
                         return int(u)
     return -1
 
@@ -361,6 +374,27 @@ def local_search(
         pos[order[k]] = k
     queued = np.zeros(n, np.bool_)
     queue = np.empty(4 * n + active.shape[0] + 16, np.int64)
+    span = np.array([n, -1], np.int64)
+    return _search(p, nbr, order, pos, queued, queue, active, max_moves, turn, span)
+
+
+@njit(cache=True, nogil=True)
+def _search(
+    p: NDArray[np.float64],
+    nbr: NDArray[np.int64],
+    order: NDArray[np.int64],
+    pos: NDArray[np.int64],
+    queued: NDArray[np.bool_],
+    queue: NDArray[np.int64],
+    active: NDArray[np.int64],
+    max_moves: int,
+    turn: float,
+    span: NDArray[np.int64],
+) -> float:
+    """:func:`local_search` on buffers kept by the caller: ``pos`` (each node's position,
+    kept up to date), ``queued`` (all False, and left so), ``queue`` (scratch, at least
+    4 n + 16 + len(active)); ``span`` grows to the positions changed."""
+    n = order.shape[0]
     head, tail = 0, 0
     cap = queue.shape[0]
     for x in active:
@@ -376,7 +410,7 @@ def local_search(
         a = queue[head % cap]
         head += 1
         queued[a] = False
-        hit = _improve_node(p, nbr, order, pos, a, turn, e, g)
+        hit = _improve_node(p, nbr, order, pos, a, turn, e, g, span)
         if hit < 0:
             continue
         moves += 1
@@ -389,6 +423,9 @@ def local_search(
                     queued[order[m]] = True
                     queue[tail % cap] = order[m]
                     tail += 1
+    while head < tail:  # stopped at max_moves: the rest of the queue is dropped
+        queued[queue[head % cap]] = False
+        head += 1
     return total
 
 
@@ -431,20 +468,28 @@ def perturbed_search(
     nbr: NDArray[np.int64],
     order: NDArray[np.int64],
     kicks: int,
-    span: int,
+    span_nodes: int,
     seed: int,
     max_moves: int,
     turn: float,
     stall: int,
 ) -> NDArray[np.int64]:
-    """Iterated local search: up to ``kicks`` random double bridges, each within ``span``
-    nodes, followed by local search from the changed ends; a kick is kept when the path's
-    cost (:func:`path_cost`) is lower; the search ends early after ``stall`` kicks in a row
-    that gained nothing."""
+    """Iterated local search: up to ``kicks`` random double bridges, each within
+    ``span_nodes`` nodes, followed by local search from the changed ends; a kick is kept
+    when the path's cost (:func:`path_cost`) is lower, its change counted from the edges and
+    turns the kick and the moves touched; the search ends early after ``stall`` kicks in a
+    row that gained nothing. A kick costs the positions it and its moves changed (copied
+    back into the best path, or from it), not the whole path."""
     n = order.shape[0]
     np.random.seed(seed)
     best = order.copy()
     cand = best.copy()
+    pos = np.empty(n, np.int64)  # of cand; best and cand differ only inside span
+    for x in range(n):
+        pos[cand[x]] = x
+    queued = np.zeros(n, np.bool_)
+    queue = np.empty(4 * n + 32, np.int64)
+    span = np.empty(2, np.int64)
     active = np.empty(8, np.int64)
     at = np.empty(6, np.int64)
     idle = 0
@@ -452,7 +497,7 @@ def perturbed_search(
         if n < 8 or idle >= stall:
             break
         idle += 1
-        w = min(span, n - 1)
+        w = min(span_nodes, n - 1)
         a0 = 1 + np.random.randint(0, n - w) if n - w > 0 else 1
         c1 = np.random.randint(0, w)
         c2 = np.random.randint(0, w)
@@ -461,12 +506,12 @@ def perturbed_search(
         j = a0 + c1 + c2 + c3 - min(c1, c2, c3) - max(c1, c2, c3)
         if not (1 <= i < j < k < n):
             continue
-        cand[:] = best
         # A B C D -> A C B D, with B = [i, j), C = [j, k)
-        seg_b = best[i:j].copy()
-        seg_c = best[j:k].copy()
-        cand[i : i + (k - j)] = seg_c
-        cand[i + (k - j) : k] = seg_b
+        cand[i : i + (k - j)] = best[j:k]
+        cand[i + (k - j) : k] = best[i:j]
+        for x in range(i, k):
+            pos[cand[x]] = x
+        span[0], span[1] = i, k - 1
         # the kick's cost change: three edges, the turns at their ends
         kn = best[k] if k < n else -1
         delta = _dist(p, best[i - 1], best[j]) + _dist(p, best[k - 1], best[i])
@@ -483,7 +528,13 @@ def perturbed_search(
         active[5] = cand[i + (k - j)]
         active[6] = cand[k] if k < n else cand[k - 1]
         active[7] = cand[j - 1]
-        if delta - local_search(p, nbr, cand, active, max_moves, turn) < -EPS:
-            best[:] = cand
+        gain = _search(p, nbr, cand, pos, queued, queue, active, max_moves, turn, span)
+        lo, hi = span[0], span[1] + 1
+        if delta - gain < -EPS:
+            best[lo:hi] = cand[lo:hi]
             idle = 0
+        else:  # back to best where the kick and the search changed it
+            cand[lo:hi] = best[lo:hi]
+            for x in range(lo, hi):
+                pos[cand[x]] = x
     return best
