@@ -55,6 +55,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
 
 POSES_PER_TARGET = 20
@@ -73,6 +74,18 @@ BACKENDS = ("geometric", "gt-boxes")
 PRECISIONS = ("fp32", "int8")
 #: the per-mask IoU with fp32 that an int8 default needs (issue 20)
 AGREEMENT_IOU = 0.97
+
+
+class _Nothing:
+    """A detector that finds nothing: a frame where the real one found no target is scored
+    as an empty target mask (T 0, every object unlit)."""
+
+    name = "nothing"
+
+    def detect(
+        self, frame: RgbdFrame, phrase: str, box_threshold: float, role: str = ""
+    ) -> list[Any]:
+        return []
 
 
 class _Recording:
@@ -369,13 +382,22 @@ def evaluate(
         for b, p in ((b, p) for b in backends for p in precs):
             det = geometric if b == "geometric" else GroundTruthBoxes(r)
             rec_seg = _Recording(segs[p])
-            res = perceive(
-                r.frame,
-                prompts[spec.target],
-                PerceptionStack(det, cast(Any, rec_seg)),  # perceive needs encode/decode only
-                cfg,
-                embedding=embs[p],
-            )
+            try:
+                res = perceive(
+                    r.frame,
+                    prompts[spec.target],
+                    PerceptionStack(det, cast(Any, rec_seg)),  # perceive: encode/decode only
+                    cfg,
+                    embedding=embs[p],
+                )
+            except PerceptionError:  # the detector found no target: nothing lit, T = 0
+                res = perceive(
+                    r.frame,
+                    prompts[spec.target],
+                    PerceptionStack(_Nothing(), cast(Any, rec_seg)),
+                    cfg,
+                    embedding=embs[p],
+                )
             if p == precs[0]:
                 first = rec_seg.masks
             else:  # every mask of this precision against the first's for the same box
