@@ -93,7 +93,7 @@ def _sample_image(o: SceneObject, p: NDArray[np.float64]) -> NDArray[np.float64]
         return np.ones(len(p))
     pose = o.image_pose
     local = (p - pose[:3, 3]) @ pose[:3, :3]
-    img = o.image.astype(np.float64) / 255.0
+    img = o.image  # uint8: sampled first, converted after (the texture is ~1 Mpx)
     h, w = img.shape
     # continuous image coordinates (pixel i covers [i, i + 1)) -> sample indices
     u = local[:, 0] / o.image_size_m[0] * w - 0.5
@@ -108,7 +108,7 @@ def _sample_image(o: SceneObject, p: NDArray[np.float64]) -> NDArray[np.float64]
         + img[v0, u0 + 1] * fu * (1 - fv)
         + img[v0 + 1, u0] * (1 - fu) * fv
         + img[v0 + 1, u0 + 1] * fu * fv
-    )
+    ) / 255.0
     return out
 
 
@@ -201,8 +201,9 @@ class SimulatedCamera:
     def _supersample_images(
         self, color: NDArray[np.float64], inst: NDArray[np.int32], pose: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Where a printed image (a calibration board) is seen, and one pixel around it: the
-        colour averaged over 3 x 3 rays across each pixel, as a sensor pixel integrates its
+        """Where a printed image (a calibration board) is seen, and one pixel around it, at
+        its edges (where the colour steps between neighbours): the colour averaged over
+        3 x 3 rays across each pixel, as a sensor pixel integrates its
         area (one ray per pixel would alias the board's edges into stair steps that bias
         sub-pixel corners by a tenth of a pixel)."""
         import cv2
@@ -214,7 +215,19 @@ class SimulatedCamera:
         m = np.isin(inst, printed)
         if not m.any():
             return color
-        m = cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        # only where the one-ray image changes from a pixel to its neighbour (edges, the
+        # board's outline): elsewhere the pixel's area shows one flat colour
+        g = color.mean(axis=2)
+        step = np.zeros(g.shape, bool)
+        step[:, 1:] |= np.abs(np.diff(g, axis=1)) > 4.0
+        step[:, :-1] |= np.abs(np.diff(g, axis=1)) > 4.0
+        step[1:, :] |= np.abs(np.diff(g, axis=0)) > 4.0
+        step[:-1, :] |= np.abs(np.diff(g, axis=0)) > 4.0
+        k3 = np.ones((3, 3), np.uint8)
+        m = cv2.dilate(m.astype(np.uint8), k3).astype(bool)
+        m &= cv2.dilate(step.astype(np.uint8), k3).astype(bool)
+        if not m.any():
+            return color
         ys, xs = np.nonzero(m)
         k = self.intrinsics
         acc = np.zeros((len(ys), 1, 3))
