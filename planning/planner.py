@@ -662,7 +662,9 @@ class DoseTimingConfig:
     vel: NDArray[np.float64]  # (6,) rad/s, the scaled joint limits of the re-timed strokes
     acc: NDArray[np.float64]  # (6,) rad/s^2
     object_max_fraction: float | None = None  # of D, on the non-target samples (lp only)
-    lamp_off: bool = True  # with the bound: the programme may switch the lamp off
+    #: with the bound: the programme may switch the lamp off (without a bound it is not tried:
+    #: measured on the kiosk tray, the programme then never wants the lamp off)
+    lamp_off: bool = True
     #: the target samples that must get the dose: farther than this from a keep-out point and
     #: within the lamp's radius of a cleaning point; None: the paper's rule, the samples the
     #: cleaning points stand for outside the buffer (``keep_out_m``)
