@@ -897,9 +897,9 @@ def bench(
             with tempfile.TemporaryDirectory(prefix="uvd-bench-calibration-") as tmp:
                 with session(cfg, True, Path(tmp), lambda _m: None) as s:
                     got = collect_views(s, plan, lambda _m: None)
-        except DriverError as e:  # (a loaded machine's stalled driver: a protective stop)
-            failed.append(f"seed {seed}: {e}")
-            say(f"seed {seed}: failed: {e}")
+        except DriverError as err:  # (a loaded machine's stalled driver: a protective stop)
+            failed.append(f"seed {seed}: {err}")
+            say(f"seed {seed}: failed: {err}")
             continue
         wall.append(time.monotonic() - t0)
         for k in counts:
