@@ -59,13 +59,20 @@ def dh_transform(a: float, d: float, alpha: float, theta: float) -> NDArray[np.f
     )
 
 
+def dh_theta(dh: Mapping[str, tuple[float, ...]]) -> NDArray[np.float64]:
+    """The joint angle offsets of a DH table (``theta``, a calibration's ``delta_theta``;
+    zero when the table has none), shape (6,), rad."""
+    return np.asarray(dh.get("theta", (0.0,) * 6), np.float64)
+
+
 def dh_forward(
     q: NDArray[np.float64], dh: Mapping[str, tuple[float, ...]] = UR10E_DH
 ) -> NDArray[np.float64]:
     """Base -> flange by chaining the DH matrices (an independent check of the model)."""
     t = np.eye(4)
+    th = dh_theta(dh)
     for i in range(6):
-        t = t @ dh_transform(dh["a"][i], dh["d"][i], dh["alpha"][i], float(q[i]))
+        t = t @ dh_transform(dh["a"][i], dh["d"][i], dh["alpha"][i], float(q[i]) + th[i])
     return t
 
 
@@ -81,6 +88,25 @@ class ArmSpec:
     upper: tuple[float, ...] = (2 * np.pi,) * 6
     link_radius_m: tuple[float, ...] = (0.08, 0.065, 0.055, 0.05, 0.05, 0.045)
     meshes: bool = False  # collision from example-robot-data's UR10 meshes instead of capsules
+
+    def calibrated(
+        self,
+        delta_a: tuple[float, ...],
+        delta_d: tuple[float, ...],
+        delta_alpha: tuple[float, ...],
+        delta_theta: tuple[float, ...],
+    ) -> ArmSpec:
+        """This arm with a UR calibration's DH deltas added (m, m, rad, rad; six each):
+        the model a calibrated robot's controller uses (``robot.kinematics``)."""
+        dh = self.dh
+        out = {
+            k: tuple(float(v) for v in np.asarray(dh[k], np.float64) + np.asarray(dv, np.float64))
+            for k, dv in (("a", delta_a), ("d", delta_d), ("alpha", delta_alpha))
+        }
+        out["theta"] = tuple(float(v) for v in dh_theta(dh) + np.asarray(delta_theta, np.float64))
+        from dataclasses import replace
+
+        return replace(self, dh=out)
 
 
 def arm_spec(name: str) -> ArmSpec:
@@ -142,6 +168,8 @@ class ArmModel:
         m = pin.Model()
         m.name = spec.name
         dh = spec.dh
+        theta = dh_theta(dh)  # a calibration's joint offsets: Rz(q + theta) = Rz(q) Rz(theta)
+        self.theta = theta
         parent = 0
         placement = pin.SE3.Identity()
         joint_ids = []
@@ -159,7 +187,7 @@ class ArmModel:
             # kinematics only: a small inertia keeps the model well formed
             m.appendBodyToJoint(jid, pin.Inertia.FromSphere(1.0, 0.05), pin.SE3.Identity())
             joint_ids.append(jid)
-            placement = _se3(_fixed_dh(dh["a"][i], dh["d"][i], dh["alpha"][i]))
+            placement = _se3(dh_transform(dh["a"][i], dh["d"][i], dh["alpha"][i], theta[i]))
             parent = jid
         self.flange_frame = m.addFrame(
             pin.Frame("flange", parent, placement, pin.FrameType.OP_FRAME)
@@ -193,10 +221,11 @@ class ArmModel:
             a, d = dh["a"][i], dh["d"][i]
             # the segment from this joint's origin along z by d, then along the rotated x by a
             segs = []
+            ct, st = np.cos(theta[i]), np.sin(theta[i])
             if abs(d) > 1e-6:
                 segs.append((np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, d])))
             if abs(a) > 1e-6:
-                segs.append((np.array([0.0, 0.0, d]), np.array([a, 0.0, d])))
+                segs.append((np.array([0.0, 0.0, d]), np.array([a * ct, a * st, d])))
             for s_i, (p0, p1) in enumerate(segs):
                 length = float(np.linalg.norm(p1 - p0))
                 axis = (p1 - p0) / length
@@ -277,7 +306,7 @@ class ArmModel:
 
         tail = {"lamp": self.T_flange_lamp, "camera": self.T_flange_camera}.get(frame, np.eye(4))
         dh = self.spec.dh
-        qq = np.ascontiguousarray(np.atleast_2d(np.asarray(q, np.float64)))
+        qq = np.ascontiguousarray(np.atleast_2d(np.asarray(q, np.float64)) + self.theta)
         return dh_chain(
             qq,
             np.asarray(dh["a"], np.float64),
@@ -310,7 +339,7 @@ def dh_forward_batch(
     q: NDArray[np.float64], dh: Mapping[str, tuple[float, ...]] = UR10E_DH
 ) -> NDArray[np.float64]:
     """Base -> flange for many configurations at once: (N, 6) -> (N, 4, 4)."""
-    q = np.atleast_2d(np.asarray(q, np.float64))
+    q = np.atleast_2d(np.asarray(q, np.float64)) + dh_theta(dh)
     n = len(q)
     t = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
     for i in range(6):
