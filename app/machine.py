@@ -34,7 +34,7 @@ from app.config import UvdConfig
 from drivers.protocols import Arm
 from drivers.arm import STATE_TIMEOUT_S, StateTimeout, StreamFault, StreamProgress, StreamResult
 from planning.capture import capture_configuration
-from planning.planner import Plan, Trajectory, build_arm, build_world, plan, plan_transfer
+from planning.planner import Plan, Trajectory, build_world, plan, plan_transfer
 from uvd import __version__
 from uvd.frame import RgbdFrame
 
@@ -63,6 +63,23 @@ class State(enum.StrEnum):
 
 FINAL = (State.DONE, State.FAULT, State.ABORTED)
 MOTION = (State.HOME, State.EXECUTE)
+#: A tick longer than this (ms) is recorded with where its time went (``slow_ticks``).
+TICK_BUDGET_MS = 50.0
+#: The most slow-tick records kept (the longest).
+SLOW_TICKS_KEPT = 10
+
+
+def _thread_times() -> tuple[float, float]:
+    """(on a CPU, runnable but waiting for one), seconds so far, of the calling thread
+    (Linux's schedstat; zeros where it cannot be read). A slow tick's wall time less both
+    is time the thread slept: blocked on the interpreter lock, a lock or I/O."""
+    try:
+        with open("/proc/thread-self/schedstat", "rb") as f:
+            run_ns, wait_ns = f.read().split()[:2]
+        return int(run_ns) * 1e-9, int(wait_ns) * 1e-9
+    except (OSError, ValueError):
+        return 0.0, 0.0
+
 
 #: The allowed transitions (from -> to); FAULT and ABORTED are reachable from every state
 #: that is not final. Any other transition raises :class:`IllegalTransition`.
@@ -219,7 +236,11 @@ class Machine:
         self._kept: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.inject, self.injected = inject, False
         self.abort_reason: str | None = None
-        self.arm_model = build_arm(cfg.planning)
+        from app.preflight import arm_model
+
+        # the planner's model with robot.kinematics (a calibrated arm's DH), the one the
+        # preflight compares with the controller and the driver's lamp gate uses
+        self.arm_model = arm_model(cfg)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="uvd-work")
         self._job: Future[Any] | None = None
         self._motion: str | None = None  # what the running stream is: 'home' | 'clean'
@@ -241,6 +262,13 @@ class Machine:
         self.lamp_on_s = 0.0  # lamp-on time of this attempt's streams so far
         self.tick_ms_max = 0.0  # the longest tick (ms) and the state it ended in
         self.tick_ms_max_state = ""
+        self.ticks = 0
+        #: per state: the longest tick (ms), and how many ticks passed TICK_BUDGET_MS
+        self.tick_ms_by_state: dict[str, float] = {}
+        self.ticks_over_budget: dict[str, int] = {}
+        #: the longest ticks over TICK_BUDGET_MS: state, ms, and the ms of each part
+        self.slow_ticks: list[dict[str, Any]] = []
+        self._marks: list[tuple[str, float]] = []
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
         self.lamp_readback: list[dict[str, Any]] = []  # every read-back over RTDE
 
@@ -311,6 +339,7 @@ class Machine:
             "stages_s": {k: round(v, 3) for k, v in self.stages_s.items()},
             "tick_ms_max": round(self.tick_ms_max, 2),
             "tick_ms_max_state": self.tick_ms_max_state,
+            "ticks": self.tick_report(),
             "run_dir": self.run_dir,
         }
 
@@ -320,13 +349,64 @@ class Machine:
         longest is kept: ``tick_ms_max``)."""
         if self.finished:
             return
+        c0 = _thread_times()
         t0 = time.perf_counter()
+        state0 = str(self.state)
+        self._marks = [("start", t0)]
         try:
             self._tick()
         finally:
-            ms = (time.perf_counter() - t0) * 1e3
-            if ms > self.tick_ms_max:
-                self.tick_ms_max, self.tick_ms_max_state = ms, str(self.state)
+            t1 = time.perf_counter()
+            self._account(state0, t0, t1, c0)
+
+    def _mark(self, what: str) -> None:
+        """Where a tick's time goes: a named point, kept only for a slow tick."""
+        self._marks.append((what, time.perf_counter()))
+
+    def _account(self, state0: str, t0: float, t1: float, c0: tuple[float, float]) -> None:
+        ms = (t1 - t0) * 1e3
+        self.ticks += 1
+        if ms > self.tick_ms_max:
+            self.tick_ms_max, self.tick_ms_max_state = ms, str(self.state)
+        if ms > self.tick_ms_by_state.get(state0, 0.0):
+            self.tick_ms_by_state[state0] = ms
+        if ms <= TICK_BUDGET_MS:
+            return
+        self.ticks_over_budget[state0] = self.ticks_over_budget.get(state0, 0) + 1
+        marks = [*self._marks, ("end", t1)]
+        parts: dict[str, float] = {}
+        for (_, a), (what, b) in zip(marks, marks[1:], strict=False):
+            parts[what] = round(parts.get(what, 0.0) + (b - a) * 1e3, 1)
+        c1 = _thread_times()
+        cpu, runnable = (c1[0] - c0[0]) * 1e3, (c1[1] - c0[1]) * 1e3
+        rec = {
+            "state": state0,
+            "ms": round(ms, 1),
+            "parts_ms": parts,
+            # where the thread was meanwhile: running, waiting for a CPU (the machine's
+            # load), or asleep (the interpreter lock held by a worker, a lock, I/O)
+            "cpu_ms": round(cpu, 1),
+            "runnable_ms": round(runnable, 1),
+            "asleep_ms": round(max(0.0, ms - cpu - runnable), 1),
+            "time": time.time(),
+        }
+        self.slow_ticks.append(rec)
+        self.slow_ticks.sort(key=lambda r: -float(r["ms"]))
+        del self.slow_ticks[SLOW_TICKS_KEPT:]
+
+    def tick_report(self) -> dict[str, Any]:
+        """The run's tick statistics for run.json: the longest tick per state, the ticks
+        over :data:`TICK_BUDGET_MS` per state, and the longest of those with their parts
+        (``parts_ms``: the ms from the previous mark to each named one; ``end``: the rest)
+        and the thread's time in them (``cpu_ms``, ``runnable_ms``, ``asleep_ms``)."""
+        return {
+            "count": self.ticks,
+            "budget_ms": TICK_BUDGET_MS,
+            "max_ms": round(self.tick_ms_max, 1),
+            "max_ms_by_state": {k: round(v, 1) for k, v in self.tick_ms_by_state.items()},
+            "over_budget": dict(self.ticks_over_budget),
+            "slowest": list(self.slow_ticks),
+        }
 
     def _tick(self) -> None:
         try:
@@ -334,12 +414,16 @@ class Machine:
                 return self._abort(self.abort_reason)
             self._stale = False
             fault = self._guards()
+            self._mark("guards")
             if fault is not None:
                 return self._fault(*fault)
             if self._stale:  # no fresh state this tick: no step on an old one
                 return
             getattr(self, f"_step_{self.state.lower()}")()
+            self._mark("step")
         except StreamFault as e:
+            if e.stats:  # the faulted stream's own timing, not the last finished one's
+                self._keep_stream_stats(e.stats, e.kind)
             if e.kind == "start-pose" and self._motion == "home" and not self._home_replanned:
                 # the arm is not where the home move was planned from: plan again from the
                 # measured q (nothing moved)
@@ -361,6 +445,7 @@ class Machine:
             log.exception("unexpected error in %s", self.state)
             self._fault("error", f"{type(e).__name__}: {e}")
         self._publish_periodic()
+        self._mark("publish")
 
     def _guards(self) -> tuple[str, str] | tuple[str, str, float] | None:
         if not self._connected:
@@ -427,8 +512,10 @@ class Machine:
         if dst not in allowed:
             raise IllegalTransition(f"{src} -> {dst} is not an allowed transition ({reason})")
         self.stages_s[str(src)] = self.stages_s.get(str(src), 0.0) + (now - self.entered)
+        self._mark("before transition")
         if src == State.EXECUTE or (src in MOTION and self._motion is not None):
             self._lamp_off_after_motion()
+            self._mark("lamp off and read back")
         self.state, self.entered = dst, now
         tr = Transition(time.time(), str(src), str(dst), reason)
         self.transitions.append(tr)
@@ -446,12 +533,15 @@ class Machine:
                 "time": tr.time,
             }
         )
+        self._mark("transition event")
         if dst in FINAL:
             self.read_lamp_back(f"{dst} (from {src})")  # every way out reads the lamp back
             self.ended = time.time()
             self._pool.shutdown(wait=False, cancel_futures=True)
         self._publish()
+        self._mark("transition publish")
         self.hooks.saved("transition", self.work)
+        self._mark("transition saved")
 
     def _fault(self, kind: str, detail: str, t_reached: float | None = None) -> None:
         if t_reached is None and self.state == State.EXECUTE:
@@ -489,6 +579,8 @@ class Machine:
                         self._take_progress(r.t_reached, r.q, r.lamp_on)
                 except StreamFault as e:
                     self._take_progress(e.t_reached, None, False)
+                    if e.stats:
+                        self._keep_stream_stats(e.stats, e.kind)
                     break
             if (
                 self.arm.streaming
@@ -620,6 +712,7 @@ class Machine:
                 np.array([w.target.normal for w in p.waypoints]),
             )
         checks = stream_checks(self.cfg, self.mode == "dry", targets)
+        self._mark("stream checks")
         if what == "clean":
             budget = self._lamp_budget()
             if budget <= 0:
@@ -628,21 +721,33 @@ class Machine:
 
             checks = replace(checks, lamp_budget_s=budget)
         self.arm.start_execute(traj.t, traj.q, traj.lamp, checks=checks)
+        self._mark("start stream")
 
     def _stream_done(self, r: StreamResult) -> None:
         self._take_progress(r.t_reached, None, False)
-        self.work.stream = {
-            "cycles": r.cycles,
-            "late_cycles": r.late_cycles,
-            "period_ms_p50": r.period_ms_p50,
-            "period_ms_p99": r.period_ms_p99,
-            "period_ms_max": r.period_ms_max,
-            "checks_us_p50": round(r.checks_us_p50, 1),
-            "checks_us_max": round(r.checks_us_max, 1),
-            "lamp_on_s": round(r.lamp_on_s, 3),
-            "gated_cycles": r.gated_cycles,
-        }
+        self._keep_stream_stats(r.__dict__)
         self._motion_done = True
+
+    def _keep_stream_stats(self, st: dict[str, Any], fault: str | None = None) -> None:
+        """The stream's timing for run.json (``work.stream``: the last stream, finished or
+        faulted, and which motion it was)."""
+        keep = {
+            "motion": self._motion,
+            "cycles": st.get("cycles"),
+            "late_cycles": st.get("late_cycles"),
+            "period_ms_p50": st.get("period_ms_p50"),
+            "period_ms_p99": st.get("period_ms_p99"),
+            "period_ms_max": st.get("period_ms_max"),
+            "send_gap_ms_max": round(float(st.get("send_gap_ms_max") or 0.0), 2),
+            "send_gap_at_s": round(float(st.get("send_gap_at_s") or 0.0), 3),
+            "checks_us_p50": round(float(st.get("checks_us_p50") or 0.0), 1),
+            "checks_us_max": round(float(st.get("checks_us_max") or 0.0), 1),
+            "lamp_on_s": round(float(st.get("lamp_on_s") or 0.0), 3),
+            "gated_cycles": st.get("gated_cycles"),
+        }
+        if fault is not None:
+            keep["fault"] = fault
+        self.work.stream = keep
 
     # ----------------------------------------------------------------- states
     def _step_idle(self) -> None:
@@ -654,15 +759,20 @@ class Machine:
     def _step_connect(self) -> None:
         from app.preflight import preflight_problems, stream_checks
 
+        expected_serial = self.hooks.expected_serial()
+
         def job() -> Any:
             self.arm.connect(self.cfg.robot.connect_timeout_s)
-            return self.arm.preflight(stream_checks(self.cfg, self.mode == "dry", None))
+            pf = self.arm.preflight(stream_checks(self.cfg, self.mode == "dry", None))
+            # the checks too (the kinematics item's compiled FK loads in seconds at its
+            # first call: in the worker, not in a tick)
+            return pf, preflight_problems(self.cfg, pf, expected_serial)
 
-        done, pf = self._job_result(job)
+        done, res = self._job_result(job)
         if not done:
             return
         self._connected = True
-        problems = preflight_problems(self.cfg, pf, self.hooks.expected_serial())
+        pf, problems = res
         self.preflight = {
             "readings": {k: v for k, v in pf.__dict__.items()},
             "problems": problems,
@@ -742,12 +852,20 @@ class Machine:
                 if self.cfg.camera.mount == "wrist"
                 else None
             )
-            self._submit(lambda: self.hooks.capture(pose))
+
+            def job() -> Any:
+                frame = self.hooks.capture(pose)
+                # saved in the worker (a frame folder takes up to a second to write under
+                # load; the tick only reads work.frame once the job is done)
+                self.work.frame = frame
+                self.hooks.saved("capture", self.work)
+                return frame
+
+            self._submit(job)
             return
         done, frame = self._result()
         if done:
             self.work.frame = frame
-            self.hooks.saved("capture", self.work)
             self._go(
                 State.PERCEIVE,
                 f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts})",
@@ -805,6 +923,7 @@ class Machine:
         w.keep_out = np.asarray(sel.nontarget_down)
         w.target_cloud = np.asarray(per.target_cloud.points)
         self.hooks.saved("selection", w)
+        self._mark("save selection")
         self._go(State.PLAN, f"{len(sel.points)} cleaning points")
 
     def _step_plan(self) -> None:
@@ -869,6 +988,7 @@ class Machine:
         w.plan = p
         w.t_reached = 0.0
         self.hooks.saved("plan", w, {"attempt": w.plan_attempts})
+        self._mark("save plan")
         if not p.waypoints:
             if not self.resuming and not w.unreachable:
                 return self._fault("planning", "nothing to plan")
@@ -911,6 +1031,7 @@ class Machine:
             wo = self.cfg.robot.warning_output
             if wo is not None:
                 self.arm.set_output(wo, True)
+                self._mark("warning output")
                 self._warning_on = True
             if delay > 0:
                 self.log_line(

@@ -18,6 +18,8 @@ and the TCP and payload to set.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
@@ -25,6 +27,9 @@ from scipy.spatial.transform import Rotation
 from app.config import UvdConfig
 from drivers.arm import Preflight, StreamChecks, servo_lag_s
 from uvd.lamp_rule import LampGate, dh_lamp
+
+if TYPE_CHECKING:
+    from planning.robot import ArmModel, ArmSpec
 
 #: UR's "base" frame is the DH base turned by pi about z.
 T_BASE_DH = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -43,19 +48,41 @@ def pose_matrix(p: tuple[float, ...]) -> NDArray[np.float64]:
     return t
 
 
-def uvd_dh(cfg: UvdConfig) -> tuple[NDArray[np.float64], ...]:
-    """uvd's DH model of the arm: the planning model's nominal DH plus ``robot.kinematics``
-    (a, d, alpha, theta offsets, (6,) each)."""
+def arm_spec_of(cfg: UvdConfig) -> ArmSpec:
+    """The arm the run drives: ``planning.robot``'s nominal DH plus ``robot.kinematics``
+    (a UR calibration's deltas), the one model the planner, the preflight and the lamp
+    gate all use."""
     from planning.robot import arm_spec
 
-    dh = arm_spec(cfg.planning.robot).dh
-    a, d, al = (np.asarray(dh[k], np.float64) for k in ("a", "d", "alpha"))
-    th = np.zeros(6)
+    spec = arm_spec(cfg.planning.robot)
     k = cfg.robot.kinematics
-    if k is not None:
-        a, d = a + np.asarray(k.delta_a), d + np.asarray(k.delta_d)
-        al, th = al + np.asarray(k.delta_alpha), th + np.asarray(k.delta_theta)
-    return a, d, al, th
+    if k is None:
+        return spec
+    return spec.calibrated(k.delta_a, k.delta_d, k.delta_alpha, k.delta_theta)
+
+
+def arm_model(cfg: UvdConfig) -> ArmModel:
+    """The planner's model of the arm the run drives (:func:`arm_spec_of`), with the lamp
+    and camera of ``planning``: :func:`planning.planner.build_arm` with the calibration."""
+    from planning.robot import ArmModel
+
+    pc = cfg.planning
+    return ArmModel(
+        arm_spec_of(cfg),
+        np.asarray(pc.T_flange_lamp, np.float64),
+        np.asarray(pc.T_flange_camera, np.float64),
+        pc.lamp_diameter_m,
+        pc.lamp_length_m,
+    )
+
+
+def uvd_dh(cfg: UvdConfig) -> tuple[NDArray[np.float64], ...]:
+    """uvd's DH model of the arm (:func:`arm_spec_of`): a, d, alpha, theta, (6,) each."""
+    from planning.robot import dh_theta
+
+    dh = arm_spec_of(cfg).dh
+    a, d, al = (np.asarray(dh[k], np.float64) for k in ("a", "d", "alpha"))
+    return a, d, al, dh_theta(dh)
 
 
 def tcp_offset(cfg: UvdConfig) -> tuple[float, ...]:

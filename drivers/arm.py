@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.rt import realtime_priority, wait_until
+from drivers.rt import normal_priority, realtime_priority, wait_until
 from uvd.errors import DriverError
 from uvd.lamp_rule import LampGate, gate_allows
 
@@ -121,13 +121,18 @@ def servo_lag_s(lookahead_s: float, gain: float) -> float:
 
 
 class StreamFault(DriverError):
-    """Streaming stopped on a fault; ``t_reached`` is the trajectory time last commanded."""
+    """Streaming stopped on a fault; ``t_reached`` is the trajectory time last commanded;
+    ``stats``: the stream's timing up to the fault (:class:`StreamResult`'s fields; None
+    when it never started cycling)."""
 
-    def __init__(self, kind: str, t_reached: float, detail: str = ""):
+    def __init__(
+        self, kind: str, t_reached: float, detail: str = "", stats: dict[str, Any] | None = None
+    ):
         super().__init__(
             f"streaming stopped: {kind} at t = {t_reached:.3f} s{': ' + detail if detail else ''}"
         )
         self.kind, self.t_reached, self.detail = kind, t_reached, detail
+        self.stats = stats
 
 
 @dataclass(frozen=True)
@@ -165,6 +170,11 @@ class StreamResult:
     checks_us_max: float = 0.0
     lamp_on_s: float = 0.0  # cycles the lamp was commanded on, times 2 ms
     gated_cycles: int = 0  # schedule on, measured pose off the target: lamp kept off
+    #: the longest interval between two commands reaching the controller's link (ms; the
+    #: first is measured from the watchdog's arming): what the RTDE watchdog sees
+    send_gap_ms_max: float = 0.0
+    send_gap_at_s: float = 0.0  # the trajectory time it ended at (s)
+    setup_ms: float = 0.0  # the control script's upload to the first servoJ (ms)
 
 
 @dataclass(frozen=True)
@@ -281,7 +291,7 @@ def _stream_worker(
                         "controller state stalled; the script's watchdog stopped the program",
                     )
         try:
-            send(("fault", kind, float(t[k_reached]), detail))
+            send(("fault", kind, float(t[k_reached]), detail, stats()))
         except Exception:  # noqa: BLE001 - the caller is gone; the lamp is off
             pass
 
@@ -307,6 +317,18 @@ def _stream_worker(
             )
         )
         return
+    import gc
+
+    # everything that takes time before the control script starts, not while it runs idle
+    # (measured on a loaded 2-core VM: the gate kernel's first call 1.1 to 1.9 s, a full
+    # collection 0.2 s; the preflight loads the kernel, see warm_gate)
+    gate = chk.gate
+    cos_angle = 1.0
+    if gate is not None:  # the kernel for these arrays' types, before the loop, not in a cycle
+        cos_angle = float(np.cos(np.radians(gate.angle_deg)))
+        gate_allows(gate, np.ascontiguousarray(q[0]), cos_angle)
+    gc.collect()
+    t_setup = time.monotonic()
     try:
         ctrl = rtde_control.RTDEControlInterface(
             host, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002, RT_PRIORITY
@@ -314,25 +336,41 @@ def _stream_worker(
     except RuntimeError as e:
         send(("fault", "connect", 0.0, str(e)))
         return
-
-    import gc
-
-    gate = chk.gate
-    if gate is not None:  # compile (or load) the kernels before the loop, not in a cycle
-        cos_angle = float(np.cos(np.radians(gate.angle_deg)))
-        gate_allows(gate, q[0], cos_angle)
     window = max(1, int(round(chk.track_window_s / PERIOD_S)))
     lamp_bit = 1 << lamp_output
     presence_mask = sum(1 << n for n in presence_inputs)
-    periods = []
+    periods: list[float] = []
     checks_s: list[float] = []
     late = 0
     gated = 0
     lamp_cycles = 0
+    sgap = [0.0, 0.0, 0.0]  # last command sent (monotonic), longest gap (s), its t (s)
+    setup = [0.0]  # control script upload to the first servoJ (s)
+
+    def stats() -> dict[str, Any] | None:
+        if not periods:
+            return None
+        p = np.asarray(periods) * 1e3
+        cu = np.asarray(checks_s) * 1e6 if checks_s else np.zeros(1)
+        return {
+            "t_reached": float(t[k_reached]),
+            "cycles": len(periods) + 1,
+            "late_cycles": late,
+            "period_ms_p50": float(np.median(p)),
+            "period_ms_p99": float(np.percentile(p, 99)),
+            "period_ms_max": float(p.max()),
+            "checks_us_p50": float(np.median(cu)),
+            "checks_us_max": float(cu.max()),
+            "lamp_on_s": lamp_cycles * PERIOD_S,
+            "gated_cycles": gated,
+            "send_gap_ms_max": sgap[1] * 1e3,
+            "send_gap_at_s": sgap[2],
+            "setup_ms": setup[0] * 1e3,
+        }
+
     mismatch = 0
     lamp_prev = False  # the command before the last change (read-back latency)
     lamp_changed_ts = -1.0  # controller time when the last change was sent
-    gc.collect()
     gc.disable()  # no collector pause inside the 2 ms loop
     try:
         lamp_off()
@@ -344,6 +382,7 @@ def _stream_worker(
         # this loop stops feeding it for 1/25 s: a hung process or a lost link cannot leave
         # the lamp on
         ctrl.setWatchdog(watchdog_hz)
+        sgap[0] = time.monotonic()
         last = None
         stamp, stamp_seen = -1.0, time.monotonic()
         recent_gap[0] = -1.0
@@ -448,6 +487,12 @@ def _stream_worker(
             ok = ctrl.servoJ(q[kq].tolist(), 0.0, 0.0, 0.002, lookahead, gain)
             if not ok:
                 return fault("servo-refused", "servoJ was refused")
+            sent = time.monotonic()
+            if k == 0:
+                setup[0] = sent - t_setup
+            if sent - sgap[0] > sgap[1]:
+                sgap[1], sgap[2] = sent - sgap[0], float(t[kq])
+            sgap[0] = sent
             if want != lamp_on:
                 lamp_prev, lamp_changed_ts = lamp_on, stamp
                 if io.setStandardDigitalOut(lamp_output, want) is False and want:
@@ -467,23 +512,12 @@ def _stream_worker(
             wait_until(cycle_end)
         lamp_off()
         ctrl.servoStop(10.0)
-        p = np.asarray(periods) * 1e3 if periods else np.zeros(1)
-        cu = np.asarray(checks_s) * 1e6 if checks_s else np.zeros(1)
-        send(
-            (
-                "done",
-                float(t[k_reached]),
-                len(t),
-                late,
-                float(np.median(p)),
-                float(np.percentile(p, 99)),
-                float(p.max()),
-                float(np.median(cu)),
-                float(cu.max()),
-                lamp_cycles * PERIOD_S,
-                gated,
-            )
-        )
+        res = stats() or {"t_reached": float(t[k_reached]), "cycles": 0, "late_cycles": 0}
+        res.setdefault("period_ms_p50", 0.0)
+        res.setdefault("period_ms_p99", 0.0)
+        res.setdefault("period_ms_max", 0.0)
+        res["cycles"] = len(t)
+        send(("done", res))
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
         what = str(e).splitlines()[0] if str(e) else type(e).__name__
         # a call on a link that just dropped raises from ur_rtde's reconnect ("open: Already
@@ -572,6 +606,19 @@ def _preflight(host: str, recv: Any, checks: StreamChecks) -> dict[str, Any]:
     }
 
 
+def warm_gate() -> float:
+    """Load (or compile) the lamp gate's kernel for the types a stream's gate has; returns
+    the seconds it took. The driver does it with the preflight, at normal priority: a
+    stream's first call would otherwise take 1 to 2 s (numba's cache load, measured on a
+    loaded 2-core VM) in the stream's set-up."""
+    t0 = time.monotonic()
+    z = np.zeros(6)
+    pts = np.zeros((1, 3))
+    nrm = np.array([[0.0, 0.0, 1.0]])
+    gate_allows(LampGate(z, z, z, z, np.eye(4), pts, nrm, 0.1, 0.005, 5.0, 0.1), z, 1.0)
+    return time.monotonic() - t0
+
+
 def _driver_main(
     host: str,
     lamp_output: int,
@@ -633,6 +680,8 @@ def _driver_main(
                 ok = io.setStandardDigitalOut(int(req[2]), bool(req[3]))
                 conn.send((rid, "ok" if ok is not False else "error", "output write refused"))
             elif op == "preflight":
+                with normal_priority():
+                    warm_gate()  # before any stream, off SCHED_FIFO
                 conn.send((rid, "ok", _preflight(host, recv, req[2])))
             elif op == "execute":
                 _stream_worker(
@@ -821,8 +870,9 @@ class UrRtdeArm:
         """The controller's standard digital output bits, read back over RTDE."""
         return int(self.state(timeout_s).digital_out)
 
-    def preflight(self, checks: StreamChecks, timeout_s: float = 15.0) -> Preflight:
-        """The controller's readings before any motion (sets uvd's TCP and payload)."""
+    def preflight(self, checks: StreamChecks, timeout_s: float = 40.0) -> Preflight:
+        """The controller's readings before any motion (sets uvd's TCP and payload); the
+        driver also loads the lamp gate's kernel first (seconds on a loaded machine)."""
         v = self._call(("preflight", checks), timeout_s)
         return Preflight(**v)
 
@@ -946,10 +996,10 @@ class UrRtdeArm:
                 continue
             self._stream = None
             if msg[0] == "fault":
-                raise StreamFault(msg[1], msg[2], msg[3])
+                raise StreamFault(msg[1], msg[2], msg[3], msg[4] if len(msg) > 4 else None)
             if msg[0] == "error":
                 raise StreamFault("error", st["t"], msg[1])
-            return StreamResult(*msg[1:])
+            return StreamResult(**msg[1])
 
     def request_stop(self) -> None:
         """Ask the running stream to stop at its next cycle (servoStop, lamp off); its

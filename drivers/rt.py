@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 
@@ -15,6 +17,26 @@ def realtime_priority(priority: int) -> bool:
         return True
     except (PermissionError, AttributeError, OSError):
         return False
+
+
+@contextmanager
+def normal_priority() -> Iterator[None]:
+    """The calling thread at SCHED_OTHER for a block of long CPU work (loading compiled
+    kernels), then back to the policy it had: a second of CPU at SCHED_FIFO would starve the
+    rest of the machine and trip the kernel's real-time throttling."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, AttributeError, OSError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        try:
+            os.sched_setscheduler(0, policy, param)
+        except (PermissionError, OSError):
+            pass
 
 
 def wait_until(deadline: float) -> None:

@@ -132,6 +132,15 @@ class State:
     output_gaps: list[tuple[float, float]] = field(
         default_factory=list
     )  # (sim time, ms) of RTDE output gaps > 20 ms
+    #: (sim time, ms) of every gap over 20 ms between a program's control inputs (what the
+    #: RTDE watchdog measures), while it runs: the client's silence as this controller saw it
+    input_gaps: list[tuple[float, float]] = field(default_factory=list)
+    #: (sim time, ms) of every controller cycle that started over 10 ms late (this process
+    #: did not run: its own stall, not the client's)
+    cycle_stalls: list[tuple[float, float]] = field(default_factory=list)
+    #: (sim time, code) of every regular (handshake) command the script took
+    command_log: list[tuple[float, int]] = field(default_factory=list)
+    input_seen: float = 0.0  # sim time of the last control input (input_int_register_0)
     dout_cmd: int = 0  # the outputs as commanded (dout is what they are: stuck ones differ)
     stuck: dict[int, int] = field(default_factory=dict)  # output -> level it is stuck at
     slider: float = 1.0  # the pendant's speed slider (target_speed_fraction)
@@ -470,6 +479,8 @@ class Sim:
                 return
             s.executing = True
             s.out_int[0] = 0  # busy until done
+            s.command_log.append((round(self.now(), 4), cmd))
+            del s.command_log[:-50]
         d = s.in_double
         if cmd == CMD_SERVOJ:
             new = np.array(d[0:6])
@@ -541,6 +552,8 @@ class Sim:
         with self.lock:
             s = self.s
             if stalled > 0.01:
+                s.cycle_stalls.append((self.now(), round(stalled * 1e3, 1)))
+                del s.cycle_stalls[:-50]
                 # this process did not run (a Python simulator under load; a controller does
                 # not stall): the client's commands may be waiting in the socket, so that time
                 # is not the client's silence and does not count toward the RTDE watchdog
@@ -550,7 +563,9 @@ class Sim:
                 and s.runtime_state == RUNTIME_PLAYING
                 and self.now() - s.last_input > 1.0 / s.watchdog_hz
             ):
-                self._program_stop("RTDE watchdog")  # rtde_set_watchdog(..., "stop")
+                # rtde_set_watchdog(..., "stop"); how long the client was silent, as read
+                silent = 1e3 * (self.now() - s.input_seen)
+                self._program_stop(f"RTDE watchdog (no control input for {silent:.0f} ms)")
             self._script()
             self._step(dt)
             s.out_int[2] = 1 if s.mode in ("movej", "movel") else 0
@@ -848,6 +863,13 @@ class Sim:
                         self._write_input(n, v)
                     if "input_int_register_0" in names:
                         self.s.last_input = arrived
+                        armed = self.s.watchdog_hz > 0 and self.s.runtime_state == RUNTIME_PLAYING
+                        if armed and arrived - self.s.input_seen > 0.02:
+                            self.s.input_gaps.append(
+                                (arrived, round((arrived - self.s.input_seen) * 1e3, 1))
+                            )
+                            del self.s.input_gaps[:-50]
+                        self.s.input_seen = arrived
                         if self.s.in_int[0] == CMD_SERVOJ:
                             self.s.arrival_log.append(arrived)
                             if len(self.s.arrival_log) > 300_000:
@@ -1139,6 +1161,9 @@ class Sim:
                     "servo_count": len(s.servo_log),
                     "servo_err_max": s.servo_err_max,
                     "output_gaps_ms": s.output_gaps[-50:],
+                    "input_gaps_ms": s.input_gaps[-50:],
+                    "cycle_stalls_ms": s.cycle_stalls[-50:],
+                    "command_log": s.command_log[-50:],
                 }
                 if not args:
                     st["servo_log"] = s.servo_log[-100000:]

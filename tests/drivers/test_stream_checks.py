@@ -83,6 +83,12 @@ def test_a_push_is_a_tracking_fault() -> None:
     assert e.kind == "tracking", e
     assert lamp_was_on(rec, fault_time(rec, "push"))
     assert lamp_low_after(rec, fault_time(rec, "push")) <= 0.010
+    # the fault carries the stream's own timing up to it (run.json shows the faulted
+    # stream's, not the last finished one's): cycles run, the longest command gap and where
+    st = e.stats
+    assert st is not None and st["cycles"] > 0.5 * 1.3 / 0.002
+    assert st["send_gap_ms_max"] >= 1.0 and 0.0 <= st["send_gap_at_s"] <= e.t_reached
+    assert st["setup_ms"] > 0.0 and st["lamp_on_s"] > 0.0
 
 
 @pytest.mark.timing
@@ -153,6 +159,13 @@ def test_the_gate_keeps_the_lamp_off_where_the_measured_pose_is_off_the_target()
         assert 0 < res.lamp_on_s < t[-1]
         rec = sim.record()
         arm.disconnect()
+    # the longest gap between two commands, as the driver sent them, is one the controller
+    # saw no longer while the stream ran (until its servoStop, command 16; each input gap
+    # over 20 ms within it, with a cycle of jitter)
+    assert 1.0 <= res.send_gap_ms_max and 0.0 <= res.send_gap_at_s <= t[-1]
+    t_stop = min(tc for tc, code in rec["command_log"] if code == 16)
+    during = [ms for tg, ms in rec["input_gaps_ms"] if tg < t_stop]
+    assert all(ms <= res.send_gap_ms_max + 4.0 for ms in during), (res, rec["input_gaps_ms"])
     for row in rec["q_trace"]:
         if row[7]:  # lamp high: the measured pose passes the rule (one cycle of latency)
             d = gate.lamp_pose(np.array(row[1:7]))

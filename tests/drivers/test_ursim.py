@@ -195,6 +195,45 @@ def test_a_client_that_stops_reading_does_not_hold_up_the_others(sim) -> None:
     assert arrived >= len(t) and served >= 0.85 * arrived, (arrived, served)
 
 
+@pytest.mark.timing  # the client's silences are measured on the simulator's clock
+def test_the_record_shows_the_clients_silences_and_what_the_watchdog_saw(sim) -> None:
+    """A silence of the control link while the watchdog is armed is in ``input_gaps_ms``;
+    one long enough stops the program, and the fault log says how long the client was
+    silent: a stalled driver and a stalled simulator (``cycle_stalls_ms``) can be told apart
+    in a dry run's simulator.json."""
+    import rtde_control
+    import rtde_receive
+
+    recv = rtde_receive.RTDEReceiveInterface(HOST)
+    ctrl = rtde_control.RTDEControlInterface(
+        HOST, -1.0, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT
+    )
+    try:
+        q = recv.getActualQ()
+        assert ctrl.setWatchdog(10.0)  # 100 ms
+        for _ in range(20):
+            ctrl.servoJ(q, 0.0, 0.0, 0.002, 0.1, 300)
+            time.sleep(0.002)
+        time.sleep(0.06)  # silent, within the watchdog's period
+        for _ in range(20):
+            ctrl.servoJ(q, 0.0, 0.0, 0.002, 0.1, 300)
+            time.sleep(0.002)
+        time.sleep(0.5)  # silent past it
+        st = sim.state(brief=True)
+    finally:
+        ctrl.disconnect()
+        recv.disconnect()
+    gaps = [ms for _, ms in st["input_gaps_ms"]]
+    assert any(55.0 <= ms < 100.0 for ms in gaps), gaps  # the short silence, as it arrived
+    stops = [what for _, what in st["fault_log"] if what.startswith("RTDE watchdog")]
+    assert len(stops) == 1, st["fault_log"]
+    silent_ms = float(stops[0].split("for ")[1].split(" ms")[0])
+    assert silent_ms >= 100.0  # the watchdog's period passed with no control input
+    assert not st["cycle_stalls_ms"] or all(ms < silent_ms for _, ms in st["cycle_stalls_ms"])
+    # the handshake commands the script took: watchdog (35) among them
+    assert 35 in [code for _, code in st["command_log"]]
+
+
 def test_reconnect_after_a_controller_restart() -> None:
     host = "127.0.0.8"
     arm = UrRtdeArm(host, lamp_output=LAMP)
