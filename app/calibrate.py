@@ -1038,6 +1038,12 @@ def bench_standoff(config: str | None = None, say: Say | None = None) -> dict[st
             run_dir = Path(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else None
             cfg = load_config(p)
             e = np.zeros(0)
+            outcome: dict[str, Any] = {}
+            if run_dir is not None and (run_dir / "run.json").is_file():
+                import json
+
+                meta = json.loads((run_dir / "run.json").read_text())
+                outcome = {"outcome": meta.get("outcome"), "reason": meta.get("reason")}
             if run_dir is not None and (run_dir / "simulator.json").is_file():
                 e = (lamp_standoffs(run_dir, cfg) - cfg.planning.standoff_m) * 1e3
             e = e[np.isfinite(e)]
@@ -1046,6 +1052,7 @@ def bench_standoff(config: str | None = None, say: Say | None = None) -> dict[st
             row: dict[str, Any] = {
                 "run": name,
                 "exit": r.returncode,
+                **outcome,
                 "mount_error_mm": round(mm, 3),
                 "mount_error_deg": round(deg, 4),
                 "lamp_on_samples": len(e),
