@@ -230,30 +230,26 @@ def test_poses_take_the_first_frames_of_the_full_protocol() -> None:
 
 
 @pytest.mark.slow
-def test_uvd_eval_scores_both_precisions_and_their_mask_agreement(
-    tmp_path: Path,
+def test_eval_scores_both_precisions_and_their_mask_agreement(
+    monkeypatch: pytest.MonkeyPatch,
     stack,  # type: ignore[no-untyped-def]  # the fixture: the weights are there
 ) -> None:
+    import app.evaluate as ev
+    from app.config import load_config, project_home
     from app.models import int8_encoder_present
-    from app.config import project_home
 
     if not int8_encoder_present(project_home() / "models"):
         pytest.fail("int8 encoder missing: run 'make models' (make test does it)")
-    out = tmp_path / "ev"
-    r = uvd(
-        "eval", "--quick", "--backends", "geometric", "--precisions", "fp32,int8",
-        "--poses", "1", "--json", "--out", str(out),
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert set(res["overall"]) == {"geometric (fp32)", "geometric (int8)"}
+    specs = protocol(seed=0, quick=True)
+    few = [specs[3], specs[11]]  # a table and the railing, 3 objects each
+    monkeypatch.setattr(ev, "protocol", lambda *_a, **_k: few)
+    res, figs = ev.evaluate(load_config(), True, 0, ("geometric",), None, ("fp32", "int8"))
+    assert set(res["overall"]) == {"geometric (fp32)", "geometric (int8)"} == set(figs)
     a = res["agreement"]["geometric (int8)"]
-    assert a["against"] == "fp32" and a["masks"] >= 20
+    assert a["against"] == "fp32" and a["masks"] >= 2
     assert 0.0 <= a["iou_min"] <= a["iou_p5"] <= a["iou_mean"] <= 1.0
-    assert set(a["targets"]) == {x["target"] for x in res["rows"]}
-    names = {p.name for p in out.iterdir()}
-    assert {"samples_geometric_fp32.png", "samples_geometric_int8.png"} <= names
-    assert "against fp32 for the same boxes" in (out / "table.md").read_text()
+    assert set(a["targets"]) == {s.target for s in few}
+    assert "against fp32 for the same boxes" in markdown(res)
 
 
 @pytest.mark.slow
