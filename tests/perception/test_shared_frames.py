@@ -66,9 +66,17 @@ def test_camera_pose_puts_clouds_in_base_frame(frames, stack) -> None:
     from app.perceive import perceive
     from uvd.frame import RgbdFrame
 
+    from perception.config import GeometricDetectorConfig
+    from perception.geometric import analyse
+
     f = frames["table_scene_mug_stereo_textured"]
+    # a pose that puts the table level: base z along the table's normal (the geometric
+    # detector's surface kinds read the base frame), the camera 1 m above the base's origin
+    n = analyse(f, GeometricDetectorConfig()).plane[:3]  # toward the camera
+    e1 = np.cross([0.0, 1.0, 0.0], n)
+    e1 /= np.linalg.norm(e1)
     T = np.eye(4)
-    T[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]  # looking straight down from 1 m
+    T[:3, :3] = np.stack([e1, np.cross(n, e1), n])  # rows: base axes in the camera frame
     T[:3, 3] = [0.5, 0.0, 1.0]
     g = RgbdFrame(f.color, f.depth_m, f.intrinsics, T_base_camera=T)
     r = perceive(g, "table", stack, load_config())
