@@ -740,6 +740,7 @@ class Machine:
             "period_ms_max": st.get("period_ms_max"),
             "send_gap_ms_max": round(float(st.get("send_gap_ms_max") or 0.0), 2),
             "send_gap_at_s": round(float(st.get("send_gap_at_s") or 0.0), 3),
+            "setup_ms": round(float(st.get("setup_ms") or 0.0), 1),
             "checks_us_p50": round(float(st.get("checks_us_p50") or 0.0), 1),
             "checks_us_max": round(float(st.get("checks_us_max") or 0.0), 1),
             "lamp_on_s": round(float(st.get("lamp_on_s") or 0.0), 3),

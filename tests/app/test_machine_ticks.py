@@ -109,9 +109,12 @@ def test_a_finished_stream_reports_its_longest_command_gap() -> None:
     cfg = UvdConfig()
     arm = ScriptedArm(cfg)
     arm.stream_script = [
-        StreamResult(1.0, 500, 0, 2.0, 2.1, 4.0, send_gap_ms_max=4.2, send_gap_at_s=0.5)
+        StreamResult(
+            1.0, 500, 0, 2.0, 2.1, 4.0, send_gap_ms_max=4.2, send_gap_at_s=0.5, setup_ms=120.0
+        )
     ]
     m = machine(cfg, arm)
     run_until(m, lambda m: m.state == State.CAPTURE, 180.0)
     st = m.work.stream
     assert st is not None and st["send_gap_ms_max"] == 4.2 and st["send_gap_at_s"] == 0.5
+    assert st["setup_ms"] == 120.0
