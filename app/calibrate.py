@@ -124,7 +124,9 @@ class View:
 
 @dataclass
 class Session:
-    """The arm (and in a dry run the simulator) and the camera, for the calibration moves."""
+    """The arm (and in a dry run the simulator) and the camera, for the calibration moves.
+    ``arm_model``: the run's model of the arm (``app.preflight.arm_model``: planning's DH
+    with ``robot.kinematics``), whose FK of the measured joints is the flange pose."""
 
     cfg: UvdConfig
     dry: bool
@@ -230,9 +232,9 @@ def session(cfg: UvdConfig, dry: bool, log_dir: Path, say: Say) -> Iterator[Sess
     from app.lifecycle import PARENT_ENV
     from app.preflight import preflight_problems, stream_checks
     from drivers.arm import UrRtdeArm
-    from planning.planner import build_arm
+    from app.preflight import arm_model
 
-    s = Session(cfg, dry, log_dir, build_arm(cfg.planning))
+    s = Session(cfg, dry, log_dir, arm_model(cfg))
     try:
         if dry:
             from drivers.sim_camera import SimulatedCamera, d435_intrinsics
@@ -702,9 +704,9 @@ def hand_eye(
     od = OutputDir(Path(out))
     t0 = time.monotonic()
     try:
-        from planning.planner import build_arm
+        from app.preflight import arm_model
 
-        plan = plan_viewpoints(cfg, build_arm(cfg.planning), n, np.asarray(cfg.planning.home_q))
+        plan = plan_viewpoints(cfg, arm_model(cfg), n, np.asarray(cfg.planning.home_q))
         where = (
             "in front of the fixed camera"
             if cfg.camera.mount == "fixed"
@@ -811,9 +813,9 @@ def check(config_path: str | None, dry: bool, quiet: bool = False) -> int:
         _check_real(cfg, src)
     c = cfg.calibration
     t0 = time.monotonic()
-    from planning.planner import build_arm
+    from app.preflight import arm_model
 
-    arm = build_arm(cfg.planning)
+    arm = arm_model(cfg)
     # viewpoints other than the calibration's first ones, still spread by the sequence
     plan = plan_viewpoints(cfg, arm, c.check_views, np.asarray(cfg.planning.home_q), offset=60)
     with tempfile.TemporaryDirectory(prefix="uvd-calibrate-check-") as tmp:
@@ -887,12 +889,10 @@ def bench(
                 )
             }
         )
-        from planning.planner import build_arm
+        from app.preflight import arm_model
 
         t0 = time.monotonic()
-        plan = plan_viewpoints(
-            cfg, build_arm(cfg.planning), max(counts), np.asarray(cfg.planning.home_q)
-        )
+        plan = plan_viewpoints(cfg, arm_model(cfg), max(counts), np.asarray(cfg.planning.home_q))
         try:
             with tempfile.TemporaryDirectory(prefix="uvd-bench-calibration-") as tmp:
                 with session(cfg, True, Path(tmp), lambda _m: None) as s:
