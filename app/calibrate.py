@@ -498,11 +498,14 @@ def overlay_yaml(cfg: UvdConfig, sol: Solution, dry: bool, date: str) -> str:
     head = (
         f"# uvd calibrate hand-eye ({'dry run' if dry else 'real'}), {date}\n"
         "# a config overlay: the wrist camera's mount (flange <- colour optical frame),\n"
-        "# 4 rows of 4, row-major. Use it with --config, or copy planning.T_flange_camera\n"
-        "# into your site's config.\n"
+        "# 16 numbers, row-major (4 to a line). Use it with --config, or copy\n"
+        "# planning.T_flange_camera into your site's config.\n"
     )
-    mat = "planning:\n  T_flange_camera:\n" + "".join(
-        "    - [" + ", ".join(repr(v) for v in r) + "]\n" for r in rows
+    pad = "\n" + " " * len("  T_flange_camera: [")
+    mat = (
+        "planning:\n  T_flange_camera: ["
+        + ("," + pad).join(", ".join(repr(v) for v in r) for r in rows)
+        + "]\n"
     )
     return head + mat + yaml.safe_dump({"calibration_result": rec}, sort_keys=False)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -122,6 +122,17 @@ class PlanningConfig(Frozen):
     lamp_on_angle_deg: float = Field(5.0, gt=0.0, le=45.0)
     obstacles: tuple[BoxObstacle, ...] = ()
     seed: int = 0
+
+    @field_validator("T_flange_lamp", "T_flange_camera", mode="before")
+    @classmethod
+    def _rows(cls, v: Any) -> Any:
+        """4 rows of 4, or the same 16 numbers flat, row-major (as calibration tools write)."""
+        if not isinstance(v, (list, tuple)):
+            return v
+        if len(v) == 16 and not any(isinstance(x, (list, tuple)) for x in v):
+            return tuple(tuple(v[4 * i : 4 * i + 4]) for i in range(4))
+        # the config loader validates parsed JSON in strict mode: rows as tuples, as it would
+        return tuple(tuple(r) if isinstance(r, list) else r for r in v)
 
     @field_validator("T_flange_lamp", "T_flange_camera")
     @classmethod

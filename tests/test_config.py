@@ -34,6 +34,24 @@ def test_overlay_changes_only_given_keys(tmp_path: Path) -> None:
     assert cfg.perception.masks.inverse_erode_px == 20
 
 
+def test_a_mount_as_16_numbers_row_major_or_4_rows(tmp_path: Path) -> None:
+    flat = (
+        "planning:\n  T_flange_camera: [0, -1, 0, 0.01, 1, 0, 0, -0.08,"
+        " 0, 0, 1, 0.03, 0, 0, 0, 1]\n"
+    )
+    cfg = load_config(write(tmp_path, flat))
+    assert cfg.planning.T_flange_camera[1] == (1.0, 0.0, 0.0, -0.08)
+    rows = (
+        "planning:\n  T_flange_camera: [[0, -1, 0, 0.01], [1, 0, 0, -0.08],"
+        " [0, 0, 1, 0.03], [0, 0, 0, 1]]\n"
+    )
+    assert (
+        load_config(write(tmp_path, rows)).planning.T_flange_camera == cfg.planning.T_flange_camera
+    )
+    with pytest.raises(ConfigError, match="T_flange_camera"):
+        load_config(write(tmp_path, "planning:\n  T_flange_camera: [1, 0, 0, 0, 0, 1, 0, 0]\n"))
+
+
 def test_config_is_frozen() -> None:
     import pydantic
 
