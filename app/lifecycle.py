@@ -63,6 +63,7 @@ class StopSignals:
         self._count += 1
         if self.reason is None:
             self.reason = f"stopped by {signal.Signals(signum).name}"
+            _exit_after(STOP_DEADLINE_S, self.reason)
         if self.on_stop is not None:
             self.on_stop(self.reason)  # the state machine aborts at its next tick
         elif self._count > 1:
@@ -72,6 +73,28 @@ class StopSignals:
         """At a start-up step boundary: raise :class:`RunStopped` if a stop was asked for."""
         if self.reason is not None and self.on_stop is None:
             raise RunStopped(self.reason)
+
+
+#: A stop request ends the process within this many seconds, whatever blocks the orderly way
+#: out (a safety net: the orderly way takes well under 10 s; the controller's RTDE watchdog
+#: stops the program, and with it the lamp, once uvd stops feeding it; children die with uvd)
+STOP_DEADLINE_S = 30.0
+
+
+def _exit_after(seconds: float, reason: str) -> None:
+    """Start a daemon timer that ends the process (exit 4) if it is still running then."""
+    import threading
+
+    def force() -> None:
+        sys.stderr.write(
+            f"uvd: {reason}, and the orderly stop did not end within {seconds:.0f} s: exiting\n"
+        )
+        sys.stderr.flush()
+        os._exit(RunStopped.exit_code)
+
+    t = threading.Timer(seconds, force)
+    t.daemon = True
+    t.start()
 
 
 _EARLY: StopSignals | None = None
