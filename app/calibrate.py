@@ -404,6 +404,27 @@ class Solution:
     corner_spread_mm: float  # max over corners
 
 
+def _solver_inputs(
+    cfg: UvdConfig, views: Sequence[View]
+) -> tuple[list[int], list[str], list[Any], list[Any], Any]:
+    """The usable views (and those left out), their flange and board poses and the rotation
+    spread; ConfigError
+    when their rotations span too little for the solvers."""
+    used, left = usable(cfg, views)
+    c = cfg.calibration
+    F = [views[i].T_base_flange for i in used]
+    C = [views[i].detection.T_camera_board for i in used]
+    Cs = [x for x in C if x is not None]
+    spread = rotation_spread_deg(F)
+    if spread[1] < c.min_rotation_spread_deg:
+        raise ConfigError(
+            f"the {len(used)} usable views' rotations span {spread[1]:.1f} deg about their "
+            f"second axis; the solvers need at least {c.min_rotation_spread_deg:g} "
+            "(calibration.min_rotation_spread_deg): widen calibration.tilt_deg or roll_deg"
+        )
+    return used, left, F, Cs, spread
+
+
 def usable(cfg: UvdConfig, views: Sequence[View]) -> tuple[list[int], list[str]]:
     """The views the solvers can use, and each other one with why. ConfigError when the
     board matches none of them (a wrong dictionary named if another one shows), or when
@@ -438,18 +459,7 @@ def usable(cfg: UvdConfig, views: Sequence[View]) -> tuple[list[int], list[str]]
 
 
 def solve(cfg: UvdConfig, views: Sequence[View]) -> Solution:
-    used, left = usable(cfg, views)
-    c = cfg.calibration
-    F = [views[i].T_base_flange for i in used]
-    C = [views[i].detection.T_camera_board for i in used]
-    Cs = [x for x in C if x is not None]
-    spread = rotation_spread_deg(F)
-    if spread[1] < c.min_rotation_spread_deg:
-        raise ConfigError(
-            f"the {len(used)} usable views' rotations span {spread[1]:.1f} deg about their "
-            f"second axis; the solvers need at least {c.min_rotation_spread_deg:g} "
-            "(calibration.min_rotation_spread_deg): widen calibration.tilt_deg or roll_deg"
-        )
+    used, left, F, Cs, spread = _solver_inputs(cfg, views)
     res = solve_hand_eye(F, Cs)
     X = res.best.T_flange_camera
     corners = board_spec(cfg).corners_m()
@@ -587,18 +597,7 @@ def _finish_fixed(cfg: UvdConfig, got: Sequence[View], od: Any, dry: bool, date:
 
     from planning.handeye import solve_fixed_camera
 
-    used, left = usable(cfg, got)
-    c = cfg.calibration
-    F = [got[i].T_base_flange for i in used]
-    C = [got[i].detection.T_camera_board for i in used]
-    Cs = [x for x in C if x is not None]
-    spread = rotation_spread_deg(F)
-    if spread[1] < c.min_rotation_spread_deg:
-        raise ConfigError(
-            f"the {len(used)} usable views' rotations span {spread[1]:.1f} deg about their "
-            f"second axis; the solvers need at least {c.min_rotation_spread_deg:g} "
-            "(calibration.min_rotation_spread_deg): widen calibration.tilt_deg or roll_deg"
-        )
+    used, left, F, Cs, spread = _solver_inputs(cfg, got)
     results = solve_fixed_camera(F, Cs)
     lever = 0.5e3 * np.pi / 180.0
     best = min(results, key=lambda r: r.translation_mm + lever * r.rotation_deg)
