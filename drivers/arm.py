@@ -22,9 +22,9 @@ commands (see :class:`StreamChecks`):
   ``tracking``;
 - speed scaling: the controller's slider times its runtime scaling below 0.999: FAULT
   ``speed-scaling`` (the trajectory's timing, and with it the dose, would not hold);
-- lamp read-back: the digital output bit must equal the command (one cycle of latency is
-  allowed); two cycles more of mismatch (one, for an output high while commanded low):
-  FAULT ``lamp-mismatch``;
+- lamp read-back: the digital output bit must equal the command (or the one before it for
+  ``LAMP_SETTLE_S`` of controller time after a change: the write's latency); past that, two
+  packages of mismatch (one, for an output high while commanded low): FAULT ``lamp-mismatch``;
 - before the first command: every joint within ``start_tol_rad`` (5 mrad) of the first
   sample, or FAULT ``start-pose`` with nothing moved.
 
@@ -83,8 +83,15 @@ WATCHDOG_HZ = 25.0
 START_TOL_RAD = 0.005
 #: Speed scaling (slider x runtime) below this stops a stream.
 MIN_SPEED_SCALING = 0.999
-#: Cycles of lamp read-back mismatch (after the one of latency) that stop a stream.
+#: Cycles of lamp read-back mismatch (after the settle allowance) that stop a stream.
 LAMP_MISMATCH_CYCLES = 2
+#: Controller time (s) after a lamp write during which the read-back may still show the
+#: previous level. Nominally 2 to 3 cycles (the write reaches the controller's next cycle,
+#: the output shows in the package after it, and the stamp uvd keeps for the write is up to a
+#: cycle old); 2.5 cycles was tight: CI's loaded machine once read the old level 3 cycles
+#: after a lamp-off and stopped a sound run. 10 cycles still catch a stuck output 20 ms after
+#: the change, a dose error below 0.1% of a 20 s stroke.
+LAMP_SETTLE_S = 0.02
 #: Bound of a state request between motions (s): a tick never waits longer for it.
 STATE_TIMEOUT_S = 0.05
 
@@ -460,12 +467,12 @@ def _stream_worker(
                     f"{chk.track_window_s:.2f} s of lag)",
                 )
             # lamp read-back, on each fresh state package: the bit must be the command, or
-            # the one before it while the change is within one cycle of latency (controller
+            # the one before it while the change is within LAMP_SETTLE_S of latency (controller
             # time, so a paused controller is not a mismatch); two packages in a row wrong:
             # fault
             if fresh:
                 bit = bool(recv.getActualDigitalOutputBits() & lamp_bit)
-                settling = ts <= lamp_changed_ts + 2.5 * PERIOD_S
+                settling = ts <= lamp_changed_ts + LAMP_SETTLE_S
                 if bit != lamp_on and not (settling and bit == lamp_prev):
                     mismatch += 1
                     # the lamp on while uvd commands it off is the dangerous direction: past
