@@ -40,6 +40,13 @@ LP_WIDTH = 160
 ROW_STRIDE = 2
 #: the spill bound's matrix: the dose map's cut-off (planning.dose.CUTOFF_M) and more groups
 SPILL_CUTOFF_M, SPILL_WIDTH = 0.3, 1024
+#: ... and every sample in this lowest share of the dose at the reference timing (corners and
+#: edges, where the dose falls off within the stride: skipped, they were left short and the
+#: correction loop needed three passes on the 150-point scale grid; with them, one). Also
+#: tried: solving again with the rows the first solution left short (constraint generation,
+#: no warm start through scipy): the same tour, 1.25x the plan's CPU time on the benchmark
+#: table, where nothing was short
+EDGE_SHARE = 0.1
 #: with a spill bound, what a target sample's dose is worth: this many times its share of
 #: the reference timing's lamp time (a sample dearer than that is left under D, reported)
 SLACK_PRICE = 20.0
@@ -135,6 +142,12 @@ def lp_time_scales(
     # every other sample: neighbours 1 cm apart get nearly the same dose, and the half
     # halves the solve (what it misses, the planner's dose map and corrections catch)
     rows = np.flatnonzero(ok)[::ROW_STRIDE]
+    if EDGE_SHARE > 0 and len(rows):
+        # and every sample among the least dosed at the reference timing: corners and edges,
+        # where the dose falls off within the stride and a skipped sample would be left short
+        ref = a @ np.ones(n_groups)
+        low = np.flatnonzero(ok & (ref <= np.quantile(ref[ok], EDGE_SHARE)))
+        rows = np.union1d(rows, low)
     a_full = a
     a = a[rows]
     t_group = np.bincount(group, (1.0 - frac_b) * dt, minlength=n_groups) + np.bincount(
