@@ -21,6 +21,13 @@ class CaptureConfig(Frozen):
     look_from_m: Vec3 = (0.35, 0.0, 0.75)
     look_at_m: Vec3 = (0.8, 0.0, 0.0)
     max_attempts: int = Field(3, ge=1, le=10, description="captures tried while no target is found")
+    # multi-view (issue 21): further wrist-camera views chosen over the first view's target,
+    # fused into one voxel map before selection; off: one frame, as before
+    multi_view: bool = False
+    max_views: int = Field(4, ge=1, le=12, description="views per capture with multi_view on")
+    min_gain_m2: float = Field(
+        0.01, ge=0.0, le=10.0, description="no further view when less unseen area is left, m^2"
+    )
 
 
 class RunConfig(Frozen):
@@ -29,6 +36,9 @@ class RunConfig(Frozen):
     prompt: str = Field("white table", min_length=1)
     runs_dir: str = Field("runs", min_length=1)
     tick_hz: float = Field(20.0, ge=5.0, le=200.0)
+    planner_process: bool = Field(
+        True, description="plan in a child process (false: a thread of the run's own process)"
+    )
     heartbeat_timeout_s: float = Field(0.5, gt=0.05, le=5.0)
     max_replans: int = Field(1, ge=0, le=5)
     min_cleaning_points: int = Field(1, ge=1, le=100000)
@@ -76,6 +86,9 @@ class SimSceneConfig(Frozen):
     table_center_m: tuple[float, float] = (0.8, 0.0)
     table_top_z_m: float = 0.0
     objects: bool = True
+    # 'table': the table above; 'wide table' (1.2 x 0.6 m, objects to both ends) and 'bed
+    # side rail' (2 m): fixed scenes larger than one frame (drivers/sim_scenes.py, issue 21)
+    kind: Literal["table", "wide table", "bed side rail"] = "table"
 
     @field_validator("table_size_m")
     @classmethod

@@ -173,6 +173,7 @@ run:                            # uvd run
   prompt: white table           # the target surface
   runs_dir: runs                # run folders and jobs.sqlite go here
   tick_hz: 20.0                 # state-machine ticks per second (guards re-checked every tick)
+  planner_process: true         # plan in a child process, so a tick never waits on the planner
   heartbeat_timeout_s: 0.5      # the driver must report this often, or the run faults
   max_replans: 1                # re-plans around unreachable points
   min_cleaning_points: 1        # fewer than this = no target found: capture again
@@ -182,6 +183,9 @@ run:                            # uvd run
     look_from_m: [0.35, 0.0, 0.75]  # wrist camera position for the capture (base frame)
     look_at_m: [0.8, 0.0, 0.0]      # ...looking at this point
     max_attempts: 3               # captures tried while no target is found
+    multi_view: false             # true: more views over the target, fused (docs/multiview.md)
+    max_views: 4                  # ...at most this many views (uvd run --views N overrides)
+    min_gain_m2: 0.01             # ...no further view when less unseen reachable area is left
 
 report:                         # coverage.json and report.html's coverage table
   free_margin_m: 0.01           # free surface = the target's top minus the objects' footprint
@@ -208,6 +212,7 @@ sim:                            # dry runs: controller simulator + simulated cam
     table_center_m: [0.8, 0.0]
     table_top_z_m: 0.0
     objects: true               # ear thermometer, mobile phone, eyeglasses
+    kind: table                   # or 'wide table', 'bed side rail' (fixed scenes, docs/multiview.md)
   camera_noise: true
   seed: 0
   stale_state_s: 0.2            # the Python simulator pauses where a controller never does: dry runs

@@ -430,3 +430,77 @@ def place_objects(
         placed.append((at, r_eff))
         out.append(dataclasses.replace(place(o, tuple(at), yaw), label=OBJECT0 + i))
     return out
+
+
+# ----------------------------------------------------------------------------- wide scenes
+# Targets larger than one frame (issue 21: multi-view). A D435-like wrist camera sees about
+# 0.8 x 0.45 m at 0.6 m; these need more than one view. Fixed layouts (no random placement):
+# the coverage benchmark compares view counts on the same scene.
+
+#: the wide table's top: 0.6 deep (x) x 1.2 wide (y), near edge 0.5 m in front of the arm
+WIDE_TABLE_CENTER, WIDE_TABLE_SIZE = (0.8, 0.0), (0.6, 1.2)
+
+
+def wide_table_scene(top_z: float = 0.0) -> list[SceneObject]:
+    """A 1.2 x 0.6 m white over-bed table, its top at ``top_z``, with objects spread to both
+    ends (a phone and a book beyond what one frame from the middle shows, a thermometer and
+    glasses in the middle); as :func:`drivers.sim_camera.hospital_table_scene`, nothing else
+    (the room behind). Labels: the top TARGET, the objects 2, 3, ... in order."""
+    (cx, cy), (sx, sy) = WIDE_TABLE_CENTER, WIDE_TABLE_SIZE
+    top = scene_object(
+        "wide white table", [box((sx, sy, 0.03), (cx, cy, top_z - 0.015))], (236, 236, 230), TARGET
+    )
+    layout = (
+        ("mobile phone", (cx + 0.05, cy + 0.47), 0.3),
+        ("thin orange book", (cx - 0.05, cy - 0.44), -0.2),
+        ("ear thermometer", (cx - 0.12, cy + 0.12), 0.4),
+        ("eyeglasses", (cx + 0.1, cy - 0.1), 0.9),
+    )
+    objs = [
+        dataclasses.replace(place(OBJECTS[n](), (x, y, top_z), yaw), label=2 + i)
+        for i, (n, (x, y), yaw) in enumerate(layout)
+    ]
+    return [top, *objs]
+
+
+#: the bed's side rail: along y, 2 m long, its top bar's top 50 mm above the base's plane
+RAIL_X, RAIL_TOP_Z, RAIL_LENGTH = 0.62, 0.05, 2.0
+
+
+def bed_side_rail_scene() -> list[SceneObject]:
+    """A hospital bed's side rail, 2 m long along y in front of the arm (x = 0.62 m): a
+    30 x 40 mm top bar and a lower bar on posts (the target), the mattress and bed frame
+    behind it and the floor (context), a green oxygen tube draped over the bar near one end
+    and a drainage tube near the other (objects, labels 2 and 3)."""
+    x0, zt, L = RAIL_X, RAIL_TOP_Z, RAIL_LENGTH
+    bars = [
+        box((0.03, L, 0.04), (x0, 0.0, zt - 0.02)),
+        box((0.03, L, 0.03), (x0, 0.0, zt - 0.2)),
+    ]
+    posts = [box((0.03, 0.03, 0.25), (x0, y, zt - 0.14)) for y in (-0.9, -0.3, 0.3, 0.9)]
+    rail = scene_object("bed side rail", bars + posts, (225, 228, 232), TARGET)
+    mattress = scene_object(
+        "mattress",
+        [box((0.9, L + 0.1, 0.18), (x0 + 0.47, 0.0, zt - 0.3))],
+        (150, 185, 215),
+        CONTEXT,
+    )
+    frame = scene_object(
+        "bed frame",
+        [box((0.95, L + 0.15, 0.1), (x0 + 0.47, 0.0, zt - 0.44))],
+        (110, 110, 115),
+        CONTEXT,
+    )
+    tubes = [
+        dataclasses.replace(place(OBJECTS[n](), (x0, y, zt), 0.0), label=2 + i)
+        for i, (n, y) in enumerate((("green oxygen tube", 0.7), ("orange drainage tube", -0.65)))
+    ]
+    return [rail, *tubes, mattress, frame, _floor(zt - 0.6)]
+
+
+#: the simulated scenes a config can name (``sim.scene.kind``); 'table' is
+#: :func:`drivers.sim_camera.hospital_table_scene` with ``sim.scene``'s size and place
+SCENES: dict[str, Callable[[], list[SceneObject]]] = {
+    "wide table": wide_table_scene,
+    "bed side rail": bed_side_rail_scene,
+}
