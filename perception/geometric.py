@@ -248,9 +248,56 @@ def _support(
     with np.errstate(invalid="ignore"):
         above = valid & (height > cfg.min_object_height_m) & (height < cfg.max_object_height_m)
     above &= hull
+    above |= clear_objects(above, valid, hull, cfg.min_object_area_px)
     if cfg.color_outliers:
         above |= color_outliers(frame.color, surface, hull, cfg)
     return height, surface, _components(above, height, cfg)
+
+
+#: side of the window (px) over which depth's scatter above the surface is counted
+CLEAR_WINDOW_PX = 11
+#: share of a window's pixels above the surface that marks a clear object (the plane's own
+#: noise is under 1%: 10 mm is 6 sigma of the D435's error at 1 m)
+CLEAR_MIN_ABOVE = 0.12
+#: a clear object's blob survives an opening of this diameter (px); seams do not
+CLEAR_OPEN_PX = 9
+#: share of a window's pixels without depth (inside the surface's hull) that marks one
+CLEAR_MIN_HOLES = 0.5
+
+
+def clear_objects(
+    above: NDArray[np.bool_],
+    valid: NDArray[np.bool_],
+    hull: NDArray[np.bool_],
+    min_area_px: int,
+) -> NDArray[np.bool_]:
+    """Transparent objects on a surface, from what a stereo camera gives on them: most of
+    their pixels see through to the surface (its depth, its colour under a faint tint) or
+    have no depth at all, and the rest scatter above the surface where the object's own
+    texture (edges, highlights, a label) is matched. So no pixel run is solid enough for
+    the object test, but the *density* of pixels above the surface, or of depth holes,
+    over a window of ``CLEAR_WINDOW_PX`` is far above the plane's: a window with at least
+    ``CLEAR_MIN_ABOVE`` of its pixels above, or ``CLEAR_MIN_HOLES`` without depth, inside
+    the hull, is an object's."""
+    k = (CLEAR_WINDOW_PX, CLEAR_WINDOW_PX)
+    dens = cv2.blur(above.astype(np.float32), k)
+    holes = cv2.blur((~valid & hull).astype(np.float32), k)
+    out: NDArray[np.bool_] = hull & ((dens >= CLEAR_MIN_ABOVE) | (holes >= CLEAR_MIN_HOLES))
+    # the window's reach around a solid object (or a solid hole) is not a clear object: the
+    # density cue must not grow what the plain test finds
+    # (solid: a run of at least ``min_area_px`` that survives a 3 x 3 opening)
+    kk = np.ones(k, np.uint8)
+    for solid in (above, ~valid & hull):
+        opened = cv2.morphologyEx(solid.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+        big = np.zeros(n, bool)
+        big[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area_px
+        core = big[lab].astype(np.uint8)
+        out &= ~(cv2.dilate(core, kk).astype(bool) & ~core.astype(bool))
+    # a clear object is a blob: lines of scatter (a seam, a surface's far edge where the
+    # noise grows) are narrower than the window
+    ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (CLEAR_OPEN_PX, CLEAR_OPEN_PX))
+    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, ell).astype(bool)
 
 
 def _components(

@@ -62,3 +62,42 @@ def test_camera_pose_rejects_walls() -> None:
 
     with pytest.raises(PerceptionError, match="horizontal"):
         GeometricDetector(GeometricDetectorConfig()).scene(g)
+
+
+def _clear_scene(seen_on_object: float, seed: int = 0) -> RgbdFrame:
+    """The table of :func:`scene` with a clear bottle lying on it: over its footprint only
+    ``seen_on_object`` of the pixels, at random, get the bottle's depth (4 cm up), the others
+    see through to the table (the simulated camera's model of a stereo camera on glass);
+    and a seam one pixel wide, 2 cm up, across the table."""
+    f = scene()
+    rng = np.random.default_rng(seed)
+    depth = f.depth_m.copy()
+    foot = np.zeros(depth.shape, bool)
+    foot[60:100, 180:280] = True
+    hit = foot & (rng.random(depth.shape) < seen_on_object)
+    depth[hit] *= 0.96
+    depth[200, 20:300] *= 0.98
+    depth += rng.normal(0.0, 0.0015, depth.shape).astype(np.float32)
+    return RgbdFrame(f.color, depth, f.intrinsics)
+
+
+@pytest.mark.parametrize("share", [0.3, 0.5])
+def test_a_clear_object_is_found_by_the_scatter_of_its_depth(share: float) -> None:
+    det = GeometricDetector(GeometricDetectorConfig(min_object_area_px=50))
+    f = _clear_scene(share)
+    objs = det.scene(f).objects
+    foot = np.zeros(f.depth_m.shape, bool)
+    foot[60:100, 180:280] = True
+    clear = [o for o in objs if (o.mask & foot).sum() > 0.5 * o.area_px]
+    assert len(clear) == 1
+    assert (clear[0].mask & foot).sum() >= 0.9 * foot.sum()  # the whole footprint
+    assert (clear[0].mask & ~foot).sum() <= 0.25 * foot.sum()  # a few pixels around it
+    # the seam is a line, no blob: no object there
+    assert not any(o.mask[200, 40:280].any() for o in objs)
+    assert len(det.detect(f, "objects", 0.3, role="nontarget")) == len(objs)
+
+
+def test_a_bare_noisy_table_has_no_clear_object() -> None:
+    f = _clear_scene(0.0)
+    g = GeometricDetector(GeometricDetectorConfig(min_object_area_px=50)).scene(f)
+    assert len(g.objects) == 2  # the box and the pencil only
