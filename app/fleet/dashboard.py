@@ -42,6 +42,91 @@ FINAL = {"DONE", "FAULT", "ABORTED"}
 ACTIVE = {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "SELECT", "PLAN", "EXECUTE", "VERIFY"}
 LOG_LEN = 200
 QUERY_TIMEOUT_S = 5.0
+# The event stream sends at most one event per FLUSH_S: each event carries every update
+# since the last (nothing coalesced or dropped), so 200 robots at 20 Hz cost 50 events a
+# second, not 4,000 (one write, one loop wake-up each); an update waits at most FLUSH_S.
+FLUSH_S = 0.02
+
+
+STATES = frozenset(
+    ("IDLE", "CONNECT", "HOME", "CAPTURE", "PERCEIVE", "SELECT", "PLAN", "EXECUTE", "VERIFY")
+    + ("DONE", "FAULT", "ABORTED")
+)
+STATUS_KEYS = frozenset(
+    ("schema", "site", "robot", "state", "run_id", "mode", "progress", "points_done")
+    + ("points_total", "lamp", "q", "tcp_pose", "faults", "time", "version", "seq")
+)
+
+
+def _number(x: Any) -> bool:
+    return type(x) is float or type(x) is int  # not bool (JSON true is not a number)
+
+
+def _count(x: Any) -> bool:
+    return type(x) is int and x >= 0
+
+
+def _six(x: Any) -> bool:
+    return x is None or (type(x) is list and len(x) == 6 and all(map(_number, x)))
+
+
+def status_fast_ok(m: Any) -> bool:
+    """True only for a valid ``uvd.status/1`` message of the usual shape (the schema's
+    ``$defs/status``, checked by hand: about a third of the compiled validator's time, which
+    was a quarter of the dashboard's per-sample work at 4,000 samples a second). False means
+    "not shown valid here": the compiled validator then decides and names the problem, so
+    this check may be stricter than the schema (an integer written 3.0, a NaN progress),
+    never looser (tests/fleet/test_dashboard_fast.py holds it to jsonschema)."""
+    if type(m) is not dict or m.keys() != STATUS_KEYS:
+        return False
+    p = m["progress"]
+    if not (
+        m["schema"] == "uvd.status/1"
+        and type(m["site"]) is str
+        and type(m["robot"]) is str
+        and type(m["run_id"]) is str
+        and type(m["version"]) is str
+        and type(m["state"]) is str
+        and m["state"] in STATES
+        and (m["mode"] == "dry" or m["mode"] == "real")
+        and _number(p)
+        and 0 <= p <= 1
+        and _count(m["points_done"])
+        and _count(m["points_total"])
+        and _count(m["seq"])
+        and type(m["lamp"]) is bool
+        and _number(m["time"])
+        and _six(m["q"])
+        and _six(m["tcp_pose"])
+        and type(m["faults"]) is list
+    ):
+        return False
+    for f in m["faults"]:
+        if not (
+            type(f) is dict
+            and type(f.get("kind")) is str
+            and type(f.get("detail")) is str
+            and type(f.get("state")) is str
+            and f["state"] in STATES
+            and _number(f.get("time"))
+            and ("t_reached_s" not in f or f["t_reached_s"] is None or _number(f["t_reached_s"]))
+        ):
+            return False
+    return True
+
+
+def schema_problem(msg: Any, fast: Any, full: Any) -> str | None:
+    """None when ``msg`` is valid (``fast`` says so, or the compiled ``full`` finds nothing),
+    else the compiled validator's message."""
+    import fastjsonschema
+
+    if fast is not None and fast(msg):
+        return None
+    try:
+        full(msg)
+    except fastjsonschema.JsonSchemaException as err:
+        return str(getattr(err, "message", err))
+    return None
 
 
 def _validators() -> tuple[Any, Any]:
@@ -76,7 +161,7 @@ class Fleet:
         self.invalid: dict[str, int] = {}
         self.invalid_total = 0
         self._last_invalid_log: dict[str, float] = {}
-        self._pending: list[dict[str, Any]] = []
+        self._pending: list[str] = []  # the stream's updates, each JSON-encoded once
         self.notify: Any = None  # called (from any thread) when _pending becomes non-empty
         self.check_status, self.check_event = _validators()
         self.on_new_robot: Any = None
@@ -108,10 +193,23 @@ class Fleet:
         return e
 
     def _push(self, item: dict[str, Any]) -> None:
+        self._push_text(json.dumps(item))  # once, whatever the number of listeners
+
+    def _push_text(self, text: str) -> None:
         first = not self._pending
-        self._pending.append(item)
+        self._pending.append(text)
         if first and self.notify is not None:
             self.notify()
+
+    def _push_robot(self, e: dict[str, Any], sample: bool = False) -> None:
+        """A robot's row for the stream: ``/api/robots``' keys, and on a row that a status
+        sample made, that sample's ``seq`` and send ``time`` (``sent``), which the benchmark
+        reads (null on rows a liveliness change or a run summary made: those carry no new
+        sample, and a robot's last seq there once counted as a delivery seconds late)."""
+        if sample:
+            self._push_text(sample_row(e))
+        else:
+            self._push({"type": "robot", "robot": public(e) | {"seq": None, "sent": None}})
 
     def _log(self, kind: str, site: str, robot: str, detail: str, t: float | None = None) -> None:
         ev = {
@@ -144,8 +242,6 @@ class Fleet:
         return json.loads(payload.decode("utf-8"))
 
     def on_status(self, key: str, payload: bytes) -> None:
-        import fastjsonschema
-
         with self.lock:
             sr = parse_key(key)
             if sr is None:
@@ -153,12 +249,13 @@ class Fleet:
                 return
             try:
                 msg = self._decode(payload)
-                self.check_status(msg)
             except (ValueError, UnicodeDecodeError):
                 self._bad(key, "not JSON")
                 return
-            except fastjsonschema.JsonSchemaException as err:
-                self._bad(key, f"schema: {getattr(err, 'message', err)}")
+            # (apart: fastjsonschema's error is a ValueError, once reported as "not JSON")
+            why = schema_problem(msg, status_fast_ok, self.check_status)
+            if why is not None:
+                self._bad(key, f"schema: {why}")
                 return
             if (msg["site"], msg["robot"]) != sr:
                 self._bad(key, f"names {msg['site']}/{msg['robot']}, not its key's robot")
@@ -186,25 +283,23 @@ class Fleet:
             final = msg["state"] in FINAL and self._kept.get(k) != msg["run_id"]
             if final:
                 self._kept[k] = msg["run_id"]
-            self._push({"type": "robot", "robot": dict(e)})
+            self._push_robot(e, sample=True)
         if new and self.on_new_robot is not None:
             self.on_new_robot(*sr)
         if final and self.on_final is not None:
             self.on_final(sr[0], sr[1], msg["run_id"])
 
     def on_event(self, key: str, payload: bytes) -> None:
-        import fastjsonschema
-
         with self.lock:
             sr = parse_key(key)
             try:
                 msg = self._decode(payload)
-                self.check_event(msg)
             except (ValueError, UnicodeDecodeError):
                 self._bad(key, "not JSON")
                 return
-            except fastjsonschema.JsonSchemaException as err:
-                self._bad(key, f"schema: {getattr(err, 'message', err)}")
+            why = schema_problem(msg, None, self.check_event)
+            if why is not None:
+                self._bad(key, f"schema: {why}")
                 return
             if sr is None or (msg["site"], msg["robot"]) != sr:
                 self._bad(key, "names another robot than its key")
@@ -233,7 +328,7 @@ class Fleet:
                 sr[1],
                 "liveliness token " + ("declared" if alive else "gone"),
             )
-            self._push({"type": "robot", "robot": dict(e)})
+            self._push_robot(e)
         if alive and self.on_new_robot is not None:
             self.on_new_robot(*sr)
 
@@ -251,26 +346,68 @@ class Fleet:
                     points_done=summary.get("points_done", 0),
                     points_total=summary.get("points_planned", 0),
                 )
-            self._push({"type": "robot", "robot": dict(e)})
+            self._push_robot(e)
 
     def note(self, kind: str, site: str, robot: str, detail: str) -> None:
         with self.lock:
             self._log(kind, site, robot, detail)
 
-    def drain(self) -> list[dict[str, Any]]:
+    def drain(self) -> list[str]:
         with self.lock:
             out, self._pending = self._pending, []
         return out
 
     def snapshot(self) -> dict[str, Any]:
         with self.lock:
-            robots = [public(e) for e in self.robots.values()]
-            return {
-                "robots": sorted(robots, key=lambda r: (r["site"], r["robot"])),
-                "log": list(self.log),
-                "invalid": dict(self.invalid),
-                "invalid_total": self.invalid_total,
-            }
+            return self._snapshot()
+
+    def snapshot_drain(self) -> tuple[dict[str, Any], list[str]]:
+        """The snapshot and the pending updates, at one instant: the updates go to the
+        listeners already there, the snapshot to a new one, which then gets every later
+        update (none lost between the two, none twice)."""
+        with self.lock:
+            out, self._pending = self._pending, []
+            return self._snapshot(), out
+
+    def _snapshot(self) -> dict[str, Any]:
+        robots = [public(e) for e in self.robots.values()]
+        return {
+            "robots": sorted(robots, key=lambda r: (r["site"], r["robot"])),
+            "log": list(self.log),
+            "invalid": dict(self.invalid),
+            "invalid_total": self.invalid_total,
+        }
+
+
+_esc = json.encoder.encode_basestring_ascii  # json.dumps' own string encoder
+_INF = float("inf")
+
+
+def _num(x: Any) -> str:
+    """``json.dumps``' text for an int or a float."""
+    if type(x) is int:
+        return int.__repr__(x)
+    if x != x:
+        return "NaN"
+    if x == _INF or x == -_INF:
+        return "Infinity" if x > 0 else "-Infinity"
+    return float.__repr__(x)
+
+
+def sample_row(e: dict[str, Any]) -> str:
+    """The stream's row for a robot after a status sample, as JSON text: what ``json.dumps``
+    gives for ``{"type": "robot", "robot": public(e) | {"seq", "sent"}}`` (the same value),
+    written directly (a third of the time, which was a third of the per-sample work).
+    Only for an entry that a schema-valid sample set: its fields have the schema's types."""
+    return (
+        f'{{"type":"robot","robot":{{"site":{_esc(e["site"])},"robot":{_esc(e["robot"])},'
+        f'"online":{"true" if e["online"] else "false"},"state":{_esc(e["state"])},'
+        f'"run_id":{_esc(e["run_id"])},"prompt":{_esc(e["prompt"])},'
+        f'"progress":{_num(e["progress"])},"points_done":{_num(e["points_done"])},'
+        f'"points_total":{_num(e["points_total"])},"lamp":{"true" if e["lamp"] else "false"},'
+        f'"faults":[{",".join(map(_esc, e["faults"]))}],"last_seen":{_num(e["last_seen"])},'
+        f'"invalid":{_num(e["invalid"])},"seq":{_num(e["seq"])},"sent":{_num(e["sent"])}}}}}'
+    )
 
 
 def public(e: dict[str, Any]) -> dict[str, Any]:
@@ -409,48 +546,48 @@ def build_app(hub: Hub, fleet: Fleet, token: str | None) -> Any:
     from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
     from starlette.routing import Route
 
-    listeners: set[asyncio.Queue[list[dict[str, Any]]]] = set()
-    state: dict[str, Any] = {}
+    listeners: set[asyncio.Queue[str]] = set()
+    state: dict[str, Any] = {"last": 0.0}
+
+    def send(items: list[str]) -> None:
+        if items:
+            ev = f"data: [{','.join(items)}]\n\n"  # one event, the same text for everyone
+            for q in list(listeners):
+                q.put_nowait(ev)
 
     def flush() -> None:
-        items = fleet.drain()
-        if items:
-            for q in list(listeners):
-                q.put_nowait(items)
+        state["last"] = time.monotonic()
+        send(fleet.drain())
 
-    def notify() -> None:  # from a Zenoh thread
+    def schedule() -> None:  # on the loop: the next flush, FLUSH_S after the last one
+        wait = state["last"] + FLUSH_S - time.monotonic()
+        if wait <= 0:
+            flush()
+        else:
+            state["loop"].call_later(wait, flush)
+
+    def notify() -> None:  # from a Zenoh thread: the first update since the last flush
         loop = state.get("loop")
         if loop is not None:
-            loop.call_soon_threadsafe(flush)
+            loop.call_soon_threadsafe(schedule)
 
     async def index(_r: Request) -> Response:
         return HTMLResponse(page(), headers={"Cache-Control": "no-store"})
 
     async def events(request: Request) -> Response:
-        q: asyncio.Queue[list[dict[str, Any]]] = asyncio.Queue()
-        snap = fleet.snapshot()
+        q: asyncio.Queue[str] = asyncio.Queue()
 
         async def stream() -> Any:
+            snap, before = fleet.snapshot_drain()  # on the loop, as flush(): no await between
+            send(before)
             listeners.add(q)
             try:
                 yield f"event: snapshot\ndata: {json.dumps(snap)}\n\n"
                 while True:
                     try:
-                        items = await asyncio.wait_for(q.get(), 15.0)
+                        yield await asyncio.wait_for(q.get(), 15.0)
                     except TimeoutError:
                         yield ": keep-alive\n\n"
-                        continue
-                    rows = [
-                        {
-                            **i,
-                            "robot": public(i["robot"])
-                            | {"seq": i["robot"]["seq"], "sent": i["robot"]["sent"]},
-                        }
-                        if i["type"] == "robot"
-                        else i
-                        for i in items
-                    ]
-                    yield f"data: {json.dumps(rows)}\n\n"
             finally:
                 listeners.discard(q)
 

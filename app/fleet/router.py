@@ -18,6 +18,26 @@ from typing import Any
 from uvd.errors import ConfigError
 
 ENDPOINT_PROTOCOLS = ("tcp", "tls", "udp", "quic", "ws", "unixsock-stream")
+# A link's queue of data-priority batches (64 KiB each; Zenoh's default is 2). The router's
+# link to a dashboard carries every robot's status (200 robots at 20 Hz: 4,000 samples, about
+# 1.2 MB a second): 2 batches hold about 0.1 s of it, and a put that finds the queue full for
+# 1 ms (``congestion_control/drop/wait_before_drop``) is dropped, so a dashboard or router
+# held off the CPU for a tenth of a second lost samples. 16 hold about 0.8 s. Allocated
+# lazily: a quiet link does not use them. A config file's own value other than the default
+# is kept.
+TX_QUEUE_KEY = "transport/link/tx/queue/size/data"
+TX_QUEUE_DEFAULT = 2
+TX_QUEUE_DATA = 16
+
+
+def widen_tx_queue(conf: Any) -> None:
+    """:data:`TX_QUEUE_DATA` batches unless the config names its own queue size."""
+    try:
+        now = int(json.loads(conf.get_json(TX_QUEUE_KEY)))
+    except Exception:  # broad on purpose: an unexpected config shape keeps Zenoh's own
+        return
+    if now == TX_QUEUE_DEFAULT:
+        conf.insert_json5(TX_QUEUE_KEY, str(TX_QUEUE_DATA))
 
 
 def check_endpoint(ep: str, flag: str) -> str:
@@ -49,6 +69,7 @@ def router_zenoh_config(listen: list[str], config_file: str | None) -> Any:
     conf = load_zenoh_file(config_file, "--config") if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps("router"))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    widen_tx_queue(conf)
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     return conf

@@ -14,6 +14,8 @@ from typing import Any
 from uvd import __version__
 from uvd.errors import ConfigError
 
+SLEEP_MIN_S = 0.001
+
 
 def names(n: int) -> list[str]:
     return [f"sim-{i:04d}" for i in range(n)]
@@ -51,7 +53,7 @@ def run(
 ) -> int:
     import zenoh
 
-    from app.fleet.router import check_endpoint, load_zenoh_file
+    from app.fleet.router import check_endpoint, load_zenoh_file, widen_tx_queue
 
     if not 1 <= n <= 5000:
         raise ConfigError(f"N {n}: from 1 to 5000 publishers")
@@ -64,6 +66,7 @@ def run(
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps(connect))
         conf.insert_json5("scouting/multicast/enabled", "false")
+    widen_tx_queue(conf)  # one session carries all N robots' status, as a router's link does
     session: Any = zenoh.open(conf)
     done = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -78,12 +81,14 @@ def run(
         seq = 0
         end = None if duration_s is None else t0 + duration_s
         while not done.is_set() and (end is None or time.monotonic() < end):
-            # the N messages of one tick are spread over the period, not sent in one burst
+            # the N messages of one tick are spread over the period, not sent in one burst;
+            # those due within SLEEP_MIN_S go together (at most one sleep a millisecond,
+            # not one a message: 4,000 a second at 200 robots)
             tick = t0 + seq * period
             for i, (r, p) in enumerate(zip(robots, pubs, strict=True)):
                 at = tick + period * i / n
                 wait = at - time.monotonic()
-                if wait > 0:
+                if wait > SLEEP_MIN_S:
                     time.sleep(wait)
                 p.put(json.dumps(status(site, r, seq, time.time())))
             seq += 1
