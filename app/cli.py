@@ -141,7 +141,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError(
             "uvd run needs --config FILE (e.g. config/kiosk.yaml) or --resume RUN_DIR"
         )
-    return run(args.config, args.dry_run, args.inject, args.resume, args.quiet)
+    return run(args.config, args.dry_run, args.inject, args.resume, args.quiet, args.views)
 
 
 def cmd_jobs(args: argparse.Namespace) -> int:
@@ -313,6 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume",
         metavar="RUN_DIR",
         help="complete a faulted run (config and mode from the folder)",
+    )
+    r.add_argument(
+        "--views",
+        type=int,
+        metavar="N",
+        help="wrist-camera views fused before selection: 1 one frame, more at most N "
+        "(default run.capture.multi_view / max_views)",
     )
     r.add_argument("--quiet", action="store_true", help="only the run folder's path")
     r.set_defaults(fn=cmd_run)

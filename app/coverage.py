@@ -306,9 +306,11 @@ def coverage(
     lamp_on_s: float,
     duration_s: float,
     plan_dose: dict[str, Any] | None = None,
+    reachable: NDArray[np.bool_] | None = None,
 ) -> dict[str, Any]:
     """The figures of ``coverage.json``. ``lamp``: the planner's LampModel (radius and
-    radiance only are read)."""
+    radiance only are read); ``reachable`` (N,): the samples within the arm's reach
+    (``reachable_area_m2``, ``reachable_dosed_share``: over the free ones)."""
     D = required_mJ_cm2
     r, L = float(lamp.radius_m), float(lamp.radiance)
     dose = disc_dose(surface.points, surface.normals, poses, r, L, seconds_per_pose)
@@ -379,6 +381,10 @@ def coverage(
             "shadows": False,
         },
     }
+    if reachable is not None:
+        fr = f & np.asarray(reachable, bool)
+        out["reachable_area_m2"] = round(float(fr.sum()) * area, 4)
+        out["reachable_dosed_share"] = _share(dose[fr] >= D)
     if plan_dose is not None:
         out["planner"] = {
             "covered_fraction": plan_dose.get("covered_fraction"),
@@ -393,9 +399,12 @@ def run_coverage(
     scene: list[Any] | None,
     perceived: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
     t_end: float | None = None,
+    target: NDArray[np.float64] | None = None,
 ) -> dict[str, Any]:
     """``coverage.json`` of a run: over the scene's true geometry when ``scene`` is given (a
-    dry run), else over ``perceived`` (target cloud, object points)."""
+    dry run), else over ``perceived`` (target cloud, object points). ``target``: with the
+    scene, the perceived target cloud (one view's or the fused one): ``perceived_share`` and
+    ``leak_share`` (:func:`perceived_figures`)."""
     from planning.dose import LampModel
 
     dc = cfg.planning.dose
@@ -414,6 +423,8 @@ def run_coverage(
             np.array([x.target.normal for x in w]).reshape(-1, 3),
         )
         surf, objs = perceived_surface(perceived[0], nrm_at, perceived[1], margin)
+    sc = cfg.selection
+    reach = np.linalg.norm(surf.points - np.asarray(sc.reach_origin_m), axis=1) <= sc.max_reach_m
     poses, dt = lamp_poses(plan, t_end)
     tr = plan.trajectory
     on = tr.lamp if t_end is None else tr.lamp & (tr.t <= t_end)
@@ -421,9 +432,62 @@ def run_coverage(
     lamp_on = float(on.sum()) / hz
     duration = tr.duration_s if t_end is None else min(tr.duration_s, t_end)
     pd = plan.dose.summary() if plan.dose is not None else None
-    out = coverage(surf, objs, poses, dt, lamp, dc.required_mJ_cm2, lamp_on, duration, pd)
+    out = coverage(
+        surf, objs, poses, dt, lamp, dc.required_mJ_cm2, lamp_on, duration, pd, reachable=reach
+    )
     out["free_margin_m"] = margin
+    if scene is not None and target is not None:
+        out.update(perceived_figures(scene, surf, reach, target))
     return out
+
+
+#: a true free sample is perceived when a perceived target point lies this close (m)
+PERCEIVED_WITHIN_M = 0.01
+#: the perceived target thinned to this for the leak share (m)
+LEAK_SPACING_M = 0.01
+
+
+def perceived_figures(
+    scene: list[Any],
+    surface: Surface,
+    reachable: NDArray[np.bool_],
+    target: NDArray[np.float64],
+) -> dict[str, Any]:
+    """What perception (one view, or the views fused) made of the true surface:
+    ``perceived_share``: of the reachable free surface, the share with a perceived target
+    point within :data:`PERCEIVED_WITHIN_M`; ``leak_share``: of the perceived target
+    (thinned to :data:`LEAK_SPACING_M`), the share whose nearest scene part is not a target
+    part (an object, the context); ``leak_object_share``: an object's."""
+    import open3d as o3d
+
+    from drivers.meshes import TARGET
+    from drivers.sim_scenes import CONTEXT
+    from selection.voxels import voxel_nearest_to_centroid
+
+    t = np.asarray(target, np.float64)
+    t = t[np.isfinite(t).all(axis=1)]
+    fr = surface.free & np.asarray(reachable, bool)
+    if not len(t):
+        return {"perceived_share": 0.0 if fr.any() else None, "leak_share": None}
+    d, _ = cKDTree(t).query(surface.points[fr], distance_upper_bound=PERCEIVED_WITHIN_M)
+    s = t[voxel_nearest_to_centroid(t, LEAK_SPACING_M)]
+    cpu = o3d.core.Device("CPU:0")
+    rs = o3d.t.geometry.RaycastingScene()
+    labels = {}
+    for o in scene:
+        gid = rs.add_triangles(
+            o3d.core.Tensor(np.asarray(o.vertices, np.float32), o3d.core.float32, cpu),
+            o3d.core.Tensor(np.asarray(o.triangles, np.uint32), o3d.core.uint32, cpu),
+        )
+        labels[int(gid)] = int(o.label)
+    near = rs.compute_closest_points(o3d.core.Tensor(s.astype(np.float32), o3d.core.float32, cpu))
+    lab = np.array([labels.get(int(g), 0) for g in near["geometry_ids"].numpy()])
+    return {
+        "perceived_share": _share(np.isfinite(d)),
+        "perceived_target_samples": len(s),
+        "leak_share": _share(lab != TARGET),
+        "leak_object_share": _share((lab != TARGET) & (lab != CONTEXT) & (lab != 0)),
+    }
 
 
 def write_coverage(
@@ -448,13 +512,32 @@ def write_coverage(
             keep = work.keep_out if work.keep_out is not None else np.zeros((0, 3))
             perceived = (np.asarray(work.target_cloud), np.asarray(keep))
         t_end = None if finished else float(work.t_reached)
-        cov = run_coverage(plan, cfg, scene, perceived, t_end)
+        cov = run_coverage(plan, cfg, scene, perceived, t_end, work.target_cloud)
         cov["finished"] = finished
+        cov["views"] = views_figures(work.views)
         rd.write_json("coverage.json", cov)
         return cov
     except Exception as e:  # noqa: BLE001  # the report must not end a run; the lamp is off by now
         log.warning("coverage.json not written: %s", e)
         return None
+
+
+def views_figures(views: dict[str, Any] | None) -> dict[str, Any]:
+    """coverage.json's ``views``: how many views the run used (1 without multi-view), those
+    left out and why, and the seconds of perception and fusion per view."""
+    if not views:
+        return {"count": 1, "left_out": [], "seconds_per_view": None}
+    used = [v for v in views["views"] if v["used"]]
+    per = [(v["perceive_ms"] + v["fuse_ms"]) / 1e3 for v in used]
+    extra = per[1:]
+    return {
+        "count": len(used),
+        "taken": len(views["views"]),
+        "left_out": views.get("left_out", []),
+        "seconds_per_view": round(float(np.mean(per)), 3) if per else None,
+        "seconds_per_extra_view": round(float(np.mean(extra)), 3) if extra else None,
+        "unseen_estimate_m2": views.get("unseen_estimate_m2"),
+    }
 
 
 def _pct(v: float | None) -> str:
@@ -500,8 +583,39 @@ def report_tables(cov: dict[str, Any]) -> list[tuple[list[str], list[list[Any]]]
         ]
 
     band_head = ["distance", "samples", "at >= D", "at >= D/2"]
+    extra: list[tuple[list[str], list[list[Any]]]] = []
+    if "reachable_area_m2" in cov:  # issue 21: over the reachable true surface, and the views
+        v = cov.get("views") or {}
+        extra.append(
+            (
+                [
+                    "views used",
+                    "reachable free m^2",
+                    "at >= D",
+                    "perceived as target",
+                    "leak (perceived target off the target)",
+                    "perception + fusion s / view",
+                    "left out",
+                ],
+                [
+                    [
+                        v.get("count", 1),
+                        cov["reachable_area_m2"],
+                        _pct(cov.get("reachable_dosed_share")),
+                        _pct(cov.get("perceived_share")),
+                        _pct(cov.get("leak_share")),
+                        v.get("seconds_per_view") or "-",
+                        "; ".join(
+                            f"view {x['index']}: {x['reason']}" for x in v.get("left_out", [])
+                        )
+                        or "-",
+                    ]
+                ],
+            )
+        )
     return [
         (head, [row]),
+        *extra,
         (["from the objects", *band_head[1:]], bands("by_object_distance")),
         (["from the edges (> 70 mm from objects)", *band_head[1:]], bands("by_edge_distance")),
         (
@@ -532,22 +646,45 @@ def baseline_config(cfg: Any) -> Any:
     return cfg.model_copy(update={"selection": sel, "planning": planning})
 
 
-def scene_case(cfg: Any) -> dict[str, Any]:
-    """A dry run's stages in process, one view: the arm's capture configuration, the
-    simulated camera's frame from it, perception, selection and the plan as the run makes
+def simulated_scene(cfg: Any) -> list[Any]:
+    """The simulated camera's scene as ``sim.scene`` names it (base frame)."""
+    from drivers.sim_camera import hospital_table_scene
+    from drivers.sim_scenes import SCENES
+
+    sc = cfg.sim.scene
+    if sc.kind == "table":
+        return hospital_table_scene(
+            sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects
+        )
+    return SCENES[sc.kind]()
+
+
+def with_views(cfg: Any, views: int) -> Any:
+    """``cfg`` with multi-view on for ``views`` > 1 (``run.capture.max_views`` = views)."""
+    c = cfg.run.capture.model_copy(update={"multi_view": views > 1, "max_views": views})
+    return cfg.model_copy(update={"run": cfg.run.model_copy(update={"capture": c})})
+
+
+def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
+    """A dry run's stages in process: the arm's capture configuration, the simulated
+    camera's frame from it, perception (with ``views`` > 1: each further view the run would
+    choose, app.multiview, its perception fused), selection and the plan as the run makes
     them (``app.machine``), and the coverage of the planned trajectory (what EXECUTE
-    streams) over the scene's true surface."""
+    streams) over the scene's true surface. The moves between views are not streamed here."""
     import time
 
     from app.machine import surface_samples
+    from app.multiview import Views
     from app.perceive import build_stack, perceive
     from app.select_stage import select
-    from drivers.sim_camera import SimulatedCamera, d435_intrinsics, hospital_table_scene
+    from drivers.sim_camera import SimulatedCamera, d435_intrinsics
     from planning.capture import capture_configuration
     from planning.planner import build_arm, build_world, plan
+    from uvd.errors import PerceptionError
 
-    sc, pc, c = cfg.sim.scene, cfg.planning, cfg.run.capture
-    scene = hospital_table_scene(sc.table_center_m, sc.table_top_z_m, sc.table_size_m, sc.objects)
+    cfg = with_views(cfg, views)
+    pc, c = cfg.planning, cfg.run.capture
+    scene = simulated_scene(cfg)
     arm = build_arm(pc)
     q = capture_configuration(
         arm, build_world(arm, pc, None), c.look_from_m, c.look_at_m, np.asarray(pc.home_q)
@@ -558,8 +695,31 @@ def scene_case(cfg: Any) -> dict[str, Any]:
         noise=cfg.sim.camera_noise,
         seed=cfg.sim.seed,
     )
-    cam.T_base_camera = arm.pose(q, "camera")
-    res = perceive(cam.capture(), cfg.run.prompt, build_stack(cfg), cfg)
+    stack = build_stack(cfg)
+    mv = Views(cfg, arm) if views > 1 else None
+    per_view: list[float] = []
+    while True:
+        T = arm.pose(q, "camera")
+        frame = cam.capture(T)
+        t0 = time.perf_counter()
+        res = perceive(frame, cfg.run.prompt, stack, cfg)
+        ms = (time.perf_counter() - t0) * 1e3
+        if mv is None:
+            per_view.append(ms / 1e3)
+            break
+        mv.start(T)
+        if not mv.add(res, ms) and not mv.used:
+            raise PerceptionError(f"no target found for '{cfg.run.prompt}' in the first view")
+        t1 = time.perf_counter()
+        nxt = mv.plan_next(q)
+        if nxt is None:
+            res = mv.fused_result(cfg.run.prompt)
+        r = mv.records[-1]
+        fuse_s = r.fuse_ms / 1e3 + (time.perf_counter() - t1 if nxt is None else 0.0)
+        per_view.append(ms / 1e3 + fuse_s)
+        if nxt is None:
+            break
+        q = nxt.q
     sel, _ = select(res, cfg)
     keep = np.asarray(sel.nontarget_down)
     surf = (
@@ -581,39 +741,57 @@ def scene_case(cfg: Any) -> dict[str, Any]:
         nontarget_samples=keep,
     )
     plan_ms = (time.perf_counter() - t0) * 1e3
-    cov = run_coverage(p, cfg, scene)
+    cov = run_coverage(p, cfg, scene, target=res.target_cloud.points)
+    vf = views_figures(mv.summary() if mv is not None else None)
+    if mv is None:
+        vf["seconds_per_view"] = round(per_view[0], 3)
     cov.update(
         cleaning_points=len(sel.points),
         unreachable=len(p.unreachable),
         plan_ms=round(plan_ms, 1),
+        views=vf,
+        # perception and fusion of each view after the first, and the fusion at the end
+        seconds_per_view=round(float(np.mean(per_view[1:] or per_view)), 3),
     )
     return cov
 
 
+#: the scenes of ``uvd bench coverage``: the shipped configs, the issue 21 scenes too
+BENCH_CONFIGS = ("kiosk", "mobile", "wide-table", "bed-rail")
+
+
 def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str, Any]:
-    """``uvd bench coverage``: the shipped scenes (config/kiosk.yaml, config/mobile.yaml), one
-    view each, with today's rules and, with ``baseline``, the rules before issue 15."""
+    """``uvd bench coverage``: the shipped scenes (config/kiosk.yaml, mobile.yaml,
+    wide-table.yaml, bed-rail.yaml), one view each and (issue 21) ``run.capture.max_views``
+    views each, with today's rules and, with ``baseline``, the rules before issue 15 (one
+    view)."""
     from app.config import PROJECT_HOME, load_config
 
-    paths = configs or [
-        str(PROJECT_HOME / "config" / "kiosk.yaml"),
-        str(PROJECT_HOME / "config" / "mobile.yaml"),
-    ]
+    paths = configs or [str(PROJECT_HOME / "config" / f"{n}.yaml") for n in BENCH_CONFIGS]
     cases = []
     for path in paths:
         base = load_config(path)
-        variants = [("current", base)]
+        variants = [("current", base, 1)]
+        if base.run.capture.max_views > 1 and base.camera.mount == "wrist":
+            variants.append(("current", base, base.run.capture.max_views))
         if baseline:
-            variants.append(("baseline", baseline_config(base)))
-        for rules, cfg in variants:
-            cov = scene_case(cfg)
+            variants.append(("baseline", baseline_config(base), 1))
+        for rules, cfg, views in variants:
+            cov = scene_case(cfg, views)
             cases.append(
                 {
                     "scene": Path(path).stem,
                     "rules": rules,
-                    "views": 1,
+                    "views": cov["views"]["count"],
+                    "max_views": views,
                     "free_area_m2": cov["free_area_m2"],
+                    "reachable_area_m2": cov.get("reachable_area_m2"),
                     "dosed_share": cov["dosed_share"],
+                    "reachable_dosed_share": cov.get("reachable_dosed_share"),
+                    "perceived_share": cov.get("perceived_share"),
+                    "leak_share": cov.get("leak_share"),
+                    "leak_object_share": cov.get("leak_object_share"),
+                    "seconds_per_view": cov["seconds_per_view"],
                     "half_dosed_share": cov["half_dosed_share"],
                     "object_max_fraction": cov["object_max_fraction"],
                     "lamp_on_over_bound": cov["lamp_on_over_bound"],
@@ -634,12 +812,18 @@ def print_cases(res: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title="coverage of the free surface (the scene's true geometry), one view each")
+    t = Table(title="coverage of the free surface (the scene's true geometry)")
     cols = [
         ("scene", "scene"),
         ("rules", "rules"),
+        ("views", "views"),
         ("free_area_m2", "free m^2"),
+        ("reachable_area_m2", "reach m^2"),
         ("dosed_share", ">= D"),
+        ("reachable_dosed_share", "reach >= D"),
+        ("perceived_share", "perceived"),
+        ("leak_share", "leak"),
+        ("seconds_per_view", "s/view"),
         ("half_dosed_share", ">= D/2"),
         ("object_max_fraction", "objects max x D"),
         ("lamp_on_s", "lamp on s"),

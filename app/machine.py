@@ -154,6 +154,8 @@ class Work:
     capture_attempts: int = 0
     plan_attempts: int = 0
     stream: dict[str, Any] | None = None  # late cycles etc. of the last finished stream
+    view_index: int = 1  # the view being captured (multi-view: capture/, capture-2/, ...)
+    views: dict[str, Any] | None = None  # multi-view: app.multiview.Views.summary()
 
 
 def surface_samples(
@@ -270,6 +272,8 @@ class Machine:
         self.slow_ticks: list[dict[str, Any]] = []
         self._marks: list[tuple[str, float]] = []
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
+        #: multi-view (run.capture.multi_view, a wrist camera): the capture's views
+        self._views: Any = None
         self.lamp_readback: list[dict[str, Any]] = []  # every read-back over RTDE
 
     # ----------------------------------------------------------------- outside
@@ -513,7 +517,9 @@ class Machine:
             raise IllegalTransition(f"{src} -> {dst} is not an allowed transition ({reason})")
         self.stages_s[str(src)] = self.stages_s.get(str(src), 0.0) + (now - self.entered)
         self._mark("before transition")
-        if src == State.EXECUTE or (src in MOTION and self._motion is not None):
+        if src == State.EXECUTE or (
+            (src in MOTION or src == State.CAPTURE) and self._motion is not None
+        ):  # (CAPTURE: multi-view's moves between views)
             self._lamp_off_after_motion()
             self._mark("lamp off and read back")
         self.state, self.entered = dst, now
@@ -846,16 +852,35 @@ class Machine:
             self._go(State.CAPTURE, "at the capture pose")
 
     def _step_capture(self) -> None:
+        mv = self._views
+        extra = mv is not None and mv.goal is not None  # a further view: move there first
+        if extra and not self._at_view():
+            return
         if self._job is None:
-            self.work.capture_attempts += 1
+            if not extra:
+                self.work.capture_attempts += 1
+                if self._multi_view():
+                    from app.multiview import Views
+
+                    self._views = mv = Views(self.cfg, self.arm_model)
             pose = (
                 self.arm_model.pose(np.asarray(self.work.q), "camera")
                 if self.cfg.camera.mount == "wrist"
                 else None
             )
+            if mv is not None:
+                self.work.view_index = mv.start(pose).index
 
             def job() -> Any:
-                frame = self.hooks.capture(pose)
+                t0 = time.perf_counter()
+                try:
+                    frame = self.hooks.capture(pose)
+                except UvdError as e:
+                    if not extra:
+                        raise
+                    return e  # a further view's capture failed: left out, the run goes on
+                if mv is not None:
+                    mv.records[-1].capture_ms = (time.perf_counter() - t0) * 1e3
                 # saved in the worker (a frame folder takes up to a second to write under
                 # load; the tick only reads work.frame once the job is done)
                 self.work.frame = frame
@@ -866,13 +891,59 @@ class Machine:
             return
         done, frame = self._result()
         if done:
+            if isinstance(frame, UvdError):
+                mv.leave_out(f"capture failed: {frame}")
+                self.work.frame = None
+                return self._go(
+                    State.PERCEIVE, f"view {self.work.view_index} left out: capture failed"
+                )
             self.work.frame = frame
             self._go(
                 State.PERCEIVE,
-                f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts})",
+                f"frame {frame.width}x{frame.height} (attempt {self.work.capture_attempts}"
+                + (f", view {self.work.view_index} of at most {mv.max_views})" if mv else ")"),
             )
 
+    def _multi_view(self) -> bool:
+        c = self.cfg.run.capture
+        return c.multi_view and c.max_views > 1 and self.cfg.camera.mount == "wrist"
+
+    def _at_view(self) -> bool:
+        """Multi-view: the move to the next view, planned in the worker (a checked lamp-off
+        transfer, as the move to the capture pose) and streamed; True once the arm is there.
+        A move that cannot be planned leaves the view out."""
+        mv = self._views
+        if mv.arrived:
+            return True
+        if self._motion is None:
+            if self._job is None:
+                q_now, goal = np.asarray(self.work.q, np.float64), mv.goal.q
+                cloud = mv.scene_cloud
+                self._submit(
+                    lambda: plan_transfer(q_now, goal, self.cfg.planning, cloud, self.arm_model)
+                )
+                return False
+            try:
+                done, traj = self._result()
+            except PlanningError as e:
+                mv.start(None)
+                mv.leave_out(f"no move to the view: {e}")
+                self.work.frame = None
+                self._go(State.PERCEIVE, f"view {len(mv.records)} left out: {e}")
+                return False
+            if done:
+                self._motion_done = False
+                self._start_motion("view", traj)
+            return False
+        if self._motion == "view" and self._motion_done:
+            self._lamp_off_after_motion()  # never on in a transfer; read back as after HOME
+            mv.arrived = True
+            return True
+        return False
+
     def _step_perceive(self) -> None:
+        if self._views is not None:
+            return self._perceive_views()
         done, res = self._job_result(lambda: self.hooks.perceive(self.work.frame))
         if not done:
             return
@@ -882,6 +953,64 @@ class Machine:
         self._go(
             State.SELECT,
             f"{len(res.target_cloud)} target and {len(res.nontarget_cloud)} non-target points",
+        )
+
+    def _perceive_views(self) -> None:
+        """Multi-view: this view's perception into the map and the next view planned (or
+        the views fused) in the worker; a further view that fails or shows no target is
+        left out, named, and the run goes on with the views it has."""
+        mv, w = self._views, self.work
+        frame, first = w.frame, not mv.used
+
+        def job() -> tuple[str, Any]:
+            res = None
+            if frame is not None:
+                t0 = time.perf_counter()
+                try:
+                    res = self.hooks.perceive(frame)
+                except UvdError as e:
+                    if first:
+                        raise
+                    mv.leave_out(f"perception failed: {e}")
+                if res is not None:
+                    ms = (time.perf_counter() - t0) * 1e3
+                    if not mv.add(res, ms) and first:
+                        return "retry", res
+            nxt = mv.plan_next(np.asarray(w.q, np.float64))
+            w.views = mv.summary()
+            if nxt is None:
+                fused = mv.fused_result(self.cfg.run.prompt)
+                w.views = mv.summary()
+                self.hooks.saved("views", w)
+                return "fused", fused
+            self.hooks.saved("views", w)
+            return "next", res
+
+        done, out = self._job_result(job)
+        if not done:
+            return
+        what, res = out
+        r = mv.records[-1]
+        if not r.used and r.reason:
+            self.log_line(f"view {r.index} left out: {r.reason}")
+        if what == "retry":
+            w.perception = res
+            self._views = None
+            return self._retry_capture(f"no target found for '{self.cfg.run.prompt}'")
+        if what == "next":
+            g = mv.goal
+            return self._go(
+                State.CAPTURE,
+                f"view {len(mv.records) + 1}: camera at {np.round(g.eye, 2).tolist()} looking "
+                f"at {np.round(g.target, 2).tolist()}, {g.gain_m2:.3f} m^2 unseen in view",
+            )
+        w.perception = res
+        fz = mv.fused.counts() if mv.fused is not None else {}
+        self._go(
+            State.SELECT,
+            f"{len(mv.used)} of {len(mv.records)} views fused: {len(res.target_cloud)} target and "
+            f"{len(res.nontarget_cloud)} non-target voxels ({fz.get('dropped', 0)} seen through), "
+            f"about {mv.unseen_m2 or 0.0:.3f} m^2 of the reachable target left unseen",
         )
 
     def _retry_capture(self, why: str) -> None:

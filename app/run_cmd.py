@@ -181,7 +181,12 @@ class RunHooks(Hooks):
             from drivers.frame_files import save_frame_folder
 
             if work.frame is not None:
-                save_frame_folder(work.frame, self.rd.sub("capture"))
+                n = work.view_index  # multi-view: capture/, capture-2/, ...
+                save_frame_folder(work.frame, self.rd.sub("capture" if n <= 1 else f"capture-{n}"))
+            return
+        if what == "views":  # multi-view: each view, what it gave, the fusion's counts
+            if work.views is not None:
+                self.rd.write_json("views.json", work.views)
             return
         if what == "selection" and work.points is not None and work.normals is not None:
             # the run's cleaning points as planned (after a re-capture on resume: the done
@@ -253,6 +258,10 @@ class SimCameraSource(SimulatedSource):
             cfg.sim.seed,
             None if fixed is None else np.asarray(fixed, np.float64),
         )
+        if sc.kind != "table":  # a fixed scene larger than one frame (issue 21)
+            from app.coverage import simulated_scene
+
+            self.cam = dataclasses.replace(self.cam, scene=simulated_scene(cfg))
         # the simulated camera's true mount (sim.T_flange_camera_true, issue 18): the scene
         # is rendered from where the camera really is; the frame keeps the pose uvd believes
         true = cfg.sim.T_flange_camera_true
@@ -412,14 +421,32 @@ def stage_line(machine: Machine, now: float) -> str:
 
 
 def run(
-    config_path: str | None, dry_run: bool, inject_spec: str | None, resume: str | None, quiet: bool
+    config_path: str | None,
+    dry_run: bool,
+    inject_spec: str | None,
+    resume: str | None,
+    quiet: bool,
+    views: int | None = None,
 ) -> int:
-    """One run. SIGINT/SIGTERM are handled from the first line: exit 4 at any moment."""
+    """One run. SIGINT/SIGTERM are handled from the first line: exit 4 at any moment.
+    ``views``: ``--views N`` (1: one frame; more: multi-view with at most N views)."""
     stop = current_stop()
     try:
-        return _run(config_path, dry_run, inject_spec, resume, quiet, stop)
+        return _run(config_path, dry_run, inject_spec, resume, quiet, stop, views)
     finally:
         stop.restore()
+
+
+def with_views(cfg: UvdConfig, views: int | None) -> UvdConfig:
+    """``cfg`` with ``--views N``: run.capture.multi_view on when N > 1, max_views N."""
+    if views is None:
+        return cfg
+    if not 1 <= views <= 12:
+        raise ConfigError(f"--views {views}: must be 1 (one frame) to 12")
+    if views > 1 and cfg.camera.mount != "wrist":
+        raise ConfigError(f"--views {views}: more views need a wrist camera (camera.mount: wrist)")
+    c = cfg.run.capture.model_copy(update={"multi_view": views > 1, "max_views": views})
+    return cfg.model_copy(update={"run": cfg.run.model_copy(update={"capture": c})})
 
 
 def _run(
@@ -429,15 +456,17 @@ def _run(
     resume: str | None,
     quiet: bool,
     stop: StopSignals,
+    views: int | None = None,
 ) -> int:
     say: Callable[[str], None] = (lambda _s: None) if quiet else (lambda s: print(s, flush=True))
     prior: dict[str, Any] = {}
     work: Work | None = None
     rd: RunDir | None = None
     if resume is not None:
-        if config_path is not None:
+        if config_path is not None or views is not None:
             raise ConfigError(
-                "--resume RUN_DIR takes its config from the run folder; leave out --config"
+                "--resume RUN_DIR takes its config from the run folder; leave out "
+                + ("--config" if config_path is not None else "--views")
             )
         rd = RunDir.open_existing(Path(resume))
         record = read_run_record(rd.path / "run.json")
@@ -449,7 +478,7 @@ def _run(
         dry_run = record.mode == "dry"
         work = restore_work(rd)
     else:
-        cfg = load_config(config_path)
+        cfg = with_views(load_config(config_path), views)
         last_q = None
     src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
     inject = parse_inject(inject_spec, cfg, dry_run)

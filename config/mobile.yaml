@@ -9,6 +9,8 @@ run:
   capture:
     look_from_m: [0.35, 0.0, 0.80]
     look_at_m: [0.85, 0.0, 0.0]
+    multi_view: true            # the 1.2 m table is wider than one frame: up to 4 views, fused
+    max_views: 4                # (docs/multiview.md; uvd run --views 1 for one frame)
   arming_delay_s: 8.0           # beside a bed: the exit delay of commercial UV robots, beacon on
   max_lamp_on_s: 600.0          # one table needs about 90 s
 

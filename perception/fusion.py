@@ -140,7 +140,13 @@ class VoxelMap:
         K = np.concatenate(kind)
         F = np.concatenate(objf)
         ijk = np.floor(P / v).astype(np.int64)
-        _, inv = np.unique(ijk, axis=0, return_inverse=True)
+        ijk -= ijk.min(axis=0)
+        span = ijk.max(axis=0) + 1
+        if float(np.prod(span.astype(np.float64))) < 2.0**62:  # one int64 key: a 1-D sort
+            key = (ijk[:, 0] * span[1] + ijk[:, 1]) * span[2] + ijk[:, 2]
+            _, inv = np.unique(key, return_inverse=True)
+        else:
+            _, inv = np.unique(ijk, axis=0, return_inverse=True)
         inv = inv.ravel()
         nv = int(inv.max()) + 1
         cnt = np.bincount(inv, minlength=nv).astype(np.float64)

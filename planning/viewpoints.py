@@ -57,7 +57,8 @@ class View:
 
 @dataclass(frozen=True)
 class SurfaceCells:
-    """The target's plane on a grid. centers (M, 3) base frame, m; normal (3,) unit, up;
+    """The target's plane on a grid. centers (M, 3) base frame, m; normal (3,) unit, toward
+    the first view's camera;
     cell_m the cells' side; observed (M,) target points fell in it; candidate (M,) unknown,
     assumed target, in reach; seen (M,) inside a view's frustum."""
 
@@ -132,13 +133,17 @@ def in_frustum(
     return ok
 
 
-def _plane(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(centroid, unit normal turned up, +z) of the least-squares plane."""
+def _plane(
+    points: NDArray[np.float64], toward: NDArray[np.float64] | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(centroid, unit normal) of the least-squares plane, the normal turned toward
+    ``toward`` (the side the views look from; None: up, +z)."""
     sub = points[:: max(1, len(points) // 20000)]
     c = sub.mean(axis=0)
     _, _, vt = np.linalg.svd(sub - c, full_matrices=False)
     n = vt[2]
-    if n[2] < 0 or (abs(n[2]) < 1e-9 and n @ -c < 0):
+    side = np.array([0.0, 0.0, 1.0]) if toward is None else np.asarray(toward) - c
+    if n @ side < 0:
         n = -n
     return c, n / np.linalg.norm(n)
 
@@ -172,7 +177,7 @@ def surface_cells(
         z3 = np.zeros((0, 3))
         zb = np.zeros(0, bool)
         return SurfaceCells(z3, np.array([0.0, 0.0, 1.0]), cell_m, zb, zb.copy(), zb.copy())
-    c, n = _plane(p)
+    c, n = _plane(p, views[0].T_base_camera[:3, 3] if views else None)
     e1, e2 = _basis(n)
     uv = np.stack([(p - c) @ e1, (p - c) @ e2], axis=1)
     pad = extend_m + cell_m

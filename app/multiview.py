@@ -1,0 +1,269 @@
+"""The run's views (issue 21): which further wrist-camera views to take, what each gave, and
+the fused perception that selection then runs on as on one frame.
+
+The machine (:mod:`app.machine`) drives it: after each view's perception, :meth:`Views.add`
+(the view's clouds into the voxel map, or the view left out with its reason) and
+:meth:`Views.plan_next` (the next best view over what is still unseen, or None); the moves
+between views are planned by :func:`planning.planner.plan_transfer` and streamed like the
+move to the capture pose. With the last view, :meth:`Views.fused_result` gives selection
+its input.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.config import UvdConfig
+from app.perceive import PerceptionResult
+from perception.fusion import Fused, Observation, VirtualView, VoxelMap, virtual_view
+from planning.planner import build_world
+from planning.robot import ArmModel
+from planning.viewpoints import View, Viewpoint, in_frustum, plan_views, surface_cells
+
+#: the fusion's voxel (m): finer than the cleaning points' spacing (50 to 70 mm) and the
+#: dose samples' (10 mm), coarse enough that four views' points stay a fast sort
+VOXEL_M = 0.004
+#: target pixels this close to the frame's border are where the target may run on (px),
+#: beyond the mask algebra's erosion of the target (perception.masks.target_erode_px)
+EDGE_PX = 3
+#: the collision scene of the moves between views: the first view's points thinned to this
+SCENE_VOXEL_M = 0.02
+
+
+@dataclass
+class ViewRecord:
+    """One view: index (1-based), the camera pose, what it gave, where its time went."""
+
+    index: int
+    T_base_camera: NDArray[np.float64] | None
+    planned_gain_m2: float | None = None
+    used: bool = False
+    reason: str = ""
+    target_points: int = 0
+    nontarget_points: int = 0
+    capture_ms: float = 0.0
+    perceive_ms: float = 0.0
+    fuse_ms: float = 0.0
+    plan_next_ms: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "used": self.used,
+            "reason": self.reason,
+            "T_base_camera": None
+            if self.T_base_camera is None
+            else np.round(self.T_base_camera, 6).tolist(),
+            "planned_gain_m2": None
+            if self.planned_gain_m2 is None
+            else round(self.planned_gain_m2, 4),
+            "target_points": self.target_points,
+            "nontarget_points": self.nontarget_points,
+            "capture_ms": round(self.capture_ms, 1),
+            "perceive_ms": round(self.perceive_ms, 1),
+            "fuse_ms": round(self.fuse_ms, 1),
+            "plan_next_ms": round(self.plan_next_ms, 1),
+        }
+
+
+def observation(res: PerceptionResult, object_flags: NDArray[np.bool_]) -> Observation:
+    """A view's perception as the voxel map takes it (base frame)."""
+    f = res.frame
+    if f.T_base_camera is None:
+        raise ValueError("multi-view needs each frame's camera pose")
+    rgb = f.color.reshape(-1, 3)
+    tc, nc = res.target_cloud, res.nontarget_cloud
+    return Observation(
+        tc.points,
+        rgb[tc.pixel_index],
+        nc.points,
+        rgb[nc.pixel_index],
+        np.asarray(object_flags, bool),
+        f.depth_m,
+        np.asarray(f.T_base_camera, np.float64),
+        f.intrinsics,
+    )
+
+
+@dataclass
+class Views:
+    """The views of one capture, at most ``cfg.run.capture.max_views``."""
+
+    cfg: UvdConfig
+    arm: ArmModel
+    records: list[ViewRecord] = field(default_factory=list)
+    goal: Viewpoint | None = None  # the next view to move to
+    arrived: bool = False
+    unseen_m2: float | None = None  # the estimate after the views planned so far
+    observed_m2: float | None = None
+    fused: Fused | None = None
+    virtual: VirtualView | None = None
+    rejected: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.map = VoxelMap(VOXEL_M)
+        self._first: View | None = None
+        self._pts: list[NDArray[np.float64]] = []
+        self._edge: list[NDArray[np.bool_]] = []
+        self._owner: list[int] = []
+        self._views: list[View] = []
+        self._scene: NDArray[np.float64] | None = None
+
+    @property
+    def max_views(self) -> int:
+        return self.cfg.run.capture.max_views
+
+    @property
+    def used(self) -> list[ViewRecord]:
+        return [r for r in self.records if r.used]
+
+    @property
+    def scene_cloud(self) -> NDArray[np.float64] | None:
+        """The first view's points, thinned: the collision scene of the moves between views."""
+        return self._scene
+
+    def start(self, T_base_camera: NDArray[np.float64] | None) -> ViewRecord:
+        """A view is being captured from ``T_base_camera``."""
+        r = ViewRecord(
+            len(self.records) + 1,
+            None if T_base_camera is None else np.asarray(T_base_camera, np.float64),
+            None if self.goal is None else self.goal.gain_m2,
+        )
+        self.records.append(r)
+        return r
+
+    def leave_out(self, reason: str) -> None:
+        r = self.records[-1]
+        r.used, r.reason = False, reason
+
+    def add(self, res: PerceptionResult, perceive_ms: float) -> bool:
+        """The current view's perception into the map; False (and left out, with the reason)
+        when it shows no target."""
+        r = self.records[-1]
+        r.perceive_ms = perceive_ms
+        r.target_points, r.nontarget_points = len(res.target_cloud), len(res.nontarget_cloud)
+        if not len(res.target_cloud):
+            self.leave_out(f"no target found for '{self.cfg.run.prompt}'")
+            return False
+        t0 = time.perf_counter()
+        f = res.frame
+        view = View(np.asarray(f.T_base_camera, np.float64), f.intrinsics)
+        self.map.add(observation(res, self._object_flags(res)))
+        if self._first is None:
+            self._first = view
+            from selection.voxels import voxel_nearest_to_centroid
+
+            sc = np.vstack([res.target_cloud.points, res.nontarget_cloud.points])
+            sc = sc[np.isfinite(sc).all(axis=1)]
+            self._scene = sc[voxel_nearest_to_centroid(sc, SCENE_VOXEL_M)] if len(sc) else None
+        pix = res.target_cloud.pixel_index
+        v, u = np.divmod(pix, f.width)
+        b = EDGE_PX + self.cfg.perception.masks.target_erode_px
+        edge = (u < b) | (v < b) | (u >= f.width - b) | (v >= f.height - b)
+        step = max(1, len(pix) // 40000)  # the cells need a thinned cloud only
+        self._pts.append(np.asarray(res.target_cloud.points)[::step])
+        self._edge.append(edge[::step])
+        self._owner.append(len(self._views))
+        self._views.append(view)
+        r.used = True
+        r.fuse_ms = (time.perf_counter() - t0) * 1e3
+        return True
+
+    def _object_flags(self, res: PerceptionResult) -> NDArray[np.bool_]:
+        """The view's non-target points that are objects (selection's rule, per view)."""
+        from perception.clouds import object_flags
+
+        sc = self.cfg.selection
+        return object_flags(
+            res.nontarget_cloud,
+            res.target_cloud,
+            res.masks.object_mask,
+            sc.object_min_height_m,
+            sc.buffer,
+        )
+
+    def plan_next(self, q_now: NDArray[np.float64]) -> Viewpoint | None:
+        """The next view (the greedy set cover's best, re-planned over every view so far), or
+        None: enough views, too little left unseen, or no reachable pose sees more."""
+        t0 = time.perf_counter()
+        self.goal, self.arrived = None, False
+        if self._first is None or len(self.records) >= self.max_views:
+            self._plan_ms(t0)
+            return None
+        pts = np.vstack(self._pts)
+        edge = np.concatenate(self._edge)
+        # a border point another view saw inside its frame is not an open edge
+        owner = np.concatenate([np.full(len(p), i) for i, p in zip(self._owner, self._pts)])
+        for i, v in enumerate(self._views):
+            if edge.any():
+                inside = in_frustum(pts[edge], v)
+                e = np.flatnonzero(edge)
+                edge[e[inside & (owner[e] != i)]] = False
+        sc = self.cfg.selection
+        cells = surface_cells(pts, edge, self._views, np.asarray(sc.reach_origin_m), sc.max_reach_m)
+        world = build_world(self.arm, self.cfg.planning, self._scene)
+        vp = plan_views(
+            cells,
+            self._first,
+            len(self.records),
+            self.max_views,
+            self.cfg.run.capture.min_gain_m2,
+            self.arm,
+            world,
+            np.asarray(q_now, np.float64),
+            max_new=1,
+        )
+        self.rejected += vp.rejected
+        self.unseen_m2 = cells.unseen_m2 if not vp.views else vp.unseen_after_m2
+        self.observed_m2 = cells.observed_m2
+        self.goal = vp.views[0] if vp.views else None
+        self._plan_ms(t0)
+        return self.goal
+
+    def _plan_ms(self, t0: float) -> None:
+        if self.records:
+            self.records[-1].plan_next_ms = (time.perf_counter() - t0) * 1e3
+
+    def fused_result(self, prompt: str) -> PerceptionResult:
+        """Every used view fused: a perception result over the virtual view's frame."""
+        t0 = time.perf_counter()
+        self.fused = self.map.fuse()
+        if self._first is None:
+            raise ValueError("no view was used")
+        self.virtual = vv = virtual_view(self.fused, self._first.T_base_camera)
+        ms = (time.perf_counter() - t0) * 1e3
+        if self.records:
+            self.records[-1].fuse_ms += ms  # the last view's time holds the fusion's
+        return PerceptionResult(
+            frame=vv.frame,
+            prompt=prompt,
+            target_detections=(),
+            fine_detections=(),
+            nontarget_detections=(),
+            masks=vv.masks,
+            target_cloud=vv.target_cloud,
+            nontarget_cloud=vv.nontarget_cloud,
+            stages_ms={"fuse": ms},
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """views.json: each view, the fusion's counts, the unseen estimate."""
+        return {
+            "max_views": self.max_views,
+            "views": [r.as_dict() for r in self.records],
+            "used": len(self.used),
+            "left_out": [
+                {"index": r.index, "reason": r.reason} for r in self.records if not r.used
+            ],
+            "voxel_m": VOXEL_M,
+            "fusion": None if self.fused is None else self.fused.counts(),
+            "hidden_in_virtual_view": None if self.virtual is None else self.virtual.hidden,
+            "observed_m2": None if self.observed_m2 is None else round(self.observed_m2, 4),
+            "unseen_estimate_m2": None if self.unseen_m2 is None else round(self.unseen_m2, 4),
+            "rejected_poses": self.rejected[:20],
+        }
