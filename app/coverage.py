@@ -702,7 +702,19 @@ def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
         T = arm.pose(q, "camera")
         frame = cam.capture(T)
         t0 = time.perf_counter()
-        res = perceive(frame, cfg.run.prompt, stack, cfg)
+        try:
+            res = perceive(frame, cfg.run.prompt, stack, cfg)
+        except PerceptionError as e:
+            if mv is None or not mv.used:
+                raise
+            mv.start(T)  # a further view that fails is left out, as in the run
+            mv.leave_out(f"perception failed: {e}")
+            nxt = mv.plan_next(q)
+            if nxt is None:
+                res = mv.fused_result(cfg.run.prompt)
+                break
+            q = nxt.q
+            continue
         ms = (time.perf_counter() - t0) * 1e3
         if mv is None:
             per_view.append(ms / 1e3)

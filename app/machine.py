@@ -937,8 +937,7 @@ class Machine:
             return False
         if self._motion == "view" and self._motion_done:
             self._lamp_off_after_motion()  # never on in a transfer; read back as after HOME
-            mv.arrived = True
-            return True
+            mv.arrived = True  # captured from the next tick, with the arm's state read fresh
         return False
 
     def _step_perceive(self) -> None:

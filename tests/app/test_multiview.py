@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -85,3 +87,77 @@ def test_a_view_without_target_is_left_out_and_named() -> None:
     fused = mv.fused_result("white table")
     assert len(fused.target_cloud) > 0 and fused.frame.T_base_camera is not None
     assert mv.summary()["fusion"]["views"] == 1
+
+
+def test_a_further_view_whose_capture_fails_is_left_out_and_the_run_goes_on() -> None:
+    from types import SimpleNamespace
+
+    from app.machine import Hooks, Machine, State
+    from app.multiview import Views
+    from planning.viewpoints import Viewpoint
+    from tests.app.test_machine import Bus, ScriptedArm
+    from uvd.errors import DriverError
+
+    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
+    # the scripted arm's inputs: no presence sensor, no arming delay
+    cfg = cfg.model_copy(
+        update={
+            "robot": cfg.robot.model_copy(update={"presence_inputs": ()}),
+            "run": cfg.run.model_copy(update={"arming_delay_s": 0.0}),
+        }
+    )
+    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+
+    class TwoViews(Hooks):
+        def __init__(self) -> None:
+            self.poses: list[np.ndarray] = []
+            self.selected: object = None
+
+        def capture(self, T_base_camera: np.ndarray) -> object:
+            self.poses.append(T_base_camera)
+            if len(self.poses) == 2:
+                raise DriverError("camera: no frame within 2 s")
+            return _result(T_base_camera, pts).frame
+
+        def perceive(self, frame: object) -> object:
+            return _result(frame.T_base_camera, pts)
+
+        def select(self, perception: object) -> object:
+            self.selected = perception
+            n = np.tile([0.0, 0.0, 1.0], (3, 1))
+            return SimpleNamespace(points=pts[:3], normals=n, nontarget_down=np.zeros((0, 3)))
+
+    planned: list[int] = []
+
+    def plan_next(self: Views, q_now: np.ndarray) -> Viewpoint | None:
+        planned.append(len(self.records))
+        self.goal, self.arrived = None, False
+        if len(self.records) == 1:  # one further view: the arm turned a little
+            q = np.asarray(q_now) + np.array([0.05, 0, 0, 0, 0, 0])
+            T = self.arm.pose(q, "camera")
+            self.goal = Viewpoint(T[:3, 3], T[:3, 3] + T[:3, 2], q, T, 0.2)
+        return self.goal
+
+    arm = ScriptedArm(cfg)
+    hooks = TwoViews()
+    orig = Views.plan_next
+    Views.plan_next = plan_next  # type: ignore[method-assign]
+    try:
+        m = Machine(cfg, arm, hooks, Bus(), "r", "dry", lambda _s: None)
+        deadline = time.monotonic() + 60
+        while m.state not in (State.PLAN, State.FAULT) and time.monotonic() < deadline:
+            m.tick()
+            time.sleep(0.002)
+    finally:
+        Views.plan_next = orig  # type: ignore[method-assign]
+        m.close()
+    assert m.state == State.PLAN, [t.reason for t in m.transitions]
+    assert len(hooks.poses) == 2 and len(arm.streams) == 2  # home, then the move to view 2
+    assert not np.allclose(hooks.poses[0], hooks.poses[1])
+    v = m.work.views
+    assert v is not None and v["used"] == 1
+    assert v["left_out"] == [{"index": 2, "reason": "capture failed: camera: no frame within 2 s"}]
+    assert "fused" in hooks.selected.frame.source  # selection ran on the fused view
+    reasons = [t.reason for t in m.transitions]
+    assert any("view 2 left out: capture failed" in r for r in reasons)
+    assert not m.work.lamp and arm.lamp_calls and not any(arm.lamp_calls)
