@@ -528,7 +528,22 @@ def tabulate(
             if rs:
                 rows.append({"target": target, "prompt": prompt, "backend": b, **agg(rs)})
     overall = {b: agg([x for x in records if x.backend == b]) for b in backends}
-    return {"rows": rows, "overall": overall, "paper": PAPER}
+    return {"rows": rows, "overall": overall, "paper": PAPER, "objects": lit_counts(records)}
+
+
+def lit_counts(records: list[FrameScore]) -> dict[str, dict[str, dict[str, int]]]:
+    """Per backend and object: its appearances and how many of them the target mask (with
+    the non-target mask) lit, by the tolerant and by the strict rule (issue 20 asks the
+    clear water bottle and the clear oxygen tube lit in at most 10% of their appearances)."""
+    out: dict[str, dict[str, dict[str, int]]] = {}
+    for x in records:
+        per = out.setdefault(x.backend, {})
+        for name, ok in x.nt_with.items():
+            c = per.setdefault(name, {"appearances": 0, "lit": 0, "lit_strict": 0})
+            c["appearances"] += 1
+            c["lit"] += int(not ok)
+            c["lit_strict"] += int(not x.nt_with_strict.get(name, ok))
+    return {b: dict(sorted(per.items())) for b, per in out.items()}
 
 
 def markdown(result: dict[str, Any]) -> str:
@@ -576,6 +591,15 @@ def markdown(result: dict[str, Any]) -> str:
         "failure; green tint: the target mask; red outline and fill: an object and its pixels "
         "the target mask covers).",
     ]
+    for b, per in result.get("objects", {}).items():
+        lines += [
+            "",
+            f"Objects lit ({b}, with the non-target mask; tolerant / strict): "
+            + ", ".join(
+                f"{n} {c['lit']} / {c['lit_strict']} of {c['appearances']}" for n, c in per.items()
+            )
+            + ".",
+        ]
     for lab, a in result.get("agreement", {}).items():
         if not a.get("masks"):
             continue
@@ -618,7 +642,7 @@ def run(
         od.abort()
         raise
     if as_json:
-        keys = ("rows", "overall", "paper", "agreement")
+        keys = ("rows", "overall", "paper", "objects", "agreement")
         print(json.dumps({k: result[k] for k in keys if k in result}))
     else:
         print(markdown(result))

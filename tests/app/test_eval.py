@@ -125,9 +125,12 @@ def test_strict_NT_fails_an_object_with_one_covered_pixel_the_tolerant_one_passe
     assert (o["NT_with_ntm"], o["NT_with_ntm_strict"]) == (1.0, 0.0)
     assert (o["NT_without_ntm"], o["NT_without_ntm_strict"]) == (1.0, 1.0)
     assert res["rows"][0]["NT_with_ntm_strict"] == 0.0
+    # per object: its appearances and how often it was lit, by each rule
+    assert res["objects"] == {"gt-boxes": {"phone": {"appearances": 1, "lit": 0, "lit_strict": 1}}}
     res["protocol"] = {"frames": 1, "poses_per_target": 1, "object_counts": [1], "seed": 0}
     res["protocol"] |= {"nt_tolerance_px": 5, "seconds": 0.0}
     assert "| 100.0% / 0.0% |" in markdown(res)
+    assert "phone 0 / 1 of 1" in markdown(res)
 
 
 def test_ground_truth_boxes_answer_each_pass() -> None:
