@@ -33,8 +33,10 @@ from numpy.typing import NDArray
 from app.config import UvdConfig
 from drivers.protocols import Arm
 from drivers.arm import STATE_TIMEOUT_S, StateTimeout, StreamFault, StreamProgress, StreamResult
+from app.plan_process import PlannerProcess, PlanRequest, run_request
+from app.plan_process import surface_samples as surface_samples  # re-exported (coverage)
 from planning.capture import capture_configuration
-from planning.planner import Plan, Trajectory, build_world, plan, plan_transfer
+from planning.planner import Plan, Trajectory, build_world, plan_transfer
 from uvd import __version__
 from uvd.frame import RgbdFrame
 
@@ -158,25 +160,6 @@ class Work:
     views: dict[str, Any] | None = None  # multi-view: app.multiview.Views.summary()
 
 
-def surface_samples(
-    cloud: NDArray[np.float64],
-    points: NDArray[np.float64],
-    normals: NDArray[np.float64],
-    spacing_m: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The dose map's target samples: the real target points nearest the centroids of a
-    ``spacing_m`` grid, each with the normal of its nearest cleaning point."""
-    from scipy.spatial import cKDTree
-
-    from selection.voxels import voxel_nearest_to_centroid
-
-    c = np.asarray(cloud, np.float64)
-    c = c[np.isfinite(c).all(axis=1)]
-    s = c[voxel_nearest_to_centroid(c, spacing_m)]
-    _, j = cKDTree(points).query(s)
-    return s, np.asarray(normals)[j]
-
-
 class Hooks:
     """What the machine calls outside itself (overridden by the run command)."""
 
@@ -244,6 +227,10 @@ class Machine:
         # preflight compares with the controller and the driver's lamp gate uses
         self.arm_model = arm_model(cfg)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="uvd-work")
+        #: the planner's own process (run.planner_process), started now and warmed meanwhile
+        self._planner = (
+            PlannerProcess(cfg.planning, self.arm_model) if cfg.run.planner_process else None
+        )
         self._job: Future[Any] | None = None
         self._motion: str | None = None  # what the running stream is: 'home' | 'clean'
         self._motion_traj: Trajectory | None = None
@@ -544,6 +531,8 @@ class Machine:
             self.read_lamp_back(f"{dst} (from {src})")  # every way out reads the lamp back
             self.ended = time.time()
             self._pool.shutdown(wait=False, cancel_futures=True)
+            if self._planner is not None:
+                self._planner.close()
         self._publish()
         self._mark("transition publish")
         self.hooks.saved("transition", self.work)
@@ -1075,24 +1064,25 @@ class Machine:
             start = np.asarray(w.q, np.float64)
             w.plan_points = todo
 
+            req = PlanRequest(
+                points[todo],
+                normals[todo],
+                points,
+                normals,
+                pc,
+                self.arm_model,
+                start,
+                w.cloud,
+                w.keep_out,
+                self.cfg.selection.buffer,
+                w.target_cloud,
+            )
+            planner = self._planner
+
             def job() -> Plan:
-                surface = None
-                if w.target_cloud is not None and len(w.target_cloud) and pc.dose.enabled:
-                    surface = surface_samples(
-                        w.target_cloud, points, normals, pc.dose.sample_spacing_m
-                    )
-                p = plan(
-                    points[todo],
-                    normals[todo],
-                    pc,
-                    cloud=w.cloud,
-                    arm=self.arm_model,
-                    start_q=start,
-                    keep_out=w.keep_out,
-                    keep_out_m=self.cfg.selection.buffer,
-                    surface=surface,
-                    nontarget_samples=w.keep_out,
-                )
+                # in the planner's process when there is one: this thread only waits
+                p = planner.result(planner.submit(req)) if planner else run_request(req)
+                p.arm = self.arm_model
                 self.hooks.save_plan(p, points[todo])
                 return p
 
@@ -1205,3 +1195,5 @@ class Machine:
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._planner is not None:
+            self._planner.close()

@@ -286,7 +286,7 @@ def run_plan(
             pc = pc.model_copy(update={"obstacles": (*pc.obstacles, surf)})
     keep_out = surface = None
     if frame_dir is not None:
-        from app.machine import surface_samples
+        from app.plan_process import surface_samples
 
         from app.select_stage import buffer_points
 

@@ -164,6 +164,9 @@ class ArmModel:
         import coal
         import pinocchio as pin
 
+        # what pickling sends (Pinocchio's geometry data does not pickle): the model is built
+        # again from these on the other side (the planner runs in a process of its own)
+        self._args = (spec, T_flange_lamp, T_flange_camera, lamp_diameter_m, lamp_length_m)
         self.spec = spec
         m = pin.Model()
         m.name = spec.name
@@ -264,6 +267,9 @@ class ArmModel:
                         continue
                     g.addCollisionPair(pin.CollisionPair(ia, ib))
         self.geom_data = pin.GeometryData(g)
+
+    def __reduce__(self) -> tuple[type[ArmModel], tuple[Any, ...]]:  # noqa: D105
+        return (ArmModel, self._args)
 
     def _add_meshes(self, g: Any, joint_ids: list[int]) -> list[int]:  # g: pin.GeometryModel
         """example-robot-data's UR10 collision meshes, moved onto this model's DH joints.

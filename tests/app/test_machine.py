@@ -131,6 +131,9 @@ class ScriptedHooks(Hooks):
 
 def machine(cfg: UvdConfig | None = None, arm: ScriptedArm | None = None, **kw: Any) -> Machine:
     cfg = cfg or UvdConfig()
+    # the planner in a thread: these unit tests' plans are small and a child process would
+    # cost each test its start (tests/app/test_plan_process.py covers the process)
+    cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"planner_process": False})})
     pts = np.array([[0.8, 0.0, 0.0], [0.8, 0.07, 0.0], [0.8, 0.14, 0.0]])
     return Machine(
         cfg, arm or ScriptedArm(cfg), kw.pop("hooks", ScriptedHooks(pts)), Bus(), "r", "dry",

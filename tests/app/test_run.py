@@ -425,6 +425,11 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     meta = json.loads((Path(r.stdout.strip().splitlines()[-1]) / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 5
+    # the planner runs in its own process: a PLAN tick only polls it. In a thread beside the
+    # ticks it held the interpreter for seconds (4.3 s measured); in its process 23 ms under
+    # load 8. The bound leaves room for a loaded machine's scheduling, which is not a wait
+    ticks = meta["history"][-1]["ticks"]["max_ms_by_state"]
+    assert ticks["PLAN"] < 250.0 and ticks["SELECT"] < 250.0, ticks
 
 
 def lamp_on_errors(run_dir: Path) -> tuple[float, float]:

@@ -1,0 +1,169 @@
+"""The planner in a process of its own, beside the state machine.
+
+Why: the machine ticks at ``run.tick_hz`` in one thread and ran the planner in another, and
+both share Python's interpreter lock. The planner's work is largely Python held under that
+lock (TOPPRA's step per grid point, the dose loop, OMPL's callbacks), so a PLAN tick waited
+up to 4.3 s (measured, issue 16): status, heartbeats and a stop request waited with it. In a
+child process the planner has an interpreter of its own and the tick only polls a future.
+
+The child is started with the machine (``spawn``: no copy of the parent's threads or locks)
+and warmed with a two-point plan, so the compiled kernels are loaded before the first real
+plan. It ignores SIGINT (the parent stops the run and then this process) and gets SIGTERM
+when the parent dies (``prctl(PR_SET_PDEATHSIG)``). A child that dies mid-plan is a
+:class:`uvd.PlanningError` (the machine plans again or faults) and the next plan starts a
+new child.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planning.config import PlanningConfig
+from planning.planner import Plan
+from planning.robot import ArmModel
+from uvd.errors import PlanningError
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """One PLAN state's work: the machine's ``plan(...)`` call and the dose surface's
+    sampling, with everything it needs (numpy arrays in the base frame, metres)."""
+
+    points: NDArray[np.float64]  # (N, 3) the cleaning points to plan
+    normals: NDArray[np.float64]  # (N, 3)
+    all_points: NDArray[np.float64]  # (M, 3) every cleaning point (the dose surface's)
+    all_normals: NDArray[np.float64]
+    cfg: PlanningConfig
+    arm: ArmModel
+    start_q: NDArray[np.float64]
+    cloud: NDArray[np.float64] | None
+    keep_out: NDArray[np.float64] | None
+    keep_out_m: float
+    target_cloud: NDArray[np.float64] | None
+
+
+def surface_samples(
+    cloud: NDArray[np.float64],
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    spacing_m: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The dose map's target samples: the real target points nearest the centroids of a
+    ``spacing_m`` grid, each with the normal of its nearest cleaning point."""
+    from scipy.spatial import cKDTree
+
+    from selection.voxels import voxel_nearest_to_centroid
+
+    c = np.asarray(cloud, np.float64)
+    c = c[np.isfinite(c).all(axis=1)]
+    s = c[voxel_nearest_to_centroid(c, spacing_m)]
+    _, j = cKDTree(points).query(s)
+    return s, np.asarray(normals)[j]
+
+
+def run_request(r: PlanRequest) -> Plan:
+    """The plan of ``r``, in this process (the child's job; the machine's own in a thread)."""
+    from planning.planner import plan
+
+    surface = None
+    if r.target_cloud is not None and len(r.target_cloud) and r.cfg.dose.enabled:
+        surface = surface_samples(
+            r.target_cloud, r.all_points, r.all_normals, r.cfg.dose.sample_spacing_m
+        )
+    return plan(
+        r.points,
+        r.normals,
+        r.cfg,
+        cloud=r.cloud,
+        arm=r.arm,
+        start_q=r.start_q,
+        keep_out=r.keep_out,
+        keep_out_m=r.keep_out_m,
+        surface=surface,
+        nontarget_samples=r.keep_out,
+    )
+
+
+def _child_init(parent_pid: int) -> None:
+    from app.lifecycle import PARENT_ENV, die_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ[PARENT_ENV] = str(parent_pid)
+    die_with_parent()
+
+
+def _warm(cfg: PlanningConfig, arm: ArmModel) -> bool:
+    """A two-point plan: loads the compiled kernels, Pinocchio, TOPPRA and OMPL once."""
+    from planning.planner import plan
+
+    q = np.asarray(cfg.home_q, np.float64)
+    p = arm.pose(q, "lamp")
+    down = np.array([0.0, 0.0, 1.0])
+    pts = np.array([p[:3, 3] - 0.3 * down, p[:3, 3] - 0.3 * down + [0.0, 0.07, 0.0]])
+    try:
+        plan(pts, np.tile(down, (2, 1)), cfg.model_copy(update={"ompl_time_s": 0.2}), arm=arm)
+    except Exception:  # noqa: BLE001 - a warm-up only: the real plan reports its own errors
+        return False
+    return True
+
+
+class PlannerProcess:
+    """``submit(request)`` -> a Future of the :class:`Plan`, computed in a child process."""
+
+    def __init__(self, cfg: PlanningConfig, arm: ArmModel, warm: bool = True) -> None:
+        self._cfg, self._arm = cfg, arm
+        self._pool: ProcessPoolExecutor | None = None
+        self._start(warm)
+
+    def _start(self, warm: bool) -> None:
+        self._pool = ProcessPoolExecutor(
+            1, mp_context=mp.get_context("spawn"), initializer=_child_init, initargs=(os.getpid(),)
+        )
+        if warm:
+            self._pool.submit(_warm, self._cfg, self._arm)
+
+    def submit(self, request: PlanRequest) -> Future[Plan]:
+        if self._pool is None:
+            self._start(False)
+        assert self._pool is not None
+        try:
+            return self._pool.submit(run_request, request)
+        except BrokenProcessPool:  # the child died since the last plan: a new one
+            self._pool = None
+            self._start(False)
+            assert self._pool is not None
+            return self._pool.submit(run_request, request)
+
+    def result(self, fut: Future[Plan]) -> Plan:
+        """The plan, or PlanningError when the child died on it (the next submit restarts)."""
+        try:
+            return fut.result()
+        except BrokenProcessPool as e:
+            self._pool = None
+            raise PlanningError(f"the planner process died while planning ({e})") from None
+
+    def pid(self) -> int | None:
+        """The child's pid (None before it started)."""
+        procs: dict[int, Any] = getattr(self._pool, "_processes", None) or {}
+        return next(iter(procs), None)
+
+    def close(self) -> None:
+        """Stop the child now (a running plan is abandoned)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        for p in list((getattr(pool, "_processes", None) or {}).values()):
+            try:
+                p.terminate()
+            except (OSError, AttributeError):
+                pass
+        pool.shutdown(wait=False, cancel_futures=True)
