@@ -5,7 +5,10 @@ stream (``GET /events``, the Server-Sent Events a browser gets).
 Per case: latency from the publisher's send time (the sample's ``time``, taken just before
 the put) to the moment this process reads the row from the stream (one machine, one clock),
 p50 / p99; samples lost, by sequence number (each robot's ``seq`` counts its rounds:
-``sent`` is N x the rounds in the window, ``received`` the distinct (robot, seq) pairs seen);
+``sent`` is N x the rounds in the window, ``received`` the distinct (robot, seq) pairs seen,
+each from a row that sample made: the dashboard batches the stream (an event per 20 ms at
+most, every update in it, none coalesced), and a row carries a seq only when a status sample
+made it, so a sample counts as delivered only when its own content reached the stream);
 the router's and the dashboard's CPU (utime + stime from ``/proc/<pid>/stat`` over the
 window, in % of one core). A warm-up (the first second of rounds) is left out of every
 figure: the subscriptions reach the publishers through the router in that time. With TLS,
