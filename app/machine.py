@@ -155,6 +155,8 @@ class Work:
     capture_q: NDArray[np.float64] | None = None
     capture_attempts: int = 0
     plan_attempts: int = 0
+    #: the run's lamp-on time so far (s), every attempt's streams: a resume goes on counting
+    lamp_on_s: float = 0.0
     stream: dict[str, Any] | None = None  # late cycles etc. of the last finished stream
     view_index: int = 1  # the view being captured (multi-view: capture/, capture-2/, ...)
     views: dict[str, Any] | None = None  # multi-view: app.multiview.Views.summary()
@@ -248,7 +250,6 @@ class Machine:
         self._stale = False
         self._arming_since: float | None = None
         self._warning_on = False
-        self.lamp_on_s = 0.0  # lamp-on time of this attempt's streams so far
         self.tick_ms_max = 0.0  # the longest tick (ms) and the state it ended in
         self.tick_ms_max_state = ""
         self.ticks = 0
@@ -589,7 +590,7 @@ class Machine:
         tr = self._motion_traj
         if self._motion == "clean" and tr is not None:
             upto = tr.t <= self.work.t_reached + 1e-9
-            self.lamp_on_s += float(np.count_nonzero(tr.lamp[upto])) * 0.002
+            self.work.lamp_on_s += float(np.count_nonzero(tr.lamp[upto])) * 0.002
         if self._warning_on and self._connected and not self.arm.streaming:
             try:
                 self.arm.set_output(self.cfg.robot.warning_output or 0, False)
@@ -1161,9 +1162,10 @@ class Machine:
         return time.monotonic() - self._arming_since >= delay
 
     def _lamp_budget(self) -> float:
-        """Lamp-on time left in this attempt (s): ``run.max_lamp_on_s`` less what the
-        streams so far had on (the schedule up to the time each reached)."""
-        return self.cfg.run.max_lamp_on_s - self.lamp_on_s
+        """Lamp-on time left in this run (s): ``run.max_lamp_on_s`` less what its streams so
+        far had on, this attempt's and those before a resume (the schedule up to the time each
+        reached)."""
+        return self.cfg.run.max_lamp_on_s - self.work.lamp_on_s
 
     def _step_verify(self) -> None:
         w = self.work

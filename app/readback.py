@@ -46,6 +46,7 @@ class Progress(_Model):
     points: int = Field(default=0, ge=0)
     last_q: list[float] | None = None
     plan_attempts: int = Field(default=0, ge=0)
+    lamp_on_s: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
 
     @field_validator("done")
     @classmethod

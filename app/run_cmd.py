@@ -237,6 +237,7 @@ def progress_json(w: Work) -> dict[str, Any]:
         "points": 0 if w.points is None else len(w.points),
         "last_q": None if w.q is None else [float(v) for v in w.q],
         "plan_attempts": w.plan_attempts,
+        "lamp_on_s": round(w.lamp_on_s, 3),
     }
 
 
@@ -318,6 +319,7 @@ def restore_work(rd: RunDir) -> Work:
     w.done = set(prog.done)
     w.unreachable = {int(k): v for k, v in prog.unreachable.items()}
     w.plan_attempts = 0
+    w.lamp_on_s = prog.lamp_on_s  # run.max_lamp_on_s is per run: a resume goes on counting
     if any(i >= len(pts) for i in w.done | set(w.unreachable)):
         raise ConfigError(
             f"{rd.path / 'progress.json'}: done points do not match cleaning_points.csv"

@@ -46,7 +46,10 @@ class RunConfig(Frozen):
         8.0, ge=0.0, le=120.0, description="warning output on, lamp off, before the lamp's stream"
     )
     max_lamp_on_s: float = Field(
-        1800.0, gt=0.0, le=36000.0, description="lamp-on time per attempt of a run, s"
+        1800.0,
+        gt=0.0,
+        le=36000.0,
+        description="lamp-on time per run, s (a resume counts what the run had on before)",
     )
     capture: CaptureConfig = CaptureConfig()
 

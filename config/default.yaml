@@ -178,7 +178,7 @@ run:                            # uvd run
   max_replans: 1                # re-plans around unreachable points
   min_cleaning_points: 1        # fewer than this = no target found: capture again
   arming_delay_s: 8.0           # before the lamp's stream: robot.warning_output on, lamp off, guards checked (s)
-  max_lamp_on_s: 1800.0         # lamp-on time per attempt; past it the lamp goes off: FAULT lamp-time (s)
+  max_lamp_on_s: 1800.0         # lamp-on time per run (a resume goes on counting); past it: lamp off, FAULT lamp-time (s)
   capture:
     look_from_m: [0.35, 0.0, 0.75]  # wrist camera position for the capture (base frame)
     look_at_m: [0.8, 0.0, 0.0]      # ...looking at this point

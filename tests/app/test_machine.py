@@ -231,3 +231,24 @@ def test_resume_after_a_protective_stop_plans_without_capturing() -> None:
     m = machine(cfg, resume=w, recapture=None, hooks=hooks)
     run_until(m, lambda m: m.state == State.PLAN)
     assert hooks.captures == 0
+
+
+def test_the_lamp_time_limit_counts_the_attempts_before_a_resume() -> None:
+    cfg = UvdConfig()
+    limit = cfg.run.max_lamp_on_s
+    pts = np.array([[0.8, 0.0, 0.0], [0.8, 0.07, 0.0]])
+    w = Work(points=pts, normals=np.tile([0.0, 0.0, 1.0], (2, 1)))
+    w.lamp_on_s = limit - 10.0  # what the faulted attempt had on
+    arm = ScriptedArm(cfg)
+    m = machine(cfg, arm, resume=w, recapture=None, hooks=ScriptedHooks(pts))
+    run_until(m, lambda m: m.finished, 60.0)
+    budgets = [c.lamp_budget_s for _q, c in arm.streams if c is not None and c.lamp_budget_s]
+    assert budgets and budgets[0] == pytest.approx(10.0)
+    # used up before the resume: no cleaning stream at all, FAULT lamp-time
+    w2 = Work(points=pts, normals=np.tile([0.0, 0.0, 1.0], (2, 1)))
+    w2.lamp_on_s = limit
+    arm2 = ScriptedArm(cfg)
+    m2 = machine(cfg, arm2, resume=w2, recapture=None, hooks=ScriptedHooks(pts))
+    run_until(m2, lambda m: m.finished, 60.0)
+    assert m2.state == State.FAULT and m2.faults[0].kind == "lamp-time"
+    assert not [c for _q, c in arm2.streams if c is not None and c.lamp_budget_s]
