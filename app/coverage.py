@@ -680,7 +680,7 @@ def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
     from drivers.sim_camera import SimulatedCamera, d435_intrinsics
     from planning.capture import capture_configuration
     from planning.planner import build_arm, build_world, plan
-    from uvd.errors import PerceptionError
+    from uvd.errors import PerceptionError, PlanningError
 
     cfg = with_views(cfg, views)
     pc, c = cfg.planning, cfg.run.capture
@@ -740,18 +740,25 @@ def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
         else None
     )
     t0 = time.perf_counter()
-    p = plan(
-        np.asarray(sel.points),
-        np.asarray(sel.normals),
-        pc,
-        cloud=np.vstack([res.target_cloud.points, res.nontarget_cloud.points]),
-        arm=arm,
-        start_q=q,
-        keep_out=keep,
-        keep_out_m=cfg.selection.buffer,
-        surface=surf,
-        nontarget_samples=keep,
-    )
+    for k in range(cfg.run.max_replans + 1):  # as the machine: another seed, more OMPL time
+        pk = pc.model_copy(update={"seed": pc.seed + k, "ompl_time_s": pc.ompl_time_s * 2**k})
+        try:
+            p = plan(
+                np.asarray(sel.points),
+                np.asarray(sel.normals),
+                pk,
+                cloud=np.vstack([res.target_cloud.points, res.nontarget_cloud.points]),
+                arm=arm,
+                start_q=q,
+                keep_out=keep,
+                keep_out_m=cfg.selection.buffer,
+                surface=surf,
+                nontarget_samples=keep,
+            )
+            break
+        except PlanningError:
+            if k == cfg.run.max_replans:
+                raise
     plan_ms = (time.perf_counter() - t0) * 1e3
     cov = run_coverage(p, cfg, scene, target=res.target_cloud.points)
     vf = views_figures(mv.summary() if mv is not None else None)

@@ -19,7 +19,7 @@ def test_mobile_dry_run_with_three_views_reaches_done(tmp_path: Path) -> None:
     cfg = yaml.safe_load((PROJECT_HOME / "config" / "mobile.yaml").read_text())
     cfg["run"]["runs_dir"] = str(tmp_path / "runs")
     cfg["run"]["arming_delay_s"] = 0.5
-    cfg["sim"]["host"] = "127.0.0.41"
+    cfg["sim"]["host"] = "127.0.0.57"
     cfg["status"] = {"enabled": False}
     # a table still wider than one frame (the capture pose sees y = -0.42 to 0.42), smaller
     # than the shipped one: a shorter EXECUTE and coverage model
