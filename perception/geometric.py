@@ -168,6 +168,11 @@ def _analyse_kind(
             )
             h = np.full(part.shape, np.nan, np.float32)
             objects += _components(above & ~part, h, cfg) if above.any() else []
+            proud = proud_of_bar(frame.depth_m, part) if kind == "rail" else None
+            # what lies on the bar, in its colour (a clear tube): not the bar
+            if proud is not None and proud.any():
+                objects += [o for o in _components(proud, h, cfg) if o.area_px >= BAR_MIN_OBJECT_PX]
+                part = part & ~proud
             parts.append(part)
             continue
         plane = _plane_of(pts, part)
@@ -198,6 +203,44 @@ def _analyse_kind(
         parts=tuple(parts),
         kind=kind,
     )
+
+
+#: window (px) of a bar's local surface, and the density window of what stands proud of it
+BAR_WINDOW_PX = 9
+#: a pixel stands proud of a bar when nearer the camera than the bar's local surface by more
+#: than this many of the depth's noise deviations (and 3 mm)
+BAR_PROUD_SIGMA = 4.0
+#: what lies on a bar survives an opening of this diameter (px); its edges' lines do not
+BAR_OPEN_PX = 7
+#: pixels a proud piece needs to be an object of its own (the segmenter, given a smaller
+#: piece's box, takes the bar under it)
+BAR_MIN_OBJECT_PX = 1200
+#: share of a window's bar pixels standing proud that marks an object lying on the bar
+BAR_MIN_PROUD = 0.15
+
+
+def proud_of_bar(depth_m: NDArray[np.float32], part: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Pixels of a bar (``part``, a rail found by its model) that lie on something in front of
+    it: a tube draped over it, clear or in the bar's colour. The bar's surface model is its
+    local mean depth over ``BAR_WINDOW_PX`` (a plane's mean is its centre's depth: a slanted
+    face leaves no residual); the depth's noise is read off the bar itself (neighbour
+    differences, robust). A clear tube gives most of its pixels the bar's depth behind it and
+    the rest up to its diameter nearer, so, as for clear objects on a plane, the *share* of
+    proud pixels in a window marks it (``BAR_MIN_PROUD``)."""
+    d = np.where(part, np.nan_to_num(depth_m), 0.0).astype(np.float32)
+    k = (BAR_WINDOW_PX, BAR_WINDOW_PX)
+    w = cv2.blur(part.astype(np.float32), k)
+    mean = cv2.blur(d, k) / np.maximum(w, 1e-6)
+    both = part[:, 1:] & part[:, :-1]
+    if both.sum() < 100:
+        return np.zeros(part.shape, bool)
+    sigma = 1.4826 * float(np.median(np.abs(np.diff(d, axis=1))[both])) / np.sqrt(2.0)
+    proud = part & (w > 0.5) & (mean - d > max(0.003, BAR_PROUD_SIGMA * sigma))
+    dens = cv2.blur(proud.astype(np.float32), (11, 11))
+    out = (part & (dens >= BAR_MIN_PROUD)).astype(np.uint8)
+    # a bar's convex edges stand proud of its mean too, in lines: opened away
+    ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (BAR_OPEN_PX, BAR_OPEN_PX))
+    return cv2.morphologyEx(out, cv2.MORPH_OPEN, ell).astype(bool)
 
 
 def _hull(region: NDArray[np.bool_]) -> NDArray[np.bool_]:

@@ -101,3 +101,22 @@ def test_a_bare_noisy_table_has_no_clear_object() -> None:
     f = _clear_scene(0.0)
     g = GeometricDetector(GeometricDetectorConfig(min_object_area_px=50)).scene(f)
     assert len(g.objects) == 2  # the box and the pencil only
+
+
+def test_a_clear_tube_over_a_bar_stands_proud_of_the_bars_local_surface() -> None:
+    from perception.geometric import proud_of_bar
+
+    rng = np.random.default_rng(1)
+    h, w = 120, 400
+    bar = np.zeros((h, w), bool)
+    bar[40:80, :] = True  # a bar's face, slanted: depth grows 2 mm a pixel down
+    depth = np.full((h, w), np.nan, np.float32)
+    rows = np.arange(h, dtype=np.float32)[:, None]
+    depth[bar] = np.broadcast_to(0.9 + 0.002 * (rows - 40), (h, w))[bar]
+    tube = np.zeros((h, w), bool)
+    tube[40:80, 200:212] = True  # a tube across it: a third of its pixels 8 mm nearer
+    depth[tube & (rng.random((h, w)) < 0.35)] -= 0.008
+    depth += rng.normal(0.0, 0.001, depth.shape).astype(np.float32)
+    proud = proud_of_bar(depth, bar)
+    assert (proud & tube).sum() >= 0.6 * tube.sum()
+    assert (proud & ~tube).sum() <= 0.3 * tube.sum()  # the slant itself is not proud
