@@ -291,12 +291,23 @@ def _support(
     with np.errstate(invalid="ignore"):
         above = valid & (height > cfg.min_object_height_m) & (height < cfg.max_object_height_m)
     above &= hull
-    above |= clear_objects(above, valid, hull, cfg.min_object_area_px)
+    # the scatter test counts what is above the plane by more than its noise (a flat phone,
+    # 8 mm, dark on a dark seat, is under min_object_height_m but far over 4 sigma)
+    with np.errstate(invalid="ignore"):
+        res = height[region & inlier]
+        sigma = 1.4826 * float(np.median(np.abs(res - np.median(res)))) if res.size else 0.0
+        low = max(CLEAR_MIN_HEIGHT_M, CLEAR_NOISE_K * sigma)
+        scatter = valid & hull & (height > low) & (height < cfg.max_object_height_m)
+    above |= clear_objects(scatter | above, valid, hull, cfg.min_object_area_px)
     if cfg.color_outliers:
         above |= color_outliers(frame.color, surface, hull, cfg)
     return height, surface, _components(above, height, cfg)
 
 
+#: what the scatter test counts: above the plane by this much, and ``CLEAR_NOISE_K`` times
+#: the plane's own noise (its inliers' robust deviation)
+CLEAR_MIN_HEIGHT_M = 0.005
+CLEAR_NOISE_K = 4.0
 #: side of the window (px) over which depth's scatter above the surface is counted
 CLEAR_WINDOW_PX = 11
 #: share of a window's pixels above the surface that marks a clear object (the plane's own
