@@ -175,17 +175,12 @@ class Views:
         return True
 
     def _object_flags(self, res: PerceptionResult) -> NDArray[np.bool_]:
-        """The view's non-target points that are objects (selection's rule, per view)."""
-        from perception.clouds import object_flags
-
-        sc = self.cfg.selection
-        return object_flags(
-            res.nontarget_cloud,
-            res.target_cloud,
-            res.masks.object_mask,
-            sc.object_min_height_m,
-            sc.buffer,
-        )
+        """The view's non-target points its detections (the object mask) hold. Selection's
+        other object rule, height over the target's plane, is applied once to the fused
+        clouds (one plane for all views: a view's own plane fit, a rail seen from low down,
+        would flag the mattress behind it)."""
+        nc = res.nontarget_cloud
+        return np.asarray(res.masks.object_mask, bool).reshape(-1)[nc.pixel_index]
 
     def plan_next(self, q_now: NDArray[np.float64]) -> Viewpoint | None:
         """The next view (the greedy set cover's best, re-planned over every view so far), or
