@@ -775,6 +775,27 @@ def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
     return cov
 
 
+#: a case's figures (None in a case that failed)
+CASE_FIGURES = (
+    "free_area_m2",
+    "reachable_area_m2",
+    "dosed_share",
+    "reachable_dosed_share",
+    "perceived_share",
+    "leak_share",
+    "leak_object_share",
+    "seconds_per_view",
+    "half_dosed_share",
+    "object_max_fraction",
+    "lamp_on_over_bound",
+    "lamp_on_s",
+    "execute_over_lamp_on",
+    "plan_ms",
+    "planner_covered_fraction",
+    "planner_area_m2",
+    "by_object_distance",
+    "by_edge_distance",
+)
 #: the scenes of ``uvd bench coverage``: the shipped configs, the issue 21 scenes too
 BENCH_CONFIGS = ("kiosk", "mobile", "wide-table", "bed-rail")
 
@@ -785,6 +806,7 @@ def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str
     views each, with today's rules and, with ``baseline``, the rules before issue 15 (one
     view)."""
     from app.config import PROJECT_HOME, load_config
+    from uvd.errors import UvdError
 
     paths = configs or [str(PROJECT_HOME / "config" / f"{n}.yaml") for n in BENCH_CONFIGS]
     cases = []
@@ -796,7 +818,20 @@ def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str
         if baseline:
             variants.append(("baseline", baseline_config(base), 1))
         for rules, cfg, views in variants:
-            cov = scene_case(cfg, views)
+            try:
+                cov = scene_case(cfg, views)
+            except UvdError as e:  # a case that fails is recorded, the others still run
+                cases.append(
+                    {
+                        "scene": Path(path).stem,
+                        "rules": rules,
+                        "views": None,
+                        "max_views": views,
+                        "error": str(e),
+                        **{k: None for k in CASE_FIGURES},
+                    }
+                )
+                continue
             cases.append(
                 {
                     "scene": Path(path).stem,
@@ -863,4 +898,8 @@ def print_cases(res: dict[str, Any]) -> None:
                 for k, _ in cols
             )
         )
-    Console(width=160).print(t)
+    con = Console(width=160)
+    con.print(t)
+    for c in res["cases"]:
+        if c.get("error"):
+            con.print(f"{c['scene']} ({c['max_views']} views): {c['error']}")
