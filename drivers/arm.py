@@ -86,12 +86,11 @@ MIN_SPEED_SCALING = 0.999
 #: Cycles of lamp read-back mismatch (after the settle allowance) that stop a stream.
 LAMP_MISMATCH_CYCLES = 2
 #: Controller time (s) after a lamp write during which the read-back may still show the
-#: previous level. Nominally 2 to 3 cycles (the write reaches the controller's next cycle,
-#: the output shows in the package after it, and the stamp uvd keeps for the write is up to a
-#: cycle old); 2.5 cycles was tight: CI's loaded machine once read the old level 3 cycles
-#: after a lamp-off and stopped a sound run. 10 cycles still catch a stuck output 20 ms after
-#: the change, a dose error below 0.1% of a 20 s stroke.
-LAMP_SETTLE_S = 0.02
+#: previous level: the write reaches the controller's next cycle, the output shows in the
+#: package after it, and the stamp uvd keeps for the write is up to a cycle old. (CI once read
+#: the old level 3 cycles after a lamp-off: the simulator, running late, ran cycles back to
+#: back without reading its input; it now reads before every cycle, as a controller does.)
+LAMP_SETTLE_S = 2.5 * PERIOD_S
 #: Bound of a state request between motions (s): a tick never waits longer for it.
 STATE_TIMEOUT_S = 0.05
 

@@ -592,17 +592,12 @@ class Sim:
                     clients.append(_RtdeClient(self._new_rtde.pop()))
             delay = nxt - time.monotonic()
             if delay > 0:
-                try:
-                    rd, wr, _ = select.select(
-                        [c.sock for c in clients], [c.sock for c in clients if c.wbuf], [], delay
-                    )
-                except (OSError, ValueError):  # a socket closed meanwhile: find it below
-                    rd, wr = [c.sock for c in clients], []
-                for c in [c for c in clients if c.sock in rd]:
-                    self._rtde_read(c)
-                for c in [c for c in clients if c.sock in wr and not c.closed]:
-                    c.flush()
+                self._rtde_poll(clients, delay)
             else:
+                # what arrived meanwhile is read before the cycle, also when the loop runs
+                # late and cycles follow each other (a real controller reads its inputs every
+                # cycle: a lamp write must not wait for the loop to catch up)
+                self._rtde_poll(clients, 0.0)
                 now = time.monotonic()
                 dt = min(
                     max(now - last, 1e-4), 0.02
@@ -628,6 +623,19 @@ class Sim:
                 self._rtde_closed(c)
         for c in clients:
             self._rtde_closed(c)
+
+    def _rtde_poll(self, clients: list[_RtdeClient], timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for RTDE input; read what came, flush what waits."""
+        try:
+            rd, wr, _ = select.select(
+                [c.sock for c in clients], [c.sock for c in clients if c.wbuf], [], timeout_s
+            )
+        except (OSError, ValueError):  # a socket closed meanwhile: find it below
+            rd, wr = [c.sock for c in clients], []
+        for c in [c for c in clients if c.sock in rd and not c.closed]:
+            self._rtde_read(c)
+        for c in [c for c in clients if c.sock in wr and not c.closed]:
+            c.flush()
 
     # ------------------------------------------------------------------ servers
     def _listen(self, port: int, handler: Callable[[socket.socket], None] | None) -> None:
