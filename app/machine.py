@@ -229,9 +229,11 @@ class Machine:
         # preflight compares with the controller and the driver's lamp gate uses
         self.arm_model = arm_model(cfg)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="uvd-work")
-        #: the planner's own process (run.planner_process), started now and warmed meanwhile
+        #: the planner's own process (run.planner_process), started and warmed in PERCEIVE
         self._planner = (
-            PlannerProcess(cfg.planning, self.arm_model) if cfg.run.planner_process else None
+            PlannerProcess(cfg.planning, self.arm_model, warm=False)
+            if cfg.run.planner_process
+            else None
         )
         self._job: Future[Any] | None = None
         self._motion: str | None = None  # what the running stream is: 'home' | 'clean'
@@ -931,6 +933,8 @@ class Machine:
         return False
 
     def _step_perceive(self) -> None:
+        if self._planner is not None:
+            self._planner.warm()  # no stream runs in PERCEIVE: the child's start costs no jitter
         if self._views is not None:
             return self._perceive_views()
         done, res = self._job_result(lambda: self.hooks.perceive(self.work.frame))

@@ -6,12 +6,12 @@ lock (TOPPRA's step per grid point, the dose loop, OMPL's callbacks), so a PLAN 
 up to 4.3 s (measured, issue 16): status, heartbeats and a stop request waited with it. In a
 child process the planner has an interpreter of its own and the tick only polls a future.
 
-The child is started with the machine (``spawn``: no copy of the parent's threads or locks)
-and warmed with a two-point plan, so the compiled kernels are loaded before the first real
-plan. It ignores SIGINT (the parent stops the run and then this process) and gets SIGTERM
-when the parent dies (``prctl(PR_SET_PDEATHSIG)``). A child that dies mid-plan is a
-:class:`uvd.PlanningError` (the machine plans again or faults) and the next plan starts a
-new child.
+The child is started in PERCEIVE, when no stream runs (``spawn``: no copy of the parent's
+threads or locks), and warmed with a two-point plan, so the compiled kernels are loaded
+before the first real plan. It ignores SIGINT (the parent stops the run and then this
+process) and gets SIGTERM when the parent dies (``prctl(PR_SET_PDEATHSIG)``). A child that
+dies mid-plan is a :class:`uvd.PlanningError` (the machine plans again or faults) and the
+next plan starts a new child.
 """
 
 from __future__ import annotations
@@ -122,24 +122,35 @@ class PlannerProcess:
     def __init__(self, cfg: PlanningConfig, arm: ArmModel, warm: bool = True) -> None:
         self._cfg, self._arm = cfg, arm
         self._pool: ProcessPoolExecutor | None = None
-        self._start(warm)
+        self._warmed = False
+        self._start()
+        if warm:
+            self.warm()
 
-    def _start(self, warm: bool) -> None:
+    def _start(self) -> None:
+        # the pool starts its child at the first submit: the warm-up's, or the first plan's
         self._pool = ProcessPoolExecutor(
             1, mp_context=mp.get_context("spawn"), initializer=_child_init, initargs=(os.getpid(),)
         )
-        if warm:
+
+    def warm(self) -> None:
+        """Start the child and warm it (once; returns at once, the warm-up runs there)."""
+        if self._warmed or self._pool is None:
+            return
+        self._warmed = True
+        try:
             self._pool.submit(_warm, self._cfg, self._arm)
+        except BrokenProcessPool:
+            self._start()
 
     def submit(self, request: PlanRequest) -> Future[Plan]:
         if self._pool is None:
-            self._start(False)
+            self._start()
         assert self._pool is not None
         try:
             return self._pool.submit(run_request, request)
         except BrokenProcessPool:  # the child died since the last plan: a new one
-            self._pool = None
-            self._start(False)
+            self._start()
             assert self._pool is not None
             return self._pool.submit(run_request, request)
 
