@@ -486,8 +486,16 @@ class Sim:
             new = np.array(d[0:6])
             ref = s.target if s.mode == "servoj" else s.q
             if not np.isfinite(new).all() or float(np.abs(new - ref).max()) > SERVO_JUMP_RAD:
-                # a real controller refuses a target it cannot reach in one cycle
-                s.fault_log.append((self.now(), "servoJ target jump"))
+                # a real controller refuses a target it cannot reach in one cycle; the record
+                # says by how much, and from what (the last target, or the arm when idle)
+                j = int(np.argmax(np.abs(new - ref))) if np.isfinite(new).all() else -1
+                s.fault_log.append(
+                    (
+                        self.now(),
+                        f"servoJ target jump: joint {j + 1} by {float(new[j] - ref[j]):.4f} rad "
+                        f"from the {'last target' if s.mode == 'servoj' else 'arm'}",
+                    )
+                )
                 self._safety_stop(SAFETY_PROTECTIVE_STOP)
                 return
             s.target = new

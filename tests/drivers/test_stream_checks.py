@@ -272,3 +272,25 @@ def test_sim_robot_refuses_a_host_in_use() -> None:
         )
     assert r.returncode == 2 and r.stdout == ""
     assert len(r.stderr.strip().splitlines()) == 1 and "in use" in r.stderr
+
+
+@pytest.mark.timing
+def test_a_target_jump_is_a_protective_stop_that_names_the_joint() -> None:
+    """A servoJ target farther from the last one than a real controller takes in a cycle:
+    the simulator stops protectively (the lamp off) and its record says which joint, by how
+    much."""
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        try:
+            t, q = sweep(np.array(arm.state().q), 1.0)
+            q[len(t) // 2 :, 2] += 0.08  # joint 3 steps 80 mrad half-way
+            with pytest.raises(StreamFault) as e:
+                arm.execute(t, q, t > 0.2)
+            assert e.value.kind == "protective-stop", e.value
+            rec = sim.record()
+        finally:
+            arm.disconnect()
+    jumps = [what for _t, what in rec["fault_log"] if "target jump" in what]
+    assert jumps and "joint 3 by 0.08" in jumps[0] and "last target" in jumps[0], jumps
+    assert rec["dout"] & 1 == 0
