@@ -68,8 +68,11 @@ def test_every_object_is_out_of_the_target_and_buffered(kiosk) -> None:
         assert d.min() >= cfg.selection.buffer - cfg.selection.voxel_nontarget_m, lab
 
 
-def test_without_the_colour_cue_the_flat_phone_is_taken_for_table() -> None:
-    """Why the geometric detector looks at colour: the phone (8 mm) is under the depth margin."""
+def test_without_the_colour_cue_depth_still_keeps_the_flat_phone_out() -> None:
+    """The phone (8 mm) is under ``min_object_height_m`` (10 mm), but over the scatter test's
+    max(5 mm, 4 x the plane's noise): depth alone keeps it out of the target (it needed the
+    colour cue before issue 20's clear-object test)."""
     _, _, labels, res, _ = run_kiosk(color_outliers=False)
     phone = labels == 3
-    assert (res.masks.target & phone).sum() > 0.5 * phone.sum()
+    assert phone.sum() > 1000
+    assert (res.masks.target & phone).sum() <= 0.02 * phone.sum()
