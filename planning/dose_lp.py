@@ -38,15 +38,17 @@ LP_WIDTH = 160
 #: Every how many samples the programme constrains (measured on the benchmark table: 2
 #: gives the same lamp time to 0.1% in half the solve; 4 leaves 41 of 7,497 samples short).
 ROW_STRIDE = 2
+#: Besides those, every sample on the boundary of those the programme can dose (fewer than its 8
+#: grid neighbours within 1.5 sample spacings): corners and edges, where the dose falls off within
+#: the stride. Skipped, they were left short: the 150-point scale grid's correction loop needed
+#: three passes and left a corner at 0.98 D; with them, one pass and none short. Also measured: the
+#: least-dosed tenth at the reference timing instead (the same on 150 points, 1.6% more lamp time
+#: on 5,000: the model's rows there are short only by its cut-off), and solving again with the rows
+#: the first solution left short (no warm start through scipy: 1.25x the plan's CPU time on the
+#: benchmark table, where nothing was short)
+BOUNDARY_ROWS = True
 #: the spill bound's matrix: the dose map's cut-off (planning.dose.CUTOFF_M) and more groups
 SPILL_CUTOFF_M, SPILL_WIDTH = 0.3, 1024
-#: ... and every sample in this lowest share of the dose at the reference timing (corners and
-#: edges, where the dose falls off within the stride: skipped, they were left short and the
-#: correction loop needed three passes on the 150-point scale grid; with them, one). Also
-#: tried: solving again with the rows the first solution left short (constraint generation,
-#: no warm start through scipy): the same tour, 1.25x the plan's CPU time on the benchmark
-#: table, where nothing was short
-EDGE_SHARE = 0.1
 #: with a spill bound, what a target sample's dose is worth: this many times its share of
 #: the reference timing's lamp time (a sample dearer than that is left under D, reported)
 SLACK_PRICE = 20.0
@@ -142,12 +144,14 @@ def lp_time_scales(
     # every other sample: neighbours 1 cm apart get nearly the same dose, and the half
     # halves the solve (what it misses, the planner's dose map and corrections catch)
     rows = np.flatnonzero(ok)[::ROW_STRIDE]
-    if EDGE_SHARE > 0 and len(rows):
-        # and every sample among the least dosed at the reference timing: corners and edges,
-        # where the dose falls off within the stride and a skipped sample would be left short
-        ref = a @ np.ones(n_groups)
-        low = np.flatnonzero(ok & (ref <= np.quantile(ref[ok], EDGE_SHARE)))
-        rows = np.union1d(rows, low)
+    if BOUNDARY_ROWS and len(rows) > 8:
+        from scipy.spatial import cKDTree
+
+        idx = np.flatnonzero(ok)
+        tree = cKDTree(points[idx])
+        h = float(np.median(tree.query(points[idx], k=2)[0][:, 1]))  # the sample spacing
+        nb = tree.query_ball_point(points[idx], 1.5 * h, return_length=True)
+        rows = np.union1d(rows, idx[nb < 9])  # itself and fewer than its 8 grid neighbours
     a_full = a
     a = a[rows]
     t_group = np.bincount(group, (1.0 - frac_b) * dt, minlength=n_groups) + np.bincount(
