@@ -22,7 +22,8 @@ detector that needs none. It reads the scene from depth alone:
 The prompt's words name a **surface kind** (:mod:`perception.vocabulary`: table, rail, seat,
 chair, armrest, backrest, floor, bed, wall, handle); with the camera pose, the kind's geometric
 model in the base frame (:mod:`perception.surfaces`) picks the surface: the highest table-sized
-plane for a table, the bars above the bed for a rail, the seat and its armrests for a chair.
+plane for a table, the bars above the bed for a rail, the seat, armrests and backrest for a
+chair.
 Each part of the surface is then a support as above (its own plane, the objects on it). A
 phrase outside the vocabulary is a ConfigError (exit 2) that lists the kinds. Without a
 camera pose (a frame in the camera frame) the kinds cannot be told apart: the detector falls

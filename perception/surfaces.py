@@ -13,8 +13,9 @@ percentile along its principal axes).
   patch 0.3 m or more below with at least 0.25 m^2) the table band (0.45 to 1.2 m above it) is
   preferred;
 * seat: as table, with the seat band (0.35 to 0.65 m above the floor) preferred;
-* chair: the seat and its armrests; armrest: pieces 0.08 to 0.40 m above the seat and beside
-  it, long (0.2 m) and narrow (``armrest_width_m``) in plan view, at most 0.2 m tall;
+* chair: the seat, its armrests and its backrest; armrest: pieces 0.08 to 0.40 m above the
+  seat and beside it, long (0.2 m) and narrow (``armrest_width_m``) in plan view, at most
+  0.2 m tall;
 * backrest: the largest near-vertical patch within 0.6 m of the seat's centre reaching above
   it;
 * floor: the lowest horizontal patch of at least 0.25 m^2 (the largest horizontal one when
@@ -325,7 +326,7 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
             parts.append(top.mask)
         if kind in ("chair", "armrest"):
             parts += _armrests(p, top, cfg)
-        if kind == "backrest":
+        if kind in ("backrest", "chair"):
             vs = patches(p, normals, frame, "vertical", cfg, rng)
             near = []
             for q in vs:

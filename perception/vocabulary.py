@@ -68,7 +68,7 @@ DESCRIPTION: dict[Kind, str] = {
     "table": "the highest large horizontal plane (table height when the floor is in view)",
     "rail": "long thin horizontal bars above the bed (15 to 60 mm, at least 0.3 m long)",
     "seat": "the seat plane (the highest seat-sized horizontal plane)",
-    "chair": "the seat plane and the armrests beside and above it",
+    "chair": "the seat plane, the armrests beside and above it and the backrest behind it",
     "armrest": "narrow horizontal strips beside and above the seat",
     "backrest": "the near-vertical surface behind the seat",
     "floor": "the lowest large horizontal plane",

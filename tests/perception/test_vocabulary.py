@@ -152,7 +152,7 @@ def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
     assert (gb.surface & top).sum() >= 0.9 * gb.surface.sum()
 
 
-def test_chair_is_its_seat_and_armrests_seat_is_the_seat_alone() -> None:
+def test_chair_is_its_seat_armrests_and_backrest_seat_is_the_seat_alone() -> None:
     seat: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
     arms = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
     panels = [((0.62, y - 0.03, -0.2), (1.08, y + 0.03, 0.0)) for y in (-0.31, 0.31)]
@@ -173,10 +173,15 @@ def test_chair_is_its_seat_and_armrests_seat_is_the_seat_alone() -> None:
         f, (0.6, 0.26, 0.0), (1.1, 0.36, 0.06)
     )
     assert (g.surface & arm_px).sum() >= 0.5 * arm_px.sum()
+    # and the backrest: the near-vertical face behind the seat, above it
+    back_px = _mask_of(f, (1.09, -0.36, -0.15), (1.11, 0.36, 0.45))
+    assert back_px.sum() > 1000
+    assert (g.surface & back_px).sum() >= 0.5 * back_px.sum()
     assert len(det.detect(f, "seat", 0.35)) == 1
     gs = det.scene(f)
     seat_px = _mask_of(f, (0.6, -0.25, -0.204), (1.1, 0.25, -0.2))
     assert (gs.surface & seat_px).sum() >= 0.9 * gs.surface.sum()
+    assert not (gs.surface & back_px).any()
 
 
 def test_without_a_camera_pose_the_largest_plane_and_one_warning(
