@@ -19,6 +19,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -134,14 +135,20 @@ class PlannerProcess:
         )
 
     def warm(self) -> None:
-        """Start the child and warm it (once; returns at once, the warm-up runs there)."""
+        """Start the child and warm it (once). Returns at once: the child's start (an
+        interpreter spawned, tens of ms) is in a thread of its own, the warm-up in the child."""
         if self._warmed or self._pool is None:
             return
         self._warmed = True
-        try:
-            self._pool.submit(_warm, self._cfg, self._arm)
-        except BrokenProcessPool:
-            self._start()
+        pool = self._pool
+
+        def start() -> None:
+            try:
+                pool.submit(_warm, self._cfg, self._arm)
+            except (BrokenProcessPool, RuntimeError):  # broken or shut down meanwhile
+                pass
+
+        threading.Thread(target=start, name="uvd-planner-start", daemon=True).start()
 
     def submit(self, request: PlanRequest) -> Future[Plan]:
         if self._pool is None:
