@@ -35,9 +35,12 @@ from numpy.typing import NDArray
 LP_CUTOFF_M = 0.15
 #: Groups per sample the matrix keeps (more are counted as lost: the dose under-stated).
 LP_WIDTH = 160
-#: Every how many samples the programme constrains (measured on the benchmark table: 2
-#: gives the same lamp time to 0.1% in half the solve; 4 leaves 41 of 7,497 samples short).
-ROW_STRIDE = 2
+#: Every how many samples the programme constrains, beside the boundary's (BOUNDARY_ROWS).
+#: Measured idle, same process, with the boundary rows: 3 against 2 plans the 150-point scale
+#: grid in 0.92 s against 1.15 s, the benchmark table 0.90 against 1.00 s, 5,000 points 4.0
+#: against 4.6 s, every sample dosed in each and lamp time within 0.1% (5,000 points: 1% less);
+#: 4 was no faster. (Without the boundary rows 4 left 41 of 7,497 samples short.)
+ROW_STRIDE = 3
 #: Besides those, every sample on the boundary of those the programme can dose (fewer than its 8
 #: grid neighbours within 1.5 sample spacings): corners and edges, where the dose falls off within
 #: the stride. Skipped, they were left short: the 150-point scale grid's correction loop needed
@@ -141,8 +144,8 @@ def lp_time_scales(
     # samples that even the slowest allowed speed cannot dose are left out (and reported short)
     best = a @ w_hi
     ok = best >= required
-    # every other sample: neighbours 1 cm apart get nearly the same dose, and the half
-    # halves the solve (what it misses, the planner's dose map and corrections catch)
+    # every third sample: neighbours 1 cm apart get nearly the same dose, and a third of the
+    # rows is a faster solve (what it misses, the planner's dose map and corrections catch)
     rows = np.flatnonzero(ok)[::ROW_STRIDE]
     if BOUNDARY_ROWS and len(rows) > 8:
         from scipy.spatial import cKDTree
