@@ -673,7 +673,7 @@ def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
     streams) over the scene's true surface. The moves between views are not streamed here."""
     import time
 
-    from app.machine import surface_samples
+    from app.plan_process import surface_samples
     from app.multiview import Views
     from app.perceive import build_stack, perceive
     from app.select_stage import select

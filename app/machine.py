@@ -34,7 +34,6 @@ from app.config import UvdConfig
 from drivers.protocols import Arm
 from drivers.arm import STATE_TIMEOUT_S, StateTimeout, StreamFault, StreamProgress, StreamResult
 from app.plan_process import PlannerProcess, PlanRequest, run_request
-from app.plan_process import surface_samples as surface_samples  # re-exported (coverage)
 from planning.capture import capture_configuration
 from planning.planner import Plan, Trajectory, build_world, plan_transfer
 from uvd import __version__
