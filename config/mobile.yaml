@@ -13,6 +13,9 @@ run:
     max_views: 4                # (docs/multiview.md; uvd run --views 1 for one frame)
   arming_delay_s: 8.0           # beside a bed: the exit delay of commercial UV robots, beacon on
   max_lamp_on_s: 600.0          # one table needs about 90 s
+  max_replans: 3                # OMPL's time doubles each attempt (1, 2, 4, 8 s): the fused
+                                # multi-view scene's approaches are harder; a fresh clone's
+                                # loaded suite once found none in 1 + 2 s
 
 robot:                          # no door: presence sensing instead
   presence_inputs: [1]          # a presence scanner / PIR: high while nobody is near
