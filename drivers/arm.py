@@ -92,7 +92,12 @@ LAMP_MISMATCH_CYCLES = 2
 #: back without reading its input; it now reads before every cycle, as a controller does.)
 LAMP_SETTLE_S = 2.5 * PERIOD_S
 #: Bound of a state request between motions (s): a tick never waits longer for it.
-STATE_TIMEOUT_S = 0.05
+STATE_TIMEOUT_S = 0.02
+#: A state request's answer may instead be a late answer to an earlier state request sent at
+#: most this long ago (s): on a loaded machine a driver that answers in 30 ms still gives
+#: every 20 ms tick a reading at most a tick or two old, where waiting for each request's own
+#: answer would make every tick wait past its bound and take none.
+STATE_MAX_AGE_S = 0.25
 
 
 class StateTimeout(DriverError):
@@ -412,6 +417,13 @@ def _stream_worker(
             if last is None:
                 cycle_end = now
             cycle_end += PERIOD_S
+            if cycle_end < now:
+                # this process was not scheduled for more than a cycle (a loaded machine):
+                # the cycles it missed are skipped, in phase, not caught up. Sending their
+                # targets back to back would reach the controller in one cycle as one jump of
+                # that many samples (a protective stop); the arm instead waits out the stall
+                # where it is, and the trajectory goes on from the sample it reached.
+                cycle_end += PERIOD_S * float(np.ceil((now - cycle_end) / PERIOD_S))
             if last is not None:
                 periods.append(now - last)
                 if now - last > 0.004:
@@ -751,6 +763,8 @@ class UrRtdeArm:
         self._stream: dict[str, Any] | None = None
         self._stop: Any = None
         self._ids = itertools.count(1)
+        #: state requests not yet answered: id -> when sent (monotonic)
+        self._state_sent: dict[int, float] = {}
         #: whether the driver process got SCHED_FIFO (None: not connected yet)
         self.sched_fifo: bool | None = None
 
@@ -782,8 +796,12 @@ class UrRtdeArm:
             raise DriverError(detail)
         self.sched_fifo = bool(detail.get("sched_fifo")) if isinstance(detail, dict) else None
 
-    def _reply(self, rid: int, timeout_s: float, what: str) -> tuple[Any, ...]:
-        """The reply to request ``rid``; replies to earlier requests (given up on) are dropped."""
+    def _reply(
+        self, rid: int, timeout_s: float, what: str, accept: dict[int, float] | None = None
+    ) -> tuple[Any, ...]:
+        """The reply to request ``rid``, or to one of the earlier requests in ``accept`` (which
+        it and every older id leave); replies to other earlier requests (given up on) are
+        dropped."""
         if self._conn is None:
             raise DriverError("not connected")
         deadline = time.monotonic() + timeout_s
@@ -797,6 +815,10 @@ class UrRtdeArm:
                         f"{self.host}: no answer to {what} within {1000 * timeout_s:.0f} ms"
                     )
                 msg = tuple(self._conn.recv())
+                if accept is not None and msg[0] in accept:
+                    for r in [r for r in accept if r <= msg[0]]:
+                        del accept[r]
+                    return msg[1:]
                 if msg[0] == rid:
                     return msg[1:]
         except (EOFError, OSError, BrokenPipeError):
@@ -849,8 +871,24 @@ class UrRtdeArm:
 
     def state(self, timeout_s: float = 1.0) -> ArmState:
         """The controller's state; :class:`StateTimeout` when the driver does not answer
-        within ``timeout_s`` (a tick never waits longer)."""
-        v = self._call(("state",), timeout_s)
+        within ``timeout_s`` (a tick never waits longer). The answer is this request's, or a
+        late answer to a state request sent within :data:`STATE_MAX_AGE_S`, whichever comes
+        first; answers to older requests are dropped."""
+        if self._conn is None:
+            raise DriverError("not connected")
+        if self._stream is not None:
+            raise DriverError("state: not while a trajectory is streaming (use poll_execute)")
+        rid = next(self._ids)
+        now = time.monotonic()
+        self._state_sent = {r: t for r, t in self._state_sent.items() if now - t <= STATE_MAX_AGE_S}
+        try:
+            self._conn.send((rid, "state"))
+        except (OSError, BrokenPipeError):
+            raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
+        self._state_sent[rid] = now
+        status, v = self._reply(rid, timeout_s, "state", accept=self._state_sent)[:2]
+        if status != "ok":
+            raise DriverError(f"{self.host}: {v}")
         return ArmState(
             q=v[0],
             tcp_pose=v[1],

@@ -67,6 +67,13 @@ PERIOD_S = 0.002
 #: A servoJ target this far (rad, any joint) from the previous one is a protective stop (at
 #: the fastest joint's 3.14 rad/s a 2 ms step is 6 mrad).
 SERVO_JUMP_RAD = 0.05
+#: The UR10e's joint speed limits (rad/s: 120, 120, 180, 180, 180, 180 deg/s). When the
+#: simulator itself ran late (its process not scheduled: a loaded machine), the targets a
+#: client sent meanwhile are read together and only the last one is applied: the step from
+#: the last applied target then spans the stall, and may be as large as these speeds over
+#: the stall's time (a real controller, which is never late, would have applied each in its
+#: own cycle). Beyond that it is a jump the client made.
+JOINT_SPEED_MAX = np.radians([120.0, 120.0, 180.0, 180.0, 180.0, 180.0])
 #: q_trace: one row every this many cycles of a stream (10 ms: 100 Hz).
 TRACE_EVERY = 5
 #: The most rows of output_changes and q_trace kept (the oldest go).
@@ -485,7 +492,10 @@ class Sim:
         if cmd == CMD_SERVOJ:
             new = np.array(d[0:6])
             ref = s.target if s.mode == "servoj" else s.q
-            if not np.isfinite(new).all() or float(np.abs(new - ref).max()) > SERVO_JUMP_RAD:
+            # the simulator's own lateness since the last applied target (see JOINT_SPEED_MAX)
+            late = max(0.0, self.now() - s.servo_log[-1] - PERIOD_S) if s.servo_log else 0.0
+            allowed = SERVO_JUMP_RAD + JOINT_SPEED_MAX * (late if s.mode == "servoj" else 0.0)
+            if not np.isfinite(new).all() or bool((np.abs(new - ref) > allowed).any()):
                 # a real controller refuses a target it cannot reach in one cycle; the record
                 # says by how much, and from what (the last target, or the arm when idle)
                 j = int(np.argmax(np.abs(new - ref))) if np.isfinite(new).all() else -1
