@@ -17,10 +17,12 @@ the planner:
   over equal-area rings and sectors, 10 x 12 nodes; 3 x 6 past 0.15 m, where the
   integrand is smooth), over the lamp-on samples of the trajectory every ``TIME_STEP_S``,
   with the true normals of the surface and of the objects' faces. It shares nothing with the
-  planner's compiled kernel or its quadrature but the lamp's radiance (from the datasheet
-  figure); a test checks the two agree. Shadows are not modelled: a point an object hides
-  from part of the disc is counted as lit by all of it (the figures near tall objects are
-  an upper bound; the objects' own dose is too).
+  planner's closed-form irradiance or its quadrature but the lamp's radiance (from the
+  datasheet figure) and the cell grid that finds the poses near a point; a test checks the
+  two agree. The loop is compiled (numba, :mod:`app.coverage_kernel`); the same sum in numpy
+  (:func:`disc_dose_numpy`) is its reference in the tests. Shadows are not modelled: a
+  point an object hides from part of the disc is counted as lit by all of it (the figures
+  near tall objects are an upper bound; the objects' own dose is too).
 """
 
 from __future__ import annotations
@@ -227,7 +229,41 @@ def disc_dose(
 ) -> NDArray[np.float64]:
     """Dose (mJ/cm^2) at each point (N, 3) with unit normal (N, 3) from a Lambertian disc of
     ``radius_m`` and ``radiance`` (mW/cm^2/sr) held ``seconds_per_pose`` at each pose (K, 4, 4:
-    origin the disc's centre, z the direction it emits)."""
+    origin the disc's centre, z the direction it emits): the sum of :func:`disc_dose_numpy`
+    by a compiled loop (each point visits the poses of the 27 cells of ``CUTOFF_M`` around
+    it, points in parallel)."""
+    p = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
+    n = np.ascontiguousarray(normals, np.float64).reshape(-1, 3)
+    if not len(p) or not len(poses):
+        return np.zeros(len(p))
+    from app.coverage_kernel import disc_dose_sums
+
+    T = np.asarray(poses, np.float64)
+    out = disc_dose_sums(
+        p,
+        n,
+        np.ascontiguousarray(T[:, :3, 3]),
+        np.ascontiguousarray(T[:, :3, 0]),
+        np.ascontiguousarray(T[:, :3, 1]),
+        np.ascontiguousarray(T[:, :3, 2]),
+        disc_nodes(radius_m, 10, 12),
+        disc_nodes(radius_m, 3, 6),
+        CUTOFF_M,
+        NEAR_M,
+    )
+    return np.asarray(out * radiance * seconds_per_pose, np.float64)
+
+
+def disc_dose_numpy(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    poses: NDArray[np.float64],
+    radius_m: float,
+    radiance: float,
+    seconds_per_pose: float,
+) -> NDArray[np.float64]:
+    """:func:`disc_dose` in numpy (pairs from a k-d tree, the nodes summed per chunk): the
+    compiled loop's reference."""
     p = np.asarray(points, np.float64)
     n = np.asarray(normals, np.float64)
     out = np.zeros(len(p))

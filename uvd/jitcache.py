@@ -27,6 +27,7 @@ KERNEL_FILES = (
     "planning/dose_kernel.py",
     "planning/tsp_kernel.py",
     "uvd/lamp_rule.py",
+    "app/coverage_kernel.py",
 )
 
 _ROOT = Path(__file__).resolve().parents[1]

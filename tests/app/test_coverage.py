@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.coverage import coverage, disc_dose, scene_surface
+from app.coverage import coverage, disc_dose, disc_dose_numpy, scene_surface
 from planning.dose import LampModel, dose_map_compiled
 
 pytestmark = pytest.mark.fast
@@ -33,6 +33,31 @@ def test_disc_model_agrees_with_the_closed_form_on_a_parallel_plane() -> None:
         np.array([[0.35, 0.0, 0.0]]), n[:1], _down(0, 0)[None], LAMP.radius_m, LAMP.radiance, 1
     )
     assert far[0] == 0.0
+
+
+def test_compiled_disc_dose_is_the_numpy_sum() -> None:
+    # tilted lamps at 10 to 90 mm over points with tilted normals, some behind a lamp, some
+    # past the near node set's 0.15 m and past the 0.3 m cut-off
+    rng = np.random.default_rng(3)
+    poses = np.tile(np.eye(4), (200, 1, 1))
+    for k in range(200):
+        z = np.array([*rng.normal(0.0, 0.25, 2), -1.0])
+        z /= np.linalg.norm(z)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        poses[k, :3, :3] = np.column_stack([x, np.cross(z, x), z])
+        poses[k, :3, 3] = (*rng.uniform(0.0, 0.4, 2), rng.uniform(0.01, 0.09))
+    pts = np.column_stack(
+        [rng.uniform(-0.3, 0.7, 1500), rng.uniform(-0.3, 0.7, 1500), rng.uniform(-0.03, 0.06, 1500)]
+    )
+    n = rng.normal(0.0, 1.0, (1500, 3))
+    n[:, 2] = np.abs(n[:, 2]) + 0.1
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    fast = disc_dose(pts, n, poses, LAMP.radius_m, LAMP.radiance, 0.02)
+    ref = disc_dose_numpy(pts, n, poses, LAMP.radius_m, LAMP.radiance, 0.02)
+    assert (ref > 0).sum() > 1000 and (ref == 0).any()  # lit, and some out of reach
+    assert np.allclose(fast, ref, rtol=1e-9, atol=1e-12 * ref.max())
+    assert disc_dose(pts[:0], n[:0], poses, LAMP.radius_m, LAMP.radiance, 0.02).shape == (0,)
 
 
 def test_disc_model_agrees_with_the_planners_compiled_map_over_a_sweep() -> None:
