@@ -33,6 +33,11 @@ VOXEL_M = 0.004
 EDGE_PX = 3
 #: the collision scene of the moves between views: the first view's points thinned to this
 SCENE_VOXEL_M = 0.02
+#: an object-mask pixel this much farther than every target pixel near it (m), within this
+#: window (px; about half the gap between a rail's bars at 0.7 m), lies behind the target:
+#: no object vote (a rail's bars are 30 mm deep; what lies on a bar is nearer than it)
+BEHIND_M = 0.025
+BEHIND_WINDOW_PX = 61
 
 
 @dataclass
@@ -175,12 +180,31 @@ class Views:
         return True
 
     def _object_flags(self, res: PerceptionResult) -> NDArray[np.bool_]:
-        """The view's non-target points its detections (the object mask) hold. Selection's
-        other object rule, height over the target's plane, is applied once to the fused
-        clouds (one plane for all views: a view's own plane fit, a rail seen from low down,
-        would flag the mattress behind it)."""
-        nc = res.nontarget_cloud
-        return np.asarray(res.masks.object_mask, bool).reshape(-1)[nc.pixel_index]
+        """The view's non-target points its detections (the object mask) hold, less those
+        the view saw *through* the target: farther than every target pixel within
+        :data:`BEHIND_WINDOW_PX` by more than :data:`BEHIND_M` (the mattress between a rail's
+        bars, the floor past a table's edge: behind the target, not on or over it; an object
+        on the target is nearer than the target around it). Selection's other object rule,
+        height over the target's plane, is applied once to the fused clouds (one plane for
+        all views: a view's own plane fit, a rail seen from low down, would flag the
+        mattress behind it)."""
+        import cv2
+
+        f, nc = res.frame, res.nontarget_cloud
+        flags = np.asarray(res.masks.object_mask, bool).reshape(-1)[nc.pixel_index]
+        tpix = res.target_cloud.pixel_index
+        if not flags.any() or not len(tpix):
+            return flags
+        depth = np.nan_to_num(np.asarray(f.depth_m, np.float32), nan=0.0).reshape(-1)
+        tdepth = np.zeros(f.height * f.width, np.float32)
+        tdepth[tpix] = depth[tpix]
+        k = np.ones((BEHIND_WINDOW_PX, BEHIND_WINDOW_PX), np.uint8)
+        far = cv2.dilate(tdepth.reshape(f.height, f.width), k).reshape(-1)  # 0: no target near
+        i = np.flatnonzero(flags)
+        fp = far[nc.pixel_index[i]]
+        behind = (fp > 0) & (depth[nc.pixel_index[i]] > fp + BEHIND_M)
+        flags[i[behind]] = False
+        return flags
 
     def plan_next(self, q_now: NDArray[np.float64]) -> Viewpoint | None:
         """The next view (the greedy set cover's best, re-planned over every view so far), or
@@ -212,6 +236,9 @@ class Views:
             world,
             np.asarray(q_now, np.float64),
             max_new=1,
+            avoid=tuple(
+                r.T_base_camera for r in self.records if not r.used and r.T_base_camera is not None
+            ),
         )
         self.rejected += vp.rejected
         self.unseen_m2 = cells.unseen_m2 if not vp.views else vp.unseen_after_m2

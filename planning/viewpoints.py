@@ -43,8 +43,14 @@ MIN_POINTS_PER_CELL = 3
 #: no surface is assumed nearer the arm's base than this, horizontally (m): the arm stands
 #: there (the paper's targets are 40 to 70 cm away)
 MIN_REACH_M = 0.4
-#: IK tries per greedy step (the best-scoring poses first)
-IK_TRIES = 8
+#: IK tries per greedy step (the best-scoring poses first; a pose's four rolls count apart)
+IK_TRIES = 16
+#: the rolls about the optical axis each candidate pose is scored at (rad)
+ROLLS_RAD = tuple(np.radians([0.0, 90.0, 180.0, 270.0]))
+#: a candidate this near a pose that gave nothing (m, deg: position, rotation) is not taken
+AVOID_M, AVOID_DEG = 0.05, 15.0
+#: a plane whose normal is within this of the base's z is also looked at along its normal
+MAX_NORMAL_TILT_DEG = 45.0
 
 
 @dataclass(frozen=True)
@@ -229,8 +235,12 @@ def candidate_poses(
     cells: SurfaceCells, first: View, max_candidates: int = 60
 ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """(eye, target) pairs: looking at candidate cells (thinned to ``max_candidates``) along
-    the first view's direction and along the plane's normal, at the first view's distance
-    to the plane and at 0.8 of it."""
+    the first view's direction and, for a plane within :data:`MAX_NORMAL_TILT_DEG` of
+    horizontal, along its normal, at the first view's distance to the plane and at 0.8 of
+    it. A steep plane (a rail's bars, seen as one plane) is looked at along the first view's
+    direction only: along its normal the camera would look level, from the arm's base
+    height, through the target at what lies behind it (a rail's mattress, whose colour the
+    detector then takes for objects on the bars)."""
     todo = cells.centers[cells.candidate & ~cells.seen]
     if not len(todo):
         return []
@@ -241,12 +251,49 @@ def candidate_poses(
     dist = float((T[:3, 3] - cells.centers.mean(axis=0)) @ n) / max(denom, 0.2)
     dist = float(np.clip(dist, 0.45, 1.2))
     looks = todo[:: max(1, int(np.ceil(len(todo) / max_candidates)))]
+    backs = [-axis]
+    if abs(float(n[2])) >= np.cos(np.radians(MAX_NORMAL_TILT_DEG)):
+        backs.append(n)
     out = []
     for a in looks:
-        for back in (-axis, n):
+        for back in backs:
             for s in (1.0, 0.8):
                 out.append((a + s * dist * back, a.copy()))
     return out
+
+
+def _same_pose(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+    """Whether two camera poses (4, 4) are within :data:`AVOID_M` and :data:`AVOID_DEG`."""
+    if np.linalg.norm(a[:3, 3] - b[:3, 3]) > AVOID_M:
+        return False
+    c = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return bool(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))) <= AVOID_DEG)
+
+
+def view_configuration(
+    arm: ArmModel,
+    world: CollisionWorld,
+    T_base_camera: NDArray[np.float64],
+    q_prev: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """A collision-free configuration that puts the camera at ``T_base_camera`` exactly
+    (roll included: the pose was scored with it), nearest ``q_prev`` in joint space (wrist
+    moves weigh least); PlanningError when none solves."""
+    from planning.ik import canonical_seeds, solve_flange_pose
+
+    T_flange = np.asarray(T_base_camera, np.float64) @ np.linalg.inv(arm.T_flange_camera)
+    weights = np.array([3.0, 3.0, 2.0, 1.0, 1.0, 1.0])
+    best, best_cost = None, np.inf
+    for s in [np.asarray(q_prev, np.float64), *canonical_seeds(T_base_camera[:3, 3])]:
+        r = solve_flange_pose(arm, T_flange, s)
+        if not r.ok or world.in_collision(r.q):
+            continue
+        cost = float((weights * np.abs(r.q - q_prev)).sum())
+        if cost < best_cost:
+            best, best_cost = r.q, cost
+    if best is None:
+        raise PlanningError("viewpoint: no collision-free IK")
+    return best
 
 
 def plan_views(
@@ -259,23 +306,24 @@ def plan_views(
     world: CollisionWorld,
     q_start: NDArray[np.float64],
     max_new: int | None = None,
+    avoid: tuple[NDArray[np.float64], ...] = (),
 ) -> ViewPlan:
     """The greedy set cover: up to ``max_views - taken`` further views (``max_new`` at most),
     each the best-gaining candidate pose that the arm reaches collision-free (IK seeded from
-    the previous view's configuration), until the best gain is under ``min_gain_m2``."""
-    from planning.capture import capture_configuration
-
+    the previous view's configuration), until the best gain is under ``min_gain_m2``.
+    ``avoid``: camera poses (4, 4) already tried that gave nothing (a view left out): a
+    candidate within :data:`AVOID_M` and :data:`AVOID_DEG` of one is not taken again."""
     seen = cells.seen.copy()
     todo = cells.candidate.copy()
     area = cells.cell_area_m2
     normals = np.tile(cells.normal, (len(cells.centers), 1))
-    poses = candidate_poses(cells, first)
-    covers = [
-        in_frustum(cells.centers, View(look_at(e, t), first.intrinsics), normals) for e, t in poses
-    ]
+    # every candidate at each roll about its optical axis: the frame is 4:3, so a roll of 90
+    # deg sees another footprint; the pose is solved with the roll it was scored at
+    poses = [(e, t, look_at(e, t, r)) for e, t in candidate_poses(cells, first) for r in ROLLS_RAD]
+    covers = [in_frustum(cells.centers, View(T, first.intrinsics), normals) for _, _, T in poses]
     chosen: list[Viewpoint] = []
     rejected: list[str] = []
-    dead: set[int] = set()
+    dead = {k for k, (_, _, T) in enumerate(poses) if any(_same_pose(T, A) for A in avoid)}
     q_prev = np.asarray(q_start, np.float64)
     left = max_views - taken if max_new is None else min(max_new, max_views - taken)
     while left > 0 and poses:
@@ -290,9 +338,9 @@ def plan_views(
         for k in order[:IK_TRIES]:
             if gains[k] < max(min_gain_m2, area * 0.5):
                 break
-            eye, tgt = poses[k]
+            eye, tgt, T = poses[k]
             try:
-                q = capture_configuration(arm, world, tuple(eye), tuple(tgt), q_prev)
+                q = view_configuration(arm, world, T, q_prev)
             except PlanningError:
                 dead.add(int(k))
                 rejected.append(
@@ -305,7 +353,7 @@ def plan_views(
         if picked is None:
             break
         k, q = picked
-        eye, tgt = poses[k]
+        eye, tgt, _ = poses[k]
         chosen.append(Viewpoint(eye, tgt, q, arm.pose(q, "camera"), float(gains[k])))
         seen |= covers[k]
         dead.add(k)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -87,6 +88,47 @@ def test_a_view_without_target_is_left_out_and_named() -> None:
     fused = mv.fused_result("white table")
     assert len(fused.target_cloud) > 0 and fused.frame.T_base_camera is not None
     assert mv.summary()["fusion"]["views"] == 1
+
+
+def test_an_object_seen_through_the_target_gets_no_object_vote() -> None:
+    """A rail's bars with the mattress seen between them: the object mask holds both the
+    mattress (farther than the bars around it) and a tube on a bar (nearer): only the tube
+    votes object."""
+    from app.multiview import BEHIND_M, Views
+    from perception.clouds import Cloud
+    from planning.planner import build_arm
+    from uvd.geometry import look_at
+
+    cfg = load_config(PROJECT_HOME / "config" / "bed-rail.yaml")
+    mv = Views(cfg, build_arm(cfg.planning))
+    T = look_at((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    res = _result(T, np.zeros((0, 3)))
+    h, w = res.frame.height, res.frame.width
+    depth = np.full((h, w), 0.7, np.float32)
+    bars = np.zeros((h, w), bool)
+    bars[10:16], bars[30:36] = True, True
+    depth[~bars] = 1.0  # the mattress, 0.3 m behind the bars
+    depth[12:14, 20:24] = 0.68  # a tube lying on the upper bar
+    omask = np.zeros((h, w), bool)
+    omask[16:30] = True  # the detector's colour outliers: the mattress between the bars
+    omask[12:14, 20:24] = True
+    tpix = np.flatnonzero(bars & ~omask)
+    npix = np.flatnonzero(~bars | omask)
+    pts = np.zeros((h * w, 3))
+    res = dataclasses.replace(
+        res,
+        frame=dataclasses.replace(res.frame, depth_m=depth),
+        masks=dataclasses.replace(res.masks, objects=omask),
+        target_cloud=Cloud(pts[tpix], tpix, "base"),
+        nontarget_cloud=Cloud(pts[npix], npix, "base"),
+    )
+    assert (res.masks.object_mask == omask).all()
+    flags = mv._object_flags(res)
+    votes = np.zeros(h * w, bool)
+    votes[npix[flags]] = True
+    assert votes.reshape(h, w)[12:14, 20:24].all()  # the tube: nearer than the bar
+    assert not votes.reshape(h, w)[16:30].any()  # the mattress: BEHIND_M farther at least
+    assert 1.0 - 0.7 > BEHIND_M
 
 
 def test_a_further_view_whose_capture_fails_is_left_out_and_the_run_goes_on() -> None:

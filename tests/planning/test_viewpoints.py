@@ -81,3 +81,46 @@ def test_cells_out_of_reach_are_no_candidates() -> None:
     short = surface_cells(pts, edge, [v], np.zeros(3), 0.9)
     assert short.unseen_m2 < full.unseen_m2
     assert (np.linalg.norm(short.centers[short.candidate], axis=1) <= 0.9).all()
+
+
+def test_each_view_is_scored_with_the_roll_it_is_taken_at() -> None:
+    arm, world, q, v, pts, edge = first_view((0.5, 1.1, -0.6, 0.6))
+    cells = surface_cells(pts, edge, [v], np.zeros(3), 1.3)
+    vp = plan_views(cells, v, 1, 2, 0.01, arm, world, q)
+    (w,) = vp.views
+    normals = np.tile(cells.normal, (len(cells.centers), 1))
+    sees = in_frustum(cells.centers, View(w.T_base_camera, K), normals)
+    todo = cells.candidate & ~cells.seen
+    assert w.gain_m2 == pytest.approx(np.count_nonzero(sees & todo) * cells.cell_area_m2)
+
+
+def test_a_pose_that_gave_nothing_is_not_taken_again() -> None:
+    arm, world, q, v, pts, edge = first_view((0.5, 1.1, -0.6, 0.6))
+    cells = surface_cells(pts, edge, [v], np.zeros(3), 1.3)
+    (w,) = plan_views(cells, v, 1, 2, 0.01, arm, world, q).views
+    (w2,) = plan_views(cells, v, 1, 2, 0.01, arm, world, q, avoid=(w.T_base_camera,)).views
+    assert not np.allclose(w2.T_base_camera, w.T_base_camera, atol=1e-3)
+    assert w2.gain_m2 <= w.gain_m2
+
+
+def test_a_steep_target_is_looked_at_from_the_first_views_side_not_level() -> None:
+    """A rail's bars fit a vertical plane: further views keep the first view's direction
+    (from above), none looks level along the plane's normal."""
+    from planning.viewpoints import candidate_poses
+
+    cfg = PlanningConfig()
+    arm = build_arm(cfg)
+    world = build_world(arm, cfg, None)
+    q = capture_configuration(arm, world, (0.3, 0.0, 0.65), (0.66, 0.0, -0.05), cfg.home_q)
+    v = View(arm.pose(q, "camera"), K)
+    gy, gz = np.meshgrid(np.arange(-1.0, 1.0, 0.005), np.arange(-0.15, 0.05, 0.005))
+    p = np.stack([np.full(gy.size, 0.62), gy.ravel(), gz.ravel()], axis=1)
+    seen = in_frustum(p, v, margin=0.0)
+    edge = (seen & ~in_frustum(p, v, margin=0.02))[seen]
+    cells = surface_cells(p[seen], edge, [v], np.zeros(3), 1.3)
+    assert abs(cells.normal[2]) < 0.2 and cells.unseen_m2 > 0
+    poses = candidate_poses(cells, v)
+    assert poses
+    for eye, tgt in poses:
+        d = (tgt - eye) / np.linalg.norm(tgt - eye)
+        assert np.allclose(d, v.T_base_camera[:3, 2], atol=1e-9)  # the first view's axis
