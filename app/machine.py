@@ -256,6 +256,10 @@ class Machine:
         self.ticks = 0
         #: per state: the longest tick (ms), and how many ticks passed TICK_BUDGET_MS
         self.tick_ms_by_state: dict[str, float] = {}
+        #: per state: the longest tick less the time its thread was runnable but waiting for
+        #: a CPU (what the tick itself spent: running, or blocked on a wait, a lock, I/O);
+        #: the machine's load decides the rest, not uvd's code
+        self.tick_own_ms_by_state: dict[str, float] = {}
         self.ticks_over_budget: dict[str, int] = {}
         #: the longest ticks over TICK_BUDGET_MS: state, ms, and the ms of each part
         self.slow_ticks: list[dict[str, Any]] = []
@@ -363,6 +367,11 @@ class Machine:
             self.tick_ms_max, self.tick_ms_max_state = ms, str(self.state)
         if ms > self.tick_ms_by_state.get(state0, 0.0):
             self.tick_ms_by_state[state0] = ms
+        c1 = _thread_times()
+        cpu, runnable = (c1[0] - c0[0]) * 1e3, (c1[1] - c0[1]) * 1e3
+        own = max(0.0, ms - runnable)
+        if own > self.tick_own_ms_by_state.get(state0, 0.0):
+            self.tick_own_ms_by_state[state0] = own
         if ms <= TICK_BUDGET_MS:
             return
         self.ticks_over_budget[state0] = self.ticks_over_budget.get(state0, 0) + 1
@@ -370,8 +379,6 @@ class Machine:
         parts: dict[str, float] = {}
         for (_, a), (what, b) in zip(marks, marks[1:], strict=False):
             parts[what] = round(parts.get(what, 0.0) + (b - a) * 1e3, 1)
-        c1 = _thread_times()
-        cpu, runnable = (c1[0] - c0[0]) * 1e3, (c1[1] - c0[1]) * 1e3
         rec = {
             "state": state0,
             "ms": round(ms, 1),
@@ -391,12 +398,15 @@ class Machine:
         """The run's tick statistics for run.json: the longest tick per state, the ticks
         over :data:`TICK_BUDGET_MS` per state, and the longest of those with their parts
         (``parts_ms``: the ms from the previous mark to each named one; ``end``: the rest)
-        and the thread's time in them (``cpu_ms``, ``runnable_ms``, ``asleep_ms``)."""
+        and the thread's time in them (``cpu_ms``, ``runnable_ms``, ``asleep_ms``);
+        ``max_own_ms_by_state``: per state the longest tick less its time runnable but
+        waiting for a CPU, what a tick's own work and waits took."""
         return {
             "count": self.ticks,
             "budget_ms": TICK_BUDGET_MS,
             "max_ms": round(self.tick_ms_max, 1),
             "max_ms_by_state": {k: round(v, 1) for k, v in self.tick_ms_by_state.items()},
+            "max_own_ms_by_state": {k: round(v, 1) for k, v in self.tick_own_ms_by_state.items()},
             "over_budget": dict(self.ticks_over_budget),
             "slowest": list(self.slow_ticks),
         }
