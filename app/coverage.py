@@ -343,13 +343,18 @@ def coverage(
     duration_s: float,
     plan_dose: dict[str, Any] | None = None,
     reachable: NDArray[np.bool_] | None = None,
+    samples_out: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The figures of ``coverage.json``. ``lamp``: the planner's LampModel (radius and
     radiance only are read); ``reachable`` (N,): the samples within the arm's reach
-    (``reachable_area_m2``, ``reachable_dosed_share``: over the free ones)."""
+    (``reachable_area_m2``, ``reachable_dosed_share``: over the free ones); ``samples_out``:
+    given, filled with the samples' ``points`` (N, 3), ``dose_fraction`` (N,, x D) and
+    ``free`` (N,) (the report's coverage map, issue 21)."""
     D = required_mJ_cm2
     r, L = float(lamp.radius_m), float(lamp.radiance)
     dose = disc_dose(surface.points, surface.normals, poses, r, L, seconds_per_pose)
+    if samples_out is not None:
+        samples_out.update(points=surface.points, dose_fraction=dose / D, free=surface.free)
     f = surface.free
     free_d = dose[f] / D
     ok = free_d >= 1.0
@@ -436,6 +441,7 @@ def run_coverage(
     perceived: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
     t_end: float | None = None,
     target: NDArray[np.float64] | None = None,
+    samples_out: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``coverage.json`` of a run: over the scene's true geometry when ``scene`` is given (a
     dry run), else over ``perceived`` (target cloud, object points). ``target``: with the
@@ -469,7 +475,17 @@ def run_coverage(
     duration = tr.duration_s if t_end is None else min(tr.duration_s, t_end)
     pd = plan.dose.summary() if plan.dose is not None else None
     out = coverage(
-        surf, objs, poses, dt, lamp, dc.required_mJ_cm2, lamp_on, duration, pd, reachable=reach
+        surf,
+        objs,
+        poses,
+        dt,
+        lamp,
+        dc.required_mJ_cm2,
+        lamp_on,
+        duration,
+        pd,
+        reachable=reach,
+        samples_out=samples_out,
     )
     out["free_margin_m"] = margin
     if scene is not None and target is not None:
@@ -548,10 +564,13 @@ def write_coverage(
             keep = work.keep_out if work.keep_out is not None else np.zeros((0, 3))
             perceived = (np.asarray(work.target_cloud), np.asarray(keep))
         t_end = None if finished else float(work.t_reached)
-        cov = run_coverage(plan, cfg, scene, perceived, t_end, work.target_cloud)
+        samples: dict[str, Any] = {}
+        cov = run_coverage(plan, cfg, scene, perceived, t_end, work.target_cloud, samples)
         cov["finished"] = finished
         cov["views"] = views_figures(work.views)
         rd.write_json("coverage.json", cov)
+        if samples:  # the report's coverage map (app/report.py)
+            np.savez_compressed(rd.path / "coverage_map.npz", **samples)
         return cov
     except Exception as e:  # noqa: BLE001  # the report must not end a run; the lamp is off by now
         log.warning("coverage.json not written: %s", e)
