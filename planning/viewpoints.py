@@ -47,7 +47,7 @@ MIN_REACH_M = 0.4
 IK_TRIES = 16
 #: the rolls about the optical axis each candidate pose is scored at (rad)
 ROLLS_RAD = tuple(np.radians([0.0, 90.0, 180.0, 270.0]))
-#: a candidate this near a pose that gave nothing (m, deg: position, rotation) is not taken
+#: a candidate this near a pose that gave nothing (m; deg: axis and image rows) is not taken
 AVOID_M, AVOID_DEG = 0.05, 15.0
 #: a plane whose normal is within this of the base's z is also looked at along its normal
 MAX_NORMAL_TILT_DEG = 45.0
@@ -263,11 +263,13 @@ def candidate_poses(
 
 
 def _same_pose(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
-    """Whether two camera poses (4, 4) are within :data:`AVOID_M` and :data:`AVOID_DEG`."""
+    """Whether two camera poses (4, 4) take the same view: eyes within :data:`AVOID_M`, optical
+    axes and image rows within :data:`AVOID_DEG` (a roll of 180 deg is the same frame upside
+    down: the same footprint, the same failure)."""
     if np.linalg.norm(a[:3, 3] - b[:3, 3]) > AVOID_M:
         return False
-    c = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
-    return bool(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))) <= AVOID_DEG)
+    c = np.cos(np.radians(AVOID_DEG))
+    return bool(a[:3, 2] @ b[:3, 2] >= c and abs(float(a[:3, 0] @ b[:3, 0])) >= c)
 
 
 def view_configuration(

@@ -99,7 +99,10 @@ def test_a_pose_that_gave_nothing_is_not_taken_again() -> None:
     cells = surface_cells(pts, edge, [v], np.zeros(3), 1.3)
     (w,) = plan_views(cells, v, 1, 2, 0.01, arm, world, q).views
     (w2,) = plan_views(cells, v, 1, 2, 0.01, arm, world, q, avoid=(w.T_base_camera,)).views
-    assert not np.allclose(w2.T_base_camera, w.T_base_camera, atol=1e-3)
+    a, b = w.T_base_camera, w2.T_base_camera
+    # not the same view, nor the same frame upside down (a roll of 180 deg)
+    same_rows = abs(a[:3, 0] @ b[:3, 0]) > 0.96 and a[:3, 2] @ b[:3, 2] > 0.96
+    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) > 0.05 or not same_rows
     assert w2.gain_m2 <= w.gain_m2
 
 
