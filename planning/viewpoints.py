@@ -47,8 +47,10 @@ MIN_REACH_M = 0.4
 IK_TRIES = 16
 #: the rolls about the optical axis each candidate pose is scored at (rad)
 ROLLS_RAD = tuple(np.radians([0.0, 90.0, 180.0, 270.0]))
-#: a candidate this near a pose that gave nothing (m; deg: axis and image rows) is not taken
-AVOID_M, AVOID_DEG = 0.05, 15.0
+#: a candidate framed like a view that gave nothing (axis and image rows within this, deg)
+#: is not taken: the same frame elsewhere along the target fails alike (a rail the detector
+#: does not find when it runs along the image's width); the other roll is still a candidate
+AVOID_DEG = 15.0
 #: a plane whose normal is within this of the base's z is also looked at along its normal
 MAX_NORMAL_TILT_DEG = 45.0
 
@@ -262,12 +264,10 @@ def candidate_poses(
     return out
 
 
-def _same_pose(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
-    """Whether two camera poses (4, 4) take the same view: eyes within :data:`AVOID_M`, optical
-    axes and image rows within :data:`AVOID_DEG` (a roll of 180 deg is the same frame upside
-    down: the same footprint, the same failure)."""
-    if np.linalg.norm(a[:3, 3] - b[:3, 3]) > AVOID_M:
-        return False
+def _framed_alike(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+    """Whether two camera poses (4, 4) frame the scene alike: optical axes and image rows
+    within :data:`AVOID_DEG` (a roll of 180 deg is the same frame upside down), wherever the
+    eyes are."""
     c = np.cos(np.radians(AVOID_DEG))
     return bool(a[:3, 2] @ b[:3, 2] >= c and abs(float(a[:3, 0] @ b[:3, 0])) >= c)
 
@@ -314,7 +314,7 @@ def plan_views(
     each the best-gaining candidate pose that the arm reaches collision-free (IK seeded from
     the previous view's configuration), until the best gain is under ``min_gain_m2``.
     ``avoid``: camera poses (4, 4) already tried that gave nothing (a view left out): a
-    candidate within :data:`AVOID_M` and :data:`AVOID_DEG` of one is not taken again."""
+    candidate framed alike (:data:`AVOID_DEG`, wherever its eye) is not taken."""
     seen = cells.seen.copy()
     todo = cells.candidate.copy()
     area = cells.cell_area_m2
@@ -325,7 +325,7 @@ def plan_views(
     covers = [in_frustum(cells.centers, View(T, first.intrinsics), normals) for _, _, T in poses]
     chosen: list[Viewpoint] = []
     rejected: list[str] = []
-    dead = {k for k, (_, _, T) in enumerate(poses) if any(_same_pose(T, A) for A in avoid)}
+    dead = {k for k, (_, _, T) in enumerate(poses) if any(_framed_alike(T, A) for A in avoid)}
     q_prev = np.asarray(q_start, np.float64)
     left = max_views - taken if max_new is None else min(max_new, max_views - taken)
     while left > 0 and poses:

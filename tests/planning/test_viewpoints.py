@@ -94,15 +94,14 @@ def test_each_view_is_scored_with_the_roll_it_is_taken_at() -> None:
     assert w.gain_m2 == pytest.approx(np.count_nonzero(sees & todo) * cells.cell_area_m2)
 
 
-def test_a_pose_that_gave_nothing_is_not_taken_again() -> None:
+def test_a_view_framed_like_one_that_gave_nothing_is_not_taken() -> None:
     arm, world, q, v, pts, edge = first_view((0.5, 1.1, -0.6, 0.6))
     cells = surface_cells(pts, edge, [v], np.zeros(3), 1.3)
     (w,) = plan_views(cells, v, 1, 2, 0.01, arm, world, q).views
     (w2,) = plan_views(cells, v, 1, 2, 0.01, arm, world, q, avoid=(w.T_base_camera,)).views
     a, b = w.T_base_camera, w2.T_base_camera
-    # not the same view, nor the same frame upside down (a roll of 180 deg)
-    same_rows = abs(a[:3, 0] @ b[:3, 0]) > 0.96 and a[:3, 2] @ b[:3, 2] > 0.96
-    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) > 0.05 or not same_rows
+    # not framed alike anywhere (nor the same frame upside down: a roll of 180 deg)
+    assert not (abs(a[:3, 0] @ b[:3, 0]) > 0.96 and a[:3, 2] @ b[:3, 2] > 0.96)
     assert w2.gain_m2 <= w.gain_m2
 
 
