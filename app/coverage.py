@@ -701,6 +701,47 @@ def baseline_config(cfg: Any) -> Any:
     return cfg.model_copy(update={"selection": sel, "planning": planning})
 
 
+def least_lamp_time(
+    samples_xy: NDArray[np.float64],
+    lamp_xy: NDArray[np.float64],
+    lamp: Any,
+    standoff_m: float,
+    required_mJ_cm2: float,
+    cutoff_m: float = CUTOFF_M,
+) -> float | None:
+    """The least lamp-on time (s) of any lamp motion that gives every sample (S, 2: points
+    on a plane, facing the lamp) ``required_mJ_cm2``, the lamp parallel to the plane at
+    ``standoff_m`` and resting anywhere among the candidate centres ``lamp_xy`` (L, 2) for
+    as long as it likes: no speed cap, no path, no travel (a linear programme over the
+    dwell times, the disc's closed-form irradiance ``lamp.parallel``, contributions past
+    ``cutoff_m`` left out). A lower bound for every plan whose lamp stays among the
+    candidates and parallel (sample grids as fine as the figures' own). None: no
+    solution (a sample no candidate reaches)."""
+    from scipy.optimize import linprog
+    from scipy.sparse import csr_matrix
+
+    s = np.asarray(samples_xy, np.float64).reshape(-1, 2)
+    c = np.asarray(lamp_xy, np.float64).reshape(-1, 2)
+    if not len(s):
+        return 0.0
+    if not len(c):
+        return None
+    near = cKDTree(c).query_ball_point(s, cutoff_m)
+    cols = [np.asarray(n, np.int64) for n in near]
+    rows = np.repeat(np.arange(len(s)), [len(x) for x in cols])
+    col = np.concatenate(cols)
+    rho = np.linalg.norm(c[col] - s[rows], axis=1)
+    a = csr_matrix((lamp.parallel(standoff_m, rho), (rows, col)), shape=(len(s), len(c)))
+    res = linprog(
+        np.ones(len(c)),
+        A_ub=-a,
+        b_ub=np.full(len(s), -float(required_mJ_cm2)),
+        bounds=(0, None),
+        method="highs",
+    )
+    return float(res.fun) if res.status == 0 else None
+
+
 def simulated_scene(cfg: Any) -> list[Any]:
     """The simulated camera's scene as ``sim.scene`` names it (base frame)."""
     from drivers.sim_camera import hospital_table_scene

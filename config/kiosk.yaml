@@ -21,7 +21,8 @@ selection:                      # cleaning points 50 mm apart (the paper's 70 mm
   buffer_m: 0.07                # 7.5 mm): free surface at D 60% -> 66%, objects 0.59 -> 0.39 D (docs/benchmarks.md)
 
 planning:
-  ordering: zigzag
+  ordering: tsp                 # was zigzag: its rows, cut by the objects, were 27 strokes (EXECUTE 1.8x the lamp
+                                # time); the tour is 4 (1.2x), lamp time 2% less (docs/benchmarks.md)
   obstacles:                    # the cabinet around the arm (base frame, metres)
     - {name: floor, size_m: [2.0, 2.0, 0.05], center_m: [0.4, 0.0, -0.80]}
     - {name: back wall, size_m: [0.05, 2.0, 1.8], center_m: [-0.45, 0.0, 0.1]}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.coverage import coverage, disc_dose, disc_dose_numpy, scene_surface
+from app.coverage import coverage, disc_dose, disc_dose_numpy, least_lamp_time, scene_surface
 from planning.dose import LampModel, dose_map_compiled
 
 pytestmark = pytest.mark.fast
@@ -122,3 +122,20 @@ def test_coverage_of_a_uniform_field_and_the_bound(tray) -> None:  # noqa: ANN00
     assert cov["lamp_on_over_bound"] == pytest.approx(seconds / bound, rel=0.05)
     assert {o["name"] for o in cov["objects"]} == {"ear thermometer", "mobile phone", "eyeglasses"}
     assert all(0 <= o["mean_fraction"] <= o["max_fraction"] for o in cov["objects"])
+
+
+def test_least_lamp_time_is_a_dwell_over_one_sample_and_above_the_bound_over_a_patch() -> None:
+    # one sample, the lamp free to rest anywhere on a grid through it: right above it, for D
+    # over the irradiance on the disc's axis
+    grid = np.stack(np.meshgrid(*2 * [np.arange(-0.1, 0.1001, 0.01)]), -1).reshape(-1, 2)
+    one = least_lamp_time(np.zeros((1, 2)), grid, LAMP, 0.038, 10.0)
+    assert one is not None and np.isclose(one, 10.0 / float(LAMP.on_axis(0.038)), rtol=1e-6)
+    # a 0.2 m square: more than the bound D A / P (part of the light falls outside it), less
+    # than a uniform sweep's cap would allow no more than
+    sq = np.stack(np.meshgrid(*2 * [np.arange(0.005, 0.2, 0.01)]), -1).reshape(-1, 2)
+    cand = np.stack(np.meshgrid(*2 * [np.arange(-0.05, 0.2501, 0.01)]), -1).reshape(-1, 2)
+    t = least_lamp_time(sq, cand, LAMP, 0.038, 10.0)
+    bound = 10.0 * 0.04 / LAMP.power_on_plane
+    assert t is not None and 1.0 < t / bound < 3.0
+    # nobody reaches a sample 1 m away
+    assert least_lamp_time(np.array([[1.0, 1.0]]), grid, LAMP, 0.038, 10.0) is None
