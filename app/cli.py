@@ -185,6 +185,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return calibrate.check(args.config, args.dry_run, args.quiet)
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    from app import soak
+
+    return soak.run(args.config, args.runs, args.load, args.views, args.json)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from app import bench
 
@@ -362,6 +368,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--config", help="YAML file laid over config/default.yaml (for status.zenoh)")
     m.set_defaults(fn=cmd_monitor)
+
+    k = sub.add_parser(
+        "soak", help="the same dry run many times (optionally on a loaded machine): any fault?"
+    )
+    k.add_argument("--config", required=True, help="YAML file laid over config/default.yaml")
+    k.add_argument("--runs", type=int, default=20, help="how many dry runs (default 20)")
+    k.add_argument(
+        "--load", type=int, default=0, metavar="K", help="K busy processes beside the runs"
+    )
+    k.add_argument("--views", type=int, metavar="N", help="as uvd run --views")
+    k.add_argument("--json", action="store_true", help="every run's figures as JSON")
+    k.set_defaults(fn=cmd_soak)
 
     b = sub.add_parser("bench", help="benchmarks (medians over many runs)")
     b.add_argument(

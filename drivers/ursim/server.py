@@ -584,8 +584,23 @@ class Sim:
                 # rtde_set_watchdog(..., "stop"); how long the client was silent, as read
                 silent = 1e3 * (self.now() - s.input_seen)
                 self._program_stop(f"RTDE watchdog (no control input for {silent:.0f} ms)")
+            before = s.target.copy() if s.mode == "servoj" else None
             self._script()
-            self._step(dt)
+            # a late cycle (this process not scheduled) covers the cycles it missed in 2 ms
+            # steps; a servo target applied in it moves there along the straight line from
+            # the last one, as the targets that queued meanwhile would have had it move (a
+            # controller, never late, would have applied each in its own cycle). One long
+            # step would cut the path's corner, or lose the time, and read as a tracking error
+            n = max(1, int(round(dt / PERIOD_S)))
+            if n > 1 and before is not None and s.mode == "servoj":
+                after = s.target.copy()
+                for i in range(1, n + 1):
+                    s.target = before + (after - before) * (i / n)
+                    self._step(dt / n)
+                s.target = after
+            else:
+                for _ in range(n):
+                    self._step(dt / n)
             s.out_int[2] = 1 if s.mode in ("movej", "movel") else 0
             s.cycles += 1
             if s.mode == "servoj" and s.cycles % TRACE_EVERY == 0:
@@ -617,9 +632,9 @@ class Sim:
                 # cycle: a lamp write must not wait for the loop to catch up)
                 self._rtde_poll(clients, 0.0)
                 now = time.monotonic()
-                dt = min(
-                    max(now - last, 1e-4), 0.02
-                )  # motion follows the wall clock, even when late
+                # motion follows the wall clock, even when late (a stall longer than 0.2 s
+                # is lost time: the client's stale-state check has stopped the stream by then)
+                dt = min(max(now - last, 1e-4), 0.2)
                 stalled = now - last - PERIOD_S
                 last = now
                 try:

@@ -421,9 +421,16 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     cfg["status"] = {"enabled": False}
     p = tmp_path / "kiosk.yaml"
     p.write_text(yaml.safe_dump(cfg))
-    r = uvd("run", "--config", str(p), "--dry-run")
+    # through `uvd soak` (one run): it runs `uvd run --dry-run` and measures the run folder
+    r = uvd("soak", "--config", str(p), "--runs", "1", "--json")
     assert r.returncode == 0, r.stdout + r.stderr
-    meta = json.loads((Path(r.stdout.strip().splitlines()[-1]) / "run.json").read_text())
+    res = json.loads(r.stdout)
+    row = res["runs"][0]
+    assert row["exit"] == 0 and row["outcome"] == "DONE" and not row["fault"], row
+    assert res["summary"]["done"] == 1 and res["summary"]["ok"], res["summary"]
+    assert row["lamp_rows"] > 100 and row["lamp_err_mm"] <= 5.0 and row["lamp_err_deg"] <= 5.0
+    assert row["lamp_off_rtde"] is True and not row["safety_record"], row
+    meta = json.loads((Path(row["run_dir"]) / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 5
     # the planner runs in its own process: a PLAN tick only polls it. In a thread beside the
     # ticks it held the interpreter for seconds (4.3 s measured); in its process 23 ms under
@@ -440,23 +447,11 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
 def lamp_on_errors(run_dir: Path) -> tuple[float, float]:
     """Over every q_trace row of the simulator's record with the lamp high: the largest
     distance (m) of the measured lamp from the standoff over its nearest cleaning point and
-    the largest facing error (deg)."""
-    from app.config import load_config
-    from app.plan_cmd import read_points_csv
-    from app.preflight import stream_checks
-    from uvd.lamp_rule import lamp_errors
+    the largest facing error (deg) (``uvd soak``'s measure)."""
+    from app.soak import lamp_on_errors as errors
 
-    cfg = load_config(run_dir / "config.yaml")
-    sim = json.loads((run_dir / "simulator.json").read_text())
-    qt = np.array(sim["q_trace"])
-    on = qt[qt[:, 7] > 0.5] if len(qt) else qt
-    if not len(on):
-        return 0.0, 0.0
-    pts, nrm = read_points_csv(run_dir / "perception" / "cleaning_points.csv")
-    gate = stream_checks(cfg, True, (pts, nrm)).gate
-    assert gate is not None
-    dist, ang = lamp_errors(gate, on[:, 1:7])
-    return float(dist.max()), float(ang.max())
+    dist, ang, _rows = errors(run_dir)
+    return dist, ang
 
 
 def lamp_low_ms_after(sim: dict[str, Any], t0: float) -> float:

@@ -296,29 +296,29 @@ def test_a_target_jump_is_a_protective_stop_that_names_the_joint() -> None:
     assert rec["dout"] & 1 == 0
 
 
-def _stall_mid_stream(arm: UrRtdeArm, pid: int, stall_s: float = 0.04) -> bool:
-    """A fast joint-1 move (1.5 rad/s, 3 mrad a cycle, eased in and out over 0.3 s) streamed
-    from ``arm``'s measured q; process ``pid`` held still (SIGSTOP) ``stall_s`` half-way.
-    True when the stall happened and the stream ended. (Tracking is bounded at 50 mrad here:
-    the move's 5 rad/s^2 ends take the simulated servo about 11 mrad off the path, past a
-    run's 10 mrad; this is about jumps.)"""
+def _stall_mid_stream(
+    arm: UrRtdeArm, pid: int, stall_s: float = 0.04, track_tol_rad: float = 0.01
+) -> bool:
+    """A fast joint-1 move (1.5 rad/s, 3 mrad a cycle, eased in and out over 0.6 s) streamed
+    from ``arm``'s measured q with a run's tracking bound; process ``pid`` held still
+    (SIGSTOP) ``stall_s`` half-way. True when the stall happened and the stream ended."""
     import os
     import signal
 
     from drivers.arm import StreamProgress, StreamResult
 
     q0 = np.array(arm.state().q)
-    t = np.arange(0.0, 1.5, 0.002)
-    v = 1.5 * np.clip(np.minimum(t, t[-1] - t) / 0.3, 0.0, 1.0)
+    t = np.arange(0.0, 2.0, 0.002)
+    v = 1.5 * np.clip(np.minimum(t, t[-1] - t) / 0.6, 0.0, 1.0)
     q = q0 + np.outer(np.cumsum(v) * 0.002, [1.0, 0, 0, 0, 0, 0])
-    arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks(track_tol_rad=0.05))
+    arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks(track_tol_rad=track_tol_rad))
     stalled = False
     while True:
         r = arm.poll_execute(0.01)
         if isinstance(r, StreamResult):
             return stalled
         assert isinstance(r, StreamProgress)
-        if not stalled and r.t_reached > 0.6:
+        if not stalled and r.t_reached > 0.8:
             os.kill(pid, signal.SIGSTOP)
             time.sleep(stall_s)
             os.kill(pid, signal.SIGCONT)
@@ -327,20 +327,25 @@ def _stall_mid_stream(arm: UrRtdeArm, pid: int, stall_s: float = 0.04) -> bool:
 
 @pytest.mark.timing
 def test_a_stalled_simulator_does_not_blame_the_client_for_a_jump() -> None:
-    """The simulator held still 40 ms (a loaded machine's scheduling, here SIGSTOP) while the
+    """The simulator held still 60 ms (a loaded machine's scheduling, here SIGSTOP) while the
     client kept sending a fast joint move: the targets that queued meanwhile arrive at once.
     That is the simulator's own lateness, not a jump the client made: the stream goes on (a
-    calibration dry run under load once ended in a protective stop this way)."""
+    calibration dry run under load once ended in a protective stop this way), and the arm
+    moves over the missed cycles as it would have in them: as far from its target as without
+    a stall (47.6 mrad measured; 113 mrad when the late cycle was one 20 ms step, which on a
+    curved path read as a false tracking fault in a kiosk dry run)."""
     with SimulatorProcess(HOST, FAULTS) as sim:
         arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
         arm.connect()
         try:
-            assert _stall_mid_stream(arm, sim.proc.pid)
+            assert _stall_mid_stream(arm, sim.proc.pid, 0.06)
             rec = sim.record()
         finally:
             arm.disconnect()
     assert not [w for _t, w in rec["fault_log"] if "target jump" in w], rec["fault_log"]
     assert rec["safety_mode"] == 1
+    assert any(ms >= 40.0 for _t, ms in rec["cycle_stalls_ms"]), rec["cycle_stalls_ms"]
+    assert rec["servo_err_max"] < 0.055, rec["servo_err_max"]
 
 
 @pytest.mark.timing
