@@ -128,11 +128,26 @@ def perceive(
     def decode_all(ds: list[Detection]) -> list[NDArray[np.bool_]]:
         out = []
         for d in ds:  # a box asked for by two passes is decoded once
+            if not d.segment and d.mask is not None:  # the detector's pixels are the answer
+                out.append(with_own_pixels(np.zeros((frame.height, frame.width), bool), d))
+                continue
             key = (*d.box_xyxy, *d.points_xy.ravel().tolist())
             if key not in decoded:
                 decoded[key] = stack.segmenter.decode(emb, d)
-            out.append(decoded[key])
+            out.append(with_own_pixels(decoded[key], d))
         return out
+
+    def with_own_pixels(m: NDArray[np.bool_], d: Detection) -> NDArray[np.bool_]:
+        """The segmenter's mask OR the detector's own pixels for the box (``Detection.mask``:
+        a rail's bars, an object found by depth), when it gives them."""
+        if d.mask is None:
+            return m
+        if d.mask.shape != m.shape:
+            raise PerceptionError(
+                f"{stack.detector.name}: a detection's mask is {d.mask.shape[1]}x"
+                f"{d.mask.shape[0]} px, the frame {m.shape[1]}x{m.shape[0]}"
+            )
+        return m | d.mask
 
     t_masks = timed("decode_target", lambda: decode_all(targets))
     f_masks = timed("decode_fine", lambda: decode_all(fines))

@@ -26,6 +26,15 @@ class Detection:
             never sets them; the geometric backend adds points it knows lie on the target
             surface (label 1) and on objects standing on it (label 0).
         point_labels: Shape (N,): 1 foreground, 0 background (SAM's point labels).
+        mask: Optional pixels the detector itself knows belong to what the box answers,
+            shape (H, W) of the frame, bool. Perception ORs them into the segmenter's mask
+            for the box: a thin bar the segmenter keeps only the top faces of stays whole,
+            an object the detector found by depth is excluded whatever the segmenter gives.
+            Grounding DINO never sets it; the geometric backend sets it on a rail's bars
+            and on every object it finds.
+        segment: False when ``mask`` is the whole answer and the segmenter is not asked: a
+            piece too small or too thin for a box prompt (a tube across a bar, whose box the
+            segmenter answers with the bar under it). Needs ``mask``.
     """
 
     box_xyxy: tuple[float, float, float, float]
@@ -33,6 +42,16 @@ class Detection:
     phrase: str
     points_xy: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 2), np.float32))
     point_labels: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0,), np.float32))
+    mask: NDArray[np.bool_] | None = None
+    segment: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mask is not None and (self.mask.ndim != 2 or self.mask.dtype != np.bool_):
+            raise ValueError(
+                f"Detection.mask must be a 2-D bool array, got {self.mask.dtype} {self.mask.shape}"
+            )
+        if not self.segment and self.mask is None:
+            raise ValueError("a Detection with segment=False needs its mask")
 
     @property
     def area_px(self) -> float:

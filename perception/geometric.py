@@ -35,7 +35,7 @@ to it.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -61,6 +61,8 @@ class SceneObject:
     height_p90_m: float
     inner_xy: tuple[float, float]  # the pixel deepest inside it (for a background prompt)
     mask: NDArray[np.bool_]
+    #: False: too small or thin for a box prompt; its pixels are the non-target answer
+    segment: bool = True
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,9 @@ def _analyse_kind(
     found = find_surface(frame, kind, cfg)
     parts: list[NDArray[np.bool_]] = []
     objects: list[SceneObject] = []
+    nan = np.full(valid.shape, np.nan, np.float32)
+    for hung in found.objects:  # what the kind's model cut off the surface (hung on a rail)
+        objects += _components(hung, nan, cfg)
     first: tuple[NDArray[np.float64], NDArray[np.float32]] | None = None
     for i, part in enumerate(found.parts):
         if kind == "rail" or i > 0:  # bars, armrests: no plane; the part, objects by colour
@@ -172,7 +177,13 @@ def _analyse_kind(
             proud = proud_of_bar(frame.depth_m, part) if kind == "rail" else None
             # what lies on the bar, in its colour (a clear tube): not the bar
             if proud is not None and proud.any():
-                objects += [o for o in _components(proud, h, cfg) if o.area_px >= BAR_MIN_OBJECT_PX]
+                pad = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BAR_PAD_PX + 1,) * 2)
+                for o in _components(proud, h, cfg, BAR_MIN_PIECE_PX):
+                    if o.area_px >= BAR_MIN_OBJECT_PX:
+                        objects.append(o)
+                    else:  # the segmenter, given its box, would take the bar: its pixels alone
+                        grown = cv2.dilate(o.mask.astype(np.uint8), pad).astype(bool)
+                        objects.append(replace(o, mask=grown, segment=False))
                 part = part & ~proud
             parts.append(part)
             continue
@@ -196,6 +207,9 @@ def _analyse_kind(
     for o in objects:
         if all((o.mask & k.mask).sum() < 0.5 * o.area_px for k in kept):
             kept.append(o)
+    if found.excluded is not None and found.excluded.any():  # not the surface: its pixels
+        ex = _components(found.excluded, nan, cfg, 1)
+        kept += [replace(o, mask=found.excluded, segment=False) for o in ex[:1]]
     return SceneGeometry(
         plane=first[0],
         surface=union,
@@ -213,11 +227,15 @@ BAR_WINDOW_PX = 9
 BAR_PROUD_SIGMA = 4.0
 #: what lies on a bar survives an opening of this diameter (px); its edges' lines do not
 BAR_OPEN_PX = 7
-#: pixels a proud piece needs to be an object of its own (the segmenter, given a smaller
-#: piece's box, takes the bar under it)
+#: pixels a proud piece needs to be segmented from its box (the segmenter, given a smaller
+#: piece's box, takes the bar under it): a smaller one is a non-target of its own pixels alone
+#: (``Detection.segment`` False), grown by ``BAR_PAD_PX``
 BAR_MIN_OBJECT_PX = 1200
+BAR_PAD_PX = 3
+#: the least pixels of such a piece (they are the bar's pixels cut from its prompts)
+BAR_MIN_PIECE_PX = 30
 #: share of a window's bar pixels standing proud that marks an object lying on the bar
-BAR_MIN_PROUD = 0.15
+BAR_MIN_PROUD = 0.10
 
 
 def proud_of_bar(depth_m: NDArray[np.float32], part: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -356,15 +374,22 @@ def clear_objects(
 
 
 def _components(
-    above: NDArray[np.bool_], height: NDArray[np.float32], cfg: GeometricDetectorConfig
+    above: NDArray[np.bool_],
+    height: NDArray[np.float32],
+    cfg: GeometricDetectorConfig,
+    min_area_px: int | None = None,
 ) -> list[SceneObject]:
-    """The objects: connected components of ``above`` of at least ``min_object_area_px``."""
-    above_u8 = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    """The objects: connected components of ``above`` of at least ``min_area_px``
+    (``min_object_area_px`` when None; a 3 x 3 opening first), largest first."""
+    above_u8 = above.astype(np.uint8)
+    if min_area_px is None:
+        min_area_px = cfg.min_object_area_px
+        above_u8 = cv2.morphologyEx(above_u8, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(above_u8, connectivity=8)
     objects: list[SceneObject] = []
     for i in range(1, n):
         area = int(stats[i, cv2.CC_STAT_AREA])
-        if area < cfg.min_object_area_px:
+        if area < min_area_px:
             continue
         m = lab == i
         x, y, w, h = (int(v) for v in stats[i, :4])
@@ -453,6 +478,14 @@ def _surface_points(
     return np.asarray(out, np.float32).reshape(-1, 2)
 
 
+#: kinds whose target detections carry the model's own pixels (``Detection.mask``, ORed into
+#: the segmenter's mask): a rail's bars, which the segmenter, given their box and points,
+#: keeps mostly the top faces of (the model's pixels cover 84 to 90% of a visible rail, none
+#: off it). Surfaces with a plane are left to the segmenter: a clear object's see-through
+#: pixels lie on the plane and would be lit.
+OWN_PIXELS_KINDS: frozenset[Kind] = frozenset({"rail"})
+
+
 class GeometricDetector:
     """Detector backend ``geometric`` (see the module docstring)."""
 
@@ -514,7 +547,8 @@ class GeometricDetector:
             [
                 o.inner_xy
                 for o in g.objects
-                if not g.parts or (bx0 <= o.inner_xy[0] < bx1 and by0 <= o.inner_xy[1] < by1)
+                if o.segment
+                and (not g.parts or (bx0 <= o.inner_xy[0] < bx1 and by0 <= o.inner_xy[1] < by1))
             ],
             np.float32,
         ).reshape(-1, 2)
@@ -524,6 +558,7 @@ class GeometricDetector:
             phrase=phrase,
             points_xy=np.concatenate([pos, neg]).astype(np.float32),
             point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(np.float32),
+            mask=part.copy() if g.kind in OWN_PIXELS_KINDS else None,
         )
 
     def detect(
@@ -566,5 +601,5 @@ class GeometricDetector:
                     min(frame.width, x1 + pad),
                     min(frame.height, y1 + pad),
                 )
-                out.append(Detection(box_xyxy=box, score=score, phrase=phrase))
+                out.append(Detection(box, score, phrase, mask=o.mask, segment=o.segment))
         return sorted(out, key=lambda d: -d.score)

@@ -49,6 +49,17 @@ TABLE_BAND_M = (0.45, 1.2)
 #: geriatric and bariatric chairs to 0.6; issue 20's band)
 SEAT_BAND_M = (0.35, 0.65)
 FLOOR_MIN_AREA_M2 = 0.25
+#: a thin piece this long joins a rail found (a bar is seen in pieces where something hangs
+#: on it or stands in front of it)
+RAIL_PIECE_MIN_M = 0.05
+#: what is thicker in plan view than this many times a bar's own width (and 1 cm more) hangs
+#: on it (a disinfectant holder in the bar's colour): cut off the rail, an object of its own;
+#: a bar's posts and corners stay under it
+RAIL_BLOB_K = 1.3
+#: a rail's band starts this far above the bed (the mattress, the frame below: not the rail)
+RAIL_ABOVE_BED_M = 0.02
+#: closing (px) of what is seen below the band: a clear tube's solid pixels across a gap
+RAIL_CLOSE_PX = 5
 
 
 @dataclass(frozen=True)
@@ -67,6 +78,12 @@ class Surface:
 
     kind: Kind
     parts: tuple[NDArray[np.bool_], ...]
+    #: pixels the model found to be *on* the surface, not of it (a box hung on a rail, in the
+    #: bar's colour and at its height): the detector's non-target objects
+    objects: tuple[NDArray[np.bool_], ...] = ()
+    #: pixels the model knows are not the surface, though a segmenter may take them for it
+    #: (what is seen below a rail's band, through a clear tube across the gap between bars)
+    excluded: NDArray[np.bool_] | None = None
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -128,15 +145,53 @@ def plan_thickness(xy: NDArray[np.float32], cell_m: float = 0.005) -> float:
     at a corner, is its bar's width; a box on the bar is its own width."""
     if len(xy) < 5:
         return 0.0
-    ij = np.floor((xy - xy.min(axis=0)) / cell_m).astype(np.int64)
-    occ = np.zeros((int(ij[:, 1].max()) + 7, int(ij[:, 0].max()) + 7), np.uint8)
-    occ[ij[:, 1] + 3, ij[:, 0] + 3] = 1
-    occ = np.asarray(cv2.morphologyEx(occ, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), np.uint8)
-    occ[[0, -1], :] = 0  # the closing's border rule fills the frame: the outside is empty
-    occ[:, [0, -1]] = 0
+    _, occ = _plan_raster(xy, cell_m)
     dt = cv2.distanceTransform(occ, cv2.DIST_L2, 3)
     # a high percentile, not the maximum: mixed pixels at a bar's edges scatter into blobs
     return float(2.0 * np.percentile(dt[occ > 0], 98) * cell_m)
+
+
+def _plan_raster(
+    xy: NDArray[np.float32], cell_m: float
+) -> tuple[NDArray[np.int64], NDArray[np.uint8]]:
+    """The plan-view footprint of points: their cells (row, col into the raster, a 3-cell
+    empty margin) and the occupancy raster, gaps of a cell closed."""
+    ij = np.floor((xy - xy.min(axis=0)) / cell_m).astype(np.int64) + 3
+    occ = np.zeros((int(ij[:, 1].max()) + 4, int(ij[:, 0].max()) + 4), np.uint8)
+    occ[ij[:, 1], ij[:, 0]] = 1
+    occ = np.asarray(cv2.morphologyEx(occ, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), np.uint8)
+    occ[[0, -1], :] = 0  # the closing's border rule fills the frame: the outside is empty
+    occ[:, [0, -1]] = 0
+    return ij, occ
+
+
+def bar_width(xy: NDArray[np.float32], cell_m: float = 0.005) -> float:
+    """A bar's own width in plan view, m: twice the median distance to the footprint's edge
+    along its ridge (the cells farthest from the edge among their neighbours). Unlike
+    :func:`plan_thickness`, what hangs on a stretch of the bar does not move it."""
+    if len(xy) < 5:
+        return 0.0
+    _, occ = _plan_raster(xy, cell_m)
+    dt = cv2.distanceTransform(occ, cv2.DIST_L2, 5)
+    ridge = (occ > 0) & (dt >= cv2.dilate(dt, np.ones((3, 3), np.uint8))) & (dt > 1.0)
+    return float(2.0 * np.median(dt[ridge]) * cell_m) if ridge.any() else 0.0
+
+
+def thicker_than(
+    xy: NDArray[np.float32], width_m: float, cell_m: float = 0.005
+) -> NDArray[np.bool_]:
+    """Which points of a piece lie where it is thicker than ``width_m`` in plan view: the
+    plan-view footprint (rasterised at ``cell_m``, gaps of a cell closed) opened with a disk
+    of that diameter keeps what a bar of that width cannot hold (a box hung on the bar, in
+    its colour); a bar, or bars meeting at a post or a corner, leave nothing."""
+    if len(xy) < 5:
+        return np.zeros(len(xy), bool)
+    ij, occ = _plan_raster(xy, cell_m)
+    d = max(3, int(np.ceil(width_m / cell_m)) | 1)
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
+    thick = cv2.morphologyEx(occ, cv2.MORPH_OPEN, disk)
+    out: NDArray[np.bool_] = thick[ij[:, 1], ij[:, 0]] > 0
+    return out
 
 
 def patches(
@@ -277,11 +332,14 @@ def _rails(
     hs: list[Patch],
     color: NDArray[np.uint8],
     cfg: GeometricDetectorConfig,
-) -> list[NDArray[np.bool_]]:
+) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_]], NDArray[np.bool_] | None]:
+    """The rail's pieces, what hangs on them in the bars' colour (cut off by
+    :func:`thicker_than`: a piece too thick for a bar loses its thick blobs and is judged
+    again), and what is seen below the rail's band inside its image hull."""
     bed = _bed(hs)
     ref = bed.z_m if bed is not None else float(np.nanpercentile(p[..., 2], 10))
     with np.errstate(invalid="ignore"):
-        up = (p[..., 2] > ref + 0.02) & (p[..., 2] < ref + 0.6)
+        up = (p[..., 2] > ref + RAIL_ABOVE_BED_M) & (p[..., 2] < ref + 0.6)
     up_u8 = cv2.morphologyEx(up.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     up = up_u8.astype(bool)
     if cfg.color_outliers and up.sum() > 100:  # tubes, a jacket hung on the bar: not the bar
@@ -292,21 +350,50 @@ def _rails(
         opened = cv2.morphologyEx(up.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         up = opened.astype(bool)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(up.astype(np.uint8), connectivity=8)
-    out, short = [], []
+    pieces, hung = [], []
     for i in range(1, n):
         if stats[i, cv2.CC_STAT_AREA] < cfg.min_patch_px:
             continue
         mk = lab == i
+        xy = p[mk][:, :2]
+        w = bar_width(xy)
+        blob = np.zeros(mk.shape, bool)
+        blob[mk] = thicker_than(xy, min(cfg.rail_max_width_m, max(RAIL_BLOB_K * w, w + 0.01)))
+        if not blob.any():
+            pieces.append(mk)
+            continue
+        rest = cv2.morphologyEx(
+            (mk & ~blob).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
+        )
+        m2, lab2, stats2, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
+        kept = [lab2 == j for j in range(1, m2) if stats2[j, cv2.CC_STAT_AREA] >= cfg.min_patch_px]
+        if kept and blob.any():
+            hung.append(blob)
+        pieces += kept
+    out, short = [], []
+    for mk in pieces:
         xy = p[mk][:, :2]
         if plan_thickness(xy) > cfg.rail_max_width_m:
             continue
         long_m, _ = _footprint(xy)
         if long_m >= cfg.rail_min_length_m:
             out.append(mk)
-        elif long_m >= 0.1:
+        elif long_m >= RAIL_PIECE_MIN_M:
             short.append(mk)
     # a bar that something hangs on is seen in pieces: shorter thin pieces join a rail found
-    return out + short if out else out
+    if not out:
+        return [], [], None
+    # below the band, inside the rail's image hull: the mattress, seen between the bars and
+    # through what hangs on them (closed: a clear tube's solid pixels across the gap)
+    hull = np.zeros(up.shape, np.uint8)
+    cs, _ = cv2.findContours(
+        np.any(out, axis=0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    )
+    cv2.fillPoly(hull, [cv2.convexHull(np.vstack(cs))], 1)
+    with np.errstate(invalid="ignore"):
+        below = (p[..., 2] <= ref + RAIL_ABOVE_BED_M).astype(np.uint8) & hull
+    ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (RAIL_CLOSE_PX, RAIL_CLOSE_PX))
+    return out + short, hung, cv2.morphologyEx(below, cv2.MORPH_CLOSE, ell).astype(bool)
 
 
 def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> Surface:
@@ -318,6 +405,8 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
     hs = patches(p, normals, frame, "horizontal", cfg, rng)
     where = frame.source or "frame"
     parts: list[NDArray[np.bool_]] = []
+    objects: list[NDArray[np.bool_]] = []
+    excluded: NDArray[np.bool_] | None = None
     if kind in ("table", "seat", "chair", "armrest", "backrest"):
         top = _top(hs, TABLE_BAND_M if kind == "table" else SEAT_BAND_M, cfg)
         if top is None:
@@ -343,7 +432,9 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
         if b is not None:
             parts.append(b.mask)
     elif kind == "rail":
-        parts += _rails(p, hs, frame.color, cfg)
+        bars, hung, excluded = _rails(p, hs, frame.color, cfg)
+        parts += bars
+        objects += hung
     elif kind in ("wall", "handle"):
         vs = patches(p, normals, frame, "vertical", cfg, rng)
         if vs and kind == "wall":
@@ -352,7 +443,7 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
             parts += _handles(p, vs[0], frame, cfg)
     if not parts:
         raise PerceptionError(f"{where}: no {kind} found in view")
-    return Surface(kind, tuple(parts))
+    return Surface(kind, tuple(parts), tuple(objects), excluded)
 
 
 def _handles(

@@ -121,3 +121,56 @@ def test_bench_selection_json(stack) -> None:
         assert c["points_in"] > 100_000 and c["ours_ms"] > 0 and c["open3d_ms"] > 0
         assert c["speedup"] == pytest.approx(c["open3d_ms"] / c["ours_ms"], rel=0.05)
         assert c["cleaning_points"] > 0
+
+
+def test_perceive_joins_the_detectors_own_pixels_to_the_segmenters_masks() -> None:
+    """``Detection.mask``: ORed into the decoded mask of its box (the target's, the objects');
+    ``segment=False``: the mask is the answer and the segmenter is not asked."""
+    from typing import Any, cast
+
+    from app.config import load_config
+    from app.perceive import PerceptionStack, perceive
+    from perception.detection import Detection
+    from uvd.frame import CameraIntrinsics, RgbdFrame
+
+    h, w = 120, 160
+    frame = RgbdFrame(
+        np.zeros((h, w, 3), np.uint8),
+        np.full((h, w), 1.0, np.float32),
+        CameraIntrinsics(150.0, 150.0, 80.0, 60.0, w, h),
+    )
+    bars = np.zeros((h, w), bool)
+    bars[20:100, 10:150] = True  # the detector's rail, more than the segmenter keeps
+    tube = np.zeros((h, w), bool)
+    tube[50:70, 70:80] = True  # a piece the segmenter must not be asked about
+
+    class Seg:
+        decoded: list[tuple[float, ...]] = []
+
+        def encode(self, image: Any) -> None:
+            return None
+
+        def decode(self, emb: Any, d: Detection) -> np.ndarray:
+            self.decoded.append(d.box_xyxy)
+            out = np.zeros((h, w), bool)
+            out[20:40, 10:150] = True  # the bars' top faces only
+            return out
+
+    class Det:
+        name = "fake"
+
+        def detect(self, frame: Any, phrase: str, thr: float, role: str = "target") -> list:
+            if role == "target":
+                return [Detection((10.0, 20.0, 150.0, 100.0), 1.0, phrase, mask=bars)]
+            if role == "nontarget":
+                return [Detection((70.0, 50.0, 80.0, 70.0), 1.0, phrase, mask=tube, segment=False)]
+            return []
+
+    seg = Seg()
+    res = perceive(frame, "railing", PerceptionStack(Det(), cast(Any, seg)), load_config())
+    m = res.masks
+    assert (m.target_raw == bars).all()  # the segmenter's top faces OR the detector's bars
+    assert m.objects[tube].all() and not (m.target & tube).any()
+    assert seg.decoded == [(10.0, 20.0, 150.0, 100.0)]  # the tube's box was never decoded
+    with pytest.raises(ValueError, match="needs its mask"):
+        Detection((0.0, 0.0, 1.0, 1.0), 1.0, "x", segment=False)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -119,4 +120,7 @@ def test_a_clear_tube_over_a_bar_stands_proud_of_the_bars_local_surface() -> Non
     depth += rng.normal(0.0, 0.001, depth.shape).astype(np.float32)
     proud = proud_of_bar(depth, bar)
     assert (proud & tube).sum() >= 0.6 * tube.sum()
-    assert (proud & ~tube).sum() <= 0.3 * tube.sum()  # the slant itself is not proud
+    # the slant itself is not proud: nothing beyond the density window's reach on the tube's
+    # rim (3 px) is
+    near = cv2.dilate(tube.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    assert not (proud & ~near).any()

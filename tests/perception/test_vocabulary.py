@@ -152,6 +152,39 @@ def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
     assert (gb.surface & top).sum() >= 0.9 * gb.surface.sum()
 
 
+def test_a_box_hung_on_the_rail_in_its_colour_is_cut_off_and_the_bars_are_the_detection() -> None:
+    mattress: Box = ((0.65, -1.0, -0.35), (1.55, 1.0, -0.16))
+    bar: Box = ((0.6, -0.5, 0.01), (0.63, 0.6, 0.05))
+    posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.45, 0.55)]
+    holder: Box = ((0.56, 0.1, -0.08), (0.66, 0.2, 0.055))  # 100 mm, over the 30 mm bar
+    grey = (225, 228, 232)
+    f = _render(
+        [(FLOOR, (120, 118, 112)), (mattress, (150, 185, 215)), (bar, grey), (holder, grey)]
+        + [(p, grey) for p in posts],
+        (0.15, 0.0, 0.45),
+        (0.75, 0.0, -0.1),
+    )
+    det = GeometricDetector(GeometricDetectorConfig())
+    boxes = det.detect(f, "bed rail", 0.35)
+    g = det.scene(f)
+    box_px = _mask_of(f, holder[0], holder[1])
+    rail = _mask_of(f, bar[0], bar[1]) & ~box_px
+    assert boxes and all(d.mask is not None for d in boxes)  # the bars' own pixels
+    own = np.zeros(rail.shape, bool)
+    for d in boxes:
+        assert d.mask is not None
+        own |= d.mask
+    assert (own & rail).sum() >= 0.8 * rail.sum()
+    assert (own & box_px).sum() <= 0.1 * box_px.sum()  # the box is not the rail
+    objs = det.detect(f, "objects", 0.0, role="nontarget")
+    found = np.zeros(rail.shape, bool)
+    for d in objs:
+        assert d.mask is not None
+        found |= d.mask
+    assert (found & box_px).sum() >= 0.6 * box_px.sum()  # it is an object, by its own pixels
+    assert g.kind == "rail"
+
+
 def test_chair_is_its_seat_armrests_and_backrest_seat_is_the_seat_alone() -> None:
     seat: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
     arms = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
