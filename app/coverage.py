@@ -761,12 +761,13 @@ def with_views(cfg: Any, views: int) -> Any:
     return cfg.model_copy(update={"run": cfg.run.model_copy(update={"capture": c})})
 
 
-def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
+def scene_case(cfg: Any, views: int = 1, scene: list[Any] | None = None) -> dict[str, Any]:
     """A dry run's stages in process: the arm's capture configuration, the simulated
     camera's frame from it, perception (with ``views`` > 1: each further view the run would
     choose, app.multiview, its perception fused), selection and the plan as the run makes
     them (``app.machine``), and the coverage of the planned trajectory (what EXECUTE
-    streams) over the scene's true surface. The moves between views are not streamed here."""
+    streams) over the scene's true surface. The moves between views are not streamed here.
+    ``scene``: instead of the one ``sim.scene`` names (:func:`simulated_scene`)."""
     import time
 
     from app.plan_process import surface_samples
@@ -780,7 +781,7 @@ def scene_case(cfg: Any, views: int = 1) -> dict[str, Any]:
 
     cfg = with_views(cfg, views)
     pc, c = cfg.planning, cfg.run.capture
-    scene = simulated_scene(cfg)
+    scene = simulated_scene(cfg) if scene is None else scene
     arm = build_arm(pc)
     q = capture_configuration(
         arm, build_world(arm, pc, None), c.look_from_m, c.look_at_m, np.asarray(pc.home_q)
@@ -894,32 +895,58 @@ CASE_FIGURES = (
 )
 #: the scenes of ``uvd bench coverage``: the shipped configs, the issue 21 scenes too
 BENCH_CONFIGS = ("kiosk", "mobile", "wide-table", "bed-rail")
+#: ``uvd eval``'s targets in ``uvd bench coverage``: this many of each target's objects (the
+#: paper's list, in order), placed with this seed; the wrist camera this far back (-x) and up
+#: from the target's look-at point
+TARGET_OBJECTS, TARGET_SEED, TARGET_LOOK_FROM_M = 3, 0, (-0.35, 0.0, 0.8)
+
+
+def target_case(base: Any, name: str) -> tuple[Any, list[Any]]:
+    """(config, scene) of ``uvd eval``'s target ``name`` (drivers.sim_scenes.TARGETS) for
+    :func:`scene_case`: the target with its first :data:`TARGET_OBJECTS` objects placed at
+    random (seeded), the prompt the target's, the capture looking at it from
+    :data:`TARGET_LOOK_FROM_M` off."""
+    from drivers.sim_scenes import TARGETS, place_objects
+
+    t = TARGETS[name]()
+    objs = place_objects(t, list(t.objects[:TARGET_OBJECTS]), np.random.default_rng(TARGET_SEED))
+    at = tuple(float(x) for x in t.look_at)
+    frm = tuple(a + d for a, d in zip(at, TARGET_LOOK_FROM_M, strict=True))
+    cap = base.run.capture.model_copy(update={"look_from_m": frm, "look_at_m": at})
+    run = base.run.model_copy(update={"prompt": t.prompt, "capture": cap})
+    return base.model_copy(update={"run": run}), [*t.parts, *objs]
 
 
 def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str, Any]:
     """``uvd bench coverage``: the shipped scenes (config/kiosk.yaml, mobile.yaml,
     wide-table.yaml, bed-rail.yaml), one view each and (issue 21) ``run.capture.max_views``
     views each, with today's rules and, with ``baseline``, the rules before issue 15 (one
-    view)."""
+    view); without ``configs``, ``uvd eval``'s five targets too (:func:`target_case`, the
+    default config, one view)."""
     from app.config import PROJECT_HOME, load_config
+    from drivers.sim_scenes import TARGETS
     from uvd.errors import UvdError
 
     paths = configs or [str(PROJECT_HOME / "config" / f"{n}.yaml") for n in BENCH_CONFIGS]
+    runs: list[tuple[str, Any, list[Any] | None]] = [
+        (Path(p).stem, load_config(p), None) for p in paths
+    ]
+    if configs is None:
+        runs += [(name, *target_case(load_config(None), name)) for name in TARGETS]
     cases = []
-    for path in paths:
-        base = load_config(path)
+    for scene_name, base, scene in runs:
         variants = [("current", base, 1)]
-        if base.run.capture.max_views > 1 and base.camera.mount == "wrist":
+        if base.run.capture.max_views > 1 and base.camera.mount == "wrist" and scene is None:
             variants.append(("current", base, base.run.capture.max_views))
         if baseline:
             variants.append(("baseline", baseline_config(base), 1))
         for rules, cfg, views in variants:
             try:
-                cov = scene_case(cfg, views)
+                cov = scene_case(cfg, views, scene)
             except UvdError as e:  # a case that fails is recorded, the others still run
                 cases.append(
                     {
-                        "scene": Path(path).stem,
+                        "scene": scene_name,
                         "rules": rules,
                         "views": None,
                         "max_views": views,
@@ -930,7 +957,7 @@ def bench_coverage(baseline: bool, configs: list[str] | None = None) -> dict[str
                 continue
             cases.append(
                 {
-                    "scene": Path(path).stem,
+                    "scene": scene_name,
                     "rules": rules,
                     "views": cov["views"]["count"],
                     "max_views": views,

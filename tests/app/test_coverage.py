@@ -130,12 +130,32 @@ def test_least_lamp_time_is_a_dwell_over_one_sample_and_above_the_bound_over_a_p
     grid = np.stack(np.meshgrid(*2 * [np.arange(-0.1, 0.1001, 0.01)]), -1).reshape(-1, 2)
     one = least_lamp_time(np.zeros((1, 2)), grid, LAMP, 0.038, 10.0)
     assert one is not None and np.isclose(one, 10.0 / float(LAMP.on_axis(0.038)), rtol=1e-6)
-    # a 0.2 m square: more than the bound D A / P (part of the light falls outside it), less
-    # than a uniform sweep's cap would allow no more than
-    sq = np.stack(np.meshgrid(*2 * [np.arange(0.005, 0.2, 0.01)]), -1).reshape(-1, 2)
-    cand = np.stack(np.meshgrid(*2 * [np.arange(-0.05, 0.2501, 0.01)]), -1).reshape(-1, 2)
+    # a 0.1 m square: more than the bound D A / P (part of the light falls outside it), no
+    # more than one dwell over its centre (a candidate) that doses its corners
+    sq = np.stack(np.meshgrid(*2 * [np.arange(0.005, 0.1, 0.01)]), -1).reshape(-1, 2)
+    cand = np.stack(np.meshgrid(*2 * [np.arange(-0.05, 0.1501, 0.025)]), -1).reshape(-1, 2)
     t = least_lamp_time(sq, cand, LAMP, 0.038, 10.0)
-    bound = 10.0 * 0.04 / LAMP.power_on_plane
-    assert t is not None and 1.0 < t / bound < 3.0
+    bound = 10.0 * 0.01 / LAMP.power_on_plane
+    centre = 10.0 / float(LAMP.parallel(0.038, np.linalg.norm(sq - 0.05, axis=1)).min())
+    assert t is not None and bound < t <= centre * (1 + 1e-9)
     # nobody reaches a sample 1 m away
     assert least_lamp_time(np.array([[1.0, 1.0]]), grid, LAMP, 0.038, 10.0) is None
+
+
+def test_eval_targets_cases_frame_each_target_with_its_objects() -> None:
+    from app.config import load_config
+    from app.coverage import TARGET_OBJECTS, target_case
+    from drivers.meshes import TARGET
+    from drivers.sim_scenes import TARGETS
+
+    base = load_config(None)
+    for name, build in TARGETS.items():
+        cfg, scene = target_case(base, name)
+        t = build()
+        assert cfg.run.prompt == t.prompt
+        assert np.allclose(cfg.run.capture.look_at_m, t.look_at)
+        assert cfg.run.capture.look_from_m[2] > t.look_at[2]  # from above
+        assert sum(o.label == TARGET for o in scene) >= 1
+        assert len(scene) == len(t.parts) + TARGET_OBJECTS
+        surf, objs = scene_surface(scene, 0.01)  # the true top and its objects exist
+        assert surf.free.any() and len(objs) == TARGET_OBJECTS
