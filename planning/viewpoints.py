@@ -45,6 +45,14 @@ MIN_POINTS_PER_CELL = 3
 MIN_REACH_M = 0.4
 #: IK tries per greedy step (the best-scoring poses first; a pose's four rolls count apart)
 IK_TRIES = 16
+#: of the solved poses that gain at least this share of the best one's, the nearest move
+#: (joint space, :data:`JOINT_WEIGHTS`) is taken: a roll of 90 deg that sees a little more
+#: is not worth the base turning to the arm's other side (the plan starts from the last view)
+NEAR_GAIN_SHARE = 0.8
+#: poses solved at most per greedy step to choose among
+NEAR_SOLVED = 4
+#: joint weights of a move's cost (the wrist's moves weigh least), as the capture's
+JOINT_WEIGHTS = np.array([3.0, 3.0, 2.0, 1.0, 1.0, 1.0])
 #: the rolls about the optical axis each candidate pose is scored at (rad)
 ROLLS_RAD = tuple(np.radians([0.0, 90.0, 180.0, 270.0]))
 #: a candidate framed like a view that gave nothing (axis and image rows within this, deg)
@@ -284,7 +292,7 @@ def view_configuration(
     from planning.ik import canonical_seeds, solve_flange_pose
 
     T_flange = np.asarray(T_base_camera, np.float64) @ np.linalg.inv(arm.T_flange_camera)
-    weights = np.array([3.0, 3.0, 2.0, 1.0, 1.0, 1.0])
+    weights = JOINT_WEIGHTS
     best, best_cost = None, np.inf
     for s in [np.asarray(q_prev, np.float64), *canonical_seeds(T_base_camera[:3, 3])]:
         r = solve_flange_pose(arm, T_flange, s)
@@ -337,8 +345,13 @@ def plan_views(
         if gains[order[0]] < max(min_gain_m2, area * 0.5):
             break
         picked = None
+        solved: list[tuple[float, int, NDArray[np.float64]]] = []
         for k in order[:IK_TRIES]:
             if gains[k] < max(min_gain_m2, area * 0.5):
+                break
+            if solved and (
+                gains[k] < NEAR_GAIN_SHARE * gains[solved[0][1]] or len(solved) >= NEAR_SOLVED
+            ):
                 break
             eye, tgt, T = poses[k]
             try:
@@ -350,8 +363,10 @@ def plan_views(
                     "no collision-free IK"
                 )
                 continue
-            picked = (int(k), q)
-            break
+            solved.append((float((JOINT_WEIGHTS * np.abs(q - q_prev)).sum()), int(k), q))
+        if solved:  # of the poses that see nearly as much as the best, the nearest move
+            _, k, q = min(solved, key=lambda c: c[0])
+            picked = (k, q)
         if picked is None:
             break
         k, q = picked
