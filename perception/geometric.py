@@ -384,7 +384,9 @@ def _components(
     above_u8 = above.astype(np.uint8)
     if min_area_px is None:
         min_area_px = cfg.min_object_area_px
-        above_u8 = cv2.morphologyEx(above_u8, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        above_u8 = np.asarray(
+            cv2.morphologyEx(above_u8, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)), np.uint8
+        )
     n, lab, stats, _ = cv2.connectedComponentsWithStats(above_u8, connectivity=8)
     objects: list[SceneObject] = []
     for i in range(1, n):
