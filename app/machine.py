@@ -66,6 +66,13 @@ FINAL = (State.DONE, State.FAULT, State.ABORTED)
 MOTION = (State.HOME, State.EXECUTE)
 #: A tick longer than this (ms) is recorded with where its time went (``slow_ticks``).
 TICK_BUDGET_MS = 50.0
+#: Between motions (nothing streaming, the lamp off) the driver is declared lost after this
+#: long without an answer to a state request (s), or run.heartbeat_timeout_s if longer:
+#: after every stream ur_rtde's disconnect of its control interface sleeps about 0.5 s
+#: holding the driver's interpreter lock (measured: 11 to 12 state requests unanswered in a
+#: row), which with 0.5 s was a false ``heartbeat`` fault in 1 of 5 mobile dry runs under
+#: load. During a stream the driver's progress reports are the heartbeat, as before.
+STATE_SILENCE_S = 1.5
 #: The most slow-tick records kept (the longest).
 SLOW_TICKS_KEPT = 10
 
@@ -477,9 +484,8 @@ class Machine:
             self._state_misses += 1
             if self._state_misses == 1:
                 self._state_ok = time.monotonic()
-            if (
-                self._state_misses >= 5
-                and time.monotonic() - self._state_ok > self.cfg.run.heartbeat_timeout_s
+            if self._state_misses >= 5 and time.monotonic() - self._state_ok > max(
+                self.cfg.run.heartbeat_timeout_s, STATE_SILENCE_S
             ):
                 self._connected = False
                 return ("heartbeat", f"driver heartbeat lost: {e}")

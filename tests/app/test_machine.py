@@ -52,6 +52,7 @@ class ScriptedArm:
         self.streams: list[tuple[np.ndarray, StreamChecks | None]] = []
         self.stream_script: list[Any] = []  # what poll_execute answers, in turn
         self.state_timeouts = 0  # the next n state requests time out
+        self.silent_until = 0.0  # state requests time out until then (monotonic)
         self.lamp_calls: list[bool] = []
         self.outputs: list[tuple[int, bool]] = []
         self.sched_fifo = True
@@ -69,6 +70,9 @@ class ScriptedArm:
         )  # fmt: skip
 
     def state(self, timeout_s: float = 1.0) -> ArmState:
+        if time.monotonic() < self.silent_until:
+            time.sleep(timeout_s)
+            raise StateTimeout("no answer to state within 20 ms")
         if self.state_timeouts:
             self.state_timeouts -= 1
             raise StateTimeout("no answer to state within 50 ms")
@@ -180,6 +184,17 @@ def test_heartbeat_loss_between_motions() -> None:
     arm.state_timeouts = 1000
     run_until(m, lambda m: False, 5.0)
     assert m.state == State.FAULT and m.faults[0].kind == "heartbeat"
+
+
+def test_a_driver_silent_as_long_as_a_disconnect_holds_it_is_not_a_fault() -> None:
+    # ur_rtde's disconnect after each stream holds the driver about 0.5 s; under load more
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg)
+    m = machine(cfg, arm)
+    run_until(m, lambda m: m.state == State.HOME)
+    arm.silent_until = time.monotonic() + 1.0
+    run_until(m, lambda m: m.state == State.CAPTURE, 20.0)
+    assert not m.faults and time.monotonic() >= arm.silent_until
 
 
 def test_one_late_state_answer_is_not_a_fault() -> None:
