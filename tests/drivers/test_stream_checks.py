@@ -311,7 +311,9 @@ def _stall_mid_stream(
     t = np.arange(0.0, 2.0, 0.002)
     v = 1.5 * np.clip(np.minimum(t, t[-1] - t) / 0.6, 0.0, 1.0)
     q = q0 + np.outer(np.cumsum(v) * 0.002, [1.0, 0, 0, 0, 0, 0])
-    arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks(track_tol_rad=track_tol_rad))
+    arm.start_execute(
+        t, q, np.zeros(len(t), bool), checks=StreamChecks(track_tol_rad=track_tol_rad)
+    )
     stalled = False
     while True:
         r = arm.poll_execute(0.01)
