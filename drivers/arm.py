@@ -91,6 +91,13 @@ LAMP_MISMATCH_CYCLES = 2
 #: the old level 3 cycles after a lamp-off: the simulator, running late, ran cycles back to
 #: back without reading its input; it now reads before every cycle, as a controller does.)
 LAMP_SETTLE_S = 2.5 * PERIOD_S
+#: How far ahead of the sample last sent the measured q may be on the commanded path (s of
+#: trajectory). When the driver's process stalls (not scheduled: a loaded machine), the
+#: controller's servo coasts to the last target and overshoots it along the path; measured on
+#: the simulator: an 80 ms stall in a 1.2 rad curved move put the arm 14.5 mrad past the
+#: last sample, a false ``tracking`` fault (and 1 of 11 mobile dry runs under load ended so).
+#: A push moves the arm off the path, which this does not hide.
+TRACK_AHEAD_S = 0.05
 #: Bound of a state request between motions (s): a tick never waits longer for it.
 STATE_TIMEOUT_S = 0.02
 #: A state request's answer may instead be a late answer to an earlier state request sent at
@@ -348,6 +355,7 @@ def _stream_worker(
         send(("fault", "connect", 0.0, str(e)))
         return
     window = max(1, int(round(chk.track_window_s / PERIOD_S)))
+    ahead = int(round(TRACK_AHEAD_S / PERIOD_S))
     lamp_bit = 1 << lamp_output
     presence_mask = sum(1 << n for n in presence_inputs)
     periods: list[float] = []
@@ -465,9 +473,11 @@ def _stream_worker(
                     f"speed scaling {scaling:.2f} (the pendant slider or the controller slowed "
                     "the arm): the trajectory's timing and dose would not hold",
                 )
-            # tracking: the measured q on the commanded path within the lag window
+            # tracking: the measured q on the commanded path within the lag window, or a
+            # little ahead of the sample sent (TRACK_AHEAD_S: when this process stalled, the
+            # servo coasting to the last target overshoots it along the path)
             lo = max(0, kq - window)
-            dev = np.abs(q[lo : kq + 1] - qa).max(axis=1)
+            dev = np.abs(q[lo : kq + 1 + ahead] - qa).max(axis=1)
             err = float(dev.min())
             if err > chk.track_tol_rad:
                 j = int(np.argmax(np.abs(q[lo + int(np.argmin(dev))] - qa)))

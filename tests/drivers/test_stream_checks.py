@@ -365,3 +365,44 @@ def test_a_stalled_driver_skips_the_cycles_it_missed_instead_of_a_burst() -> Non
             arm.disconnect()
     assert not [w for _t, w in rec["fault_log"] if "target jump" in w], rec["fault_log"]
     assert rec["safety_mode"] == 1
+
+
+@pytest.mark.timing
+def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracking_fault() -> None:
+    """The driver process held still 80 ms in a curved 1.2 rad move: the controller's servo
+    coasts to the last target it got and overshoots it along the path (14.5 mrad measured).
+    That is not a deviation from the path (drivers.arm.TRACK_AHEAD_S): the stream goes on,
+    with the run's 10 mrad tracking bound."""
+    import os
+    import signal
+
+    from drivers.arm import StreamProgress, StreamResult
+
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        try:
+            q0 = np.array(arm.state().q)
+            t = np.arange(0.0, 2.0, 0.002)
+            a = 1.2 * 0.5 * (1 - np.cos(np.pi * t / t[-1]))
+            q = q0 + np.stack(
+                [0.8 * np.sin(a), 0.8 * (1 - np.cos(a)), 0.5 * np.sin(2 * a), 0 * a,
+                 0.6 * np.sin(a), 0.9 * a],
+                axis=1,
+            )  # fmt: skip
+            arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks())
+            stalled = False
+            while True:
+                r = arm.poll_execute(0.01)
+                if isinstance(r, StreamResult):
+                    break
+                assert isinstance(r, StreamProgress)
+                if not stalled and r.t_reached > 0.9:
+                    os.kill(arm._proc.pid, signal.SIGSTOP)
+                    time.sleep(0.08)
+                    os.kill(arm._proc.pid, signal.SIGCONT)
+                    stalled = True
+            rec = sim.record()
+        finally:
+            arm.disconnect()
+    assert stalled and rec["safety_mode"] == 1
