@@ -14,7 +14,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from planning.dose_kernel import _cell_of, _column, _pose_grid
+from planning.dose_kernel import cell_of, column, pose_grid
 from uvd.jit import njit
 
 
@@ -34,16 +34,16 @@ def disc_dose_sums(
     """Per point: the sum over poses within ``cutoff`` of the disc centre (the near node set
     within ``near_m``, the far one beyond) of sum over nodes of cos(emission) cos(incidence) /
     d^2 dA, as ``app.coverage._pairs``."""
-    lo, dims, start, order = _pose_grid(c, cutoff)
+    lo, dims, start, order = pose_grid(c, cutoff)
     cut2, near2 = cutoff * cutoff, near_m * near_m
     out = np.zeros(len(p))
     for i in nb.prange(len(p)):
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
         nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
-        ia, ib, ic = _cell_of(px, py, pz, lo, cutoff)
+        ia, ib, ic = cell_of(px, py, pz, lo, cutoff)
         acc = 0.0
         for col in range(9):
-            j0, j1 = _column(ia, ib, ic, col, dims, start)
+            j0, j1 = column(ia, ib, ic, col, dims, start)
             for j in range(j0, j1):
                 k = order[j]
                 dx, dy, dz = px - c[k, 0], py - c[k, 1], pz - c[k, 2]

@@ -56,12 +56,12 @@ def _disc(
 
 
 @njit(cache=True, nogil=True)
-def _pose_grid(
+def pose_grid(
     c: NDArray[np.float64], cutoff: float
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """The poses' cell grid of both kernels: cubic cells of the cut-off over the poses'
     bounding box (corner, dims, cell starts, pose order). Each kernel then walks the 27 cells
-    around a point, column by column (:func:`_column`)."""
+    around a point, column by column (:func:`column`)."""
     lo, hi = bounds(c)
     dims = np.empty(3, np.int64)
     for a in range(3):
@@ -71,7 +71,7 @@ def _pose_grid(
 
 
 @njit(cache=True, inline="always")
-def _cell_of(
+def cell_of(
     px: float, py: float, pz: float, lo: NDArray[np.float64], cutoff: float
 ) -> tuple[int, int, int]:
     """The pose grid's cell of a point (may lie outside the grid)."""
@@ -83,7 +83,7 @@ def _cell_of(
 
 
 @njit(cache=True, inline="always")
-def _column(
+def column(
     ia: int, ib: int, ic: int, col: int, dims: NDArray[np.int64], start: NDArray[np.int64]
 ) -> tuple[int, int]:
     """Column ``col`` (0..8, a outer, b inner) of the 27 cells around cell (ia, ib, ic): the
@@ -131,7 +131,7 @@ def dose_from_poses(
     """mJ/cm^2 at each point: sum over poses k of dt[k] * E_k(point), E_k the irradiance of
     the disc centred at c[k] emitting along ez[k], where the point is in front of the disc
     (h > 1e-6) and within ``cutoff`` of its centre."""
-    lo, dims, start, order = _pose_grid(c, cutoff)  # the poses counting-sorted by cell
+    lo, dims, start, order = pose_grid(c, cutoff)  # the poses counting-sorted by cell
 
     r2 = radius * radius
     cut2 = cutoff * cutoff
@@ -139,10 +139,10 @@ def dose_from_poses(
     for i in nb.prange(len(points)):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        ia, ib, ic = _cell_of(px, py, pz, lo, cutoff)
+        ia, ib, ic = cell_of(px, py, pz, lo, cutoff)
         acc = 0.0
         for col in range(9):
-            j0, j1 = _column(ia, ib, ic, col, dims, start)
+            j0, j1 = column(ia, ib, ic, col, dims, start)
             for j in range(j0, j1):
                 k, e = _pose_irradiance(order[j], c, ez, px, py, pz, nx, ny, nz, r2, cut2)
                 if e > 0.0:
@@ -172,7 +172,7 @@ def dose_matrix(
     (the same irradiance as :func:`dose_from_poses`). Columns unused are -1. A point with
     more groups than ``width`` keeps the first ones and the rest is counted in the returned
     overflow (its dose is then under-estimated, never over)."""
-    lo, dims, start, order = _pose_grid(c, cutoff)  # the poses counting-sorted by cell
+    lo, dims, start, order = pose_grid(c, cutoff)  # the poses counting-sorted by cell
     r2 = radius * radius
     cut2 = cutoff * cutoff
     n = len(points)
@@ -182,11 +182,11 @@ def dose_matrix(
     for i in nb.prange(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        ia, ib, ic = _cell_of(px, py, pz, lo, cutoff)
+        ia, ib, ic = cell_of(px, py, pz, lo, cutoff)
         used = 0
         last = 0  # the slot of the last group seen: poses of a cell come in time order
         for col in range(9):
-            j0, j1 = _column(ia, ib, ic, col, dims, start)
+            j0, j1 = column(ia, ib, ic, col, dims, start)
             for j in range(j0, j1):
                 k, e = _pose_irradiance(order[j], c, ez, px, py, pz, nx, ny, nz, r2, cut2)
                 if e <= 0.0:
