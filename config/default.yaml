@@ -103,7 +103,7 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
   standoff_m: 0.038             # lamp to surface along the normal, 0.025 to 0.05 (1 to 2 inches)
   ordering: tsp                 # tsp | zigzag
   max_lamp_speed_m_s: 0.10      # cap on the lamp's speed while over the target
-  velocity_scale: 1.0           # of the UR10e joint speed limits (120/120/180/180/180/180 deg/s)
+  velocity_scale: 0.9           # of the UR10e joint speed limits (120/120/180/180/180/180 deg/s); 0.9 leaves the servo room to catch up after a stall
   acceleration_scale: 1.0       # of uvd's joint accelerations (2/2/3/4/4/4 rad/s^2)
   max_jerk_rad_s3: 20.0         # Ruckig moves
   stroke_max_gap_m: null        # waypoints farther apart start a new stroke (null: 1.6 x the

@@ -98,6 +98,18 @@ LAMP_SETTLE_S = 2.5 * PERIOD_S
 #: last sample, a false ``tracking`` fault (and 1 of 11 mobile dry runs under load ended so).
 #: A push moves the arm off the path, which this does not hide.
 TRACK_AHEAD_S = 0.05
+#: After a send gap (this process not scheduled for more than two cycles), the tracking bound
+#: is widened for a while by the distance the commanded path moved during the gap (the most
+#: any joint's sample moved). The controller held the last target meanwhile: the servo
+#: stopped at it and overshot it, then caught up when the targets came again, each joint at
+#: its own pace, so for a while the arm is off the path in a way uvd itself caused (a
+#: calibration dry run in CI: joint 6 19.9 mrad off after a stall of about 90 ms in a
+#: 1 rad/s move, a false ``tracking`` fault). The allowance lasts the tracking window plus
+#: STALL_RECOVERY times the gap; modelled on the simulator's servo, 396 stalls of 20 to
+#: 190 ms at random times in the calibration and transfer moves end within it (20 of them
+#: were tracking faults without it). A push outside a gap is held to the plain bound, and
+#: the lamp gate works on the measured pose throughout.
+STALL_RECOVERY = 5.0
 #: Bound of a state request between motions (s): a tick never waits longer for it.
 STATE_TIMEOUT_S = 0.02
 #: A state request's answer may instead be a late answer to an earlier state request sent at
@@ -388,6 +400,7 @@ def _stream_worker(
         }
 
     mismatch = 0
+    stall_allow, stall_until, stall_gap = 0.0, -1.0, 0.0  # tracking after a send gap
     lamp_prev = False  # the command before the last change (read-back latency)
     lamp_changed_ts = -1.0  # controller time when the last change was sent
     gc.disable()  # no collector pause inside the 2 ms loop
@@ -436,6 +449,16 @@ def _stream_worker(
                 periods.append(now - last)
                 if now - last > 0.004:
                     late += 1
+                if now - last > 2.5 * PERIOD_S and kq > 0:
+                    # a send gap: the controller held sample kq - 1 meanwhile (STALL_RECOVERY)
+                    held = now - last - PERIOD_S
+                    m = int(np.ceil(held / PERIOD_S))
+                    moved = float(np.abs(q[min(kq - 1 + m, n_traj - 1)] - q[kq - 1]).max())
+                    if now >= stall_until:
+                        stall_allow, stall_gap = 0.0, 0.0
+                    stall_allow = max(stall_allow, moved)
+                    stall_until = max(stall_until, now + chk.track_window_s + STALL_RECOVERY * held)
+                    stall_gap = max(stall_gap, held)
             last = now
             if not (ctrl.isConnected() and recv.isConnected()):
                 return fault("disconnect", "RTDE connection lost")
@@ -479,13 +502,19 @@ def _stream_worker(
             lo = max(0, kq - window)
             dev = np.abs(q[lo : kq + 1 + ahead] - qa).max(axis=1)
             err = float(dev.min())
-            if err > chk.track_tol_rad:
+            recovering = now < stall_until
+            if err > chk.track_tol_rad + (stall_allow if recovering else 0.0):
                 j = int(np.argmax(np.abs(q[lo + int(np.argmin(dev))] - qa)))
+                extra = (
+                    f", {1000 * stall_allow:.0f} more after a {1000 * stall_gap:.0f} ms send gap"
+                    if recovering
+                    else ""
+                )
                 return fault(
                     "tracking",
                     f"joint {j + 1} is {1000 * err:.1f} mrad off the commanded path "
                     f"(allowed {1000 * chk.track_tol_rad:.0f} mrad within "
-                    f"{chk.track_window_s:.2f} s of lag)",
+                    f"{chk.track_window_s:.2f} s of lag{extra})",
                 )
             # lamp read-back, on each fresh state package: the bit must be the command, or
             # the one before it while the change is within LAMP_SETTLE_S of latency (controller

@@ -95,7 +95,7 @@ class PlanningConfig(Frozen):
     standoff_m: float = Field(0.038, ge=0.025, le=0.05)
     ordering: Literal["tsp", "zigzag"] = "tsp"
     max_lamp_speed_m_s: float = Field(0.10, gt=0.0, le=1.0)
-    velocity_scale: float = Field(1.0, gt=0.0, le=1.0)
+    velocity_scale: float = Field(0.9, gt=0.0, le=1.0)
     acceleration_scale: float = Field(1.0, gt=0.0, le=1.0)
     max_jerk_rad_s3: float = Field(20.0, gt=0.0, le=1000.0)
     stroke_max_gap_m: float | None = Field(None, gt=0.0, le=1.0)  # None: 1.6 x the points' spacing

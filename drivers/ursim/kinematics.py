@@ -31,9 +31,15 @@ DH_D = (0.1807, 0.0, 0.0, 0.17415, 0.11985, 0.11655)
 DH_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
 #: Joint speed limits, rad/s.
 MAX_VEL = tuple(float(np.radians(v)) for v in (120.0, 120.0, 180.0, 180.0, 180.0, 180.0))
-#: The accelerations the simulated servo allows, rad/s^2 (the order of the controller's
-#: moveJ default, 1.4 rad/s^2, with room for the wrists).
-MAX_ACC = (2.0, 2.0, 3.0, 4.0, 4.0, 4.0)
+#: The accelerations the simulated servo allows, rad/s^2. A UR arm has no joint acceleration
+#: limit of its own, only torque limits, and its controller accepts joint accelerations up to
+#: 40 rad/s^2 (ur_rtde's UR_JOINT_ACCELERATION_MAX). These are estimates of what the UR10e's
+#: joint torques give with the arm stretched out: base and shoulder 330 Nm over about
+#: 20 kg m^2 (about 16 rad/s^2), the elbow 150 Nm over about 7 kg m^2 (about 20), the wrists
+#: (56 Nm, small inertia) at the controller's 40. (These were 4, 4, 6, 8, 8, 8 until
+#: 2026-12-15: a servo that weak overshoots a held target by tens of mrad and rings for
+#: up to half a second after a 100 ms send gap, which an arm with these motors does not.)
+MAX_ACC = (16.0, 16.0, 20.0, 40.0, 40.0, 40.0)
 #: UR's "base" frame (the one poses are reported in) is the DH base turned by pi about z.
 T_BASE_DH = np.diag([-1.0, -1.0, 1.0, 1.0])
 

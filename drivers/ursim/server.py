@@ -254,7 +254,7 @@ class Sim:
         self.s.din = din
         self.s.slider = speed_slider
         self.vmax = np.asarray(MAX_VEL)
-        self.amax = np.asarray(MAX_ACC) * 2.0
+        self.amax = np.asarray(MAX_ACC)
         dh = self.dh
 
         def fk(q: np.ndarray) -> np.ndarray:
