@@ -80,6 +80,20 @@ class Plan:
     dose: DoseReport | None = None  # when cfg.dose.enabled
 
 
+class StrokeUnreachable(PlanningError):
+    """One stroke cannot be flown: no collision-free path to it, its approach or retreat
+    along the normal collides, or its spline leaves the checked segments into a collision.
+    :func:`plan` drops that stroke (its points become unreachable, with this reason) and lays
+    the others again; the plan fails only when no stroke is left."""
+
+    def __init__(self, stroke: int, message: str, split_after: int | None = None) -> None:
+        super().__init__(message)
+        self.stroke = stroke
+        #: a spline collision between two of the stroke's waypoints: the stroke is split
+        #: after its waypoint ``split_after`` (an index into the stroke) instead of dropped
+        self.split_after = split_after
+
+
 def build_arm(cfg: PlanningConfig) -> ArmModel:
     return ArmModel(
         arm_spec(cfg.robot),
@@ -218,7 +232,7 @@ class _Laps:
 
     def __call__(self, name: str) -> None:
         now = time.perf_counter()
-        self.ms[name] = (now - self._t0) * 1e3
+        self.ms[name] = self.ms.get(name, 0.0) + (now - self._t0) * 1e3  # a stage run again adds
         self._t0 = now
         if self._progress is not None:
             self._progress(name, self.ms[name])
@@ -385,17 +399,24 @@ def retreat_q(ctx: PlanContext, w: Waypoint) -> NDArray[np.float64]:
     return r.q
 
 
+#: A stroke's approach that OMPL did not find in ``ompl_time_s`` is tried once more with this
+#: many times that before the stroke is dropped (:class:`StrokeUnreachable`).
+APPROACH_RETRY = 3.0
+
+
 def travel(
     ctx: PlanContext,
     pieces: list[Piece],
     qa: NDArray[np.float64],
     qb: NDArray[np.float64],
     where: str,
+    time_s: float | None = None,
 ) -> None:
     """Append the moves of a collision-free joint path from ``qa`` to ``qb`` (straight or
-    OMPL) to ``pieces``."""
+    OMPL, ``time_s`` or ``ompl_time_s``) to ``pieces``."""
     cfg = ctx.cfg
-    path = joint_path(ctx.world, qa, qb, cfg.ompl_time_s, cfg.check_step_rad, cfg.seed, where)
+    t_ompl = cfg.ompl_time_s if time_s is None else time_s
+    path = joint_path(ctx.world, qa, qb, t_ompl, cfg.check_step_rad, cfg.seed, where)
     for a, b in zip(path[:-1], path[1:], strict=True):
         if np.abs(b - a).max() > 1e-9:
             pieces.append(ctx.move(a, b, where))
@@ -465,10 +486,25 @@ def lay_pieces(
         first, last = waypoints[stroke[0]], waypoints[stroke[-1]]
         if not joined:
             above = retreat_q(ctx, first)
-            travel(ctx, pieces, where_q, above, f"stroke {si + 1}: approach")
+            n0 = len(pieces)
+            try:
+                travel(ctx, pieces, where_q, above, f"stroke {si + 1}: approach")
+            except PlanningError:
+                # once more with APPROACH_RETRY times the OMPL time before the stroke is
+                # given up (the whole plan's re-plans no longer come: the plan succeeds)
+                del pieces[n0:]
+                try:
+                    travel(
+                        ctx, pieces, where_q, above, f"stroke {si + 1}: approach",
+                        cfg.ompl_time_s * APPROACH_RETRY,
+                    )  # fmt: skip
+                except PlanningError as e:
+                    raise StrokeUnreachable(si, str(e)) from None
             if np.abs(first.q - above).max() > 1e-9:
                 if not world.segment_free(above, first.q, cfg.check_step_rad):
-                    raise PlanningError(f"stroke {si + 1}: the approach along the normal collides")
+                    raise StrokeUnreachable(
+                        si, f"stroke {si + 1}: the approach along the normal collides"
+                    )
                 pieces.append(ctx.move(above, first.q, f"stroke {si + 1}: approach"))
         timing.piece_at.append(len(pieces))
         if len(stroke) > 1:
@@ -491,7 +527,9 @@ def lay_pieces(
         up = retreat_q(ctx, last)
         if np.abs(up - last.q).max() > 1e-9:
             if not world.segment_free(last.q, up, cfg.check_step_rad):
-                raise PlanningError(f"stroke {si + 1}: the retreat along the normal collides")
+                raise StrokeUnreachable(
+                    si, f"stroke {si + 1}: the retreat along the normal collides"
+                )
             pieces.append(ctx.move(last.q, up, f"stroke {si + 1}: retreat"))
         where_q = up
     travel(ctx, pieces, where_q, home, "return home")
@@ -522,7 +560,7 @@ class Sampler:
         ctx = self.ctx
         tr = sample_pieces(self.timing.pieces, ctx.cfg.sample_hz, self.home)
         if not self.checked:
-            check_stroke_samples(ctx.world, tr, self.timing.pieces, ctx.cfg)
+            check_stroke_samples(ctx.world, tr, self.timing.pieces, ctx.cfg, self.timing)
             self.checked = True
         on = lamp_on_mask(
             ctx.arm,
@@ -599,13 +637,31 @@ def plan(
     strokes = group_strokes(ctx, waypoints, gap)
     lap("strokes")
     spacing, lamp_model, v0 = sweep_start(cfg, gap)
-    timing = lay_pieces(
-        ctx, waypoints, strokes, start, start_q is not None, home, spacing, v0, keep_out, keep_out_m
-    )
-    lap("paths_and_timing")
-    sampler = Sampler(ctx, timing, home, gap, keep_out, keep_out_m)
-    traj = sampler()
-    lap("sampling")
+    while True:
+        try:
+            timing = lay_pieces(
+                ctx, waypoints, strokes, start, start_q is not None, home, spacing, v0,
+                keep_out, keep_out_m,
+            )  # fmt: skip
+            lap("paths_and_timing")
+            sampler = Sampler(ctx, timing, home, gap, keep_out, keep_out_m)
+            traj = sampler()
+            lap("sampling")
+            break
+        except StrokeUnreachable as e:
+            # a spline that collides between two waypoints: the stroke is split there (two
+            # strokes, each with its approach and retreat); a stroke that cannot be flown:
+            # its points are unreachable, the others are laid again (the run then says which
+            # points were left and why); none left: the plan fails as a whole, and the
+            # machine's re-plans try again
+            if e.split_after is not None:
+                st, j = strokes[e.stroke], e.split_after
+                strokes = [*strokes[: e.stroke], st[: j + 1], st[j + 1 :], *strokes[e.stroke + 1 :]]
+            elif len(strokes) <= 1:
+                raise
+            else:
+                waypoints, strokes = drop_stroke(waypoints, strokes, e.stroke, str(e), unreachable)
+            lap("paths_and_timing")
     dose_report = None
     if lamp_model is not None and waypoints:
         from planning.dose import tangent_samples
@@ -639,6 +695,25 @@ def plan(
         transition_s=float(sum(pc.duration for pc in timing.pieces if pc.kind == "move")),
         waypoint_done_t=done_t,
         dose=dose_report,
+    )
+
+
+def drop_stroke(
+    waypoints: list[Waypoint],
+    strokes: list[list[int]],
+    si: int,
+    why: str,
+    unreachable: list[tuple[int, str]],
+) -> tuple[list[Waypoint], list[list[int]]]:
+    """The waypoints and strokes without stroke ``si``; its points appended to
+    ``unreachable`` with ``why``."""
+    bad = set(strokes[si])
+    unreachable.extend((waypoints[k].index, why) for k in strokes[si])
+    keep = [k for k in range(len(waypoints)) if k not in bad]
+    new_index = {old: new for new, old in enumerate(keep)}
+    return (
+        [waypoints[k] for k in keep],
+        [[new_index[k] for k in s] for j, s in enumerate(strokes) if j != si],
     )
 
 
@@ -1185,15 +1260,39 @@ def sample_pieces(pieces: list[Piece], hz: float, home: NDArray[np.float64]) -> 
 
 
 def check_stroke_samples(
-    world: CollisionWorld, traj: Trajectory, pieces: list[Piece], cfg: PlanningConfig
+    world: CollisionWorld,
+    traj: Trajectory,
+    pieces: list[Piece],
+    cfg: PlanningConfig,
+    timing: StrokeTiming | None = None,
 ) -> None:
-    """The splines of strokes leave the checked straight segments slightly: check them."""
+    """The splines of strokes leave the checked straight segments slightly: check them.
+    With ``timing`` a collision names its stroke and the two waypoints it lies between
+    (:class:`StrokeUnreachable` with ``split_after``)."""
     idx = np.flatnonzero(traj.lamp)
+    starts = np.cumsum([0.0] + [p.duration for p in pieces])
     for k in idx[:: max(1, int(cfg.sample_hz // 50))]:
         if world.in_collision(traj.q[k]):
             pair = world.colliding_pair(traj.q[k])
-            raise PlanningError(
+            what = (
                 f"stroke spline at t={traj.t[k]:.2f} s collides ({pair[0]} with {pair[1]})"
                 if pair
                 else "stroke collides"
             )
+            piece = int(np.searchsorted(starts, traj.t[k] + 1e-12, side="right")) - 1
+            if timing is not None and piece in timing.piece_at:
+                si = timing.piece_at.index(piece)
+                stroke = timing.strokes[si]
+                split = None
+                if len(stroke) > 1:  # between the waypoints nearest the colliding sample
+                    lamp = world.arm.pose(traj.q[k], "lamp")[:3, 3]
+                    pos = np.array([timing.waypoints[w].target.position for w in stroke])
+                    j = int(np.argmin(np.linalg.norm(pos - lamp, axis=1)))
+                    if j == len(stroke) - 1 or (
+                        j > 0
+                        and np.linalg.norm(pos[j - 1] - lamp) < np.linalg.norm(pos[j + 1] - lamp)
+                    ):
+                        j -= 1
+                    split = j
+                raise StrokeUnreachable(si, f"stroke {si + 1}: its {what}", split)
+            raise PlanningError(what)

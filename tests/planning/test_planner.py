@@ -238,3 +238,87 @@ def test_near_strokes_are_joined_low_unless_an_object_lies_between() -> None:
     # no collision anywhere on the joined plan (the table is an obstacle)
     world = CollisionWorld(low.arm, [Box(o.name, o.size_m, o.transform()) for o in cfg.obstacles])
     assert not any(world.in_collision(q) for q in low.trajectory.q[::25])
+
+
+def test_a_stroke_with_no_path_to_it_is_dropped_and_its_points_listed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """No collision-free path to one stroke (OMPL gave up): that stroke's points are
+    unreachable, with the reason, and the rest is planned and flown (the whole plan used to
+    fail: three of ``uvd eval``'s five targets ended in a planning FAULT so). With a single
+    stroke, nothing is left: the plan fails."""
+    import planning.planner as planner
+
+    xs = [0.60, 0.67, 0.74, 0.855, 0.925, 0.995]
+    pts = np.array([[x, 0.0, 0.0] for x in xs])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    cfg = PlanningConfig(
+        obstacles=(TABLE,), ordering="zigzag", join_low_m=0.0, dose=DoseConfig(enabled=False)
+    )
+    whole = plan(pts, nrm, cfg)
+    assert len(whole.strokes) == 2 and not whole.unreachable
+    second = {whole.waypoints[k].index for k in whole.strokes[1]}
+    real = planner.joint_path
+
+    def blocked(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
+        if where.startswith("stroke 2: approach"):
+            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
+        return real(world, qa, qb, time_s, step, seed, where)
+
+    monkeypatch.setattr(planner, "joint_path", blocked)
+    p = plan(pts, nrm, cfg)
+    assert len(p.strokes) == 1 and {w.index for w in p.waypoints} == set(range(6)) - second
+    assert {i for i, _ in p.unreachable} == second
+    assert all("stroke 2: approach" in why for _, why in p.unreachable)
+    # the lamp is on over the kept stroke's points only
+    arm = build_arm(cfg)
+    lit = np.array([arm.pose(q, "lamp")[:3, 3] for q in p.trajectory.q[p.trajectory.lamp]])
+    kept_x = pts[[w.index for w in p.waypoints], 0]
+    assert len(lit) and (lit[:, 0] > kept_x.min() - 0.04).all()
+    assert (lit[:, 0] < kept_x.max() + 0.04).all()
+    assert np.allclose(p.trajectory.q[-1], cfg.home_q, atol=1e-6)
+    assert len(p.waypoint_done_t) == len(p.waypoints)
+
+    def nowhere(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
+        if "approach" in where:
+            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
+        return real(world, qa, qb, time_s, step, seed, where)
+
+    monkeypatch.setattr(planner, "joint_path", nowhere)
+    with pytest.raises(PlanningError, match="approach"):
+        plan(pts, nrm, cfg)
+
+
+def test_a_stroke_whose_spline_collides_between_two_waypoints_is_split_there(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The stroke's spline meets an obstacle between its 2nd and 3rd waypoints (here a
+    small ball the lamp's centre may not come within 8 mm of, half-way between them): the
+    stroke is split there into two, each with its approach and retreat, and every point is
+    still planned (dropping the whole stroke left 57 of the white tabletop's 67 points
+    unreachable for one colliding sample)."""
+    from planning.collision import CollisionWorld
+
+    xs = [0.60, 0.65, 0.70, 0.75, 0.80]
+    pts = np.array([[x, 0.0, 0.0] for x in xs])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    cfg = PlanningConfig(
+        obstacles=(TABLE,), ordering="zigzag", join_low_m=0.0, dose=DoseConfig(enabled=False)
+    )
+    whole = plan(pts, nrm, cfg)
+    assert len(whole.strokes) == 1 and not whole.unreachable
+    order = [whole.waypoints[k].target.position for k in whole.strokes[0]]
+    ball = (order[1] + order[2]) / 2
+    real = CollisionWorld.in_collision
+
+    def with_ball(self, q):  # noqa: ANN001, ANN202
+        lamp = self.arm.pose(q, "lamp")[:3, 3]
+        return bool(np.linalg.norm(lamp - ball) < 0.008) or real(self, q)
+
+    monkeypatch.setattr(CollisionWorld, "in_collision", with_ball)
+    p = plan(pts, nrm, cfg)
+    assert not p.unreachable and len(p.waypoints) == len(pts)
+    assert len(p.strokes) == 2 and sorted(len(s) for s in p.strokes) == [2, 3]
+    arm = build_arm(cfg)
+    near = [np.linalg.norm(arm.pose(q, "lamp")[:3, 3] - ball) for q in p.trajectory.q[::5]]
+    assert min(near) >= 0.008
