@@ -105,10 +105,11 @@ TRACK_AHEAD_S = 0.05
 #: its own pace, so for a while the arm is off the path in a way uvd itself caused (a
 #: calibration dry run in CI: joint 6 19.9 mrad off after a stall of about 90 ms in a
 #: 1 rad/s move, a false ``tracking`` fault). The allowance lasts the tracking window plus
-#: STALL_RECOVERY times the gap; modelled on the simulator's servo, 396 stalls of 20 to
-#: 190 ms at random times in the calibration and transfer moves end within it (20 of them
-#: were tracking faults without it). A push outside a gap is held to the plain bound, and
-#: the lamp gate works on the measured pose throughout.
+#: STALL_RECOVERY times the gap. Modelled offline on the simulator's servo (docs/design.md,
+#: Tracking): 396 stalls of 20 to 190 ms at random times in a calibration's 11 moves planned
+#: at 0.8 and 0.9 of the joint speed limits all end within it (43 were tracking faults
+#: without it). A push outside a gap is held to the plain bound, and the lamp gate works on
+#: the measured pose throughout.
 STALL_RECOVERY = 5.0
 #: Bound of a state request between motions (s): a tick never waits longer for it.
 STATE_TIMEOUT_S = 0.02

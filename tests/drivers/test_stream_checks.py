@@ -410,12 +410,13 @@ def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracki
 
 @pytest.mark.timing
 def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> None:
-    """The driver process held still 100 ms while joint 1 moved at 1.05 rad/s and joint 6 at
-    0.55 (a calibration move's cruise). The controller held the last target: its servo
-    stopped there and overshot, then each joint caught up at its own pace, so for a while
-    the arm was off the path (CI: joint 6 19.9 mrad off, a false ``tracking`` fault). The
-    tracking bound is widened after a send gap (drivers.arm.STALL_RECOVERY): the stream goes
-    on with the run's 10 mrad bound; a push outside a gap stays a fault (the test above)."""
+    """The driver process held still 100 ms while joint 1 moved at 1.88 rad/s (0.9 of its
+    limit: a transfer's cruise) and joint 6 at 1.0. The controller held the last target: its
+    servo stopped there and overshot, then each joint caught up at its own pace, so for a
+    while the arm was off the path (CI: a calibration move, joint 6 19.9 mrad off, a false
+    ``tracking`` fault; here about 20 mrad without the widening). The tracking bound is
+    widened after a send gap (drivers.arm.STALL_RECOVERY): the stream goes on with the run's
+    10 mrad bound; a push outside a gap stays a fault (the test above)."""
     import os
     import signal
 
@@ -426,9 +427,9 @@ def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> No
         arm.connect()
         try:
             q0 = np.array(arm.state().q)
-            t = np.arange(0.0, 2.6, 0.002)
+            t = np.arange(0.0, 2.0, 0.002)
             ease = np.clip(np.minimum(t, t[-1] - t) / 0.5, 0.0, 1.0)
-            v = np.outer(ease, [-1.047, -0.111, 0.189, -0.187, -0.014, 0.55])
+            v = np.outer(ease, [-1.88, -0.2, 0.34, -0.34, 0.0, 1.0])
             q = q0 + np.cumsum(v, axis=0) * 0.002
             arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks())
             stalled = False
@@ -437,7 +438,7 @@ def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> No
                 if isinstance(r, StreamResult):
                     break
                 assert isinstance(r, StreamProgress)
-                if not stalled and r.t_reached > 1.1:
+                if not stalled and r.t_reached > 0.8:
                     os.kill(arm._proc.pid, signal.SIGSTOP)
                     time.sleep(0.1)
                     os.kill(arm._proc.pid, signal.SIGCONT)
