@@ -94,9 +94,10 @@ def run_request(r: PlanRequest) -> Plan:
     )
 
 
-def _child_init(parent_pid: int) -> None:
+def _child_init(parent_pid: int, own_pid: Any) -> None:
     from app.lifecycle import PARENT_ENV, die_with_parent
 
+    own_pid.value = os.getpid()  # the parent's pid() and close() (a shared int)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ[PARENT_ENV] = str(parent_pid)
     die_with_parent()
@@ -129,9 +130,12 @@ class PlannerProcess:
             self.warm()
 
     def _start(self) -> None:
-        # the pool starts its child at the first submit: the warm-up's, or the first plan's
+        # the pool starts its child at the first submit: the warm-up's, or the first plan's;
+        # the child writes its pid into a shared int (the pool's own record is private)
+        ctx = mp.get_context("spawn")
+        self._child_pid = ctx.Value("q", 0, lock=False)
         self._pool = ProcessPoolExecutor(
-            1, mp_context=mp.get_context("spawn"), initializer=_child_init, initargs=(os.getpid(),)
+            1, mp_context=ctx, initializer=_child_init, initargs=(os.getpid(), self._child_pid)
         )
 
     def warm(self) -> None:
@@ -171,17 +175,19 @@ class PlannerProcess:
 
     def pid(self) -> int | None:
         """The child's pid (None before it started)."""
-        procs: dict[int, Any] = getattr(self._pool, "_processes", None) or {}
-        return next(iter(procs), None)
+        if self._pool is None:
+            return None
+        return int(self._child_pid.value) or None
 
     def close(self) -> None:
         """Stop the child now (a running plan is abandoned)."""
         pool, self._pool = self._pool, None
         if pool is None:
             return
-        for p in list((getattr(pool, "_processes", None) or {}).values()):
+        pid = int(self._child_pid.value)
+        if pid:
             try:
-                p.terminate()
-            except (OSError, AttributeError):
+                os.kill(pid, signal.SIGTERM)
+            except OSError:  # it ended meanwhile
                 pass
         pool.shutdown(wait=False, cancel_futures=True)
