@@ -46,6 +46,38 @@ QUERY_TIMEOUT_S = 5.0
 # since the last (nothing coalesced or dropped), so 200 robots at 20 Hz cost 50 events a
 # second, not 4,000 (one write, one loop wake-up each); an update waits at most FLUSH_S.
 FLUSH_S = 0.02
+#: Events a browser's stream may have waiting (about 5 s of them at the flush rate). A
+#: browser that reads slower (a frozen tab, a stalled link) is sent to the end of its stream
+#: instead of the dashboard's memory growing: its EventSource reconnects and starts again
+#: from a fresh snapshot, so it misses nothing it would have shown.
+LISTENER_BACKLOG = 256
+
+
+class Listeners:
+    """The open event streams' queues; ``send`` puts one event in each. A full queue is
+    emptied and given ``None`` (its stream ends: :data:`LISTENER_BACKLOG`) and leaves the
+    set."""
+
+    def __init__(self) -> None:
+        self.queues: set[asyncio.Queue[str | None]] = set()
+
+    def open(self) -> asyncio.Queue[str | None]:
+        q: asyncio.Queue[str | None] = asyncio.Queue(LISTENER_BACKLOG)
+        self.queues.add(q)
+        return q
+
+    def close(self, q: asyncio.Queue[str | None]) -> None:
+        self.queues.discard(q)
+
+    def send(self, ev: str) -> None:
+        for q in list(self.queues):
+            try:
+                q.put_nowait(ev)
+            except asyncio.QueueFull:
+                self.queues.discard(q)
+                while not q.empty():
+                    q.get_nowait()
+                q.put_nowait(None)
 
 
 STATES = frozenset(
@@ -546,14 +578,12 @@ def build_app(hub: Hub, fleet: Fleet, token: str | None) -> Any:
     from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
     from starlette.routing import Route
 
-    listeners: set[asyncio.Queue[str]] = set()
+    listeners = Listeners()
     state: dict[str, Any] = {"last": 0.0}
 
     def send(items: list[str]) -> None:
         if items:
-            ev = f"data: [{','.join(items)}]\n\n"  # one event, the same text for everyone
-            for q in list(listeners):
-                q.put_nowait(ev)
+            listeners.send(f"data: [{','.join(items)}]\n\n")  # one event, the same for all
 
     def flush() -> None:
         state["last"] = time.monotonic()
@@ -575,21 +605,23 @@ def build_app(hub: Hub, fleet: Fleet, token: str | None) -> Any:
         return HTMLResponse(page(), headers={"Cache-Control": "no-store"})
 
     async def events(request: Request) -> Response:
-        q: asyncio.Queue[str] = asyncio.Queue()
-
         async def stream() -> Any:
             snap, before = fleet.snapshot_drain()  # on the loop, as flush(): no await between
             send(before)
-            listeners.add(q)
+            q = listeners.open()
             try:
                 yield f"event: snapshot\ndata: {json.dumps(snap)}\n\n"
                 while True:
                     try:
-                        yield await asyncio.wait_for(q.get(), 15.0)
+                        ev = await asyncio.wait_for(q.get(), 15.0)
                     except TimeoutError:
                         yield ": keep-alive\n\n"
+                        continue
+                    if ev is None:  # too far behind: the browser reconnects (a new snapshot)
+                        return
+                    yield ev
             finally:
-                listeners.discard(q)
+                listeners.close(q)
 
         return StreamingResponse(
             stream(),

@@ -204,3 +204,28 @@ def test_sample_row_is_json_dumps_value(odd: dict[str, Any]) -> None:
     a, b = json.loads(got), json.loads(want)
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)  # NaN == NaN here
     assert list(a["robot"]) == list(b["robot"])
+
+
+@pytest.mark.fast
+def test_a_browser_that_reads_too_slowly_is_sent_to_the_end_of_its_stream() -> None:
+    """Every open stream gets each event; one whose backlog reaches LISTENER_BACKLOG (a
+    frozen tab) is emptied and ended (``None``), leaving the set, so the dashboard's memory
+    stays bounded; its EventSource reconnects to a fresh snapshot. The others go on."""
+    import asyncio
+
+    from app.fleet.dashboard import LISTENER_BACKLOG, Listeners
+
+    async def go() -> None:
+        ls = Listeners()
+        slow, quick = ls.open(), ls.open()
+        for i in range(LISTENER_BACKLOG + 3):
+            ls.send(f"data: {i}\n\n")
+            assert quick.get_nowait() == f"data: {i}\n\n"  # read as it comes
+        assert slow not in ls.queues and quick in ls.queues
+        assert slow.qsize() == 1 and slow.get_nowait() is None
+        ls.send("data: after\n\n")
+        assert slow.empty() and quick.get_nowait() == "data: after\n\n"
+        ls.close(quick)
+        assert not ls.queues
+
+    asyncio.run(go())
