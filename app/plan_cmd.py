@@ -211,6 +211,27 @@ def trajectory_csv(p: Plan) -> str:
     return head + "\n" + body + "\n"
 
 
+def warm_plots() -> None:
+    """Matplotlib's Agg backend and fonts, loaded once. A process's first figure holds the
+    interpreter lock about 0.5 s (loading the fonts; measured 456 ms, and 20 ms for a plan's
+    figure after this): ``uvd run`` calls this before its ticks start, since the plan's
+    figures are drawn in a worker thread while the ticks run."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(1, 1))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="a")
+    ax.set_xlabel("x")
+    ax.legend(fontsize=7)
+    fig.savefig(io.BytesIO(), format="png", dpi=20)
+    plt.close(fig)
+
+
 def plan_png(p: Plan, path: Path, points: NDArray[np.float64]) -> None:
     import matplotlib
 

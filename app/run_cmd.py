@@ -605,6 +605,9 @@ def _run(
                 presence_inputs=cfg.robot.presence_inputs,
             )
             hooks = RunHooks(cfg, rd, camera, sim)
+            from app.plan_cmd import warm_plots
+
+            warm_plots()  # before the ticks: a first figure would hold the GIL ~0.5 s in one
 
             def log_line(line: str) -> None:
                 rd.log(line)
