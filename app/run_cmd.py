@@ -422,6 +422,20 @@ def stage_line(machine: Machine, now: float) -> str:
     return line
 
 
+def warm_before_ticks(cfg: UvdConfig) -> None:
+    """What a worker thread would otherwise load while the ticks run, holding the interpreter
+    lock the whole time: the lamp-rule kernels the preflight's kinematics check calls (their
+    cache load, 1.05 s measured: a 660 ms tick in CONNECT) and matplotlib's fonts for the
+    plan's figures (456 ms: a 127 ms tick in PLAN). About 1.5 s more before the run starts,
+    none of it inside a tick."""
+    from app.plan_cmd import warm_plots
+    from app.preflight import kinematics_error
+
+    home = tuple(float(v) for v in cfg.planning.home_q)
+    kinematics_error(cfg, home, (0.5, 0.0, 0.5, 0.0, 3.14, 0.0))
+    warm_plots()
+
+
 def run(
     config_path: str | None,
     dry_run: bool,
@@ -605,9 +619,7 @@ def _run(
                 presence_inputs=cfg.robot.presence_inputs,
             )
             hooks = RunHooks(cfg, rd, camera, sim)
-            from app.plan_cmd import warm_plots
-
-            warm_plots()  # before the ticks: a first figure would hold the GIL ~0.5 s in one
+            warm_before_ticks(cfg)
 
             def log_line(line: str) -> None:
                 rd.log(line)
