@@ -432,18 +432,17 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     assert row["lamp_off_rtde"] is True and not row["safety_record"], row
     meta = json.loads((Path(row["run_dir"]) / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 5
-    # the planner runs in its own process: a PLAN tick only polls it. In a thread beside the
-    # ticks it held the interpreter for seconds (4.3 s measured); in its process 23 ms under
-    # load 8. The bound leaves room for a loaded machine's scheduling, which is not a wait
-    ticks = meta["history"][-1]["ticks"]["max_ms_by_state"]
-    assert ticks["PLAN"] < 250.0 and ticks["SELECT"] < 250.0, ticks
-    # each tick's own time (its wall time less the time its thread was runnable but waiting
-    # for a CPU, which a loaded machine decides). Issue 16 asks 50 ms; measured at load 5-6:
-    # 6-10 ms in EXECUTE, but 65 ms in PERCEIVE and 85 ms in HOME once (asleep: a wait for the
-    # interpreter lock or the driver's pipe, not yet found), so the bound here is 250 ms
+    # each tick's own time: its wall time less the time its thread was runnable but waiting
+    # for a CPU, which a loaded machine decides (the wall time is not bounded here: the suite
+    # beside this run, or anything else on the machine, sets it). The planner runs in its own
+    # process (in a thread it held the interpreter for seconds, 4.3 s measured), and the
+    # kernels and fonts a worker would load during a tick are loaded before the ticks start
+    # (app.run_cmd.warm_before_ticks: a 660 ms tick in CONNECT, 127 ms in PLAN). Measured at
+    # load 7: EXECUTE 6.5 ms, PLAN 23.7, HOME 29.3, CONNECT 2.1; PERCEIVE 96 (the perception
+    # worker holds the interpreter in library calls; issue 16 asks 50 ms everywhere)
     own = meta["history"][-1]["ticks"]["max_own_ms_by_state"]
     assert set(own) >= {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "PLAN", "EXECUTE"}, own
-    assert max(own.values()) < 250.0, own
+    assert own["EXECUTE"] < 100.0 and max(own.values()) < 250.0, own
 
 
 def lamp_on_errors(run_dir: Path) -> tuple[float, float]:
