@@ -425,14 +425,16 @@ def stage_line(machine: Machine, now: float) -> str:
 def warm_before_ticks(cfg: UvdConfig) -> None:
     """What a worker thread would otherwise load while the ticks run, holding the interpreter
     lock the whole time: the lamp-rule kernels the preflight's kinematics check calls (their
-    cache load, 1.05 s measured: a 660 ms tick in CONNECT) and matplotlib's fonts for the
-    plan's figures (456 ms: a 127 ms tick in PLAN). About 1.5 s more before the run starts,
-    none of it inside a tick."""
+    cache load, 1.05 s measured: a 660 ms tick in CONNECT), the batch FK kernel and
+    matplotlib's fonts for the plan's figures (456 ms for the fonts: a 127 ms tick in PLAN;
+    985 ms in a fresh clone, where the FK kernel was compiled there). About 1.5 s more before
+    the run starts (a first run after an install compiles instead), none of it in a tick."""
     from app.plan_cmd import warm_plots
-    from app.preflight import kinematics_error
+    from app.preflight import arm_model, kinematics_error
 
     home = tuple(float(v) for v in cfg.planning.home_q)
     kinematics_error(cfg, home, (0.5, 0.0, 0.5, 0.0, 3.14, 0.0))
+    arm_model(cfg).poses(np.tile(np.asarray(home, np.float64), (2, 1)), "lamp")  # the figures'
     warm_plots()
 
 
