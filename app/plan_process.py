@@ -190,4 +190,13 @@ class PlannerProcess:
                 os.kill(pid, signal.SIGTERM)
             except OSError:  # it ended meanwhile
                 pass
+        else:
+            # spawned but its initializer has not run yet (an interpreter still importing):
+            # only the pool's own record has it, and a work item already queued would
+            # otherwise run to its end in it (the pool cannot cancel that one)
+            for p in list((getattr(pool, "_processes", None) or {}).values()):
+                try:
+                    p.terminate()
+                except (OSError, AttributeError):
+                    pass
         pool.shutdown(wait=False, cancel_futures=True)

@@ -98,9 +98,9 @@ LAMP_SETTLE_S = 2.5 * PERIOD_S
 #: last sample, a false ``tracking`` fault (and 1 of 11 mobile dry runs under load ended so).
 #: A push moves the arm off the path, which this does not hide.
 TRACK_AHEAD_S = 0.05
-#: After a send gap (this process not scheduled for more than two cycles), the tracking bound
-#: is widened for a while by the distance the commanded path moved during the gap (the most
-#: any joint's sample moved). The controller held the last target meanwhile: the servo
+#: After a send gap (this process not scheduled for more than 2.5 cycles), each joint's
+#: tracking bound is widened for a while by the distance that joint's commanded samples moved
+#: during the gap. The controller held the last target meanwhile: the servo
 #: stopped at it and overshot it, then caught up when the targets came again, each joint at
 #: its own pace, so for a while the arm is off the path in a way uvd itself caused (a
 #: calibration dry run in CI: joint 6 19.9 mrad off after a stall of about 90 ms in a
@@ -401,7 +401,8 @@ def _stream_worker(
         }
 
     mismatch = 0
-    stall_allow, stall_until, stall_gap = 0.0, -1.0, 0.0  # tracking after a send gap
+    stall_allow = np.zeros(6)  # per joint: the tracking allowance after a send gap (rad)
+    stall_until, stall_gap = -1.0, 0.0
     lamp_prev = False  # the command before the last change (read-back latency)
     lamp_changed_ts = -1.0  # controller time when the last change was sent
     gc.disable()  # no collector pause inside the 2 ms loop
@@ -450,14 +451,17 @@ def _stream_worker(
                 periods.append(now - last)
                 if now - last > 0.004:
                     late += 1
-                if now - last > 2.5 * PERIOD_S and kq > 0:
-                    # a send gap: the controller held sample kq - 1 meanwhile (STALL_RECOVERY)
+                if now - last > 2.5 * PERIOD_S and k > 0:
+                    # a send gap: the controller held the last sample sent meanwhile
+                    # (STALL_RECOVERY); each joint's bound widens by how far its own samples
+                    # moved in that time
                     held = now - last - PERIOD_S
+                    h = min(k - 1, n_traj - 1)
                     m = int(np.ceil(held / PERIOD_S))
-                    moved = float(np.abs(q[min(kq - 1 + m, n_traj - 1)] - q[kq - 1]).max())
+                    moved = np.abs(q[min(h + m, n_traj - 1)] - q[h])
                     if now >= stall_until:
-                        stall_allow, stall_gap = 0.0, 0.0
-                    stall_allow = max(stall_allow, moved)
+                        stall_allow[:], stall_gap = 0.0, 0.0
+                    np.maximum(stall_allow, moved, out=stall_allow)
                     stall_until = max(stall_until, now + chk.track_window_s + STALL_RECOVERY * held)
                     stall_gap = max(stall_gap, held)
             last = now
@@ -501,13 +505,19 @@ def _stream_worker(
             # little ahead of the sample sent (TRACK_AHEAD_S: when this process stalled, the
             # servo coasting to the last target overshoots it along the path)
             lo = max(0, kq - window)
-            dev = np.abs(q[lo : kq + 1 + ahead] - qa).max(axis=1)
-            err = float(dev.min())
             recovering = now < stall_until
-            if err > chk.track_tol_rad + (stall_allow if recovering else 0.0):
-                j = int(np.argmax(np.abs(q[lo + int(np.argmin(dev))] - qa)))
+            if recovering:  # each joint beyond its own allowance
+                dev = (np.abs(q[lo : kq + 1 + ahead] - qa) - stall_allow).max(axis=1)
+            else:
+                dev = np.abs(q[lo : kq + 1 + ahead] - qa).max(axis=1)
+            err = float(dev.min())
+            if err > chk.track_tol_rad:
+                dj = np.abs(q[lo + int(np.argmin(dev))] - qa) - (stall_allow if recovering else 0)
+                j = int(np.argmax(dj))
+                err = float(np.abs(q[lo + int(np.argmin(dev))] - qa)[j])
                 extra = (
-                    f", {1000 * stall_allow:.0f} more after a {1000 * stall_gap:.0f} ms send gap"
+                    f", {1000 * stall_allow[j]:.0f} more for it after a "
+                    f"{1000 * stall_gap:.0f} ms send gap"
                     if recovering
                     else ""
                 )

@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -83,15 +83,28 @@ class Plan:
 class StrokeUnreachable(PlanningError):
     """One stroke cannot be flown: no collision-free path to it, its approach or retreat
     along the normal collides, or its spline leaves the checked segments into a collision.
-    :func:`plan` drops that stroke (its points become unreachable, with this reason) and lays
-    the others again; the plan fails only when no stroke is left."""
+    :func:`plan` drops that stroke (its points become unreachable, with this reason), or
+    splits it (``split_after``), and lays the others again; the plan still fails when no
+    stroke is left or the way home fails."""
 
-    def __init__(self, stroke: int, message: str, split_after: int | None = None) -> None:
+    def __init__(
+        self,
+        stroke: int,
+        message: str,
+        split_after: int | None = None,
+        origin: NDArray[np.float64] | None = None,
+    ) -> None:
         super().__init__(message)
         self.stroke = stroke
         #: a spline collision between two of the stroke's waypoints: the stroke is split
         #: after its waypoint ``split_after`` (an index into the stroke) instead of dropped
         self.split_after = split_after
+        #: for a stroke with no path to it: the configuration the path was to start from
+        self.origin = origin
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # picklable with its fields (the planner's process sends it to the run)
+        return (type(self), (self.stroke, str(self), self.split_after, self.origin))
 
 
 def build_arm(cfg: PlanningConfig) -> ArmModel:
@@ -223,7 +236,8 @@ class StrokeTiming:
 
 
 class _Laps:
-    """The stages' times (ms) of one plan, each from the end of the one before."""
+    """The stages' times (ms) of one plan, each from the end of the one before (a stage run
+    again, as when a stroke is dropped and the strokes are laid again, adds up)."""
 
     def __init__(self, progress: Callable[[str, float], None] | None = None) -> None:
         self.ms: dict[str, float] = {}
@@ -499,7 +513,7 @@ def lay_pieces(
                         cfg.ompl_time_s * APPROACH_RETRY,
                     )  # fmt: skip
                 except PlanningError as e:
-                    raise StrokeUnreachable(si, str(e)) from None
+                    raise StrokeUnreachable(si, str(e), origin=where_q) from None
             if np.abs(first.q - above).max() > 1e-9:
                 if not world.segment_free(above, first.q, cfg.check_step_rad):
                     raise StrokeUnreachable(
@@ -637,6 +651,7 @@ def plan(
     strokes = group_strokes(ctx, waypoints, gap)
     lap("strokes")
     spacing, lamp_model, v0 = sweep_start(cfg, gap)
+    last_origin: NDArray[np.float64] | None = None  # where the last no-path failure began
     while True:
         try:
             timing = lay_pieces(
@@ -654,13 +669,28 @@ def plan(
             # its points are unreachable, the others are laid again (the run then says which
             # points were left and why); none left: the plan fails as a whole, and the
             # machine's re-plans try again
+            si = e.stroke
             if e.split_after is not None:
-                st, j = strokes[e.stroke], e.split_after
-                strokes = [*strokes[: e.stroke], st[: j + 1], st[j + 1 :], *strokes[e.stroke + 1 :]]
-            elif len(strokes) <= 1:
-                raise
-            else:
-                waypoints, strokes = drop_stroke(waypoints, strokes, e.stroke, str(e), unreachable)
+                st, j = strokes[si], e.split_after
+                strokes = [*strokes[:si], st[: j + 1], st[j + 1 :], *strokes[si + 1 :]]
+                lap("paths_and_timing")
+                continue
+            if e.origin is not None:
+                if last_origin is not None and np.allclose(e.origin, last_origin, atol=1e-9):
+                    # a second stroke in a row with no path from the same place: that place
+                    # may be what is boxed in (the stroke before ends there); when home
+                    # cannot be reached from it either, that stroke goes instead
+                    if not _reaches(ctx, e.origin, home):
+                        if si == 0:
+                            raise PlanningError(
+                                f"no path from the start configuration ({e})"
+                            ) from None
+                        si -= 1
+                        e = StrokeUnreachable(si, f"stroke {si + 1}: no path on from its end ({e})")
+                last_origin = e.origin
+            if len(strokes) <= 1:
+                raise e from None
+            waypoints, strokes = drop_stroke(waypoints, strokes, si, str(e), unreachable)
             lap("paths_and_timing")
     dose_report = None
     if lamp_model is not None and waypoints:
@@ -696,6 +726,16 @@ def plan(
         waypoint_done_t=done_t,
         dose=dose_report,
     )
+
+
+def _reaches(ctx: PlanContext, qa: NDArray[np.float64], qb: NDArray[np.float64]) -> bool:
+    """Whether a collision-free joint path from ``qa`` to ``qb`` is found (straight or OMPL)."""
+    cfg = ctx.cfg
+    try:
+        joint_path(ctx.world, qa, qb, cfg.ompl_time_s, cfg.check_step_rad, cfg.seed, "check")
+    except PlanningError:
+        return False
+    return True
 
 
 def drop_stroke(

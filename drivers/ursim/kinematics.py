@@ -36,9 +36,10 @@ MAX_VEL = tuple(float(np.radians(v)) for v in (120.0, 120.0, 180.0, 180.0, 180.0
 #: 40 rad/s^2 (ur_rtde's UR_JOINT_ACCELERATION_MAX). These are estimates of what the UR10e's
 #: joint torques give with the arm stretched out: base and shoulder 330 Nm over about
 #: 20 kg m^2 (about 16 rad/s^2), the elbow 150 Nm over about 7 kg m^2 (about 20), the wrists
-#: (56 Nm, small inertia) at the controller's 40. (These were 4, 4, 6, 8, 8, 8 until
-#: 2026-12-15: a servo that weak overshoots a held target by tens of mrad and rings for
-#: up to half a second after a 100 ms send gap, which an arm with these motors does not.)
+#: (56 Nm, small inertia) at the controller's 40. (Until 2026-12-15 the servo allowed twice
+#: 2, 2, 3, 4, 4, 4: 4 to 8 rad/s^2, a servo that overshoots a held target by tens of mrad and
+#: rings for up to half a second after a 100 ms send gap, which an arm with these motors
+#: does not.)
 MAX_ACC = (16.0, 16.0, 20.0, 40.0, 40.0, 40.0)
 #: UR's "base" frame (the one poses are reported in) is the DH base turned by pi about z.
 T_BASE_DH = np.diag([-1.0, -1.0, 1.0, 1.0])

@@ -442,7 +442,8 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     # worker holds the interpreter in library calls; issue 16 asks 50 ms everywhere)
     own = meta["history"][-1]["ticks"]["max_own_ms_by_state"]
     assert set(own) >= {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "PLAN", "EXECUTE"}, own
-    assert own["EXECUTE"] < 100.0 and max(own.values()) < 250.0, own
+    assert max(own[s] for s in ("CONNECT", "PLAN", "EXECUTE")) < 100.0, own
+    assert max(own.values()) < 250.0, own
 
 
 def lamp_on_errors(run_dir: Path) -> tuple[float, float]:

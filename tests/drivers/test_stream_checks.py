@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -370,7 +371,8 @@ def test_a_stalled_driver_skips_the_cycles_it_missed_instead_of_a_burst() -> Non
 @pytest.mark.timing
 def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracking_fault() -> None:
     """The driver process held still 80 ms in a curved 1.2 rad move: the controller's servo
-    coasts to the last target it got and overshoots it along the path (14.5 mrad measured).
+    coasts to the last target it got and overshoots it along the path (14.5 mrad measured
+    with the weaker servo the simulator had before 2026-12-15).
     That is not a deviation from the path (drivers.arm.TRACK_AHEAD_S): the stream goes on,
     with the run's 10 mrad tracking bound."""
     import os
@@ -408,15 +410,11 @@ def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracki
     assert stalled and rec["safety_mode"] == 1
 
 
-@pytest.mark.timing
-def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> None:
-    """The driver process held still 100 ms while joint 1 moved at 1.88 rad/s (0.9 of its
-    limit: a transfer's cruise) and joint 6 at 1.0. The controller held the last target: its
-    servo stopped there and overshot, then each joint caught up at its own pace, so for a
-    while the arm was off the path (CI: a calibration move, joint 6 19.9 mrad off, a false
-    ``tracking`` fault; here about 20 mrad without the widening). The tracking bound is
-    widened after a send gap (drivers.arm.STALL_RECOVERY): the stream goes on with the run's
-    10 mrad bound; a push outside a gap stays a fault (the test above)."""
+def _two_joint_cruise_with_a_stall(push: str | None) -> tuple[Any, dict]:
+    """Joint 1 at 1.88 rad/s (0.9 of its limit: a transfer's cruise) and joint 6 at 1.0,
+    the driver process held still 100 ms half-way, then, with ``push``, that fault command
+    at once (inside the widened bound's window). The stream's result or fault, and the
+    simulator's record."""
     import os
     import signal
 
@@ -433,18 +431,48 @@ def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> No
             q = q0 + np.cumsum(v, axis=0) * 0.002
             arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks())
             stalled = False
-            while True:
-                r = arm.poll_execute(0.01)
-                if isinstance(r, StreamResult):
-                    break
-                assert isinstance(r, StreamProgress)
-                if not stalled and r.t_reached > 0.8:
-                    os.kill(arm._proc.pid, signal.SIGSTOP)
-                    time.sleep(0.1)
-                    os.kill(arm._proc.pid, signal.SIGCONT)
-                    stalled = True
-            rec = sim.record()
+            try:
+                while True:
+                    r = arm.poll_execute(0.01)
+                    if isinstance(r, StreamResult):
+                        break
+                    assert isinstance(r, StreamProgress)
+                    if not stalled and r.t_reached > 0.8:
+                        os.kill(arm._proc.pid, signal.SIGSTOP)
+                        time.sleep(0.1)
+                        os.kill(arm._proc.pid, signal.SIGCONT)
+                        stalled = True
+                        if push is not None:
+                            assert sim.fault(push) == "ok"
+                out: Any = r
+            except StreamFault as e:
+                out = e
+            assert stalled
+            return out, sim.record()
         finally:
             arm.disconnect()
-    assert stalled and rec["safety_mode"] == 1
+
+
+@pytest.mark.timing
+def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> None:
+    """The driver process held still 100 ms in a transfer's cruise. The controller held the
+    last target: its servo stopped there and overshot, then each joint caught up at its own
+    pace, so for a while the arm was off the path (CI: a calibration move, joint 6 19.9 mrad
+    off, a false ``tracking`` fault; here 17 to 19 mrad without the widening). Each joint's
+    tracking bound is widened after a send gap by how far its samples moved in the gap
+    (drivers.arm.STALL_RECOVERY): the stream goes on with the run's 10 mrad bound."""
+    from drivers.arm import StreamResult
+
+    r, rec = _two_joint_cruise_with_a_stall(None)
+    assert isinstance(r, StreamResult), r
+    assert rec["safety_mode"] == 1
     assert r.send_gap_ms_max >= 80.0, r
+
+
+@pytest.mark.timing
+def test_a_push_right_after_a_driver_stall_is_still_a_tracking_fault() -> None:
+    """The widening after a send gap is per joint: joint 5 did not move in the gap, so a
+    50 mrad push of it at once after the stall is a ``tracking`` fault naming it."""
+    e, _rec = _two_joint_cruise_with_a_stall("push 4 0.05")
+    assert isinstance(e, StreamFault) and e.kind == "tracking", e
+    assert "joint 5" in str(e), e

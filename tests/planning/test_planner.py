@@ -322,3 +322,49 @@ def test_a_stroke_whose_spline_collides_between_two_waypoints_is_split_there(
     arm = build_arm(cfg)
     near = [np.linalg.norm(arm.pose(q, "lamp")[:3, 3] - ball) for q in p.trajectory.q[::5]]
     assert min(near) >= 0.008
+
+
+def test_a_stroke_error_crosses_a_process_boundary_with_its_fields() -> None:
+    """The planner runs in its own process in a run: its errors are pickled to the run. A
+    StrokeUnreachable that did not survive that came out as 'the planner process died'."""
+    import pickle
+
+    from planning.planner import StrokeUnreachable
+
+    e = StrokeUnreachable(2, "stroke 3: approach: no path", 4, np.arange(6.0))
+    back = pickle.loads(pickle.dumps(e))
+    assert isinstance(back, PlanningError) and str(back) == "stroke 3: approach: no path"
+    assert back.stroke == 2 and back.split_after == 4
+    assert back.origin is not None and np.array_equal(back.origin, np.arange(6.0))
+
+
+def test_two_strokes_with_no_path_from_one_place_drop_the_stroke_that_ends_there(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """No path on from the end of the first stroke (to the second, to the third, or home):
+    that end is what is boxed in, so after the second failure from it the first stroke goes
+    (its points unreachable) and the rest is flown from the start. Without the rule the last
+    stroke left would have had no way home: the whole plan failed."""
+    import planning.planner as planner
+
+    xs = [0.60, 0.67, 0.855, 0.925, 1.11, 1.18]  # three 2-point strokes
+    pts = np.array([[x, 0.0, 0.0] for x in xs])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    cfg = PlanningConfig(
+        obstacles=(TABLE,), ordering="zigzag", join_low_m=0.0, dose=DoseConfig(enabled=False)
+    )
+    whole = plan(pts, nrm, cfg)
+    assert len(whole.strokes) == 3 and not whole.unreachable
+    first = {whole.waypoints[k].index for k in whole.strokes[0]}
+    real = planner.joint_path
+
+    def boxed(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
+        if where.startswith("stroke 2: approach") or where == "check":
+            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
+        return real(world, qa, qb, time_s, step, seed, where)
+
+    monkeypatch.setattr(planner, "joint_path", boxed)
+    p = plan(pts, nrm, cfg)
+    assert len(p.strokes) == 1 and len(p.waypoints) == 2
+    why = dict(p.unreachable)
+    assert len(why) == 4 and all("no path on from its end" in why[i] for i in first), why
