@@ -94,8 +94,9 @@ LAMP_SETTLE_S = 2.5 * PERIOD_S
 #: How far ahead of the sample last sent the measured q may be on the commanded path (s of
 #: trajectory). When the driver's process stalls (not scheduled: a loaded machine), the
 #: controller's servo coasts to the last target and overshoots it along the path; measured on
-#: the simulator: an 80 ms stall in a 1.2 rad curved move put the arm 14.5 mrad past the
-#: last sample, a false ``tracking`` fault (and 1 of 11 mobile dry runs under load ended so).
+#: the simulator (its earlier, weaker servo): an 80 ms stall in a 1.2 rad curved move put the
+#: arm 14.5 mrad past the last sample, a false ``tracking`` fault (and 1 of 11 mobile dry
+#: runs under load ended so).
 #: A push moves the arm off the path, which this does not hide.
 TRACK_AHEAD_S = 0.05
 #: After a send gap (this process not scheduled for more than 2.5 cycles), each joint's
