@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -240,6 +242,20 @@ def test_near_strokes_are_joined_low_unless_an_object_lies_between() -> None:
     assert not any(world.in_collision(q) for q in low.trajectory.q[::25])
 
 
+def _paths_failing(monkeypatch: pytest.MonkeyPatch, fails: Callable[[str], bool]) -> None:
+    """The planner's joint paths, but OMPL gives up on every query whose ``where`` ``fails``."""
+    import planning.planner as planner
+
+    real = planner.joint_path
+
+    def some_fail(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
+        if fails(where):
+            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
+        return real(world, qa, qb, time_s, step, seed, where)
+
+    monkeypatch.setattr(planner, "joint_path", some_fail)
+
+
 def test_a_stroke_with_no_path_to_it_is_dropped_and_its_points_listed(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -247,7 +263,6 @@ def test_a_stroke_with_no_path_to_it_is_dropped_and_its_points_listed(
     unreachable, with the reason, and the rest is planned and flown (the whole plan used to
     fail: three of ``uvd eval``'s five targets ended in a planning FAULT so). With a single
     stroke, nothing is left: the plan fails."""
-    import planning.planner as planner
 
     xs = [0.60, 0.67, 0.74, 0.855, 0.925, 0.995]
     pts = np.array([[x, 0.0, 0.0] for x in xs])
@@ -258,14 +273,7 @@ def test_a_stroke_with_no_path_to_it_is_dropped_and_its_points_listed(
     whole = plan(pts, nrm, cfg)
     assert len(whole.strokes) == 2 and not whole.unreachable
     second = {whole.waypoints[k].index for k in whole.strokes[1]}
-    real = planner.joint_path
-
-    def blocked(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
-        if where.startswith("stroke 2: approach"):
-            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
-        return real(world, qa, qb, time_s, step, seed, where)
-
-    monkeypatch.setattr(planner, "joint_path", blocked)
+    _paths_failing(monkeypatch, lambda where: where.startswith("stroke 2: approach"))
     p = plan(pts, nrm, cfg)
     assert len(p.strokes) == 1 and {w.index for w in p.waypoints} == set(range(6)) - second
     assert {i for i, _ in p.unreachable} == second
@@ -279,12 +287,7 @@ def test_a_stroke_with_no_path_to_it_is_dropped_and_its_points_listed(
     assert np.allclose(p.trajectory.q[-1], cfg.home_q, atol=1e-6)
     assert len(p.waypoint_done_t) == len(p.waypoints)
 
-    def nowhere(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
-        if "approach" in where:
-            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
-        return real(world, qa, qb, time_s, step, seed, where)
-
-    monkeypatch.setattr(planner, "joint_path", nowhere)
+    _paths_failing(monkeypatch, lambda where: "approach" in where)
     with pytest.raises(PlanningError, match="approach"):
         plan(pts, nrm, cfg)
 
@@ -345,7 +348,6 @@ def test_two_strokes_with_no_path_from_one_place_drop_the_stroke_that_ends_there
     that end is what is boxed in, so after the second failure from it the first stroke goes
     (its points unreachable) and the rest is flown from the start. Without the rule the last
     stroke left would have had no way home: the whole plan failed."""
-    import planning.planner as planner
 
     xs = [0.60, 0.67, 0.855, 0.925, 1.11, 1.18]  # three 2-point strokes
     pts = np.array([[x, 0.0, 0.0] for x in xs])
@@ -356,14 +358,9 @@ def test_two_strokes_with_no_path_from_one_place_drop_the_stroke_that_ends_there
     whole = plan(pts, nrm, cfg)
     assert len(whole.strokes) == 3 and not whole.unreachable
     first = {whole.waypoints[k].index for k in whole.strokes[0]}
-    real = planner.joint_path
-
-    def boxed(world, qa, qb, time_s, step, seed, where):  # noqa: ANN001, ANN202
-        if where.startswith("stroke 2: approach") or where == "check":
-            raise PlanningError(f"{where}: OMPL (RRTConnect) found no collision-free path")
-        return real(world, qa, qb, time_s, step, seed, where)
-
-    monkeypatch.setattr(planner, "joint_path", boxed)
+    _paths_failing(
+        monkeypatch, lambda where: where.startswith("stroke 2: approach") or where == "check"
+    )
     p = plan(pts, nrm, cfg)
     assert len(p.strokes) == 1 and len(p.waypoints) == 2
     why = dict(p.unreachable)
