@@ -6,6 +6,7 @@ driven by the real ur_rtde client."""
 from __future__ import annotations
 
 import socket
+from collections.abc import Callable
 import subprocess
 import sys
 import time
@@ -368,67 +369,28 @@ def test_a_stalled_driver_skips_the_cycles_it_missed_instead_of_a_burst() -> Non
     assert rec["safety_mode"] == 1
 
 
-@pytest.mark.timing
-def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracking_fault() -> None:
-    """The driver process held still 80 ms in a curved 1.2 rad move: the controller's servo
-    coasts to the last target it got and overshoots it along the path (14.5 mrad measured
-    with the weaker servo the simulator had before 2026-12-15).
-    That is not a deviation from the path (drivers.arm.TRACK_AHEAD_S): the stream goes on,
-    with the run's 10 mrad tracking bound."""
+def _driver_stall_mid_stream(
+    path: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    at_s: float,
+    stall_s: float,
+    watchdog_hz: float,
+    push: str | None = None,
+) -> tuple[Any, dict]:
+    """Stream ``path(t, q0)`` (2 s from the arm's measured q0, lamp off, the run's checks);
+    the driver process held still (SIGSTOP) ``stall_s`` once the stream passed ``at_s``,
+    then, with ``push``, that fault command at once (inside the widened bound's window).
+    The stream's result or fault, and the simulator's record."""
     import os
     import signal
 
     from drivers.arm import StreamProgress, StreamResult
 
     with SimulatorProcess(HOST, FAULTS) as sim:
-        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=watchdog_hz)
         arm.connect()
         try:
-            q0 = np.array(arm.state().q)
             t = np.arange(0.0, 2.0, 0.002)
-            a = 1.2 * 0.5 * (1 - np.cos(np.pi * t / t[-1]))
-            q = q0 + np.stack(
-                [0.8 * np.sin(a), 0.8 * (1 - np.cos(a)), 0.5 * np.sin(2 * a), 0 * a,
-                 0.6 * np.sin(a), 0.9 * a],
-                axis=1,
-            )  # fmt: skip
-            arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks())
-            stalled = False
-            while True:
-                r = arm.poll_execute(0.01)
-                if isinstance(r, StreamResult):
-                    break
-                assert isinstance(r, StreamProgress)
-                if not stalled and r.t_reached > 0.9:
-                    os.kill(arm._proc.pid, signal.SIGSTOP)
-                    time.sleep(0.08)
-                    os.kill(arm._proc.pid, signal.SIGCONT)
-                    stalled = True
-            rec = sim.record()
-        finally:
-            arm.disconnect()
-    assert stalled and rec["safety_mode"] == 1
-
-
-def _two_joint_cruise_with_a_stall(push: str | None) -> tuple[Any, dict]:
-    """Joint 1 at 1.88 rad/s (0.9 of its limit: a transfer's cruise) and joint 6 at 1.0,
-    the driver process held still 100 ms half-way, then, with ``push``, that fault command
-    at once (inside the widened bound's window). The stream's result or fault, and the
-    simulator's record."""
-    import os
-    import signal
-
-    from drivers.arm import StreamProgress, StreamResult
-
-    with SimulatorProcess(HOST, FAULTS) as sim:
-        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=4.0)
-        arm.connect()
-        try:
-            q0 = np.array(arm.state().q)
-            t = np.arange(0.0, 2.0, 0.002)
-            ease = np.clip(np.minimum(t, t[-1] - t) / 0.5, 0.0, 1.0)
-            v = np.outer(ease, [-1.88, -0.2, 0.34, -0.34, 0.0, 1.0])
-            q = q0 + np.cumsum(v, axis=0) * 0.002
+            q = path(t, np.array(arm.state().q))
             arm.start_execute(t, q, np.zeros(len(t), bool), checks=StreamChecks())
             stalled = False
             try:
@@ -437,9 +399,9 @@ def _two_joint_cruise_with_a_stall(push: str | None) -> tuple[Any, dict]:
                     if isinstance(r, StreamResult):
                         break
                     assert isinstance(r, StreamProgress)
-                    if not stalled and r.t_reached > 0.8:
+                    if not stalled and r.t_reached > at_s:
                         os.kill(arm._proc.pid, signal.SIGSTOP)
-                        time.sleep(0.1)
+                        time.sleep(stall_s)
                         os.kill(arm._proc.pid, signal.SIGCONT)
                         stalled = True
                         if push is not None:
@@ -453,6 +415,36 @@ def _two_joint_cruise_with_a_stall(push: str | None) -> tuple[Any, dict]:
             arm.disconnect()
 
 
+def _curved(t: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    a = 1.2 * 0.5 * (1 - np.cos(np.pi * t / t[-1]))
+    return q0 + np.stack(
+        [0.8 * np.sin(a), 0.8 * (1 - np.cos(a)), 0.5 * np.sin(2 * a), 0 * a,
+         0.6 * np.sin(a), 0.9 * a],
+        axis=1,
+    )  # fmt: skip
+
+
+def _cruise(t: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    """Joint 1 at 1.88 rad/s (0.9 of its limit: a transfer's cruise) and joint 6 at 1.0."""
+    ease = np.clip(np.minimum(t, t[-1] - t) / 0.5, 0.0, 1.0)
+    v = np.outer(ease, [-1.88, -0.2, 0.34, -0.34, 0.0, 1.0])
+    return q0 + np.cumsum(v, axis=0) * 0.002
+
+
+@pytest.mark.timing
+def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracking_fault() -> None:
+    """The driver process held still 80 ms in a curved 1.2 rad move: the controller's servo
+    coasts to the last target it got and overshoots it along the path (14.5 mrad measured
+    with the weaker servo the simulator had before 2026-12-15).
+    That is not a deviation from the path (drivers.arm.TRACK_AHEAD_S): the stream goes on,
+    with the run's 10 mrad tracking bound."""
+    from drivers.arm import StreamResult
+
+    r, rec = _driver_stall_mid_stream(_curved, 0.9, 0.08, 10.0)
+    assert isinstance(r, StreamResult), r
+    assert rec["safety_mode"] == 1
+
+
 @pytest.mark.timing
 def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> None:
     """The driver process held still 100 ms in a transfer's cruise. The controller held the
@@ -463,7 +455,7 @@ def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> No
     (drivers.arm.STALL_RECOVERY): the stream goes on with the run's 10 mrad bound."""
     from drivers.arm import StreamResult
 
-    r, rec = _two_joint_cruise_with_a_stall(None)
+    r, rec = _driver_stall_mid_stream(_cruise, 0.8, 0.1, 4.0)
     assert isinstance(r, StreamResult), r
     assert rec["safety_mode"] == 1
     assert r.send_gap_ms_max >= 80.0, r
@@ -473,6 +465,6 @@ def test_a_driver_stall_in_a_fast_two_joint_move_is_not_a_tracking_fault() -> No
 def test_a_push_right_after_a_driver_stall_is_still_a_tracking_fault() -> None:
     """The widening after a send gap is per joint: joint 5 did not move in the gap, so a
     50 mrad push of it at once after the stall is a ``tracking`` fault naming it."""
-    e, _rec = _two_joint_cruise_with_a_stall("push 4 0.05")
+    e, _rec = _driver_stall_mid_stream(_cruise, 0.8, 0.1, 4.0, "push 4 0.05")
     assert isinstance(e, StreamFault) and e.kind == "tracking", e
     assert "joint 5" in str(e), e
