@@ -51,7 +51,9 @@ if TYPE_CHECKING:
 INJECTABLE = {
     "protective-stop": "protective_stop",
     "estop": "estop",
-    "disconnect": "drop",
+    # every link dropped and no new one answered for 1 s (a network fault): ur_rtde's
+    # inline reconnect blocks the driver, whose watcher then reports it (drivers.arm.STUCK_S)
+    "disconnect": "drop 1000",
     "interlock": None,
     "speed-scaling": "speed 0.5",  # the pendant slider to 50%
     "push": "push 0 0.05",  # an external push: joint 1 (the base) by 0.05 rad

@@ -112,6 +112,18 @@ TRACK_AHEAD_S = 0.05
 #: without it). A push outside a gap is held to the plain bound, and the lamp gate works on
 #: the measured pose throughout.
 STALL_RECOVERY = 5.0
+#: The streaming loop is watched by a thread of the driver process: when the loop has not
+#: finished a cycle for this long (s) of the watcher's own on-time wake-ups (every
+#: WATCH_PERIOD_S; the time to a wake-up more than 3 periods late counts nothing, the process
+#: was not scheduled), it is stuck in an RTDE call. A ur_rtde call blocks that long only when it
+#: reconnects a dropped link: the control and IO interfaces do so inline, in the caller's
+#: thread, with the interpreter lock released (CI: a dropped link kept the driver silent past
+#: the run's 0.5 s heartbeat, a ``heartbeat`` fault where the cause was ``disconnect``). The
+#: watcher tells the caller, which stops the driver process at once (its sockets close, the
+#: control script's watchdog stops the program and the controller drops the lamp) and names the
+#: fault ``disconnect``. A loop stuck in Python code holds the lock: the heartbeat catches it.
+STUCK_S = 0.25
+WATCH_PERIOD_S = 0.02
 #: Bound of a state request between motions (s): a tick never waits longer for it.
 STATE_TIMEOUT_S = 0.02
 #: A state request's answer may instead be a late answer to an earlier state request sent at
@@ -227,6 +239,41 @@ class Preflight:
     detail: dict[str, str] = field(default_factory=dict)  # what could not be read, why
 
 
+class LoopWatch:
+    """A thread beside the streaming loop: reports ``("stuck", t_reached, s)`` once when the
+    loop's :attr:`beat` has not changed for STUCK_S of this thread's on-time wake-ups."""
+
+    def __init__(self, send: Any, t_reached: Any) -> None:
+        self.beat = -1
+        self._send, self._t_reached = send, t_reached
+        self._done = threading.Event()
+        self._th: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._th = threading.Thread(target=self._run, name="uvd-loop-watch", daemon=True)
+        self._th.start()
+
+    def stop(self) -> None:
+        self._done.set()
+
+    def _run(self) -> None:
+        seen, stuck, woke = self.beat, 0.0, time.monotonic()
+        while not self._done.wait(WATCH_PERIOD_S):
+            now = time.monotonic()
+            dt, woke = now - woke, now
+            if self.beat != seen:
+                seen, stuck = self.beat, 0.0
+                continue
+            if dt < 3 * WATCH_PERIOD_S:  # on time: the process was scheduled meanwhile
+                stuck += dt
+            if stuck >= STUCK_S - 1e-9 and not self._done.is_set():
+                try:
+                    self._send(("stuck", self._t_reached(), stuck))
+                except Exception:  # noqa: BLE001 - the caller is gone: nothing to tell
+                    pass
+                return
+
+
 def _stream_worker(
     host: str,
     recv: Any,
@@ -255,9 +302,13 @@ def _stream_worker(
     lamp_on = False
     recent_gap = [-1.0]  # when controller state last came back after a stale gap
     ctrl: Any = None
+    send_lock = threading.Lock()  # the loop and its watcher share the pipe
 
     def send(msg: tuple[Any, ...]) -> None:
-        out.send((tag, *msg))
+        with send_lock:
+            out.send((tag, *msg))
+
+    watch = LoopWatch(send, lambda: float(t[k_reached]))
 
     for th in _PENDING_DISCONNECT:
         th.join(5.0)
@@ -278,6 +329,7 @@ def _stream_worker(
             send(("stopping", kind, float(t[k_reached]), detail))
         except Exception:  # noqa: BLE001 - the caller's pipe may be gone: stop the arm anyway
             pass
+        watch.stop()  # the caller was told: from here STOPPING_S bounds the driver
         if kind in ("lamp-mismatch", "disconnect"):
             # the output does not follow uvd's writes (or a reconnected link's inputs satisfy
             # the script's watchdog): stop the script, so the controller drops its outputs
@@ -429,7 +481,9 @@ def _stream_worker(
         ts0, deadline = recv.getTimestamp(), time.monotonic() + 4 * PERIOD_S
         while recv.getTimestamp() == ts0 and time.monotonic() < deadline:
             time.sleep(0.0001)
+        watch.start()
         for k in range(n_traj + int(SETTLE_S / PERIOD_S)):
+            watch.beat = k
             qa = np.asarray(recv.getActualQ(), np.float64)
             if k >= n_traj:
                 # past the last sample: hold it until the arm is there (a controller that lagged
@@ -579,6 +633,7 @@ def _stream_worker(
                 # the caller keeps t_reached even if this process dies; q for status and resume
                 send(("progress", float(t[kq]), tuple(qa.tolist()), lamp_on))
             wait_until(cycle_end)
+        watch.stop()
         lamp_off()
         ctrl.servoStop(10.0)
         res = stats() or {"t_reached": float(t[k_reached]), "cycles": 0, "late_cycles": 0}
@@ -600,6 +655,7 @@ def _stream_worker(
         else:
             fault("error", what)
     finally:
+        watch.stop()
         gc.enable()
         # ur_rtde's disconnect waits about 0.5 s for the script to stop: in the background,
         # so the driver answers the caller's next request (state, lamp) at once
@@ -1044,6 +1100,12 @@ class UrRtdeArm:
                 msg = tuple(self._conn.recv()) if ready else None
             except (EOFError, OSError, BrokenPipeError):
                 self._stream = None
+                if "stopping" in st:  # it named the fault, then died stopping (ur_rtde, see
+                    # docs/design.md: a dropped link's reconnect can crash the process)
+                    kind, t_fault, detail = st["stopping"]
+                    raise StreamFault(
+                        kind, t_fault, f"{detail} (the driver process ended while stopping)"
+                    ) from None
                 raise StreamFault(
                     "disconnect", st["t"], f"{self.host}: the driver process died"
                 ) from None
@@ -1080,6 +1142,14 @@ class UrRtdeArm:
                 if not self._conn.poll(0):
                     return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
                 continue
+            if msg[0] == "stuck":  # an RTDE call that does not return: ur_rtde reconnecting
+                self.abandon_stream()  # its sockets close: the script's watchdog acts
+                raise StreamFault(
+                    "disconnect",
+                    float(msg[1]),
+                    f"{self.host}: an RTDE call did not return for {1000 * msg[2]:.0f} ms "
+                    "(ur_rtde reconnects a lost link inline); the driver was stopped",
+                )
             if msg[0] == "stopping":
                 st.update(
                     stopping=(msg[1], float(msg[2]), msg[3]),

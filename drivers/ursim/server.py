@@ -16,7 +16,9 @@ Fault injection: a text port (default 30099) takes one command per line and answ
 (or one line starting ``error:`` for a command it does not take; nothing a client sends
 stops the controller loop):
 ``protective_stop``, ``estop``, ``release`` (clears both), ``drop`` (closes every client
-connection), ``freeze MS`` (RTDE output stops for MS milliseconds, 0 to 60000), ``di N 0|1``
+connection; ``drop MS``: and answers no new connection for MS milliseconds, 0 to 60000: it is
+accepted, served when they are over, as a controller busy after a network fault),
+``freeze MS`` (RTDE output stops for MS milliseconds, 0 to 60000), ``di N 0|1``
 (a standard digital input 0-7, e.g. the door interlock), ``speed F`` (the pendant's speed
 slider, 0 < F <= 1: servoJ and moves progress at F, reported in ``target_speed_fraction``),
 ``push J RAD`` (an external push: joint J's actual position, 0-based, offset by RAD, at most
@@ -123,6 +125,7 @@ class State:
     speed_target: np.ndarray = field(default_factory=lambda: np.zeros(6))
     stop_dec: float = 2.0
     freeze_until: float = 0.0
+    accept_hold_until: float = 0.0  # new connections wait unserved until then (drop MS)
     t0: float = field(default_factory=time.monotonic)
     dout_log: list[tuple[float, int]] = field(default_factory=list)
     fault_log: list[tuple[float, str]] = field(default_factory=list)
@@ -687,6 +690,9 @@ class Sim:
                 except OSError:
                     break
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                hold = self.s.accept_hold_until - time.monotonic()
+                if hold > 0 and port != self.fault_port:  # drop MS: not served yet
+                    time.sleep(hold)
                 with self.lock:
                     self.clients.append(conn)
                     if handler is None:  # RTDE: served by the real-time loop
@@ -1140,6 +1146,10 @@ class Sim:
                 s.safety_mode = SAFETY_NORMAL
                 s.mode = "idle"
             elif w == "drop":
+                if args:
+                    need(1, "drop [MS]")
+                    ms = number(args[0], "MS", 0.0, 60000.0)
+                    s.accept_hold_until = time.monotonic() + ms / 1000.0
                 s.fault_log.append((self.now(), "connections dropped"))
                 for c in list(self.clients):
                     if c is not conn:

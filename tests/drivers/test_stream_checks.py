@@ -215,6 +215,8 @@ def test_bad_fault_commands_answer_an_error_and_the_controller_runs_on() -> None
             "di 1",
             "freeze -5",
             "freeze nan",
+            "drop -1",
+            "drop 1 2",
             "speed 0",
             "speed 2",
             "push 9 0.1",

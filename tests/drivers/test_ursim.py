@@ -130,6 +130,40 @@ def test_faults_stop_the_stream_and_the_lamp(sim, fault: str, kind: str) -> None
     arm.disconnect()
 
 
+@pytest.mark.timing  # the stream's report against the caller's heartbeat
+def test_a_link_that_stays_down_ends_the_stream_as_disconnect_not_heartbeat(sim) -> None:
+    # the controller answers no new connection for 20 s: ur_rtde's inline reconnect blocks the
+    # driver's loop (or its lamp-off) in the call; the watcher reports it, the caller stops
+    # the driver then, not when the link is back, and never goes without news for long
+    from drivers.arm import StreamProgress
+
+    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
+    arm.connect()
+    q0 = np.array(arm.state().q)
+    t = np.arange(0, 4.0, 0.002)
+    q = q0 + np.outer(0.05 * t, [1, 0, 0, 0, 0, 0])
+    arm.start_execute(t, q, np.ones(len(t), bool))
+    t0, dropped = time.monotonic(), None
+    with pytest.raises(StreamFault) as e:
+        while True:
+            if dropped is None and time.monotonic() - t0 > 1.5:
+                sim.fault("drop 20000")
+                dropped = time.monotonic()
+            assert isinstance(arm.poll_execute(0.01), StreamProgress)
+    assert dropped is not None and time.monotonic() - dropped < 20.0, "waited for the link"
+    assert e.value.kind == "disconnect", e.value
+    assert "did not return" in e.value.detail or "stopping" in e.value.detail, e.value.detail
+    assert not arm.streaming
+    # the script's watchdog stopped the program: the controller dropped the lamp
+    deadline = time.monotonic() + 1.0
+    st = sim.state()
+    while st["dout"] & 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+        st = sim.state()
+    assert st["dout"] & 1 == 0
+    arm.disconnect()
+
+
 @pytest.mark.timing  # the 500 Hz stream benchmark
 def test_bench_streaming_json() -> None:
     import json

@@ -1,0 +1,122 @@
+"""The streaming loop's watcher and what the caller does with its report.
+
+ur_rtde reconnects a dropped link inline, in the calling thread: a driver whose loop is inside
+such a call sends nothing, and the run's heartbeat would name a lost link ``heartbeat`` (CI,
+issue 16). The watcher thread (:class:`drivers.arm.LoopWatch`) reports a loop that has not
+finished a cycle for STUCK_S; the caller stops the driver and names the fault ``disconnect``.
+The simulator-driven case (a controller that answers no new connection for a while) is in
+tests/drivers/test_ursim.py.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from drivers.arm import STUCK_S, WATCH_PERIOD_S, LoopWatch, StreamFault, UrRtdeArm
+
+pytestmark = pytest.mark.fast
+
+
+class Sink:
+    def __init__(self) -> None:
+        self.msgs: list[tuple[Any, ...]] = []
+
+    def __call__(self, msg: tuple[Any, ...]) -> None:
+        self.msgs.append(msg)
+
+
+def test_a_loop_that_stops_beating_is_reported_once() -> None:
+    sink = Sink()
+    w = LoopWatch(sink, lambda: 1.25)
+    w.beat = 7
+    w.start()
+    try:
+        deadline = time.monotonic() + 20 * STUCK_S
+        while not sink.msgs and time.monotonic() < deadline:
+            time.sleep(WATCH_PERIOD_S)
+        time.sleep(3 * STUCK_S)  # and only once
+    finally:
+        w.stop()
+    assert len(sink.msgs) == 1, sink.msgs
+    kind, t_reached, stuck = sink.msgs[0]
+    assert kind == "stuck" and t_reached == 1.25 and stuck >= STUCK_S - 1e-9
+
+
+def test_a_beating_loop_and_a_stopped_watch_report_nothing() -> None:
+    sink = Sink()
+    w = LoopWatch(sink, lambda: 0.0)
+    w.start()
+    end = time.monotonic() + 3 * STUCK_S
+    k = 0
+    while time.monotonic() < end:  # a loop that finishes a cycle every 2 ms
+        k += 1
+        w.beat = k
+        time.sleep(0.002)
+    w.stop()  # then the loop ends (or names a fault itself): silence is not stuck
+    time.sleep(3 * STUCK_S)
+    assert sink.msgs == []
+
+
+class DriverEnd:
+    """The driver's end of the pipe for one stream: the test sends its messages."""
+
+    def __init__(self) -> None:
+        self.client, self.end = mp.Pipe()
+
+    def send(self, *msg: Any) -> None:
+        self.end.send((1, *msg))
+
+
+class FakeProcess:
+    def __init__(self) -> None:
+        self.killed = False
+
+    def is_alive(self) -> bool:
+        return not self.killed
+
+    def kill(self) -> None:
+        self.killed = True
+
+    def join(self, timeout: float | None = None) -> None:
+        pass
+
+
+def _streaming(d: DriverEnd) -> tuple[UrRtdeArm, FakeProcess]:
+    arm = UrRtdeArm("127.0.0.1")
+    proc = FakeProcess()
+    arm._conn, arm._proc = d.client, proc  # a connected arm's pipe and driver process
+    t = np.arange(0.0, 1.0, 0.002)
+    arm.start_execute(t, np.zeros((len(t), 6)), np.zeros(len(t), bool))
+    assert d.end.recv()[1] == "execute"
+    return arm, proc
+
+
+def test_a_stuck_report_stops_the_driver_and_names_the_lost_link() -> None:
+    d = DriverEnd()
+    arm, proc = _streaming(d)
+    d.send("progress", 0.4, (0.0,) * 6, True)
+    d.send("stuck", 0.42, 0.26)
+    with pytest.raises(StreamFault) as e:
+        arm.poll_execute(1.0)
+        arm.poll_execute(1.0)
+    assert e.value.kind == "disconnect" and e.value.t_reached == pytest.approx(0.42)
+    assert "did not return for 260 ms" in e.value.detail
+    assert proc.killed and not arm.streaming  # its sockets close: the script's watchdog acts
+
+
+def test_a_driver_that_dies_while_stopping_keeps_the_fault_it_named() -> None:
+    d = DriverEnd()
+    arm, _ = _streaming(d)
+    d.send("stopping", "interlock", 0.3, "interlock input 0 opened")
+    assert arm.poll_execute(0.2).lamp_on is False  # stopping: the caller waits for it
+    d.end.close()  # then the process ends (ur_rtde can crash on a dropped link)
+    with pytest.raises(StreamFault) as e:
+        for _ in range(10):
+            arm.poll_execute(0.2)
+    assert e.value.kind == "interlock" and e.value.t_reached == pytest.approx(0.3)
+    assert "ended while stopping" in e.value.detail
