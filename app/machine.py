@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import enum
 import logging
+import os
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -87,6 +89,44 @@ def _thread_times() -> tuple[float, float]:
         return int(run_ns) * 1e-9, int(wait_ns) * 1e-9
     except (OSError, ValueError):
         return 0.0, 0.0
+
+
+class _OtherThreadWaits:
+    """Per thread of this process but the caller: seconds runnable but waiting for a CPU so
+    far (Linux schedstat, read with one pread per thread on kept descriptors: about 65 us
+    for 32 threads; empty where it cannot be read)."""
+
+    def __init__(self) -> None:
+        self._fds: dict[str, int] = {}
+
+    def read(self) -> dict[str, float]:
+        own = str(threading.get_native_id())
+        try:
+            tids = [t for t in os.listdir("/proc/self/task") if t != own]
+        except OSError:
+            return {}
+        for gone in set(self._fds) - set(tids):
+            os.close(self._fds.pop(gone))
+        out: dict[str, float] = {}
+        for tid in tids:
+            fd = self._fds.get(tid)
+            try:
+                if fd is None:
+                    fd = self._fds[tid] = os.open(f"/proc/self/task/{tid}/schedstat", os.O_RDONLY)
+                out[tid] = int(os.pread(fd, 64, 0).split()[1]) * 1e-9
+            except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+                continue
+        return out
+
+    def longest_since(self, before: dict[str, float]) -> float:
+        """The longest wait for a CPU, seconds, of one other thread since ``before``."""
+        now = self.read()
+        return max((now[t] - before[t] for t in now.keys() & before.keys()), default=0.0)
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            os.close(fd)
+        self._fds.clear()
 
 
 #: The allowed transitions (from -> to); FAULT and ABORTED are reachable from every state
@@ -270,6 +310,7 @@ class Machine:
         self.ticks_over_budget: dict[str, int] = {}
         #: the longest ticks over TICK_BUDGET_MS: state, ms, and the ms of each part
         self.slow_ticks: list[dict[str, Any]] = []
+        self._other_waits = _OtherThreadWaits()
         self._marks: list[tuple[str, float]] = []
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
         #: multi-view (run.capture.multi_view, a wrist camera): the capture's views
@@ -354,6 +395,7 @@ class Machine:
         if self.finished:
             return
         c0 = _thread_times()
+        o0 = self._other_waits.read()
         t0 = time.perf_counter()
         state0 = str(self.state)
         self._marks = [("start", t0)]
@@ -361,13 +403,15 @@ class Machine:
             self._tick()
         finally:
             t1 = time.perf_counter()
-            self._account(state0, t0, t1, c0)
+            self._account(state0, t0, t1, c0, o0)
 
     def _mark(self, what: str) -> None:
         """Where a tick's time goes: a named point, kept only for a slow tick."""
         self._marks.append((what, time.perf_counter()))
 
-    def _account(self, state0: str, t0: float, t1: float, c0: tuple[float, float]) -> None:
+    def _account(
+        self, state0: str, t0: float, t1: float, c0: tuple[float, float], o0: dict[str, float]
+    ) -> None:
         ms = (t1 - t0) * 1e3
         self.ticks += 1
         if ms > self.tick_ms_max:
@@ -376,7 +420,12 @@ class Machine:
             self.tick_ms_by_state[state0] = ms
         c1 = _thread_times()
         cpu, runnable = (c1[0] - c0[0]) * 1e3, (c1[1] - c0[1]) * 1e3
-        own = max(0.0, ms - runnable)
+        asleep = max(0.0, ms - cpu - runnable)
+        # asleep, the tick may have waited for the interpreter lock held by a worker that was
+        # itself waiting for a CPU (the machine's load, not the tick's work): the longest such
+        # wait of one other thread is not the tick's own either
+        others = min(asleep, self._other_waits.longest_since(o0) * 1e3)
+        own = max(0.0, ms - runnable - others)
         if own > self.tick_own_ms_by_state.get(state0, 0.0):
             self.tick_own_ms_by_state[state0] = own
         if ms <= TICK_BUDGET_MS:
@@ -394,7 +443,8 @@ class Machine:
             # load), or asleep (the interpreter lock held by a worker, a lock, I/O)
             "cpu_ms": round(cpu, 1),
             "runnable_ms": round(runnable, 1),
-            "asleep_ms": round(max(0.0, ms - cpu - runnable), 1),
+            "asleep_ms": round(asleep, 1),
+            "other_runnable_ms": round(others, 1),  # of asleep: another thread's CPU wait
             "time": time.time(),
         }
         self.slow_ticks.append(rec)
@@ -405,9 +455,12 @@ class Machine:
         """The run's tick statistics for run.json: the longest tick per state, the ticks
         over :data:`TICK_BUDGET_MS` per state, and the longest of those with their parts
         (``parts_ms``: the ms from the previous mark to each named one; ``end``: the rest)
-        and the thread's time in them (``cpu_ms``, ``runnable_ms``, ``asleep_ms``);
+        and the thread's time in them (``cpu_ms``, ``runnable_ms``, ``asleep_ms``, and of that
+        ``other_runnable_ms``: the longest wait for a CPU of another thread meanwhile);
         ``max_own_ms_by_state``: per state the longest tick less its time runnable but
-        waiting for a CPU, what a tick's own work and waits took."""
+        waiting for a CPU and, of its time asleep, the longest CPU wait of another thread (a
+        worker holding the interpreter lock while the machine's load kept it off a CPU):
+        what a tick's own work and waits took."""
         return {
             "count": self.ticks,
             "budget_ms": TICK_BUDGET_MS,
@@ -1215,6 +1268,7 @@ class Machine:
         )
 
     def close(self) -> None:
+        self._other_waits.close()
         self._pool.shutdown(wait=False, cancel_futures=True)
         if self._planner is not None:
             self._planner.close()

@@ -113,15 +113,17 @@ TRACK_AHEAD_S = 0.05
 #: the measured pose throughout.
 STALL_RECOVERY = 5.0
 #: The streaming loop is watched by a thread of the driver process: when the loop has not
-#: finished a cycle for this long (s) of the watcher's own on-time wake-ups (every
-#: WATCH_PERIOD_S; the time to a wake-up more than 3 periods late counts nothing, the process
-#: was not scheduled), it is stuck in an RTDE call. A ur_rtde call blocks that long only when it
-#: reconnects a dropped link: the control and IO interfaces do so inline, in the caller's
-#: thread, with the interpreter lock released (CI: a dropped link kept the driver silent past
-#: the run's 0.5 s heartbeat, a ``heartbeat`` fault where the cause was ``disconnect``). The
-#: watcher tells the caller, which stops the driver process at once (its sockets close, the
-#: control script's watchdog stops the program and the controller drops the lamp) and names the
-#: fault ``disconnect``. A loop stuck in Python code holds the lock: the heartbeat catches it.
+#: finished a cycle for this long (s) of the watcher's own wake-ups (every WATCH_PERIOD_S;
+#: the time to a wake-up more than 3 periods late counts only when this thread waited for a
+#: CPU for at least half the lateness, as the loop would have: a stopped process, or a wait
+#: for the interpreter lock, counts nothing), it is stuck in an RTDE call. A ur_rtde call
+#: blocks that long only when it reconnects a dropped link: the control and IO interfaces do
+#: so inline, in the caller's thread, with the interpreter lock released (CI: a dropped link
+#: kept the driver silent past the run's 0.5 s heartbeat, a ``heartbeat`` fault where the
+#: cause was ``disconnect``). The watcher tells the caller, which stops the driver process at
+#: once (its sockets close, the control script's watchdog stops the program and the
+#: controller drops the lamp) and names the fault ``disconnect``. A loop stuck in Python code
+#: holds the lock: the heartbeat catches it.
 STUCK_S = 0.25
 WATCH_PERIOD_S = 0.02
 #: Bound of a state request between motions (s): a tick never waits longer for it.
@@ -239,6 +241,28 @@ class Preflight:
     detail: dict[str, str] = field(default_factory=dict)  # what could not be read, why
 
 
+def _run_wait_s() -> float:
+    """Seconds the calling thread has been runnable but waiting for a CPU (Linux schedstat;
+    0 where it cannot be read)."""
+    try:
+        with open("/proc/thread-self/schedstat", "rb") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def stuck_time(dt_s: float, cpu_wait_s: float) -> float:
+    """What a watcher's wake-up ``dt_s`` after the last one adds to a loop's stuck time,
+    given that the watcher waited ``cpu_wait_s`` of it for a CPU: all of it when on time
+    (under 3 periods) or late for want of a CPU (at least half the lateness: the loop had the
+    same chance at one); nothing when late otherwise (the process was stopped, or the watcher
+    waited for the interpreter lock, which the loop held, so the loop was not stuck in a call)."""
+    late = dt_s - WATCH_PERIOD_S
+    if dt_s < 3 * WATCH_PERIOD_S or cpu_wait_s >= 0.5 * late:
+        return dt_s
+    return 0.0
+
+
 class LoopWatch:
     """A thread beside the streaming loop: reports ``("stuck", t_reached, s)`` once when the
     loop's :attr:`beat` has not changed for STUCK_S of this thread's on-time wake-ups."""
@@ -257,15 +281,16 @@ class LoopWatch:
         self._done.set()
 
     def _run(self) -> None:
-        seen, stuck, woke = self.beat, 0.0, time.monotonic()
+        seen, stuck, woke, waited0 = self.beat, 0.0, time.monotonic(), _run_wait_s()
         while not self._done.wait(WATCH_PERIOD_S):
             now = time.monotonic()
             dt, woke = now - woke, now
+            w = _run_wait_s()
+            waited, waited0 = w - waited0, w
             if self.beat != seen:
                 seen, stuck = self.beat, 0.0
                 continue
-            if dt < 3 * WATCH_PERIOD_S:  # on time: the process was scheduled meanwhile
-                stuck += dt
+            stuck += stuck_time(dt, waited)
             if stuck >= STUCK_S - 1e-9 and not self._done.is_set():
                 try:
                     self._send(("stuck", self._t_reached(), stuck))

@@ -267,3 +267,29 @@ def test_the_lamp_time_limit_counts_the_attempts_before_a_resume() -> None:
     run_until(m2, lambda m: m.finished, 60.0)
     assert m2.state == State.FAULT and m2.faults[0].kind == "lamp-time"
     assert not [c for _q, c in arm2.streams if c is not None and c.lamp_budget_s]
+
+
+def test_other_thread_waits_are_read_per_thread_and_ended_threads_let_go() -> None:
+    import threading
+
+    from app.machine import _OtherThreadWaits
+
+    w = _OtherThreadWaits()
+    stop = threading.Event()
+    th = threading.Thread(target=stop.wait)
+    th.start()
+    try:
+        first = w.read()
+        tid = str(th.native_id)
+        assert tid in first and str(threading.get_native_id()) not in first
+        assert all(v >= 0.0 for v in first.values())
+        assert w.longest_since(first) >= 0.0
+    finally:
+        stop.set()
+        th.join()
+    deadline = time.monotonic() + 5.0  # the OS thread ends a moment after join()
+    while tid in w.read() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert tid not in w.read() and tid not in w._fds  # its descriptor closed
+    w.close()
+    assert w._fds == {}

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from drivers.arm import STUCK_S, WATCH_PERIOD_S, LoopWatch, StreamFault, UrRtdeArm
+from drivers.arm import STUCK_S, WATCH_PERIOD_S, LoopWatch, StreamFault, UrRtdeArm, stuck_time
 
 pytestmark = pytest.mark.fast
 
@@ -60,6 +60,16 @@ def test_a_beating_loop_and_a_stopped_watch_report_nothing() -> None:
     w.stop()  # then the loop ends (or names a fault itself): silence is not stuck
     time.sleep(3 * STUCK_S)
     assert sink.msgs == []
+
+
+def test_stuck_time_counts_waits_for_a_cpu_not_a_stopped_process() -> None:
+    p = WATCH_PERIOD_S
+    assert stuck_time(p, 0.0) == p and stuck_time(2.5 * p, 0.0) == 2.5 * p  # on time
+    # 200 ms late, 150 ms of it waiting for a CPU (a loaded machine): the loop, not stuck,
+    # had its turns meanwhile; if it did not beat, it is stuck
+    assert stuck_time(p + 0.2, 0.15) == pytest.approx(p + 0.2)
+    # 200 ms late and not waiting for a CPU: SIGSTOP, or the interpreter lock held by the loop
+    assert stuck_time(p + 0.2, 0.01) == 0.0
 
 
 class DriverEnd:
