@@ -304,11 +304,20 @@ def test_perceive_empty_prompt_and_unwritable_out_exit_2_before_any_work(tmp_pat
     r = uvd("perceive", str(PCD), "--prompt", "", "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     one_line_error(r, "--prompt")
-    t0 = time.monotonic()
+    import resource
+
+    def child_cpu_s() -> float:
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return ru.ru_utime + ru.ru_stime
+
+    c0 = child_cpu_s()
     r = uvd("perceive", str(PCD), "--prompt", "table", "--out", "/proc/uvd-out")
     assert r.returncode == 2
     one_line_error(r, "/proc/uvd-out")
-    assert time.monotonic() - t0 < 5.0  # before the models load (about 5 s of work)
+    # before any perception work: the error path takes about 1 s of the child's CPU, a
+    # whole perceive of this frame about 6 s (CPU time, which the machine's load does not
+    # stretch as it does the wall time)
+    assert child_cpu_s() - c0 < 3.5
     blocker = tmp_path / "file"
     blocker.write_text("x")
     r = uvd("perceive", str(PCD), "--prompt", "table", "--out", str(blocker / "o"))
