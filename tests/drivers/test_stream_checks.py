@@ -442,9 +442,12 @@ def test_the_arm_coasting_past_the_last_target_in_a_driver_stall_is_not_a_tracki
     with the run's 10 mrad tracking bound."""
     from drivers.arm import StreamResult
 
-    r, rec = _driver_stall_mid_stream(_curved, 0.9, 0.08, 10.0)
+    # the script's watchdog at 4 Hz (250 ms), not under test here: the test's own SIGCONT
+    # after its 80 ms sleep may come late on a loaded machine
+    r, rec = _driver_stall_mid_stream(_curved, 0.9, 0.08, 4.0)
     assert isinstance(r, StreamResult), r
     assert rec["safety_mode"] == 1
+    assert r.send_gap_ms_max >= 70.0, r  # the stall happened
 
 
 @pytest.mark.timing

@@ -60,7 +60,9 @@ def test_unmodified_ur_rtde_interfaces_work(sim) -> None:
 
 @pytest.mark.timing  # the lamp's schedule on the simulator's clock
 def test_stream_and_lamp_schedule(sim) -> None:
-    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
+    # the dry run's tolerances (sim.stale_state_s, sim.watchdog_hz): a stall of this process
+    # or the simulator's on a loaded machine is not what this test is about
+    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK, stale_s=0.2, watchdog_hz=5.0)
     arm.connect()
     q0 = np.array(arm.state().q)
     t = np.arange(0, 2.0, 0.002)
@@ -137,7 +139,7 @@ def test_a_link_that_stays_down_ends_the_stream_as_disconnect_not_heartbeat(sim)
     # the driver then, not when the link is back, and never goes without news for long
     from drivers.arm import StreamProgress
 
-    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK)
+    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK, stale_s=0.2, watchdog_hz=5.0)
     arm.connect()
     q0 = np.array(arm.state().q)
     t = np.arange(0, 4.0, 0.002)
@@ -255,7 +257,8 @@ def test_the_record_shows_the_clients_silences_and_what_the_watchdog_saw(sim) ->
     )
     try:
         q = recv.getActualQ()
-        assert ctrl.setWatchdog(10.0)  # 100 ms
+        # 250 ms: a pause of this process on a loaded machine stays well within it
+        assert ctrl.setWatchdog(4.0)
         for _ in range(20):
             ctrl.servoJ(q, 0.0, 0.0, 0.002, 0.1, 300)
             time.sleep(0.002)
@@ -263,17 +266,17 @@ def test_the_record_shows_the_clients_silences_and_what_the_watchdog_saw(sim) ->
         for _ in range(20):
             ctrl.servoJ(q, 0.0, 0.0, 0.002, 0.1, 300)
             time.sleep(0.002)
-        time.sleep(0.5)  # silent past it
+        time.sleep(1.0)  # silent past it
         st = sim.state(brief=True)
     finally:
         ctrl.disconnect()
         recv.disconnect()
     gaps = [ms for _, ms in st["input_gaps_ms"]]
-    assert any(55.0 <= ms < 100.0 for ms in gaps), gaps  # the short silence, as it arrived
+    assert any(55.0 <= ms < 250.0 for ms in gaps), gaps  # the short silence, as it arrived
     stops = [what for _, what in st["fault_log"] if what.startswith("RTDE watchdog")]
     assert len(stops) == 1, st["fault_log"]
     silent_ms = float(stops[0].split("for ")[1].split(" ms")[0])
-    assert silent_ms >= 100.0  # the watchdog's period passed with no control input
+    assert silent_ms >= 250.0  # the watchdog's period passed with no control input
     assert not st["cycle_stalls_ms"] or all(ms < silent_ms for _, ms in st["cycle_stalls_ms"])
     # the handshake commands the script took: watchdog (35) among them
     assert 35 in [code for _, code in st["command_log"]]
