@@ -75,7 +75,7 @@ def cmd_perceive(args: argparse.Namespace) -> int:
             img = draw_selection(img, result, sel, cfg.selection.buffer)
             write_perception(result, out, img)
             write_selection(out, sel)  # cleaning points and the buffer's points
-            s = summary(result, stack, cfg)
+            s = summary(result, stack.info(), cfg)
             s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
             s["timings_ms"]["select"] = round(select_ms, 2)
             s["timings_ms"]["total"] = round(result.total_ms + select_ms, 2)

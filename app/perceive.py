@@ -40,6 +40,18 @@ class PerceptionStack:
     segmenter: SamSegmenter
     model_files: dict[str, Path] = field(default_factory=dict)
 
+    def info(self) -> StackInfo:
+        return StackInfo(self.detector.name, dict(self.model_files))
+
+
+@dataclass(frozen=True)
+class StackInfo:
+    """What a perception summary says about the models (picklable: the stack may live in
+    another process, app.perception_process)."""
+
+    detector_name: str
+    model_files: dict[str, Path] = field(default_factory=dict)
+
 
 def build_stack(cfg: UvdConfig) -> PerceptionStack:
     pc = cfg.perception
@@ -183,7 +195,7 @@ def perceive(
     )
 
 
-def summary(result: PerceptionResult, stack: PerceptionStack, cfg: UvdConfig) -> dict[str, Any]:
+def summary(result: PerceptionResult, stack: StackInfo, cfg: UvdConfig) -> dict[str, Any]:
     def dets(ds: tuple[Detection, ...]) -> list[dict[str, Any]]:
         return [
             {
@@ -199,7 +211,7 @@ def summary(result: PerceptionResult, stack: PerceptionStack, cfg: UvdConfig) ->
         "uvd_version": __version__,
         "input": result.frame.source,
         "prompt": result.prompt,
-        "detector": stack.detector.name,
+        "detector": stack.detector_name,
         "frame": {
             "width": result.frame.width,
             "height": result.frame.height,

@@ -94,13 +94,17 @@ def run_request(r: PlanRequest) -> Plan:
     )
 
 
-def _child_init(parent_pid: int, own_pid: Any) -> None:
+def _child_init(
+    parent_pid: int, own_pid: Any, init: Any = None, initargs: tuple[Any, ...] = ()
+) -> None:
     from app.lifecycle import PARENT_ENV, die_with_parent
 
     own_pid.value = os.getpid()  # the parent's pid() and close() (a shared int)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ[PARENT_ENV] = str(parent_pid)
     die_with_parent()
+    if init is not None:
+        init(*initargs)
 
 
 def _warm(cfg: PlanningConfig, arm: ArmModel) -> bool:
@@ -118,60 +122,62 @@ def _warm(cfg: PlanningConfig, arm: ArmModel) -> bool:
     return True
 
 
-class PlannerProcess:
-    """``submit(request)`` -> a Future of the :class:`Plan`, computed in a child process."""
+class ChildProcess:
+    """One child process (``spawn``) that runs submitted module-level functions in turn; a
+    child that died is replaced at the next submit. The base of :class:`PlannerProcess` and
+    :class:`app.perception_process.PerceptionProcess`."""
 
-    def __init__(self, cfg: PlanningConfig, arm: ArmModel, warm: bool = True) -> None:
-        self._cfg, self._arm = cfg, arm
+    def __init__(self, initializer: Any = None, initargs: tuple[Any, ...] = ()) -> None:
+        self._init, self._initargs = initializer, initargs
         self._pool: ProcessPoolExecutor | None = None
-        self._warmed = False
         self._start()
-        if warm:
-            self.warm()
 
     def _start(self) -> None:
-        # the pool starts its child at the first submit: the warm-up's, or the first plan's;
-        # the child writes its pid into a shared int (the pool's own record is private)
+        # the pool starts its child at the first submit; the child writes its pid into a
+        # shared int (the pool's own record is private)
         ctx = mp.get_context("spawn")
         self._child_pid = ctx.Value("q", 0, lock=False)
         self._pool = ProcessPoolExecutor(
-            1, mp_context=ctx, initializer=_child_init, initargs=(os.getpid(), self._child_pid)
+            1,
+            mp_context=ctx,
+            initializer=_child_init,
+            initargs=(os.getpid(), self._child_pid, self._init, self._initargs),
         )
 
-    def warm(self) -> None:
-        """Start the child and warm it (once). Returns at once: the child's start (an
-        interpreter spawned, tens of ms) is in a thread of its own, the warm-up in the child."""
-        if self._warmed or self._pool is None:
-            return
-        self._warmed = True
-        pool = self._pool
-
-        def start() -> None:
-            try:
-                pool.submit(_warm, self._cfg, self._arm)
-            except (BrokenProcessPool, RuntimeError):  # broken or shut down meanwhile
-                pass
-
-        threading.Thread(target=start, name="uvd-planner-start", daemon=True).start()
-
-    def submit(self, request: PlanRequest) -> Future[Plan]:
+    def _submit(self, fn: Any, *args: Any) -> Future[Any]:
         if self._pool is None:
             self._start()
         assert self._pool is not None
         try:
-            return self._pool.submit(run_request, request)
-        except BrokenProcessPool:  # the child died since the last plan: a new one
+            return self._pool.submit(fn, *args)
+        except BrokenProcessPool:  # the child died since the last job: a new one
             self._start()
             assert self._pool is not None
-            return self._pool.submit(run_request, request)
+            return self._pool.submit(fn, *args)
 
-    def result(self, fut: Future[Plan]) -> Plan:
-        """The plan, or PlanningError when the child died on it (the next submit restarts)."""
+    def _submit_in_background(self, fn: Any, *args: Any) -> None:
+        """Submit without waiting here: the child's start (an interpreter spawned, tens of
+        ms) is in a thread of its own."""
+        pool = self._pool
+        if pool is None:
+            return
+
+        def start() -> None:
+            try:
+                pool.submit(fn, *args)
+            except (BrokenProcessPool, RuntimeError):  # broken or shut down meanwhile
+                pass
+
+        threading.Thread(target=start, name="uvd-child-start", daemon=True).start()
+
+    def _wait(self, fut: Future[Any], error: Any, what: str) -> Any:
+        """The job's result; ``error(message)`` raised when the child died on it (the next
+        submit restarts it)."""
         try:
             return fut.result()
         except BrokenProcessPool as e:
             self._pool = None
-            raise PlanningError(f"the planner process died while planning ({e})") from None
+            raise error(f"the {what} process died ({e})") from None
 
     def pid(self) -> int | None:
         """The child's pid (None before it started)."""
@@ -180,7 +186,7 @@ class PlannerProcess:
         return int(self._child_pid.value) or None
 
     def close(self) -> None:
-        """Stop the child now (a running plan is abandoned)."""
+        """Stop the child now (a running job is abandoned)."""
         pool, self._pool = self._pool, None
         if pool is None:
             return
@@ -200,3 +206,29 @@ class PlannerProcess:
                 except (OSError, AttributeError):
                     pass
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+class PlannerProcess(ChildProcess):
+    """``submit(request)`` -> a Future of the :class:`Plan`, computed in a child process."""
+
+    def __init__(self, cfg: PlanningConfig, arm: ArmModel, warm: bool = True) -> None:
+        self._cfg, self._arm = cfg, arm
+        self._warmed = False
+        super().__init__()
+        if warm:
+            self.warm()
+
+    def warm(self) -> None:
+        """Start the child and warm it (once). Returns at once; the warm-up is in the child."""
+        if self._warmed or self._pool is None:
+            return
+        self._warmed = True
+        self._submit_in_background(_warm, self._cfg, self._arm)
+
+    def submit(self, request: PlanRequest) -> Future[Plan]:
+        return self._submit(run_request, request)
+
+    def result(self, fut: Future[Plan]) -> Plan:
+        """The plan, or PlanningError when the child died on it (the next submit restarts)."""
+        plan: Plan = self._wait(fut, PlanningError, "planner")
+        return plan

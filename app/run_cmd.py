@@ -42,9 +42,11 @@ from app.fleet.robot import remote_abort
 from app.status import StatusBus
 from drivers.cameras import FileSource, RealSenseSource, SimulatedSource
 from drivers.protocols import Camera
-from uvd.errors import ConfigError, DriverError, UvdError
+from uvd.errors import ConfigError, DriverError, PerceptionError, UvdError
 
 if TYPE_CHECKING:
+    from app.perceive import StackInfo
+    from app.perception_process import PerceptionProcess
     from drivers.arm import UrRtdeArm
     from drivers.ursim.launch import SimulatorProcess
 
@@ -96,9 +98,19 @@ def parse_inject(spec: str | None, cfg: UvdConfig, dry: bool) -> tuple[str, floa
 class RunHooks(Hooks):
     """The machine's outside: camera, perception, selection, and the run folder."""
 
-    def __init__(self, cfg: UvdConfig, rd: RunDir, camera: Any, sim: Any):
+    def __init__(
+        self,
+        cfg: UvdConfig,
+        rd: RunDir,
+        camera: Any,
+        sim: Any,
+        perception: PerceptionProcess | None = None,
+    ):
         self.cfg, self.rd, self.camera, self.sim = cfg, rd, camera, sim
+        #: perception and selection in a child process (run.perception_process), else here
+        self.perception = perception
         self._stack: Any = None
+        self._info: StackInfo | None = None
         self.stage_ms: dict[str, float] = {}
 
     def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
@@ -110,11 +122,17 @@ class RunHooks(Hooks):
     def perceive(self, frame: Any) -> Any:
         from app.perceive import build_stack, perceive
 
-        if self._stack is None:
-            t0 = time.perf_counter()
-            self._stack = build_stack(self.cfg)
-            self.stage_ms["load_models"] = (time.perf_counter() - t0) * 1e3
-        res = perceive(frame, self.cfg.run.prompt, self._stack, self.cfg)
+        if self.perception is not None:  # this thread only waits on the child
+            res, self._info, load_ms = self.perception.perceive(frame)
+            if load_ms:
+                self.stage_ms["load_models"] = load_ms
+        else:
+            if self._stack is None:
+                t0 = time.perf_counter()
+                self._stack = build_stack(self.cfg)
+                self._info = self._stack.info()
+                self.stage_ms["load_models"] = (time.perf_counter() - t0) * 1e3
+            res = perceive(frame, self.cfg.run.prompt, self._stack, self.cfg)
         self.stage_ms["perceive"] = res.total_ms
         return res
 
@@ -123,7 +141,11 @@ class RunHooks(Hooks):
         from app.perceive import OutputDir, summary, write_perception
         from app.select_stage import draw_selection, select, write_selection
 
-        sel, ms = select(result, self.cfg)
+        sel, ms = (
+            self.perception.select(result)
+            if self.perception is not None
+            else select(result, self.cfg)
+        )
         self.stage_ms["select"] = ms
         out = OutputDir(self.rd.path / "perception")
         try:
@@ -139,7 +161,9 @@ class RunHooks(Hooks):
                 result, out, draw_selection(img, result, sel, self.cfg.selection.buffer)
             )
             write_selection(out, sel)  # cleaning points and the buffer's points
-            s = summary(result, self._stack, self.cfg)
+            if self._info is None:  # a fused multi-view result: models seen in a view
+                raise PerceptionError("selection before any perception")
+            s = summary(result, self._info, self.cfg)
             s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
             s["timings_ms"]["select"] = round(ms, 2)
             out.write_json("summary.json", s)
@@ -622,7 +646,16 @@ def _run(
                 wd,
                 presence_inputs=cfg.robot.presence_inputs,
             )
-            hooks = RunHooks(cfg, rd, camera, sim)
+            perception = None
+            if cfg.run.perception_process:
+                from app.perception_process import PerceptionProcess
+
+                # its start and the models' load run beside CONNECT and HOME; a resume that
+                # goes straight to PLAN never starts it
+                recapturing = work is None or recapture_reason(prior) is not None
+                perception = PerceptionProcess(cfg, load=recapturing)
+                closing.callback(perception.close)
+            hooks = RunHooks(cfg, rd, camera, sim, perception)
             warm_before_ticks(cfg)
 
             def log_line(line: str) -> None:

@@ -39,6 +39,10 @@ class RunConfig(Frozen):
     planner_process: bool = Field(
         True, description="plan in a child process (false: a thread of the run's own process)"
     )
+    perception_process: bool = Field(
+        True,
+        description="perceive and select in a child process (false: a thread of the run's own)",
+    )
     heartbeat_timeout_s: float = Field(0.5, gt=0.05, le=5.0)
     max_replans: int = Field(1, ge=0, le=5)
     min_cleaning_points: int = Field(1, ge=1, le=100000)

@@ -174,6 +174,7 @@ run:                            # uvd run
   runs_dir: runs                # run folders and jobs.sqlite go here
   tick_hz: 20.0                 # state-machine ticks per second (guards re-checked every tick)
   planner_process: true         # plan in a child process, so a tick never waits on the planner
+  perception_process: true      # perceive and select in a child process, for the same reason
   heartbeat_timeout_s: 0.5      # the driver must report this often, or the run faults
   max_replans: 1                # re-plans around unreachable points
   min_cleaning_points: 1        # fewer than this = no target found: capture again

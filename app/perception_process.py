@@ -1,0 +1,94 @@
+"""Perception and cleaning-point selection in a process of their own, beside the state machine.
+
+Why: the machine ticks in one thread and ran perception and selection in a worker thread of
+the same process, and both share Python's interpreter lock. The detectors, the segmenter's
+pre- and post-processing, the mask algebra, the clouds and the selection's kernels hold that
+lock in long library calls; on a loaded machine the worker is preempted while it holds the
+lock and the tick waits out the worker's own wait for a CPU (mobile soak at load 4 to 20, issue
+16: PERCEIVE ticks up to 939 ms of own time, CAPTURE's median 93 ms). In a child process
+perception has an interpreter of its own; the worker thread only waits on a future.
+
+The child is spawned before the first tick and loads the models at once (in the child), while
+CONNECT and HOME run. The result comes back pickled (a 640x480 frame's result is about 12 MB:
+13 ms to pickle, 9 ms to unpickle, measured). A child that dies is a
+:class:`uvd.PerceptionError` and the next job starts a new one. ``run.perception_process:
+false`` keeps both in the worker thread.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+from app.plan_process import ChildProcess
+from uvd.errors import PerceptionError
+
+if TYPE_CHECKING:
+    from app.config import UvdConfig
+    from app.perceive import PerceptionResult, PerceptionStack, StackInfo
+    from selection.pipeline import Selection
+    from uvd.frame import RgbdFrame
+
+
+# the child's own state: its configuration and the models, built once
+_CFG: Any = None
+_STACK: Any = None
+
+
+def _init(cfg: UvdConfig) -> None:
+    global _CFG
+    _CFG = cfg
+
+
+def _stack() -> tuple[PerceptionStack, float]:
+    """The child's models, and the ms it took to load them now (0 when already loaded)."""
+    global _STACK
+    if _STACK is not None:
+        return _STACK, 0.0
+    from app.perceive import build_stack
+
+    t0 = time.perf_counter()
+    _STACK = build_stack(_CFG)
+    return _STACK, (time.perf_counter() - t0) * 1e3
+
+
+def _load() -> float:
+    return _stack()[1]
+
+
+def _perceive(frame: RgbdFrame, prompt: str) -> tuple[PerceptionResult, StackInfo, float]:
+    from app.perceive import perceive
+
+    stack, load_ms = _stack()
+    return perceive(frame, prompt, stack, _CFG), stack.info(), load_ms
+
+
+def _select(result: PerceptionResult) -> tuple[Selection, float]:
+    from app.select_stage import select
+
+    return select(result, _CFG)
+
+
+class PerceptionProcess(ChildProcess):
+    """``perceive(frame)`` and ``select(result)``, computed in a child process; each blocks
+    the calling (worker) thread only, which waits on the child without the interpreter lock."""
+
+    def __init__(self, cfg: UvdConfig, load: bool = True) -> None:
+        self._cfg = cfg
+        super().__init__(_init, (cfg,))
+        if load:  # the child's start and the models' load, in the background
+            self._submit_in_background(_load)
+
+    def perceive(self, frame: RgbdFrame) -> tuple[PerceptionResult, StackInfo, float]:
+        """The frame's perception, the models' description, and the ms the models took to
+        load for it (0 when the child had them)."""
+        out: tuple[PerceptionResult, StackInfo, float] = self._wait(
+            self._submit(_perceive, frame, self._cfg.run.prompt), PerceptionError, "perception"
+        )
+        return out
+
+    def select(self, result: PerceptionResult) -> tuple[Selection, float]:
+        out: tuple[Selection, float] = self._wait(
+            self._submit(_select, result), PerceptionError, "perception"
+        )
+        return out

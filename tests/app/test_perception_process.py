@@ -1,0 +1,79 @@
+"""Perception and selection in their own process (app.perception_process): the same result as
+in this process on a real frame, and a child killed mid-perception is a PerceptionError after
+which the next frame gets a new child."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.config import PROJECT_HOME, load_config
+from app.perceive import build_stack, perceive
+from app.perception_process import PerceptionProcess
+from app.select_stage import select
+from drivers.frame_files import load_frame
+from uvd.errors import PerceptionError
+
+pytestmark = pytest.mark.slow
+
+FRAME = PROJECT_HOME / "tests" / "data" / "pcl" / "table_scene_mug_stereo_textured.pcd"
+
+
+def _setup() -> tuple[Any, Any]:
+    cfg = load_config(str(PROJECT_HOME / "config" / "kiosk.yaml"))
+    return cfg, load_frame(str(FRAME), T_base_camera=cfg.camera.transform())
+
+
+def test_the_child_perceives_and_selects_what_this_process_does() -> None:
+    cfg, frame = _setup()
+    stack = build_stack(cfg)
+    here = perceive(frame, cfg.run.prompt, stack, cfg)
+    sel_here, _ = select(here, cfg)
+    pp = PerceptionProcess(cfg)
+    try:
+        there, info, _load_ms = pp.perceive(frame)
+        sel_there, ms = pp.select(there)
+    finally:
+        pp.close()
+    assert info == stack.info() and info.model_files
+    assert np.array_equal(there.masks.target, here.masks.target) and here.masks.target.any()
+    assert np.array_equal(there.masks.nontarget, here.masks.nontarget)
+    np.testing.assert_array_equal(there.target_cloud.points, here.target_cloud.points)
+    np.testing.assert_allclose(sel_there.points, sel_here.points, atol=1e-12)
+    assert len(sel_there.points) > 0 and ms > 0.0
+
+
+def test_a_child_killed_mid_perception_is_a_perception_error_and_the_next_frame_works() -> None:
+    cfg, frame = _setup()
+    pp = PerceptionProcess(cfg, load=False)
+    try:
+        box: dict[str, BaseException | object] = {}
+
+        def job() -> None:
+            try:
+                box["out"] = pp.perceive(frame)
+            except BaseException as e:  # noqa: BLE001 - handed to the test
+                box["out"] = e
+
+        th = threading.Thread(target=job)
+        th.start()
+        deadline = time.monotonic() + 60
+        while pp.pid() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pid = pp.pid()
+        assert pid is not None
+        time.sleep(1.0)  # inside the models' load or the perception (seconds)
+        os.kill(pid, signal.SIGKILL)
+        th.join(60)
+        assert isinstance(box.get("out"), PerceptionError), box
+        assert "perception process died" in str(box["out"])
+        res, _, _ = pp.perceive(frame)
+        assert res.masks.target.any() and pp.pid() not in (None, pid)
+    finally:
+        pp.close()
