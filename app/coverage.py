@@ -546,7 +546,7 @@ def write_coverage(
     rd: Any, cfg: Any, work: Any, camera: Any, finished: bool
 ) -> dict[str, Any] | None:
     """Write ``coverage.json`` into the run folder ``rd`` (a RunDir) from the run's last plan:
-    over the simulated scene when ``camera`` is the simulated one (``camera.cam.scene``), else
+    over the simulated scene when ``camera`` is the simulated one (its ``scene``), else
     over the perceived surface; up to the trajectory time reached when the run did not
     finish. Never raises: a run's records must not fail on its report (a warning is logged)."""
     import logging
@@ -556,7 +556,7 @@ def write_coverage(
     if plan is None or not len(plan.trajectory.t):
         return None
     try:
-        scene = getattr(getattr(camera, "cam", None), "scene", None)
+        scene = getattr(camera, "scene", None)  # a dry run's simulated camera: its scene
         perceived = None
         if scene is None:
             if work.target_cloud is None:

@@ -733,7 +733,9 @@ class Machine:
                 w.done.add(int(w.plan_points[w.plan.waypoints[k].index]))
             if time.monotonic() - self._last_progress_save > 1.0:
                 self._last_progress_save = time.monotonic()
+                self._mark("before progress saved")
                 self.hooks.saved("progress", w)
+                self._mark("progress saved")
         if (
             self.inject
             and not self.injected

@@ -20,6 +20,9 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from app.plan_process import ChildProcess
 from uvd.errors import PerceptionError
 
@@ -30,9 +33,10 @@ if TYPE_CHECKING:
     from uvd.frame import RgbdFrame
 
 
-# the child's own state: its configuration and the models, built once
+# the child's own state: its configuration, the models and a dry run's camera, built once
 _CFG: Any = None
 _STACK: Any = None
+_CAMERA: Any = None
 
 
 def _init(cfg: UvdConfig) -> None:
@@ -52,8 +56,19 @@ def _stack() -> tuple[PerceptionStack, float]:
     return _STACK, (time.perf_counter() - t0) * 1e3
 
 
-def _load() -> float:
+def _load(camera: bool) -> float:
+    if camera:
+        _sim_camera()
     return _stack()[1]
+
+
+def _sim_camera() -> Any:
+    global _CAMERA
+    if _CAMERA is None:
+        from app.sim_source import SimCameraSource
+
+        _CAMERA = SimCameraSource(_CFG)
+    return _CAMERA
 
 
 def _perceive(frame: RgbdFrame, prompt: str) -> tuple[PerceptionResult, StackInfo, float]:
@@ -61,6 +76,15 @@ def _perceive(frame: RgbdFrame, prompt: str) -> tuple[PerceptionResult, StackInf
 
     stack, load_ms = _stack()
     return perceive(frame, prompt, stack, _CFG), stack.info(), load_ms
+
+
+def _capture(T_base_camera: NDArray[np.float64] | None) -> tuple[RgbdFrame, float]:
+    """A dry run's simulated frame (its ray casting holds the interpreter lock 100 ms and
+    more), and the ms the capture took."""
+    cam = _sim_camera()
+    t0 = time.perf_counter()
+    frame = cam.capture(T_base_camera)
+    return frame, (time.perf_counter() - t0) * 1e3
 
 
 def _select(result: PerceptionResult) -> tuple[Selection, float]:
@@ -73,11 +97,13 @@ class PerceptionProcess(ChildProcess):
     """``perceive(frame)`` and ``select(result)``, computed in a child process; each blocks
     the calling (worker) thread only, which waits on the child without the interpreter lock."""
 
-    def __init__(self, cfg: UvdConfig, load: bool = True) -> None:
+    def __init__(self, cfg: UvdConfig, load: bool = True, sim_camera: bool = False) -> None:
+        """``load``: start the child now and load the models (and with ``sim_camera`` build
+        the dry run's simulated camera) in it, in the background."""
         self._cfg = cfg
         super().__init__(_init, (cfg,))
-        if load:  # the child's start and the models' load, in the background
-            self._submit_in_background(_load)
+        if load:
+            self._submit_in_background(_load, sim_camera)
 
     def perceive(self, frame: RgbdFrame) -> tuple[PerceptionResult, StackInfo, float]:
         """The frame's perception, the models' description, and the ms the models took to
@@ -87,8 +113,40 @@ class PerceptionProcess(ChildProcess):
         )
         return out
 
+    def capture_simulated(self, T_base_camera: NDArray[np.float64] | None) -> RgbdFrame:
+        """A dry run's simulated frame, rendered in the child."""
+        out: tuple[RgbdFrame, float] = self._wait(
+            self._submit(_capture, T_base_camera), PerceptionError, "perception"
+        )
+        return out[0]
+
     def select(self, result: PerceptionResult) -> tuple[Selection, float]:
         out: tuple[Selection, float] = self._wait(
             self._submit(_select, result), PerceptionError, "perception"
         )
         return out
+
+
+class ChildSimCamera:
+    """A dry run's simulated camera (:class:`app.sim_source.SimCameraSource`) rendering in
+    the perception process: the Camera protocol of ``drivers.protocols``."""
+
+    def __init__(self, proc: PerceptionProcess, cfg: UvdConfig) -> None:
+        self._proc, self._cfg = proc, cfg
+        self._scene: list[Any] | None = None
+
+    @property
+    def scene(self) -> list[Any]:
+        """The scene's objects (base frame), as the child's camera has them: the true
+        geometry a dry run's coverage uses (built here, without the ray-casting scene)."""
+        if self._scene is None:
+            from app.coverage import simulated_scene
+
+            self._scene = simulated_scene(self._cfg)
+        return self._scene
+
+    def capture(self, T_base_camera: NDArray[np.float64] | None) -> RgbdFrame:
+        return self._proc.capture_simulated(T_base_camera)
+
+    def close(self) -> None:
+        """Nothing: the process is closed by its owner."""

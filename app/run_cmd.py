@@ -10,7 +10,6 @@ run folder.
 
 from __future__ import annotations
 
-import dataclasses
 
 import contextlib
 import json
@@ -40,7 +39,8 @@ from app.readback import load_json, read_progress, read_run_record
 from app.rundir import RunDir, new_run_id
 from app.fleet.robot import remote_abort
 from app.status import StatusBus
-from drivers.cameras import FileSource, RealSenseSource, SimulatedSource
+from app.sim_source import SimCameraSource
+from drivers.cameras import FileSource, RealSenseSource
 from drivers.protocols import Camera
 from uvd.errors import ConfigError, DriverError, PerceptionError, UvdError
 
@@ -267,46 +267,6 @@ def progress_json(w: Work) -> dict[str, Any]:
     }
 
 
-class SimCameraSource(SimulatedSource):
-    """The simulated camera (``drivers.cameras``) as the config describes it; the pose is
-    given per capture (the wrist camera's, from the arm), else ``camera.T_base_camera``."""
-
-    def __init__(self, cfg: UvdConfig):
-        sc = cfg.sim.scene
-        fixed = cfg.camera.transform()
-        super().__init__(
-            sc.table_center_m,
-            sc.table_top_z_m,
-            sc.table_size_m,
-            sc.objects,
-            cfg.camera.width,
-            cfg.camera.height,
-            cfg.sim.camera_noise,
-            cfg.sim.seed,
-            None if fixed is None else np.asarray(fixed, np.float64),
-        )
-        if sc.kind != "table":  # a fixed scene larger than one frame (issue 21)
-            from app.coverage import simulated_scene
-
-            self.cam = dataclasses.replace(self.cam, scene=simulated_scene(cfg))
-        # the simulated camera's true mount (sim.T_flange_camera_true, issue 18): the scene
-        # is rendered from where the camera really is; the frame keeps the pose uvd believes
-        true = cfg.sim.T_flange_camera_true
-        self._mount_error = (
-            None
-            if true is None or cfg.camera.mount != "wrist"
-            else np.linalg.inv(np.asarray(cfg.planning.T_flange_camera, np.float64))
-            @ np.asarray(true, np.float64)
-        )
-
-    def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
-        if T_base_camera is None or self._mount_error is None:
-            return super().capture(T_base_camera)
-        believed = np.asarray(T_base_camera, np.float64)
-        frame = super().capture(believed @ self._mount_error)
-        return dataclasses.replace(frame, T_base_camera=believed)
-
-
 def real_camera(cfg: UvdConfig) -> Camera:
     """A D435i (pyrealsense2), or a frame file (dry runs and tools; a real run refuses it at
     the door): the pose is the wrist camera's, per capture, or the fixed one."""
@@ -453,10 +413,17 @@ def warm_before_ticks(cfg: UvdConfig) -> None:
     lock the whole time: the lamp-rule kernels the preflight's kinematics check calls (their
     cache load, 1.05 s measured: a 660 ms tick in CONNECT), the batch FK kernel and
     matplotlib's fonts for the plan's figures (456 ms for the fonts: a 127 ms tick in PLAN;
-    985 ms in a fresh clone, where the FK kernel was compiled there). About 1.5 s more before
-    the run starts (a first run after an install compiles instead), none of it in a tick."""
+    985 ms in a fresh clone, where the FK kernel was compiled there), and the modules a tick
+    would import first (multi-view's, 150 ms: a 134 ms CAPTURE tick; scipy's rotations for the
+    first progress report). About 1.5 s more before the run starts (a first run after an
+    install compiles instead), none of it in a tick."""
     from app.plan_cmd import warm_plots
     from app.preflight import arm_model, kinematics_error
+
+    from scipy.spatial.transform import Rotation  # noqa: F401 - the first progress's tcp
+
+    if cfg.run.capture.multi_view:
+        import app.multiview  # noqa: F401 - 150 ms of imports: a 134 ms CAPTURE tick
 
     home = tuple(float(v) for v in cfg.planning.home_q)
     kinematics_error(cfg, home, (0.5, 0.0, 0.5, 0.0, 3.14, 0.0))
@@ -605,6 +572,15 @@ def _run(
             stop.check()
             from drivers.arm import UrRtdeArm
 
+            perception: PerceptionProcess | None = None
+            if cfg.run.perception_process:
+                from app.perception_process import PerceptionProcess
+
+                # its start and the models' load run beside CONNECT and HOME; a resume that
+                # goes straight to PLAN never starts it
+                recapturing = work is None or recapture_reason(prior) is not None
+                perception = PerceptionProcess(cfg, load=recapturing, sim_camera=dry_run)
+                closing.callback(perception.close)
             if dry_run:
                 from drivers.ursim.launch import start_on_free_host
 
@@ -624,7 +600,12 @@ def _run(
                     log_path=rd.path / "simulator.log",  # its stderr, never a full pipe
                 )
                 stop.check()
-                camera = SimCameraSource(cfg)
+                if perception is not None:  # rendered in the perception process
+                    from app.perception_process import ChildSimCamera
+
+                    camera = ChildSimCamera(perception, cfg)
+                else:
+                    camera = SimCameraSource(cfg)
                 host = sim.host
             else:
                 camera = real_camera(cfg)
@@ -646,15 +627,6 @@ def _run(
                 wd,
                 presence_inputs=cfg.robot.presence_inputs,
             )
-            perception = None
-            if cfg.run.perception_process:
-                from app.perception_process import PerceptionProcess
-
-                # its start and the models' load run beside CONNECT and HOME; a resume that
-                # goes straight to PLAN never starts it
-                recapturing = work is None or recapture_reason(prior) is not None
-                perception = PerceptionProcess(cfg, load=recapturing)
-                closing.callback(perception.close)
             hooks = RunHooks(cfg, rd, camera, sim, perception)
             warm_before_ticks(cfg)
 

@@ -77,3 +77,38 @@ def test_a_child_killed_mid_perception_is_a_perception_error_and_the_next_frame_
         assert res.masks.target.any() and pp.pid() not in (None, pid)
     finally:
         pp.close()
+
+
+def test_a_dry_runs_camera_renders_in_the_child_what_it_renders_here() -> None:
+    from app.perception_process import ChildSimCamera
+    from app.sim_source import SimCameraSource
+
+    cfg = load_config(str(PROJECT_HOME / "config" / "mobile.yaml"))
+    here = SimCameraSource(cfg)
+    pp = PerceptionProcess(cfg, sim_camera=True)
+    try:
+        cam = ChildSimCamera(pp, cfg)
+        pose = np.asarray(cfg.camera.transform() if cfg.camera.mount == "fixed" else _wrist(cfg))
+        a, b = here.capture(pose), cam.capture(pose)
+    finally:
+        pp.close()
+    assert np.array_equal(a.depth_m, b.depth_m, equal_nan=True) and np.array_equal(a.color, b.color)
+    assert np.isfinite(a.depth_m).any()
+    np.testing.assert_array_equal(a.T_base_camera, b.T_base_camera)
+    # the coverage's true geometry: the same objects as the camera renders
+    assert [o.name for o in cam.scene] == [o.name for o in here.scene] and cam.scene
+
+
+def _wrist(cfg: Any) -> Any:
+    from planning.capture import capture_configuration
+    from planning.planner import build_arm, build_world
+
+    arm = build_arm(cfg.planning)
+    q = capture_configuration(
+        arm,
+        build_world(arm, cfg.planning, None),
+        cfg.run.capture.look_from_m,
+        cfg.run.capture.look_at_m,
+        np.asarray(cfg.planning.home_q),
+    )
+    return arm.pose(q, "camera")

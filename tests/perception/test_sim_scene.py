@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 
 
 def run_kiosk(color_outliers: bool = True):
-    from app.run_cmd import SimCameraSource
+    from app.sim_source import SimCameraSource
 
     cfg = load_config(PROJECT_HOME / "config" / "kiosk.yaml")
     if not color_outliers:
