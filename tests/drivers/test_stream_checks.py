@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from drivers.arm import Preflight, StreamChecks, StreamFault, UrRtdeArm
+from drivers.arm import PERIOD_S, Preflight, StreamChecks, StreamFault, UrRtdeArm
 from drivers.ursim.launch import SimulatorProcess, dashboard_serial
 from drivers.ursim.server import RTDE_PORT
 from uvd.errors import DriverError
@@ -163,11 +163,25 @@ def test_the_gate_keeps_the_lamp_off_where_the_measured_pose_is_off_the_target()
         arm.disconnect()
     # the longest gap between two commands, as the driver sent them, is one the controller
     # saw no longer while the stream ran (until its servoStop, command 16; each input gap
-    # over 20 ms within it, with a cycle of jitter)
+    # over 20 ms within it, with a cycle of jitter), less the simulator's own stalls in that
+    # gap: its loop reads the socket, so a stall of it (a Python process not scheduled; CI:
+    # three 29 to 31 ms gaps, the driver's longest 4 ms) is not the driver's silence
     assert 1.0 <= res.send_gap_ms_max and 0.0 <= res.send_gap_at_s <= t[-1]
     t_stop = min(tc for tc, code in rec["command_log"] if code == 16)
-    during = [ms for tg, ms in rec["input_gaps_ms"] if tg < t_stop]
-    assert all(ms <= res.send_gap_ms_max + 4.0 for ms in during), (res, rec["input_gaps_ms"])
+    stalls = rec.get("cycle_stalls_ms", [])
+
+    def own_stall_ms(t_end: float, ms: float) -> float:  # of the gap (t_end - ms, t_end]
+        t0 = t_end - ms / 1e3 - PERIOD_S
+        return sum(
+            1e3 * max(0.0, min(at, t_end + PERIOD_S) - max(at - st / 1e3, t0)) for at, st in stalls
+        )
+
+    during = [(ms, own_stall_ms(tg, ms)) for tg, ms in rec["input_gaps_ms"] if tg < t_stop]
+    assert all(ms - own <= res.send_gap_ms_max + 4.0 for ms, own in during), (
+        res,
+        rec["input_gaps_ms"],
+        stalls,
+    )
     for row in rec["q_trace"]:
         if row[7]:  # lamp high: the measured pose passes the rule (one cycle of latency)
             d = gate.lamp_pose(np.array(row[1:7]))
