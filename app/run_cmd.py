@@ -429,6 +429,14 @@ def warm_before_ticks(cfg: UvdConfig) -> None:
     kinematics_error(cfg, home, (0.5, 0.0, 0.5, 0.0, 3.14, 0.0))
     arm_model(cfg).poses(np.tile(np.asarray(home, np.float64), (2, 1)), "lamp")  # the figures'
     warm_plots()
+    # what is loaded by now stays for the run: out of the collector's full passes, which
+    # otherwise walk it all in whichever tick allocates at the wrong moment (220,000 objects
+    # here, a 125 ms pass of CPU; a mobile dry run under load had a 1.4 s EXECUTE tick, 325 ms
+    # of it CPU, inside a 1 kB progress.json write)
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def run(
