@@ -439,12 +439,12 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     # beside this run, or anything else on the machine, sets it). The planner runs in its own
     # process (in a thread it held the interpreter for seconds, 4.3 s measured), and the
     # kernels and fonts a worker would load during a tick are loaded before the ticks start
-    # (app.run_cmd.warm_before_ticks: a 660 ms tick in CONNECT, 127 ms in PLAN). Measured at
-    # load 7: EXECUTE 6.5 ms, PLAN 23.7, HOME 29.3, CONNECT 2.1; PERCEIVE 96 (the perception
-    # worker holds the interpreter in library calls; issue 16 asks 50 ms everywhere)
+    # (app.run_cmd.warm_before_ticks: a 660 ms tick in CONNECT, 127 ms in PLAN). Perception,
+    # selection and the simulated camera run in their own process too (in the worker thread
+    # PERCEIVE's own time was up to 96 ms at load 7; 2 to 11 ms since, at load 3 to 5)
     own = meta["history"][-1]["ticks"]["max_own_ms_by_state"]
     assert set(own) >= {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "PLAN", "EXECUTE"}, own
-    assert max(own[s] for s in ("CONNECT", "PLAN", "EXECUTE")) < 100.0, own
+    assert max(own[s] for s in ("CONNECT", "PERCEIVE", "SELECT", "PLAN", "EXECUTE")) < 100.0, own
     assert max(own.values()) < 250.0, own
 
 
