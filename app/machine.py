@@ -24,6 +24,7 @@ import logging
 import os
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -98,6 +99,7 @@ class _OtherThreadWaits:
 
     def __init__(self) -> None:
         self._fds: dict[str, int] = {}
+        weakref.finalize(self, _close_all, self._fds)  # a machine dropped without close()
 
     def read(self) -> dict[str, float]:
         own = str(threading.get_native_id())
@@ -115,6 +117,8 @@ class _OtherThreadWaits:
                     fd = self._fds[tid] = os.open(f"/proc/self/task/{tid}/schedstat", os.O_RDONLY)
                 out[tid] = int(os.pread(fd, 64, 0).split()[1]) * 1e-9
             except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+                if tid in self._fds:  # a new thread with its id opens its own
+                    os.close(self._fds.pop(tid))
                 continue
         return out
 
@@ -124,9 +128,16 @@ class _OtherThreadWaits:
         return max((now[t] - before[t] for t in now.keys() & before.keys()), default=0.0)
 
     def close(self) -> None:
-        for fd in self._fds.values():
+        _close_all(self._fds)
+
+
+def _close_all(fds: dict[str, int]) -> None:
+    for fd in fds.values():
+        try:
             os.close(fd)
-        self._fds.clear()
+        except OSError:
+            pass
+    fds.clear()
 
 
 #: The allowed transitions (from -> to); FAULT and ABORTED are reachable from every state

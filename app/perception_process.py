@@ -17,6 +17,7 @@ false`` keeps both in the worker thread.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -39,21 +40,33 @@ _STACK: Any = None
 _CAMERA: Any = None
 
 
+#: The child's niceness: its models load beside the HOME stream, and the driver's loop (and
+#: the simulator, in a dry run) comes first on a machine without SCHED_FIFO.
+NICE = 10
+
+
 def _init(cfg: UvdConfig) -> None:
     global _CFG
     _CFG = cfg
+    try:
+        os.nice(NICE)
+    except OSError:  # not allowed here: the child runs at the parent's priority
+        pass
+
+
+_LOAD_MS: float | None = None  # the models' load time, until a perception reported it
 
 
 def _stack() -> tuple[PerceptionStack, float]:
-    """The child's models, and the ms it took to load them now (0 when already loaded)."""
-    global _STACK
-    if _STACK is not None:
-        return _STACK, 0.0
-    from app.perceive import build_stack
+    """The child's models, and the ms their load took if no perception reported it yet."""
+    global _STACK, _LOAD_MS
+    if _STACK is None:
+        from app.perceive import build_stack
 
-    t0 = time.perf_counter()
-    _STACK = build_stack(_CFG)
-    return _STACK, (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        _STACK = build_stack(_CFG)
+        _LOAD_MS = (time.perf_counter() - t0) * 1e3
+    return _STACK, _LOAD_MS or 0.0
 
 
 def _load(camera: bool) -> float:
@@ -74,7 +87,9 @@ def _sim_camera() -> Any:
 def _perceive(frame: RgbdFrame, prompt: str) -> tuple[PerceptionResult, StackInfo, float]:
     from app.perceive import perceive
 
+    global _LOAD_MS
     stack, load_ms = _stack()
+    _LOAD_MS = None  # reported once
     return perceive(frame, prompt, stack, _CFG), stack.info(), load_ms
 
 
@@ -107,7 +122,7 @@ class PerceptionProcess(ChildProcess):
 
     def perceive(self, frame: RgbdFrame) -> tuple[PerceptionResult, StackInfo, float]:
         """The frame's perception, the models' description, and the ms the models took to
-        load for it (0 when the child had them)."""
+        load (with the first perception only; 0 after)."""
         out: tuple[PerceptionResult, StackInfo, float] = self._wait(
             self._submit(_perceive, frame, self._cfg.run.prompt), PerceptionError, "perception"
         )

@@ -20,7 +20,7 @@ import multiprocessing as mp
 import os
 import signal
 import threading
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import CancelledError, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
@@ -130,6 +130,7 @@ class ChildProcess:
     def __init__(self, initializer: Any = None, initargs: tuple[Any, ...] = ()) -> None:
         self._init, self._initargs = initializer, initargs
         self._pool: ProcessPoolExecutor | None = None
+        self._closed = False
         self._start()
 
     def _start(self) -> None:
@@ -145,6 +146,8 @@ class ChildProcess:
         )
 
     def _submit(self, fn: Any, *args: Any) -> Future[Any]:
+        if self._closed:  # a job of a worker still running when the run closed it
+            raise RuntimeError("the child process was closed")
         if self._pool is None:
             self._start()
         assert self._pool is not None
@@ -172,12 +175,14 @@ class ChildProcess:
 
     def _wait(self, fut: Future[Any], error: Any, what: str) -> Any:
         """The job's result; ``error(message)`` raised when the child died on it (the next
-        submit restarts it)."""
+        submit restarts it) or was closed."""
         try:
             return fut.result()
         except BrokenProcessPool as e:
             self._pool = None
             raise error(f"the {what} process died ({e})") from None
+        except CancelledError:
+            raise error(f"the {what} process was closed") from None
 
     def pid(self) -> int | None:
         """The child's pid (None before it started)."""
@@ -186,7 +191,8 @@ class ChildProcess:
         return int(self._child_pid.value) or None
 
     def close(self) -> None:
-        """Stop the child now (a running job is abandoned)."""
+        """Stop the child now (a running job is abandoned); no job starts one again."""
+        self._closed = True
         pool, self._pool = self._pool, None
         if pool is None:
             return

@@ -141,6 +141,8 @@ class RunHooks(Hooks):
         from app.perceive import OutputDir, summary, write_perception
         from app.select_stage import draw_selection, select, write_selection
 
+        if self._info is None:  # perceive() sets it (a fused multi-view result too)
+            raise PerceptionError("a selection came before any perception")
         sel, ms = (
             self.perception.select(result)
             if self.perception is not None
@@ -161,8 +163,6 @@ class RunHooks(Hooks):
                 result, out, draw_selection(img, result, sel, self.cfg.selection.buffer)
             )
             write_selection(out, sel)  # cleaning points and the buffer's points
-            if self._info is None:  # a fused multi-view result: models seen in a view
-                raise PerceptionError("selection before any perception")
             s = summary(result, self._info, self.cfg)
             s["counts"].update({f"selection_{k}": v for k, v in sel.counts.items()})
             s["timings_ms"]["select"] = round(ms, 2)

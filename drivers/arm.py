@@ -77,6 +77,10 @@ SETTLE_TOL_RAD = 0.005
 NAMING_S = 1.5
 #: Time the driver may take, once it reported a fault, to stop servo and lamp and name the cause.
 STOPPING_S = 3.0
+#: Fault names the driver may still refine while stopping (a stopped program or a refused
+#: servoJ may show as an e-stop or a protective stop on the receive link; a stale state or a
+#: lost link may be the other): a driver that dies before it finished is a ``disconnect``.
+PROVISIONAL_KINDS = frozenset({"program-stopped", "servo-refused", "stale-state", "disconnect"})
 #: Minimum command rate the control script accepts before it stops the program.
 WATCHDOG_HZ = 25.0
 #: The arm must be this close (rad, every joint) to a stream's first sample before it starts.
@@ -113,10 +117,8 @@ TRACK_AHEAD_S = 0.05
 #: the measured pose throughout.
 STALL_RECOVERY = 5.0
 #: The streaming loop is watched by a thread of the driver process: when the loop has not
-#: finished a cycle for this long (s) of the watcher's own wake-ups (every WATCH_PERIOD_S;
-#: the time to a wake-up more than 3 periods late counts only when this thread waited for a
-#: CPU for at least half the lateness, as the loop would have: a stopped process, or a wait
-#: for the interpreter lock, counts nothing), it is stuck in an RTDE call. A ur_rtde call
+#: finished a cycle for this long (s) of the watcher's wake-ups (every WATCH_PERIOD_S; what
+#: counts: :func:`stuck_time`), it is stuck in an RTDE call. A ur_rtde call
 #: blocks that long only when it reconnects a dropped link: the control and IO interfaces do
 #: so inline, in the caller's thread, with the interpreter lock released (CI: a dropped link
 #: kept the driver silent past the run's 0.5 s heartbeat, a ``heartbeat`` fault where the
@@ -241,61 +243,71 @@ class Preflight:
     detail: dict[str, str] = field(default_factory=dict)  # what could not be read, why
 
 
-def _run_wait_s() -> float:
-    """Seconds the calling thread has been runnable but waiting for a CPU (Linux schedstat;
-    0 where it cannot be read)."""
+def _run_wait_s(tid: int | None = None) -> float:
+    """Seconds a thread (``tid``, a native id; None: the calling one) has been runnable but
+    waiting for a CPU (Linux schedstat; 0 where it cannot be read)."""
+    path = "/proc/thread-self/schedstat" if tid is None else f"/proc/self/task/{tid}/schedstat"
     try:
-        with open("/proc/thread-self/schedstat", "rb") as f:
+        with open(path, "rb") as f:
             return int(f.read().split()[1]) * 1e-9
     except (OSError, ValueError, IndexError):
         return 0.0
 
 
-def stuck_time(dt_s: float, cpu_wait_s: float) -> float:
+def stuck_time(dt_s: float, own_wait_s: float, loop_wait_s: float = 0.0) -> float:
     """What a watcher's wake-up ``dt_s`` after the last one adds to a loop's stuck time,
-    given that the watcher waited ``cpu_wait_s`` of it for a CPU: all of it when on time
-    (under 3 periods) or late for want of a CPU (at least half the lateness: the loop had the
-    same chance at one); nothing when late otherwise (the process was stopped, or the watcher
-    waited for the interpreter lock, which the loop held, so the loop was not stuck in a call)."""
-    late = dt_s - WATCH_PERIOD_S
-    if dt_s < 3 * WATCH_PERIOD_S or cpu_wait_s >= 0.5 * late:
+    given that the watcher waited ``own_wait_s`` of it for a CPU and the loop's thread
+    ``loop_wait_s``. Nothing when the loop waited for a CPU for half of it or more (a loaded
+    machine: not a call that blocks), or when the watcher was late (over 3 periods) other than
+    for want of a CPU (the process was stopped, or the watcher waited for the interpreter
+    lock, which the loop held: not blocked in a call); else all of it."""
+    if loop_wait_s >= 0.5 * dt_s:
+        return 0.0
+    if dt_s < 3 * WATCH_PERIOD_S or own_wait_s >= 0.5 * (dt_s - WATCH_PERIOD_S):
         return dt_s
     return 0.0
 
 
 class LoopWatch:
     """A thread beside the streaming loop: reports ``("stuck", t_reached, s)`` once when the
-    loop's :attr:`beat` has not changed for STUCK_S of this thread's on-time wake-ups."""
+    loop's :attr:`beat` has not changed for STUCK_S (:func:`stuck_time`). ``start`` is called
+    from the loop's thread; ``stop`` before the loop sends its own last word, under ``lock``
+    (the pipe's), so no report follows it."""
 
-    def __init__(self, send: Any, t_reached: Any) -> None:
+    def __init__(self, send: Any, t_reached: Any, lock: Any) -> None:
         self.beat = -1
-        self._send, self._t_reached = send, t_reached
+        self._send, self._t_reached, self._lock = send, t_reached, lock
         self._done = threading.Event()
-        self._th: threading.Thread | None = None
+        self._loop_tid: int | None = None
 
     def start(self) -> None:
-        self._th = threading.Thread(target=self._run, name="uvd-loop-watch", daemon=True)
-        self._th.start()
+        self._loop_tid = threading.get_native_id()
+        threading.Thread(target=self._run, name="uvd-loop-watch", daemon=True).start()
 
     def stop(self) -> None:
         self._done.set()
 
     def _run(self) -> None:
-        seen, stuck, woke, waited0 = self.beat, 0.0, time.monotonic(), _run_wait_s()
+        tid = self._loop_tid
+        seen, stuck, woke = self.beat, 0.0, time.monotonic()
+        own0, loop0 = _run_wait_s(), _run_wait_s(tid)
         while not self._done.wait(WATCH_PERIOD_S):
             now = time.monotonic()
             dt, woke = now - woke, now
-            w = _run_wait_s()
-            waited, waited0 = w - waited0, w
+            own, loop = _run_wait_s(), _run_wait_s(tid)
+            d_own, d_loop, own0, loop0 = own - own0, loop - loop0, own, loop
             if self.beat != seen:
                 seen, stuck = self.beat, 0.0
                 continue
-            stuck += stuck_time(dt, waited)
-            if stuck >= STUCK_S - 1e-9 and not self._done.is_set():
-                try:
-                    self._send(("stuck", self._t_reached(), stuck))
-                except Exception:  # noqa: BLE001 - the caller is gone: nothing to tell
-                    pass
+            stuck += stuck_time(dt, d_own, d_loop)
+            if stuck >= STUCK_S - 1e-9:
+                with self._lock:
+                    if self._done.is_set():  # the loop spoke meanwhile
+                        return
+                    try:
+                        self._send(("stuck", self._t_reached(), stuck))
+                    except Exception:  # noqa: BLE001 - the caller is gone: nothing to tell
+                        pass
                 return
 
 
@@ -327,13 +339,13 @@ def _stream_worker(
     lamp_on = False
     recent_gap = [-1.0]  # when controller state last came back after a stale gap
     ctrl: Any = None
-    send_lock = threading.Lock()  # the loop and its watcher share the pipe
+    send_lock = threading.RLock()  # the loop and its watcher share the pipe
 
     def send(msg: tuple[Any, ...]) -> None:
         with send_lock:
             out.send((tag, *msg))
 
-    watch = LoopWatch(send, lambda: float(t[k_reached]))
+    watch = LoopWatch(send, lambda: float(t[k_reached]), send_lock)
 
     for th in _PENDING_DISCONNECT:
         th.join(5.0)
@@ -351,10 +363,11 @@ def _stream_worker(
         t_fault = time.monotonic()
         lamp_off()
         try:
-            send(("stopping", kind, float(t[k_reached]), detail))
+            with send_lock:  # no stuck report after this one: STOPPING_S bounds what follows
+                watch.stop()
+                send(("stopping", kind, float(t[k_reached]), detail))
         except Exception:  # noqa: BLE001 - the caller's pipe may be gone: stop the arm anyway
             pass
-        watch.stop()  # the caller was told: from here STOPPING_S bounds the driver
         if kind in ("lamp-mismatch", "disconnect"):
             # the output does not follow uvd's writes (or a reconnected link's inputs satisfy
             # the script's watchdog): stop the script, so the controller drops its outputs
@@ -658,7 +671,6 @@ def _stream_worker(
                 # the caller keeps t_reached even if this process dies; q for status and resume
                 send(("progress", float(t[kq]), tuple(qa.tolist()), lamp_on))
             wait_until(cycle_end)
-        watch.stop()
         lamp_off()
         ctrl.servoStop(10.0)
         res = stats() or {"t_reached": float(t[k_reached]), "cycles": 0, "late_cycles": 0}
@@ -666,7 +678,9 @@ def _stream_worker(
         res.setdefault("period_ms_p99", 0.0)
         res.setdefault("period_ms_max", 0.0)
         res["cycles"] = len(t)
-        send(("done", res))
+        with send_lock:  # the watcher stays on through servoStop, and says nothing after this
+            watch.stop()
+            send(("done", res))
     except Exception as e:  # noqa: BLE001 - anything unexpected: lamp off, stop, report
         what = str(e).splitlines()[0] if str(e) else type(e).__name__
         # a call on a link that just dropped raises from ur_rtde's reconnect ("open: Already
@@ -1125,11 +1139,20 @@ class UrRtdeArm:
                 msg = tuple(self._conn.recv()) if ready else None
             except (EOFError, OSError, BrokenPipeError):
                 self._stream = None
-                if "stopping" in st:  # it named the fault, then died stopping (ur_rtde, see
-                    # docs/design.md: a dropped link's reconnect can crash the process)
+                if "stopping" in st and st["stopping"][0] not in PROVISIONAL_KINDS:
+                    # it named the fault, then died stopping (ur_rtde, see docs/design.md: a
+                    # dropped link's reconnect can crash the process); a name it would still
+                    # have refined (a stopped program may be an e-stop) is a lost link
                     kind, t_fault, detail = st["stopping"]
                     raise StreamFault(
                         kind, t_fault, f"{detail} (the driver process ended while stopping)"
+                    ) from None
+                if "stopping" in st:
+                    kind, t_fault, detail = st["stopping"]
+                    raise StreamFault(
+                        "disconnect",
+                        t_fault,
+                        f"{self.host}: the driver process died while stopping on {kind} ({detail})",
                     ) from None
                 raise StreamFault(
                     "disconnect", st["t"], f"{self.host}: the driver process died"
@@ -1167,6 +1190,8 @@ class UrRtdeArm:
                 if not self._conn.poll(0):
                     return StreamProgress(st["t"], st["q"], st["lamp"], 0.0)
                 continue
+            if msg[0] == "stuck" and "stopping" in st:
+                continue  # stopping already: STOPPING_S bounds it
             if msg[0] == "stuck":  # an RTDE call that does not return: ur_rtde reconnecting
                 self.abandon_stream()  # its sockets close: the script's watchdog acts
                 raise StreamFault(

@@ -690,9 +690,11 @@ class Sim:
                 except OSError:
                     break
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                hold = self.s.accept_hold_until - time.monotonic()
-                if hold > 0 and port != self.fault_port:  # drop MS: not served yet
-                    time.sleep(hold)
+                # drop MS: not served yet (a later drop may lengthen the hold; stopping ends it)
+                while port != self.fault_port and not self.stopping.is_set():
+                    hold = self.s.accept_hold_until - time.monotonic()
+                    if hold <= 0 or self.stopping.wait(min(hold, 0.2)):
+                        break
                 with self.lock:
                     self.clients.append(conn)
                     if handler is None:  # RTDE: served by the real-time loop

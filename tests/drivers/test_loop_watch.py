@@ -11,6 +11,7 @@ tests/drivers/test_ursim.py.
 from __future__ import annotations
 
 import multiprocessing as mp
+import threading
 import time
 from typing import Any
 
@@ -32,7 +33,7 @@ class Sink:
 
 def test_a_loop_that_stops_beating_is_reported_once() -> None:
     sink = Sink()
-    w = LoopWatch(sink, lambda: 1.25)
+    w = LoopWatch(sink, lambda: 1.25, threading.RLock())
     w.beat = 7
     w.start()
     try:
@@ -49,7 +50,7 @@ def test_a_loop_that_stops_beating_is_reported_once() -> None:
 
 def test_a_beating_loop_and_a_stopped_watch_report_nothing() -> None:
     sink = Sink()
-    w = LoopWatch(sink, lambda: 0.0)
+    w = LoopWatch(sink, lambda: 0.0, threading.RLock())
     w.start()
     end = time.monotonic() + 3 * STUCK_S
     k = 0
@@ -70,6 +71,21 @@ def test_stuck_time_counts_waits_for_a_cpu_not_a_stopped_process() -> None:
     assert stuck_time(p + 0.2, 0.15) == pytest.approx(p + 0.2)
     # 200 ms late and not waiting for a CPU: SIGSTOP, or the interpreter lock held by the loop
     assert stuck_time(p + 0.2, 0.01) == 0.0
+    # the loop itself waited for a CPU most of the time: starved, not blocked in a call
+    assert stuck_time(p, 0.0, 0.8 * p) == 0.0 and stuck_time(p + 0.2, 0.15, 0.2) == 0.0
+    assert stuck_time(p, 0.0, 0.1 * p) == p  # it slept in a call: counts
+
+
+def test_a_watch_stopped_under_the_pipes_lock_sends_nothing_after() -> None:
+    sink, lock = Sink(), threading.RLock()
+    w = LoopWatch(sink, lambda: 0.0, lock)
+    w.start()
+    with lock:  # what the loop does before its last word ("stopping", "done")
+        time.sleep(2 * STUCK_S)  # the watcher is due meanwhile, and waits for the lock
+        w.stop()
+        sink(("stopping",))
+    time.sleep(3 * WATCH_PERIOD_S)
+    assert sink.msgs == [("stopping",)]
 
 
 class DriverEnd:
@@ -130,3 +146,29 @@ def test_a_driver_that_dies_while_stopping_keeps_the_fault_it_named() -> None:
             arm.poll_execute(0.2)
     assert e.value.kind == "interlock" and e.value.t_reached == pytest.approx(0.3)
     assert "ended while stopping" in e.value.detail
+
+
+def test_a_driver_that_dies_before_it_could_name_a_stopped_program_is_a_lost_link() -> None:
+    # a stopped program is named only once the receive link showed (or not) an e-stop: a
+    # driver that died meanwhile leaves a lost link, and a resume then captures again
+    d = DriverEnd()
+    arm, _ = _streaming(d)
+    d.send("stopping", "program-stopped", 0.3, "the control script is not running")
+    arm.poll_execute(0.2)
+    d.end.close()
+    with pytest.raises(StreamFault) as e:
+        for _ in range(10):
+            arm.poll_execute(0.2)
+    assert e.value.kind == "disconnect" and "program-stopped" in e.value.detail
+
+
+def test_a_stuck_report_while_stopping_waits_for_the_driver() -> None:
+    d = DriverEnd()
+    arm, proc = _streaming(d)
+    d.send("stopping", "estop", 0.3, "emergency stop")
+    d.send("stuck", 0.3, 0.26)  # its stop steps block: STOPPING_S bounds them, not this
+    assert arm.poll_execute(0.2).lamp_on is False and not proc.killed
+    d.send("fault", "estop", 0.3, "emergency stop", None)
+    with pytest.raises(StreamFault) as e:
+        arm.poll_execute(1.0)
+    assert e.value.kind == "estop"
