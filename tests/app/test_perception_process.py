@@ -18,6 +18,7 @@ from app.perceive import build_stack, perceive
 from app.perception_process import PerceptionProcess
 from app.select_stage import select
 from drivers.frame_files import load_frame
+from tests.perception.test_sim_scene import wrist_camera_pose
 from uvd.errors import PerceptionError
 
 pytestmark = pytest.mark.slow
@@ -88,7 +89,9 @@ def test_a_dry_runs_camera_renders_in_the_child_what_it_renders_here() -> None:
     pp = PerceptionProcess(cfg, sim_camera=True)
     try:
         cam = ChildSimCamera(pp, cfg)
-        pose = np.asarray(cfg.camera.transform() if cfg.camera.mount == "fixed" else _wrist(cfg))
+        pose = np.asarray(
+            cfg.camera.transform() if cfg.camera.mount == "fixed" else wrist_camera_pose(cfg)
+        )
         a, b = here.capture(pose), cam.capture(pose)
     finally:
         pp.close()
@@ -97,18 +100,3 @@ def test_a_dry_runs_camera_renders_in_the_child_what_it_renders_here() -> None:
     np.testing.assert_array_equal(a.T_base_camera, b.T_base_camera)
     # the coverage's true geometry: the same objects as the camera renders
     assert [o.name for o in cam.scene] == [o.name for o in here.scene] and cam.scene
-
-
-def _wrist(cfg: Any) -> Any:
-    from planning.capture import capture_configuration
-    from planning.planner import build_arm, build_world
-
-    arm = build_arm(cfg.planning)
-    q = capture_configuration(
-        arm,
-        build_world(arm, cfg.planning, None),
-        cfg.run.capture.look_from_m,
-        cfg.run.capture.look_at_m,
-        np.asarray(cfg.planning.home_q),
-    )
-    return arm.pose(q, "camera")

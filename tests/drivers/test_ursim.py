@@ -29,6 +29,15 @@ def sim():
         yield s
 
 
+def _connected_at_dry_run_tolerances() -> tuple[UrRtdeArm, np.ndarray]:
+    """A connected arm with the dry run's tolerances (sim.stale_state_s 0.2 s,
+    sim.watchdog_hz 5: a stall of this process or the simulator's on a loaded machine is not
+    what these tests are about) and its joint angles now."""
+    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK, stale_s=0.2, watchdog_hz=5.0)
+    arm.connect()
+    return arm, np.array(arm.state().q)
+
+
 @pytest.mark.timing  # servoJ tracking in real time
 def test_unmodified_ur_rtde_interfaces_work(sim) -> None:
     import json
@@ -60,11 +69,7 @@ def test_unmodified_ur_rtde_interfaces_work(sim) -> None:
 
 @pytest.mark.timing  # the lamp's schedule on the simulator's clock
 def test_stream_and_lamp_schedule(sim) -> None:
-    # the dry run's tolerances (sim.stale_state_s, sim.watchdog_hz): a stall of this process
-    # or the simulator's on a loaded machine is not what this test is about
-    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK, stale_s=0.2, watchdog_hz=5.0)
-    arm.connect()
-    q0 = np.array(arm.state().q)
+    arm, q0 = _connected_at_dry_run_tolerances()
     t = np.arange(0, 2.0, 0.002)
     q = q0 + np.outer(0.1 * np.sin(2 * t), [1, 0, 0, 0, 0, 0])
     lamp = (t > 0.5) & (t < 1.5)
@@ -139,9 +144,7 @@ def test_a_link_that_stays_down_ends_the_stream_as_disconnect_not_heartbeat(sim)
     # the driver then, not when the link is back, and never goes without news for long
     from drivers.arm import StreamProgress
 
-    arm = UrRtdeArm(HOST, lamp_output=LAMP, interlock_input=INTERLOCK, stale_s=0.2, watchdog_hz=5.0)
-    arm.connect()
-    q0 = np.array(arm.state().q)
+    arm, q0 = _connected_at_dry_run_tolerances()
     t = np.arange(0, 4.0, 0.002)
     q = q0 + np.outer(0.05 * t, [1, 0, 0, 0, 0, 0])
     arm.start_execute(t, q, np.ones(len(t), bool))

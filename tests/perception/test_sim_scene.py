@@ -3,8 +3,11 @@ labels: the flat objects (a phone lying down, eyeglasses) must be kept out like 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from app.config import PROJECT_HOME, load_config
@@ -18,6 +21,20 @@ from planning.planner import build_arm, build_world
 pytestmark = pytest.mark.slow
 
 
+def wrist_camera_pose(cfg: Any) -> NDArray[np.float64]:
+    """The wrist camera's pose (base frame) at the config's capture viewpoint, by IK."""
+    arm = build_arm(cfg.planning)
+    q = capture_configuration(
+        arm,
+        build_world(arm, cfg.planning, None),
+        cfg.run.capture.look_from_m,
+        cfg.run.capture.look_at_m,
+        np.asarray(cfg.planning.home_q),
+    )
+    pose: NDArray[np.float64] = arm.pose(q, "camera")
+    return pose
+
+
 def run_kiosk(color_outliers: bool = True):
     from app.sim_source import SimCameraSource
 
@@ -28,16 +45,8 @@ def run_kiosk(color_outliers: bool = True):
         cfg = cfg.model_copy(
             update={"perception": cfg.perception.model_copy(update={"detector": det})}
         )
-    arm = build_arm(cfg.planning)
-    q = capture_configuration(
-        arm,
-        build_world(arm, cfg.planning, None),
-        cfg.run.capture.look_from_m,
-        cfg.run.capture.look_at_m,
-        np.asarray(cfg.planning.home_q),
-    )
     cam = SimCameraSource(cfg)
-    frame = cam.capture(arm.pose(q, "camera"))
+    frame = cam.capture(wrist_camera_pose(cfg))
     labels = cam.cam.last_labels
     res = perceive(frame, cfg.run.prompt, build_stack(cfg), cfg)
     sel, _ = select(res, cfg)
