@@ -35,6 +35,7 @@ to it.
 from __future__ import annotations
 
 import logging
+from typing import NamedTuple
 from dataclasses import dataclass, replace
 
 import cv2
@@ -43,7 +44,7 @@ from numpy.typing import NDArray
 
 from perception.config import GeometricDetectorConfig
 from perception.detection import Detection, DetectionRole
-from perception.surfaces import find_surface
+from perception.surfaces import base_points, find_surface, near_in_plan
 from perception.vocabulary import Kind, require_kind
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
@@ -164,6 +165,7 @@ def _analyse_kind(
     for hung in found.objects:  # what the kind's model cut off the surface (hung on a rail)
         objects += _components(hung, nan, cfg)
     first: tuple[NDArray[np.float64], NDArray[np.float32]] | None = None
+    base: NDArray[np.float32] | None = None
     for i, part in enumerate(found.parts):
         if kind == "rail" or i > 0:  # bars, armrests: no plane; the part, objects by colour
             hull = _hull(part)
@@ -172,19 +174,25 @@ def _analyse_kind(
                 if cfg.color_outliers
                 else np.zeros(part.shape, bool)
             )
+            if kind == "rail" and above.any():
+                if base is None:
+                    base = base_points(frame)
+                above &= near_in_plan(base, part, RAIL_HUNG_REACH_M)
             h = np.full(part.shape, np.nan, np.float32)
             objects += _components(above & ~part, h, cfg) if above.any() else []
-            proud = proud_of_bar(frame.depth_m, part) if kind == "rail" else None
+            bp = proud_of_bar(frame.depth_m, part) if kind == "rail" else None
             # what lies on the bar, in its colour (a clear tube): not the bar
-            if proud is not None and proud.any():
-                pad = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BAR_PAD_PX + 1,) * 2)
-                for o in _components(proud, h, cfg, BAR_MIN_PIECE_PX):
-                    if o.area_px >= BAR_MIN_OBJECT_PX:
+            if bp is not None and bp.proud.any():
+                for o in _components(bp.proud, h, cfg, BAR_MIN_PIECE_PX):
+                    known = (o.mask & (bp.clear | bp.solid)).sum() >= 0.5 * o.area_px
+                    if o.area_px >= BAR_MIN_OBJECT_PX and known:
                         objects.append(o)
                     else:  # the segmenter, given its box, would take the bar: its pixels alone
+                        r = BAR_CLEAR_PAD_PX if (o.mask & bp.clear).any() else BAR_PAD_PX
+                        pad = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
                         grown = cv2.dilate(o.mask.astype(np.uint8), pad).astype(bool)
                         objects.append(replace(o, mask=grown, segment=False))
-                part = part & ~proud
+                part = part & ~bp.proud
             parts.append(part)
             continue
         plane = _plane_of(pts, part)
@@ -232,34 +240,87 @@ BAR_OPEN_PX = 7
 #: (``Detection.segment`` False), grown by ``BAR_PAD_PX``
 BAR_MIN_OBJECT_PX = 1200
 BAR_PAD_PX = 3
+#: a clear piece's pad: its proud pixels are the tube's rims and folds, the bar seen through
+#: it lies between them (seed 0 pose 3: a 3 px pad left 15 core pixels of a clear tube lit)
+BAR_CLEAR_PAD_PX = 6
 #: the least pixels of such a piece (they are the bar's pixels cut from its prompts)
 BAR_MIN_PIECE_PX = 30
 #: share of a window's bar pixels standing proud that marks an object lying on the bar
 BAR_MIN_PROUD = 0.10
+#: a proud piece whose median offset from the bar's local mean lies within
+#: [-BAR_EDGE_BAND_M, BAR_SOLID_M) may be the bar's own geometry (an edge of a post, a panel
+#: or a junction: the large ones measured 0.1 to 2.5 mm, a few small ones up to 4.6 mm, on
+#: seeds 0 and 1) and is not given to the segmenter; a clear tube measured -1.0 to -17.7 mm
+#: (the bar seen through it lies behind the mean its proud pixels pulled forward), a tube in
+#: the bar's colour 5.3 to 34 mm. The bound is fixed, not a multiple of the depth's noise: at
+#: sigma 1.6 mm a 4 sigma bound missed a thick tube's 5.3 mm piece (seed 0, pose 0). A flat
+#: thing on the bar wider than the window has a median near 0 too: its own pixels stay off
+#: the target (tests/perception/test_geometric.py)
+BAR_EDGE_BAND_M = 0.0005
+BAR_SOLID_M = 0.003
+#: what hangs on a bar in another colour is within this of the bar in plan view (a tube's
+#: loop, a holder): the floor or the far side of the bed seen inside the bar's image hull is
+#: not on it (its box, given to the segmenter, took the rail's tailboard: seed 1, pose 1)
+RAIL_HUNG_REACH_M = 0.15
 
 
-def proud_of_bar(depth_m: NDArray[np.float32], part: NDArray[np.bool_]) -> NDArray[np.bool_]:
+class BarProud(NamedTuple):
+    """What stands proud of a bar: ``proud`` every piece; ``clear`` those whose median offset
+    lies behind the bar's local mean (a clear tube: the bar seen through it), ``solid`` those
+    whose median stands ``BAR_SOLID_M`` in front of it (a tube in the bar's colour seen
+    across it). A piece that is neither may be the bar's own geometry (a post's or a panel's
+    edge) or a flat thing on it wider than the window: its own pixels are kept off the
+    target, but it is not given to the segmenter (whose mask from its box took a rail's
+    tailboard: seed 1, pose 1)."""
+
+    proud: NDArray[np.bool_]
+    clear: NDArray[np.bool_]
+    solid: NDArray[np.bool_]
+
+
+def proud_of_bar(depth_m: NDArray[np.float32], part: NDArray[np.bool_]) -> BarProud:
     """Pixels of a bar (``part``, a rail found by its model) that lie on something in front of
     it: a tube draped over it, clear or in the bar's colour. The bar's surface model is its
     local mean depth over ``BAR_WINDOW_PX`` (a plane's mean is its centre's depth: a slanted
     face leaves no residual); the depth's noise is read off the bar itself (neighbour
     differences, robust). A clear tube gives most of its pixels the bar's depth behind it and
     the rest up to its diameter nearer, so, as for clear objects on a plane, the *share* of
-    proud pixels in a window marks it (``BAR_MIN_PROUD``)."""
+    proud pixels in a window marks it (``BAR_MIN_PROUD``); the pieces left are told from the
+    bar's own edges by their median offset (:class:`BarProud`)."""
     d = np.where(part, np.nan_to_num(depth_m), 0.0).astype(np.float32)
     k = (BAR_WINDOW_PX, BAR_WINDOW_PX)
     w = cv2.blur(part.astype(np.float32), k)
     mean = cv2.blur(d, k) / np.maximum(w, 1e-6)
     both = part[:, 1:] & part[:, :-1]
     if both.sum() < 100:
-        return np.zeros(part.shape, bool)
+        none = np.zeros(part.shape, bool)
+        return BarProud(none, none, none)
     sigma = 1.4826 * float(np.median(np.abs(np.diff(d, axis=1))[both])) / np.sqrt(2.0)
     proud = part & (w > 0.5) & (mean - d > max(0.003, BAR_PROUD_SIGMA * sigma))
     dens = cv2.blur(proud.astype(np.float32), (11, 11))
     out = (part & (dens >= BAR_MIN_PROUD)).astype(np.uint8)
     # a bar's convex edges stand proud of its mean too, in lines: opened away
     ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (BAR_OPEN_PX, BAR_OPEN_PX))
-    return cv2.morphologyEx(out, cv2.MORPH_OPEN, ell).astype(bool)
+    opened = cv2.morphologyEx(out, cv2.MORPH_OPEN, ell)
+    # what is left of the bar's own geometry (a post's or a panel's edge, a junction) lies on
+    # the mean in its median; a solid thing on the bar stands proud by its thickness, a clear
+    # one mostly shows the bar behind it, which its proud pixels pulled the mean in front of
+    n, lab = cv2.connectedComponents(opened, connectivity=8)
+    if n <= 1:
+        none = np.zeros(part.shape, bool)
+        return BarProud(none, none, none)
+    off = (mean - d)[opened > 0]
+    ids = lab[opened > 0]
+    order = np.argsort(ids, kind="stable")
+    ids, off = ids[order], off[order]
+    starts = np.searchsorted(ids, np.arange(1, n))
+    med = np.array([np.median(c) for c in np.split(off, starts[1:])])
+    clear = np.zeros(n, bool)
+    clear[1:] = med < -BAR_EDGE_BAND_M
+    solid = np.zeros(n, bool)
+    solid[1:] = med >= BAR_SOLID_M
+    on = opened > 0
+    return BarProud(on, clear[lab] & on, solid[lab] & on)
 
 
 def _hull(region: NDArray[np.bool_]) -> NDArray[np.bool_]:

@@ -56,6 +56,9 @@ RAIL_PIECE_MIN_M = 0.05
 #: on it (a disinfectant holder in the bar's colour): cut off the rail, an object of its own;
 #: a bar's posts and corners stay under it
 RAIL_BLOB_K = 1.3
+#: and at least this thick: a rail's panel (a 40 mm tailboard) beside its 20 mm bar is the
+#: rail, not something hung on it (seed 1, pose 1 cut 16.7k px of tailboard as a blob)
+RAIL_BLOB_MIN_M = 0.05
 #: a rail's band starts this far above the bed (the mattress, the frame below: not the rail)
 RAIL_ABOVE_BED_M = 0.02
 #: closing (px) of what is seen below the band: a clear tube's solid pixels across a gap
@@ -163,6 +166,39 @@ def _plan_raster(
     occ[[0, -1], :] = 0  # the closing's border rule fills the frame: the outside is empty
     occ[:, [0, -1]] = 0
     return ij, occ
+
+
+def near_in_plan(
+    p: NDArray[np.float32], part: NDArray[np.bool_], reach_m: float, cell_m: float = 0.01
+) -> NDArray[np.bool_]:
+    """Which pixels of the base-frame cloud ``p`` (H, W, 3) lie within about ``reach_m`` of
+    ``part``'s plan-view footprint (rasterised at ``cell_m``): what can hang on a bar is near
+    it; the floor or a wall seen past it inside its image hull is not."""
+    out = np.zeros(part.shape, bool)
+    xy = p[part][:, :2]
+    xy = xy[np.all(np.isfinite(xy), axis=1)]
+    if len(xy) < 5:
+        return out
+    lo = xy.min(axis=0) - reach_m - cell_m
+    ij = np.floor((xy - lo) / cell_m).astype(np.int64)
+    occ = np.zeros(
+        (
+            int(ij[:, 1].max()) + int(reach_m / cell_m) + 3,
+            int(ij[:, 0].max()) + int(reach_m / cell_m) + 3,
+        ),
+        np.uint8,
+    )
+    occ[ij[:, 1], ij[:, 0]] = 1
+    d = 2 * int(np.ceil(reach_m / cell_m)) + 1
+    occ = cv2.dilate(occ, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d)))
+    with np.errstate(invalid="ignore"):
+        q = np.floor((p[..., :2] - lo) / cell_m)
+        ok = np.all(np.isfinite(q), axis=2)
+        ok &= (q[..., 0] >= 0) & (q[..., 1] >= 0)
+        ok &= (q[..., 0] < occ.shape[1]) & (q[..., 1] < occ.shape[0])
+    qi = q[ok].astype(np.int64)
+    out[ok] = occ[qi[:, 1], qi[:, 0]] > 0
+    return out
 
 
 def bar_width(xy: NDArray[np.float32], cell_m: float = 0.005) -> float:
@@ -358,7 +394,9 @@ def _rails(
         xy = p[mk][:, :2]
         w = bar_width(xy)
         blob = np.zeros(mk.shape, bool)
-        blob[mk] = thicker_than(xy, min(cfg.rail_max_width_m, max(RAIL_BLOB_K * w, w + 0.01)))
+        blob[mk] = thicker_than(
+            xy, min(cfg.rail_max_width_m, max(RAIL_BLOB_K * w, w + 0.01, RAIL_BLOB_MIN_M))
+        )
         if not blob.any():
             pieces.append(mk)
             continue
@@ -382,6 +420,8 @@ def _rails(
             short.append(mk)
     # a bar that something hangs on is seen in pieces: shorter thin pieces join a rail found
     if not out:
+        out, short = _joined(p, short, cfg)
+    if not out:
         return [], [], None
     # below the band, inside the rail's image hull: the mattress, seen between the bars and
     # through what hangs on them (closed: a clear tube's solid pixels across the gap)
@@ -394,6 +434,29 @@ def _rails(
         below = (p[..., 2] <= ref + RAIL_ABOVE_BED_M).astype(np.uint8) & hull
     ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (RAIL_CLOSE_PX, RAIL_CLOSE_PX))
     return out + short, hung, cv2.morphologyEx(below, cv2.MORPH_CLOSE, ell).astype(bool)
+
+
+def _joined(
+    p: NDArray[np.float32], short: list[NDArray[np.bool_]], cfg: GeometricDetectorConfig
+) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_]]]:
+    """A rail cut into short pieces (a holder in its colour across a bar, seen from the
+    side: seed 1, pose 0 left five pieces of 8 to 20 cm): the largest short piece and those
+    that keep it thin in plan view when joined (one bar, or bars above one another, seen
+    apart) make a rail when together they are ``rail_min_length_m`` long. ([], short) when
+    they do not."""
+    if not short:
+        return [], short
+    order = sorted(range(len(short)), key=lambda i: -int(short[i].sum()))
+    group = [order[0]]
+    xy = p[short[order[0]]][:, :2]
+    for i in order[1:]:
+        cand = np.vstack([xy, p[short[i]][:, :2]])
+        if plan_thickness(cand) <= cfg.rail_max_width_m:
+            group.append(i)
+            xy = cand
+    if _footprint(xy)[0] < cfg.rail_min_length_m:
+        return [], short
+    return [short[i] for i in group], [short[i] for i in order if i not in group]
 
 
 def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> Surface:

@@ -118,9 +118,70 @@ def test_a_clear_tube_over_a_bar_stands_proud_of_the_bars_local_surface() -> Non
     tube[40:80, 200:212] = True  # a tube across it: a third of its pixels 8 mm nearer
     depth[tube & (rng.random((h, w)) < 0.35)] -= 0.008
     depth += rng.normal(0.0, 0.001, depth.shape).astype(np.float32)
-    proud = proud_of_bar(depth, bar)
+    proud = proud_of_bar(depth, bar).proud
     assert (proud & tube).sum() >= 0.6 * tube.sum()
     # the slant itself is not proud: nothing beyond the density window's reach on the tube's
     # rim (3 px) is
     near = cv2.dilate(tube.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
     assert not (proud & ~near).any()
+
+
+def _bar_with(strip: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A slanted bar face with a strip across it: 'clear' (12 px, a third of its pixels 8 mm
+    nearer, the rest the bar behind), 'flat' (20 px, all 20 mm nearer: a flat thing wider
+    than the window) or 'step' (a post's edge: the bar's far half 20 mm deeper, the bar's
+    own geometry)."""
+    h, w = 120, 400
+    bar = np.zeros((h, w), bool)
+    bar[40:80, :] = True
+    rows = np.arange(h, dtype=np.float32)[:, None]
+    depth = np.full((h, w), np.nan, np.float32)
+    depth[bar] = np.broadcast_to(0.9 + 0.002 * (rows - 40), (h, w))[bar]
+    tube = np.zeros((h, w), bool)
+    if strip == "clear":
+        tube[40:80, 200:212] = True
+        depth[tube & (rng.random((h, w)) < 0.35)] -= 0.008
+    elif strip == "flat":
+        tube[40:80, 200:220] = True
+        depth[tube] -= 0.02
+    else:
+        tube[40:80, 203:209] = True  # where the step is
+        depth[:, 206:] += 0.02
+    depth += rng.normal(0.0, 0.001, depth.shape).astype(np.float32)
+    return depth, bar, tube
+
+
+@pytest.mark.parametrize("strip", ["clear", "flat", "step"])
+def test_what_stands_proud_of_a_bar_is_kept_off_it_and_told_apart_by_its_median(
+    strip: str,
+) -> None:
+    from perception.geometric import proud_of_bar
+
+    depth, bar, tube = _bar_with(strip, np.random.default_rng(2))
+    got = proud_of_bar(depth, bar)
+    on = got.proud & tube
+    assert on.sum() >= 0.6 * tube.sum()  # every kind stays off the target
+    if strip == "clear":  # the bar seen through it: its median lies behind the mean
+        assert (got.clear & on).sum() == on.sum()
+    else:  # a step's median lies on the mean, a flat strip's too: neither is given to the
+        # segmenter as an object (a step is the bar's own geometry)
+        assert not (got.clear | got.solid).any()
+
+
+def test_near_in_plan_is_what_lies_within_reach_of_the_part_seen_from_above() -> None:
+    from perception.surfaces import near_in_plan
+
+    h, w = 50, 100
+    p = np.zeros((h, w, 3), np.float32)
+    p[..., 0] = np.linspace(0.0, 1.0, w, dtype=np.float32)[None, :]
+    p[..., 1] = np.linspace(-0.5, 0.5, h, dtype=np.float32)[:, None]
+    p[..., 2] = 0.3
+    p[0, 0] = np.nan  # no depth: never near
+    part = np.zeros((h, w), bool)
+    part[24:26, 20:80] = True  # a bar along x at y ~ 0, x 0.2 to 0.8
+    near = near_in_plan(p, part, 0.15)
+    x, y = p[..., 0], p[..., 1]
+    inside = (np.abs(y) <= 0.12) & (x >= 0.23) & (x <= 0.77)
+    far = (np.abs(y) >= 0.2) | (x <= 0.02) | (x >= 0.98)
+    assert near[part].all() and near[inside].all()
+    assert not near[far].any() and not near[0, 0]

@@ -185,6 +185,36 @@ def test_a_box_hung_on_the_rail_in_its_colour_is_cut_off_and_the_bars_are_the_de
     assert g.kind == "rail"
 
 
+def test_a_rail_cut_short_by_two_holders_in_its_colour_is_still_the_rail() -> None:
+    # 0.6 m of bar, two 80 mm holders across it: no piece left is 0.3 m long, together they
+    # are the rail (seed 1, pose 0 of the protocol found none before the pieces were joined)
+    mattress: Box = ((0.65, -1.0, -0.35), (1.55, 1.0, -0.16))
+    bar: Box = ((0.6, -0.3, 0.01), (0.63, 0.3, 0.05))
+    posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.28, 0.28)]
+    holders: list[Box] = [
+        ((0.56, -0.12, -0.08), (0.66, -0.04, 0.055)),
+        ((0.56, 0.08, -0.08), (0.66, 0.16, 0.055)),
+    ]
+    grey = (225, 228, 232)
+    f = _render(
+        [(FLOOR, (120, 118, 112)), (mattress, (150, 185, 215)), (bar, grey)]
+        + [(h, grey) for h in holders]
+        + [(p, grey) for p in posts],
+        (0.15, 0.0, 0.45),
+        (0.75, 0.0, -0.1),
+    )
+    det = GeometricDetector(GeometricDetectorConfig())
+    boxes = det.detect(f, "bed rail", 0.35)
+    g = det.scene(f)
+    held = np.zeros(f.depth_m.shape, bool)
+    for h in holders:
+        held |= _mask_of(f, h[0], h[1])
+    rail = _mask_of(f, bar[0], bar[1]) & ~held
+    assert g.kind == "rail" and len(g.parts) >= 3 and boxes
+    assert (g.surface & rail).sum() >= 0.8 * rail.sum()
+    assert (g.surface & held).sum() <= 0.1 * held.sum()
+
+
 def test_chair_is_its_seat_armrests_and_backrest_seat_is_the_seat_alone() -> None:
     seat: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
     arms = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
