@@ -613,6 +613,17 @@ def _programme_off(
         lamp[sel[(1.0 - f) * share[k0] + f * share[k1] < ON_SHARE_MIN]] = False
 
 
+def flown_length(waypoints: list[Waypoint], strokes: list[list[int]]) -> float:
+    """The lamp's tour over the waypoints flown, in the order flown (strokes, then their
+    waypoints), m: unreachable and dropped points are not part of it (they were counted
+    before, so a plan that dropped a stroke reported the tour it did not fly)."""
+    flown = [i for st in strokes for i in st]
+    if len(flown) < 2:
+        return 0.0
+    pos = np.array([waypoints[i].target.position for i in flown], np.float64)
+    return path_length(pos, np.arange(len(flown)))
+
+
 def plan(
     points: NDArray[np.float64],
     normals: NDArray[np.float64],
@@ -719,7 +730,7 @@ def plan(
         unreachable=unreachable,
         strokes=strokes,
         ordering=cfg.ordering,
-        tour_length_m=path_length(lamp_pos, order) if len(order) else 0.0,
+        tour_length_m=flown_length(waypoints, strokes),
         trajectory=traj,
         timings_ms=lap.ms,
         transition_s=float(sum(pc.duration for pc in timing.pieces if pc.kind == "move")),

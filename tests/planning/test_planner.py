@@ -110,6 +110,7 @@ def test_unreachable_points_are_listed_with_reasons() -> None:
     p = plan(pts, np.tile([0.0, 0.0, 1.0], (2, 1)), PlanningConfig(obstacles=(TABLE,)))
     assert [w.index for w in p.waypoints] == [0]
     assert p.unreachable[0][0] == 1 and "no IK solution" in p.unreachable[0][1]
+    assert p.tour_length_m == 0.0  # one point flown: no tour (the unreachable one not in it)
 
 
 def test_bad_inputs() -> None:
@@ -276,6 +277,9 @@ def test_a_stroke_with_no_path_to_it_is_dropped_and_its_points_listed(
     _paths_failing(monkeypatch, lambda where: where.startswith("stroke 2: approach"))
     p = plan(pts, nrm, cfg)
     assert len(p.strokes) == 1 and {w.index for w in p.waypoints} == set(range(6)) - second
+    # the tour is the kept stroke's: 0.60 to 0.74 m along x (the dropped one not counted)
+    assert p.tour_length_m == pytest.approx(0.14, abs=1e-6)
+    assert whole.tour_length_m > p.tour_length_m + 0.14
     assert {i for i, _ in p.unreachable} == second
     assert all("stroke 2: approach" in why for _, why in p.unreachable)
     # the lamp is on over the kept stroke's points only
