@@ -152,6 +152,13 @@ def perceive(
     def with_own_pixels(m: NDArray[np.bool_], d: Detection) -> NDArray[np.bool_]:
         """The segmenter's mask OR the detector's own pixels for the box (``Detection.mask``:
         a rail's bars, an object found by depth), when it gives them."""
+        if d.within is not None:
+            if d.within.shape != m.shape:
+                raise PerceptionError(
+                    f"{stack.detector.name}: a detection's region is {d.within.shape[1]}x"
+                    f"{d.within.shape[0]} px, the frame {m.shape[1]}x{m.shape[0]}"
+                )
+            m = m & d.within
         if d.mask is None:
             return m
         if d.mask.shape != m.shape:

@@ -35,6 +35,9 @@ class Detection:
         segment: False when ``mask`` is the whole answer and the segmenter is not asked: a
             piece too small or too thin for a box prompt (a tube across a bar, whose box the
             segmenter answers with the bar under it). Needs ``mask``.
+        within: Optional pixels the segmenter's mask for the box may cover, shape (H, W),
+            bool: the rest of it is dropped before ``mask`` is ORed in (a rail's box spans
+            the bed behind it; its segmenter mask is kept to the rail's height band).
     """
 
     box_xyxy: tuple[float, float, float, float]
@@ -44,11 +47,17 @@ class Detection:
     point_labels: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0,), np.float32))
     mask: NDArray[np.bool_] | None = None
     segment: bool = True
+    within: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         if self.mask is not None and (self.mask.ndim != 2 or self.mask.dtype != np.bool_):
             raise ValueError(
                 f"Detection.mask must be a 2-D bool array, got {self.mask.dtype} {self.mask.shape}"
+            )
+        if self.within is not None and (self.within.ndim != 2 or self.within.dtype != np.bool_):
+            raise ValueError(
+                f"Detection.within must be a 2-D bool array, got {self.within.dtype}"
+                f" {self.within.shape}"
             )
         if not self.segment and self.mask is None:
             raise ValueError("a Detection with segment=False needs its mask")

@@ -76,6 +76,7 @@ class SceneGeometry:
     objects: tuple[SceneObject, ...]
     parts: tuple[NDArray[np.bool_], ...] = ()  # the surface's parts (one box each); () = surface
     kind: Kind | None = None  # None: the largest plane (no camera pose)
+    within: NDArray[np.bool_] | None = None  # where the surface can be (Surface.within)
 
 
 def _fit_planes(
@@ -225,6 +226,7 @@ def _analyse_kind(
         objects=tuple(kept),
         parts=tuple(parts),
         kind=kind,
+        within=found.within,
     )
 
 
@@ -622,6 +624,7 @@ class GeometricDetector:
             points_xy=np.concatenate([pos, neg]).astype(np.float32),
             point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(np.float32),
             mask=part.copy() if g.kind in OWN_PIXELS_KINDS else None,
+            within=g.within,
         )
 
     def detect(

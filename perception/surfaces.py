@@ -20,7 +20,7 @@ percentile along its principal axes).
   it;
 * floor: the lowest horizontal patch of at least 0.25 m^2 (the largest horizontal one when
   none is that large);
-* bed: the highest large horizontal patch (0.1 m^2, 0.3 m on its short side);
+* bed: the highest large horizontal patch (0.05 m^2, 0.2 m on its short side);
 * rail: above the bed by 2 to 60 cm, the connected pieces long in plan view
   (``rail_min_length_m``) and thin (:func:`plan_thickness` at most ``rail_max_width_m``: bars,
   and bars meeting at posts or a corner, seen from any side above); the mattress and the
@@ -49,6 +49,11 @@ TABLE_BAND_M = (0.45, 1.2)
 #: geriatric and bariatric chairs to 0.6; issue 20's band)
 SEAT_BAND_M = (0.35, 0.65)
 FLOOR_MIN_AREA_M2 = 0.25
+#: the least of a mattress seen beside its rail: a wrist camera looking along the rail sees
+#: a strip of it (seed 0, pose 17: 0.095 m^2, 0.29 m wide, and the floor was taken for the
+#: bed, its band then holding the mattress; 0.1 and 0.3 before)
+BED_MIN_AREA_M2 = 0.05
+BED_MIN_SIDE_M = 0.2
 #: a thin piece this long joins a rail found (a bar is seen in pieces where something hangs
 #: on it or stands in front of it)
 RAIL_PIECE_MIN_M = 0.05
@@ -62,7 +67,9 @@ RAIL_BLOB_MIN_M = 0.05
 #: a rail's band starts this far above the bed (the mattress, the frame below: not the rail)
 RAIL_ABOVE_BED_M = 0.02
 #: closing (px) of what is seen below the band: a clear tube's solid pixels across a gap
-RAIL_CLOSE_PX = 5
+#: (a tube 6 to 8 px wide hanging between the bars, a third of its pixels at its own depth:
+#: 5 px left its pixels lit in 10 of 14 appearances on seed 0's full set)
+RAIL_CLOSE_PX = 11
 
 
 @dataclass(frozen=True)
@@ -87,6 +94,9 @@ class Surface:
     #: pixels the model knows are not the surface, though a segmenter may take them for it
     #: (what is seen below a rail's band, through a clear tube across the gap between bars)
     excluded: NDArray[np.bool_] | None = None
+    #: where the surface can be at all (a rail: its height band, near its bars in the image);
+    #: a segmenter's mask is kept to it. None: anywhere
+    within: NDArray[np.bool_] | None = None
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -294,9 +304,10 @@ def _floor(hs: list[Patch]) -> Patch | None:
 
 
 def _bed(hs: list[Patch]) -> Patch | None:
-    """The mattress: the highest large horizontal patch (at least 0.1 m^2 and 0.3 m on its
-    short side: a mattress is 0.9 m wide, and lies above the floor), else the largest."""
-    big = [q for q in hs if q.area_m2 >= 0.1 and q.short_m >= 0.3]
+    """The mattress: the highest large horizontal patch (at least ``BED_MIN_AREA_M2`` and
+    ``BED_MIN_SIDE_M`` on its short side: a mattress is 0.9 m wide, and lies above the
+    floor), else the largest."""
+    big = [q for q in hs if q.area_m2 >= BED_MIN_AREA_M2 and q.short_m >= BED_MIN_SIDE_M]
     if big:
         return max(big, key=lambda q: q.z_m)
     return hs[0] if hs else None
@@ -368,14 +379,21 @@ def _rails(
     hs: list[Patch],
     color: NDArray[np.uint8],
     cfg: GeometricDetectorConfig,
-) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_]], NDArray[np.bool_] | None]:
+) -> tuple[
+    list[NDArray[np.bool_]],
+    list[NDArray[np.bool_]],
+    NDArray[np.bool_] | None,
+    NDArray[np.bool_] | None,
+]:
     """The rail's pieces, what hangs on them in the bars' colour (cut off by
     :func:`thicker_than`: a piece too thick for a bar loses its thick blobs and is judged
-    again), and what is seen below the rail's band inside its image hull."""
+    again), what is seen below the rail's band inside its image hull, and where the rail can
+    be (its band inside that hull)."""
     bed = _bed(hs)
     ref = bed.z_m if bed is not None else float(np.nanpercentile(p[..., 2], 10))
     with np.errstate(invalid="ignore"):
         up = (p[..., 2] > ref + RAIL_ABOVE_BED_M) & (p[..., 2] < ref + 0.6)
+    band = up.copy()  # every pixel at the rail's height, a clear tube's scattered ones too
     up_u8 = cv2.morphologyEx(up.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     up = up_u8.astype(bool)
     if cfg.color_outliers and up.sum() > 100:  # tubes, a jacket hung on the bar: not the bar
@@ -422,7 +440,7 @@ def _rails(
     if not out:
         out, short = _joined(p, short, cfg)
     if not out:
-        return [], [], None
+        return [], [], None, None
     # below the band, inside the rail's image hull: the mattress, seen between the bars and
     # through what hangs on them (closed: a clear tube's solid pixels across the gap)
     hull = np.zeros(up.shape, np.uint8)
@@ -433,7 +451,40 @@ def _rails(
     with np.errstate(invalid="ignore"):
         below = (p[..., 2] <= ref + RAIL_ABOVE_BED_M).astype(np.uint8) & hull
     ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (RAIL_CLOSE_PX, RAIL_CLOSE_PX))
-    return out + short, hung, cv2.morphologyEx(below, cv2.MORPH_CLOSE, ell).astype(bool)
+    closed = cv2.morphologyEx(below, cv2.MORPH_CLOSE, ell).astype(bool)
+    bars = np.any(out + short, axis=0)
+    closed |= _seen_in_gap(band, bars, hull.astype(bool))
+    closed &= ~bars  # the closing reaches over a thin bar: the bar stays the rail's
+    reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * RAIL_WITHIN_PX + 1,) * 2)
+    within = cv2.dilate((band & hull.astype(bool)).astype(np.uint8), reach).astype(bool)
+    return out + short, hung, closed, within
+
+
+#: the segmenter's mask of a rail is kept to the rail's height band inside its image hull,
+#: grown by this (px): the bed's side and the floor below it are not the rail (a clear tube
+#: hanging in front of them was lit with them: seed 0's full set)
+RAIL_WITHIN_PX = 3
+#: a clear tube hanging between the bars: a third of its pixels at its own depth (the rail's
+#: height), the rest the mattress behind, so no solid piece; a window of ``GAP_WINDOW_PX``
+#: with ``GAP_MIN_SHARE`` of its pixels at the rail's height, farther than ``GAP_BAR_PX``
+#: from every bar, is it (seed 0: its pixels in the gap were lit in 10 of 14 appearances)
+GAP_WINDOW_PX = 11
+GAP_MIN_SHARE = 0.12
+GAP_BAR_PX = 3
+
+
+def _seen_in_gap(
+    band: NDArray[np.bool_], bars: NDArray[np.bool_], hull: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """What scatters at the rail's height inside its image hull, away from its bars."""
+    near = cv2.dilate(
+        bars.astype(np.uint8), np.ones((2 * GAP_BAR_PX + 1, 2 * GAP_BAR_PX + 1), np.uint8)
+    ).astype(bool)
+    speck = band & hull & ~near
+    dens = cv2.blur(speck.astype(np.float32), (GAP_WINDOW_PX, GAP_WINDOW_PX))
+    out = (dens >= GAP_MIN_SHARE) & hull & ~near
+    ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, ell).astype(bool)
 
 
 def _joined(
@@ -470,6 +521,7 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
     parts: list[NDArray[np.bool_]] = []
     objects: list[NDArray[np.bool_]] = []
     excluded: NDArray[np.bool_] | None = None
+    within: NDArray[np.bool_] | None = None
     if kind in ("table", "seat", "chair", "armrest", "backrest"):
         top = _top(hs, TABLE_BAND_M if kind == "table" else SEAT_BAND_M, cfg)
         if top is None:
@@ -495,7 +547,7 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
         if b is not None:
             parts.append(b.mask)
     elif kind == "rail":
-        bars, hung, excluded = _rails(p, hs, frame.color, cfg)
+        bars, hung, excluded, within = _rails(p, hs, frame.color, cfg)
         parts += bars
         objects += hung
     elif kind in ("wall", "handle"):
@@ -506,7 +558,7 @@ def find_surface(frame: RgbdFrame, kind: Kind, cfg: GeometricDetectorConfig) -> 
             parts += _handles(p, vs[0], frame, cfg)
     if not parts:
         raise PerceptionError(f"{where}: no {kind} found in view")
-    return Surface(kind, tuple(parts), tuple(objects), excluded)
+    return Surface(kind, tuple(parts), tuple(objects), excluded, within)
 
 
 def _handles(

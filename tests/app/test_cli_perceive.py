@@ -174,3 +174,49 @@ def test_perceive_joins_the_detectors_own_pixels_to_the_segmenters_masks() -> No
     assert seg.decoded == [(10.0, 20.0, 150.0, 100.0)]  # the tube's box was never decoded
     with pytest.raises(ValueError, match="needs its mask"):
         Detection((0.0, 0.0, 1.0, 1.0), 1.0, "x", segment=False)
+
+
+def test_a_detections_region_keeps_the_segmenters_mask_to_it() -> None:
+    """``Detection.within``: the segmenter's mask for the box is cut to it before the
+    detector's own pixels are ORed in (a rail's box spans the bed's side below it)."""
+    from typing import Any, cast
+
+    from app.config import load_config
+    from app.perceive import PerceptionStack, perceive
+    from perception.detection import Detection
+    from uvd.frame import CameraIntrinsics, RgbdFrame
+
+    h, w = 120, 160
+    frame = RgbdFrame(
+        np.zeros((h, w, 3), np.uint8),
+        np.full((h, w), 1.0, np.float32),
+        CameraIntrinsics(150.0, 150.0, 80.0, 60.0, w, h),
+    )
+    bars = np.zeros((h, w), bool)
+    bars[20:30, 10:150] = True
+    band = np.zeros((h, w), bool)
+    band[10:60, :] = True  # the rail's height band: the bed's side below it is not
+
+    class Seg:
+        def encode(self, image: Any) -> None:
+            return None
+
+        def decode(self, emb: Any, d: Detection) -> np.ndarray:
+            out = np.zeros((h, w), bool)
+            out[15:110, 5:155] = True  # the bars, the gap and the bed's side below
+            return out
+
+    class Det:
+        name = "fake"
+
+        def detect(self, frame: Any, phrase: str, thr: float, role: str = "target") -> list:
+            if role == "target":
+                return [Detection((10.0, 20.0, 150.0, 30.0), 1.0, phrase, mask=bars, within=band)]
+            return []
+
+    res = perceive(frame, "railing", PerceptionStack(Det(), cast(Any, Seg())), load_config())
+    raw = res.masks.target_raw
+    assert raw[bars].all() and not raw[~band].any()
+    assert raw[15:60, 5:155].all()  # inside the band the segmenter's mask stands
+    with pytest.raises(ValueError, match="within must be a 2-D bool"):
+        Detection((0.0, 0.0, 1.0, 1.0), 1.0, "x", within=np.zeros((2, 2), np.uint8))

@@ -146,6 +146,10 @@ def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
     top = _mask_of(f, mattress[0], mattress[1])
     assert (g.surface & rail).sum() >= 0.8 * rail.sum()
     assert (g.surface & top).sum() <= 0.02 * g.surface.sum()
+    # the segmenter's mask is kept to the rail's band: the mattress below it is left out
+    within = boxes[0].within
+    assert within is not None and within[rail].mean() >= 0.95
+    assert (within & top).sum() <= 0.05 * top.sum()
     # the bed itself is the mattress
     det.detect(f, "mattress", 0.35)
     gb = det.scene(f)
