@@ -114,7 +114,7 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
   home_q: [3.1416, -1.3, 1.6, -1.87, -1.5708, 0.0]  # rad; arm over the workspace in front (+x)
   collision_resolution_m: 0.01  # octree cell of the perceived clouds
   check_step_rad: 0.01          # largest joint step between collision checks
-  ompl_time_s: 1.0              # RRTConnect budget per transition
+  ompl_time_s: 1.0              # RRTConnect budget per transition, CPU s (4x on the clock at most)
   dose:                         # UV dose (planning.dose): lamp model, dose to deliver, dose map
     enabled: true               # false: the lamp speed cap alone times the strokes
     required_mJ_cm2: 10.0       # D: about 3-log (99.9%) of vegetative bacteria (E. coli, S. aureus)

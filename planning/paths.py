@@ -10,6 +10,7 @@ capture cannot afford.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,11 @@ from numpy.typing import NDArray
 
 from planning.collision import CollisionWorld
 from uvd.errors import PlanningError
+
+
+#: the wall clock a search may take, in multiples of its CPU budget (a machine 4x over
+#: subscribed still gets its full search; a stalled one does not hang the plan)
+WALL_CAP = 4.0
 
 
 def joint_path(
@@ -28,7 +34,8 @@ def joint_path(
     seed: int,
     where: str,
 ) -> list[NDArray[np.float64]]:
-    """Waypoints from qa to qb whose straight joint segments are all collision-free."""
+    """Waypoints from qa to qb whose straight joint segments are all collision-free;
+    ``time_s``: the search's budget of this thread's CPU time (see ``WALL_CAP``)."""
     if world.in_collision(qa):
         pair = world.colliding_pair(qa)
         raise PlanningError(
@@ -71,11 +78,23 @@ def joint_path(
         start[i], goal[i] = float(qa[i]), float(qb[i])
     ss.setStartAndGoalStates(start, goal)
     ss.setPlanner(og.RRTConnect(si))
-    solved = ss.solve(time_s)
-    if not solved or not ss.haveExactSolutionPath():
-        raise PlanningError(
-            f"{where}: OMPL (RRTConnect) found no collision-free path in {time_s:.1f} s"
-        )
+    # the budget is this thread's CPU time, not the wall clock's: on a loaded machine (a
+    # perception process, another robot's dry run) a wall-clock budget gave the search a
+    # fraction of a second and dropped strokes that an idle machine found. The search goes
+    # on (RRTConnect keeps its trees between calls) until it has had ``time_s`` of CPU, or
+    # ``WALL_CAP`` times that of the wall clock has passed.
+    cpu, t_wall = 0.0, time.monotonic()
+    while True:
+        c0 = time.thread_time()
+        solved = ss.solve(max(0.01, time_s - cpu))
+        cpu += time.thread_time() - c0
+        if solved and ss.haveExactSolutionPath():
+            break
+        if cpu >= 0.95 * time_s or time.monotonic() - t_wall >= WALL_CAP * time_s:
+            raise PlanningError(
+                f"{where}: OMPL (RRTConnect) found no collision-free path in {time_s:.1f} s"
+                f" of CPU ({time.monotonic() - t_wall:.1f} s on the clock)"
+            )
     ss.simplifySolution(min(0.5, time_s))
     path = ss.getSolutionPath()
     out = [np.array([path.getState(k)[i] for i in range(6)]) for k in range(path.getStateCount())]
