@@ -501,9 +501,9 @@ def _run(
         last_q = None
     src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
     inject = parse_inject(inject_spec, cfg, dry_run)
-    _check_inputs_exist(cfg, dry_run, src)
-    if not dry_run:
+    if not dry_run:  # first: a real run with a recorded frame is wrong whether it exists
         _check_real_run(cfg, src)
+    _check_inputs_exist(cfg, dry_run, src)
     stop.check()  # nothing written yet: a stop here leaves nothing behind
     mode = "dry" if dry_run else "real"
     jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")

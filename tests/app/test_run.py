@@ -359,6 +359,30 @@ def test_bad_run_arguments_are_one_line_errors(
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
+    "camera, needle",
+    [
+        ({"source": "file", "file": "frame.pcd"}, "camera.source: 'file' is for dry runs"),
+        (
+            {"source": "realsense", "mount": "fixed", "T_base_camera": None},
+            "camera.T_base_camera: a real run with camera.mount: fixed",
+        ),
+    ],
+)
+def test_a_real_run_refuses_a_scene_that_is_not_live_and_in_the_base_frame(
+    tmp_path: Path, camera: dict[str, Any], needle: str
+) -> None:
+    """A real run plans what is in front of the arm: a recorded frame, or a fixed camera
+    with no pose in the base frame, is a one-line error before anything is written or
+    moved."""
+    cfg = run_config(tmp_path, None, "127.0.0.26", camera=camera)
+    r = uvd("run", "--config", str(cfg), timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
     "over, needle",
     [
         ({"run": {"site": "ward 3/a"}}, "run.site"),
