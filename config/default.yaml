@@ -27,7 +27,7 @@ perception:
       patch_step_m: 0.015       # no surface patch across a depth step larger than this
       min_patch_px: 300         # smaller patches are left out
       table_min_side_m: 0.25    # table / seat: short side of the footprint at least this
-      armrest_width_m: [0.04, 0.16] # armrests: strips this wide, 8 to 40 cm above the seat
+      armrest_width_m: [0.02, 0.16] # armrests: strips this wide, 8 to 40 cm above the seat
       rail_min_length_m: 0.3    # rails: pieces at least this long in plan view...
       rail_max_width_m: 0.06    #   ...and at most this wide (issue 20: 15 to 60 mm bars)
       seed: 0

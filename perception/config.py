@@ -38,7 +38,7 @@ class GeometricDetectorConfig(Frozen):
     patch_step_m: float = Field(0.015, gt=0.0, le=0.2)
     min_patch_px: int = Field(300, ge=10)
     table_min_side_m: float = Field(0.25, gt=0.0, le=5.0)
-    armrest_width_m: tuple[float, float] = (0.04, 0.16)
+    armrest_width_m: tuple[float, float] = (0.02, 0.16)
     rail_min_length_m: float = Field(0.3, gt=0.0, le=5.0)
     rail_max_width_m: float = Field(0.06, gt=0.0, le=1.0)
     seed: int = 0

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from perception.config import GeometricDetectorConfig
 from perception.detection import Detection, DetectionRole
-from perception.surfaces import base_points, find_surface, near_in_plan
+from perception.surfaces import armrest_top, base_points, find_surface, near_in_plan
 from perception.vocabulary import Kind, require_kind
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
@@ -170,8 +170,11 @@ def _analyse_kind(
     for i, part in enumerate(found.parts):
         if kind == "rail" or i > 0:  # bars, armrests: no plane; the part, objects by colour
             hull = _hull(part)
+            if kind != "rail" and base is None:
+                base = base_points(frame)
+            ref = part if kind == "rail" else armrest_top(base, part, cfg)  # type: ignore[arg-type]
             above = (
-                color_outliers(frame.color, part, hull, cfg)
+                color_outliers(frame.color, ref, hull, cfg)
                 if cfg.color_outliers
                 else np.zeros(part.shape, bool)
             )
@@ -180,7 +183,10 @@ def _analyse_kind(
                     base = base_points(frame)
                 above &= near_in_plan(base, part, RAIL_HUNG_REACH_M)
             h = np.full(part.shape, np.nan, np.float32)
-            objects += _components(above & ~part, h, cfg) if above.any() else []
+            if kind != "rail" and above.any():  # on an armrest, in another colour: not of it
+                part = part & ~above
+                objects += _components(above, h, cfg)
+            objects += _components(above & ~part, h, cfg) if above.any() and kind == "rail" else []
             bp = proud_of_bar(frame.depth_m, part) if kind == "rail" else None
             # what lies on the bar, in its colour (a clear tube): not the bar
             if bp is not None and bp.proud.any():
@@ -623,7 +629,9 @@ class GeometricDetector:
             phrase=phrase,
             points_xy=np.concatenate([pos, neg]).astype(np.float32),
             point_labels=np.concatenate([np.ones(len(pos)), np.zeros(len(neg))]).astype(np.float32),
-            mask=part.copy() if g.kind in OWN_PIXELS_KINDS else None,
+            mask=part.copy()
+            if g.kind in OWN_PIXELS_KINDS or (g.kind == "chair" and part is not g.parts[0])
+            else None,
             within=g.within,
         )
 

@@ -360,6 +360,18 @@ def _armrests(
     return out
 
 
+def armrest_top(
+    p: NDArray[np.float32], part: NDArray[np.bool_], cfg: GeometricDetectorConfig
+) -> NDArray[np.bool_]:
+    """The near-horizontal pixels of an armrest ``part`` (its top): the colour the armrest
+    is, where the whole part also holds the panel under it (whose colour spread hid a dark
+    thing lying on the top from the colour test); the whole part when under 100 px."""
+    with np.errstate(invalid="ignore"):
+        flat = np.abs(pixel_normals(p)[..., 2]) >= np.cos(np.radians(cfg.surface_tilt_deg))
+    top = part & flat
+    return top if top.sum() >= 100 else part
+
+
 def _unlike(
     color: NDArray[np.uint8], mask: NDArray[np.bool_], cfg: GeometricDetectorConfig
 ) -> NDArray[np.bool_]:
