@@ -251,6 +251,40 @@ def test_chair_is_its_seat_armrests_and_backrest_seat_is_the_seat_alone() -> Non
     assert not (gs.surface & back_px).any()
 
 
+def test_a_dark_thing_on_an_armrest_is_an_object_though_the_panel_under_it_is_dark_too() -> None:
+    # the armrest's part holds its blue top and the dark panel under it; the colour test's
+    # reference is the top's, so a dark case lying on the top is an object (it was part of
+    # the armrest, and lit, when the reference was the whole part's colour spread)
+    seat: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
+    arms = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
+    panels = [((0.62, y - 0.03, -0.2), (1.08, y + 0.03, 0.0)) for y in (-0.31, 0.31)]
+    back: Box = ((1.1, -0.36, -0.3), (1.2, 0.36, 0.45))
+    case: Box = ((0.75, 0.28, 0.06), (0.9, 0.34, 0.075))  # glasses' case, 15 mm, on the top
+    blue, dark = (85, 110, 140), (70, 72, 78)
+    f = _render(
+        [(FLOOR, (120, 118, 112)), (seat, blue), (back, dark), (case, (40, 30, 25))]
+        + [(a, blue) for a in arms]
+        + [(p, dark) for p in panels],
+        (0.25, 0.0, 0.45),
+        (0.85, 0.0, -0.2),
+    )
+    det = GeometricDetector(GeometricDetectorConfig())
+    targets = det.detect(f, "geriatric chair", 0.35)
+    case_px = _mask_of(f, case[0], case[1]) & ~_mask_of(f, arms[1][0], arms[1][1])
+    assert case_px.sum() > 200
+    objs = det.detect(f, "objects", 0.0, role="nontarget")
+    found = np.zeros(case_px.shape, bool)
+    for d in objs:
+        assert d.mask is not None
+        found |= d.mask
+    assert (found & case_px).sum() >= 0.6 * case_px.sum()
+    own = np.zeros(case_px.shape, bool)
+    for d in targets[1:]:  # the armrests' own pixels leave the case out
+        assert d.mask is not None
+        own |= d.mask
+    assert own.any() and (own & case_px).sum() <= 0.1 * case_px.sum()
+
+
 def test_without_a_camera_pose_the_largest_plane_and_one_warning(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
