@@ -200,14 +200,14 @@ def near_in_plan(
     )
     occ[ij[:, 1], ij[:, 0]] = 1
     d = 2 * int(np.ceil(reach_m / cell_m)) + 1
-    occ = cv2.dilate(occ, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d)))
+    grown = cv2.dilate(occ, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d)))
     with np.errstate(invalid="ignore"):
         q = np.floor((p[..., :2] - lo) / cell_m)
         ok = np.all(np.isfinite(q), axis=2)
         ok &= (q[..., 0] >= 0) & (q[..., 1] >= 0)
         ok &= (q[..., 0] < occ.shape[1]) & (q[..., 1] < occ.shape[0])
     qi = q[ok].astype(np.int64)
-    out[ok] = occ[qi[:, 1], qi[:, 0]] > 0
+    out[ok] = grown[qi[:, 1], qi[:, 0]] > 0
     return out
 
 

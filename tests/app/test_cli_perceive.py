@@ -11,6 +11,8 @@ import cv2
 import pytest
 import numpy as np
 
+from uvd.frame import CameraIntrinsics, RgbdFrame
+
 pytestmark = pytest.mark.slow
 
 
@@ -123,6 +125,15 @@ def test_bench_selection_json(stack) -> None:
         assert c["cleaning_points"] > 0
 
 
+def _flat_frame(h: int, w: int) -> RgbdFrame:
+    """A black frame 1 m deep: what the fake detectors and segmenters below look at."""
+    return RgbdFrame(
+        np.zeros((h, w, 3), np.uint8),
+        np.full((h, w), 1.0, np.float32),
+        CameraIntrinsics(150.0, 150.0, 80.0, 60.0, w, h),
+    )
+
+
 def test_perceive_joins_the_detectors_own_pixels_to_the_segmenters_masks() -> None:
     """``Detection.mask``: ORed into the decoded mask of its box (the target's, the objects');
     ``segment=False``: the mask is the answer and the segmenter is not asked."""
@@ -131,14 +142,9 @@ def test_perceive_joins_the_detectors_own_pixels_to_the_segmenters_masks() -> No
     from app.config import load_config
     from app.perceive import PerceptionStack, perceive
     from perception.detection import Detection
-    from uvd.frame import CameraIntrinsics, RgbdFrame
 
     h, w = 120, 160
-    frame = RgbdFrame(
-        np.zeros((h, w, 3), np.uint8),
-        np.full((h, w), 1.0, np.float32),
-        CameraIntrinsics(150.0, 150.0, 80.0, 60.0, w, h),
-    )
+    frame = _flat_frame(h, w)
     bars = np.zeros((h, w), bool)
     bars[20:100, 10:150] = True  # the detector's rail, more than the segmenter keeps
     tube = np.zeros((h, w), bool)
@@ -184,14 +190,9 @@ def test_a_detections_region_keeps_the_segmenters_mask_to_it() -> None:
     from app.config import load_config
     from app.perceive import PerceptionStack, perceive
     from perception.detection import Detection
-    from uvd.frame import CameraIntrinsics, RgbdFrame
 
     h, w = 120, 160
-    frame = RgbdFrame(
-        np.zeros((h, w, 3), np.uint8),
-        np.full((h, w), 1.0, np.float32),
-        CameraIntrinsics(150.0, 150.0, 80.0, 60.0, w, h),
-    )
+    frame = _flat_frame(h, w)
     bars = np.zeros((h, w), bool)
     bars[20:30, 10:150] = True
     band = np.zeros((h, w), bool)

@@ -128,22 +128,30 @@ def test_table_and_floor_are_told_apart_in_the_base_frame() -> None:
     assert t.box_xyxy != det.detect(f, "floor", 0.35)[0].box_xyxy
 
 
-def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
-    mattress: Box = ((0.65, -1.0, -0.35), (1.55, 1.0, -0.16))
-    bar: Box = ((0.6, -0.5, 0.01), (0.63, 0.6, 0.05))
-    posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.45, 0.05, 0.55)]
-    f = _render(
-        [(FLOOR, (120, 118, 112)), (mattress, (150, 185, 215)), (bar, (225, 228, 232))]
-        + [(p, (225, 228, 232)) for p in posts],
+MATTRESS: Box = ((0.65, -1.0, -0.35), (1.55, 1.0, -0.16))
+
+
+def _bed_rail(grey_boxes: list[Box]) -> RgbdFrame:
+    """The floor, a mattress, and ``grey_boxes`` (bars, posts, holders) in the rails' grey,
+    seen from the robot's side of the bed."""
+    return _render(
+        [(FLOOR, (120, 118, 112)), (MATTRESS, (150, 185, 215))]
+        + [(b, (225, 228, 232)) for b in grey_boxes],
         (0.15, 0.0, 0.45),
         (0.75, 0.0, -0.1),
     )
+
+
+def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
+    bar: Box = ((0.6, -0.5, 0.01), (0.63, 0.6, 0.05))
+    posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.45, 0.05, 0.55)]
+    f = _bed_rail([bar, *posts])
     det = GeometricDetector(GeometricDetectorConfig())
     boxes = det.detect(f, "bed rail", 0.35)
     g = det.scene(f)
     assert g.kind == "rail" and boxes
     rail = _mask_of(f, bar[0], bar[1])
-    top = _mask_of(f, mattress[0], mattress[1])
+    top = _mask_of(f, MATTRESS[0], MATTRESS[1])
     assert (g.surface & rail).sum() >= 0.8 * rail.sum()
     assert (g.surface & top).sum() <= 0.02 * g.surface.sum()
     # the segmenter's mask is kept to the rail's band: the mattress below it is left out
@@ -157,17 +165,10 @@ def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
 
 
 def test_a_box_hung_on_the_rail_in_its_colour_is_cut_off_and_the_bars_are_the_detection() -> None:
-    mattress: Box = ((0.65, -1.0, -0.35), (1.55, 1.0, -0.16))
     bar: Box = ((0.6, -0.5, 0.01), (0.63, 0.6, 0.05))
     posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.45, 0.55)]
     holder: Box = ((0.56, 0.1, -0.08), (0.66, 0.2, 0.055))  # 100 mm, over the 30 mm bar
-    grey = (225, 228, 232)
-    f = _render(
-        [(FLOOR, (120, 118, 112)), (mattress, (150, 185, 215)), (bar, grey), (holder, grey)]
-        + [(p, grey) for p in posts],
-        (0.15, 0.0, 0.45),
-        (0.75, 0.0, -0.1),
-    )
+    f = _bed_rail([bar, holder, *posts])
     det = GeometricDetector(GeometricDetectorConfig())
     boxes = det.detect(f, "bed rail", 0.35)
     g = det.scene(f)
@@ -192,21 +193,13 @@ def test_a_box_hung_on_the_rail_in_its_colour_is_cut_off_and_the_bars_are_the_de
 def test_a_rail_cut_short_by_two_holders_in_its_colour_is_still_the_rail() -> None:
     # 0.6 m of bar, two 80 mm holders across it: no piece left is 0.3 m long, together they
     # are the rail (seed 1, pose 0 of the protocol found none before the pieces were joined)
-    mattress: Box = ((0.65, -1.0, -0.35), (1.55, 1.0, -0.16))
     bar: Box = ((0.6, -0.3, 0.01), (0.63, 0.3, 0.05))
     posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.28, 0.28)]
     holders: list[Box] = [
         ((0.56, -0.12, -0.08), (0.66, -0.04, 0.055)),
         ((0.56, 0.08, -0.08), (0.66, 0.16, 0.055)),
     ]
-    grey = (225, 228, 232)
-    f = _render(
-        [(FLOOR, (120, 118, 112)), (mattress, (150, 185, 215)), (bar, grey)]
-        + [(h, grey) for h in holders]
-        + [(p, grey) for p in posts],
-        (0.15, 0.0, 0.45),
-        (0.75, 0.0, -0.1),
-    )
+    f = _bed_rail([bar, *holders, *posts])
     det = GeometricDetector(GeometricDetectorConfig())
     boxes = det.detect(f, "bed rail", 0.35)
     g = det.scene(f)
@@ -219,19 +212,26 @@ def test_a_rail_cut_short_by_two_holders_in_its_colour_is_still_the_rail() -> No
     assert (g.surface & held).sum() <= 0.1 * held.sum()
 
 
-def test_chair_is_its_seat_armrests_and_backrest_seat_is_the_seat_alone() -> None:
-    seat: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
-    arms = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
-    panels = [((0.62, y - 0.03, -0.2), (1.08, y + 0.03, 0.0)) for y in (-0.31, 0.31)]
-    back: Box = ((1.1, -0.36, -0.3), (1.2, 0.36, 0.45))
-    blue = (85, 110, 140)
-    f = _render(
-        [(FLOOR, (120, 118, 112)), (seat, blue), (back, (70, 72, 78))]
-        + [(a, blue) for a in arms]
-        + [(p, (70, 72, 78)) for p in panels],
+#: a geriatric chair: blue seat and armrests, dark panels under the armrests and backrest
+SEAT: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
+ARMS: list[Box] = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
+PANELS: list[Box] = [((0.62, y - 0.03, -0.2), (1.08, y + 0.03, 0.0)) for y in (-0.31, 0.31)]
+BACK: Box = ((1.1, -0.36, -0.3), (1.2, 0.36, 0.45))
+
+
+def _chair(extra: list[tuple[Box, tuple[int, int, int]]]) -> RgbdFrame:
+    blue, dark = (85, 110, 140), (70, 72, 78)
+    return _render(
+        [(FLOOR, (120, 118, 112)), (SEAT, blue), (BACK, dark), *extra]
+        + [(a, blue) for a in ARMS]
+        + [(p, dark) for p in PANELS],
         (0.25, 0.0, 0.45),
         (0.85, 0.0, -0.2),
     )
+
+
+def test_chair_is_its_seat_armrests_and_backrest_seat_is_the_seat_alone() -> None:
+    f = _chair([])
     det = GeometricDetector(GeometricDetectorConfig())
     chair = det.detect(f, "geriatric chair", 0.35)
     assert len(chair) >= 2  # the seat, and the armrests (one piece here: the back joins them)
@@ -255,22 +255,11 @@ def test_a_dark_thing_on_an_armrest_is_an_object_though_the_panel_under_it_is_da
     # the armrest's part holds its blue top and the dark panel under it; the colour test's
     # reference is the top's, so a dark case lying on the top is an object (it was part of
     # the armrest, and lit, when the reference was the whole part's colour spread)
-    seat: Box = ((0.6, -0.25, -0.3), (1.1, 0.25, -0.2))
-    arms = [((0.6, y - 0.05, 0.0), (1.1, y + 0.05, 0.06)) for y in (-0.31, 0.31)]
-    panels = [((0.62, y - 0.03, -0.2), (1.08, y + 0.03, 0.0)) for y in (-0.31, 0.31)]
-    back: Box = ((1.1, -0.36, -0.3), (1.2, 0.36, 0.45))
     case: Box = ((0.75, 0.28, 0.06), (0.9, 0.34, 0.075))  # glasses' case, 15 mm, on the top
-    blue, dark = (85, 110, 140), (70, 72, 78)
-    f = _render(
-        [(FLOOR, (120, 118, 112)), (seat, blue), (back, dark), (case, (40, 30, 25))]
-        + [(a, blue) for a in arms]
-        + [(p, dark) for p in panels],
-        (0.25, 0.0, 0.45),
-        (0.85, 0.0, -0.2),
-    )
+    f = _chair([(case, (40, 30, 25))])
     det = GeometricDetector(GeometricDetectorConfig())
     targets = det.detect(f, "geriatric chair", 0.35)
-    case_px = _mask_of(f, case[0], case[1]) & ~_mask_of(f, arms[1][0], arms[1][1])
+    case_px = _mask_of(f, case[0], case[1]) & ~_mask_of(f, ARMS[1][0], ARMS[1][1])
     assert case_px.sum() > 200
     objs = det.detect(f, "objects", 0.0, role="nontarget")
     found = np.zeros(case_px.shape, bool)
