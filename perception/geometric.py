@@ -166,41 +166,13 @@ def _analyse_kind(
     for hung in found.objects:  # what the kind's model cut off the surface (hung on a rail)
         objects += _components(hung, nan, cfg)
     first: tuple[NDArray[np.float64], NDArray[np.float32]] | None = None
-    base: NDArray[np.float32] | None = None
+    base = base_points(frame) if kind == "rail" or len(found.parts) > 1 else None
     for i, part in enumerate(found.parts):
-        if kind == "rail" or i > 0:  # bars, armrests: no plane; the part, objects by colour
-            hull = _hull(part)
-            if kind != "rail" and base is None:
-                base = base_points(frame)
-            ref = part if kind == "rail" else armrest_top(base, part, cfg)  # type: ignore[arg-type]
-            above = (
-                color_outliers(frame.color, ref, hull, cfg)
-                if cfg.color_outliers
-                else np.zeros(part.shape, bool)
-            )
-            if kind == "rail" and above.any():
-                if base is None:
-                    base = base_points(frame)
-                above &= near_in_plan(base, part, RAIL_HUNG_REACH_M)
-            h = np.full(part.shape, np.nan, np.float32)
-            if kind != "rail" and above.any():  # on an armrest, in another colour: not of it
-                part = part & ~above
-                objects += _components(above, h, cfg)
-            objects += _components(above & ~part, h, cfg) if above.any() and kind == "rail" else []
-            bp = proud_of_bar(frame.depth_m, part) if kind == "rail" else None
-            # what lies on the bar, in its colour (a clear tube): not the bar
-            if bp is not None and bp.proud.any():
-                for o in _components(bp.proud, h, cfg, BAR_MIN_PIECE_PX):
-                    known = (o.mask & (bp.clear | bp.solid)).sum() >= 0.5 * o.area_px
-                    if o.area_px >= BAR_MIN_OBJECT_PX and known:
-                        objects.append(o)
-                    else:  # the segmenter, given its box, would take the bar: its pixels alone
-                        r = BAR_CLEAR_PAD_PX if (o.mask & bp.clear).any() else BAR_PAD_PX
-                        pad = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
-                        grown = cv2.dilate(o.mask.astype(np.uint8), pad).astype(bool)
-                        objects.append(replace(o, mask=grown, segment=False))
-                part = part & ~bp.proud
-            parts.append(part)
+        if base is not None and kind == "rail":  # bars: no plane; objects by colour, depth
+            parts.append(_bar_part(frame, cfg, part, base, objects))
+            continue
+        if base is not None and i > 0:  # armrests, a backrest: no plane; objects by colour
+            parts.append(_side_part(frame, cfg, part, base, objects))
             continue
         plane = _plane_of(pts, part)
         height, surface, objs = _support(frame, cfg, pts, valid, plane, part)
@@ -234,6 +206,59 @@ def _analyse_kind(
         kind=kind,
         within=found.within,
     )
+
+
+def _bar_part(
+    frame: RgbdFrame,
+    cfg: GeometricDetectorConfig,
+    part: NDArray[np.bool_],
+    base: NDArray[np.float32],
+    objects: list[SceneObject],
+) -> NDArray[np.bool_]:
+    """A rail's bar, less what lies on it; what does goes to ``objects``: what hangs on it in
+    another colour (near it in plan), and what stands proud of it in its colour (a clear or
+    a solid tube, :func:`proud_of_bar`)."""
+    h = np.full(part.shape, np.nan, np.float32)
+    if cfg.color_outliers:
+        above = color_outliers(frame.color, part, _hull(part), cfg)
+        if above.any():
+            above &= near_in_plan(base, part, RAIL_HUNG_REACH_M)
+        if above.any():
+            objects += _components(above & ~part, h, cfg)
+    bp = proud_of_bar(frame.depth_m, part)
+    if not bp.proud.any():
+        return part
+    pad_of: dict[int, NDArray[np.generic]] = {}
+    for o in _components(bp.proud, h, cfg, BAR_MIN_PIECE_PX):
+        known = (o.mask & (bp.clear | bp.solid)).sum() >= 0.5 * o.area_px
+        if o.area_px >= BAR_MIN_OBJECT_PX and known:
+            objects.append(o)
+            continue
+        # the segmenter, given its box, would take the bar: its pixels alone, padded
+        r = BAR_CLEAR_PAD_PX if (o.mask & bp.clear).any() else BAR_PAD_PX
+        if r not in pad_of:
+            pad_of[r] = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
+        grown = cv2.dilate(o.mask.astype(np.uint8), pad_of[r]).astype(bool)
+        objects.append(replace(o, mask=grown, segment=False))
+    return part & ~bp.proud
+
+
+def _side_part(
+    frame: RgbdFrame,
+    cfg: GeometricDetectorConfig,
+    part: NDArray[np.bool_],
+    base: NDArray[np.float32],
+    objects: list[SceneObject],
+) -> NDArray[np.bool_]:
+    """An armrest or a backrest, less what lies on it in a colour unlike its top's (which goes
+    to ``objects``)."""
+    if not cfg.color_outliers:
+        return part
+    above = color_outliers(frame.color, armrest_top(base, part, cfg), _hull(part), cfg)
+    if not above.any():
+        return part
+    objects += _components(above, np.full(part.shape, np.nan, np.float32), cfg)
+    return part & ~above
 
 
 #: window (px) of a bar's local surface, and the density window of what stands proud of it
