@@ -228,7 +228,6 @@ def _bar_part(
     bp = proud_of_bar(frame.depth_m, part)
     if not bp.proud.any():
         return part
-    pad_of: dict[int, NDArray[np.generic]] = {}
     for o in _components(bp.proud, h, cfg, BAR_MIN_PIECE_PX):
         known = (o.mask & (bp.clear | bp.solid)).sum() >= 0.5 * o.area_px
         if o.area_px >= BAR_MIN_OBJECT_PX and known:
@@ -236,9 +235,8 @@ def _bar_part(
             continue
         # the segmenter, given its box, would take the bar: its pixels alone, padded
         r = BAR_CLEAR_PAD_PX if (o.mask & bp.clear).any() else BAR_PAD_PX
-        if r not in pad_of:
-            pad_of[r] = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
-        grown = cv2.dilate(o.mask.astype(np.uint8), pad_of[r]).astype(bool)
+        pad = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
+        grown = cv2.dilate(o.mask.astype(np.uint8), pad).astype(bool)
         objects.append(replace(o, mask=grown, segment=False))
     return part & ~bp.proud
 
