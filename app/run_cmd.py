@@ -346,19 +346,6 @@ def _check_real_run(cfg: UvdConfig, src: Path | str) -> None:
         )
 
 
-def _check_inputs_exist(cfg: UvdConfig, dry_run: bool, src: Path | str) -> None:
-    """What a run reads that can be checked before its folder exists: the camera's file."""
-    if dry_run or cfg.camera.source != "file":
-        return
-    if not cfg.camera.file:
-        raise ConfigError(f"{src}: camera.file: camera.source is 'file' but no file is given")
-    p = resolve_path(cfg.camera.file)
-    if not p.exists():
-        raise ConfigError(
-            f"{src}: camera.file: {p} does not exist (an organized .pcd or a frame folder)"
-        )
-
-
 class LiveStatus:
     """``uvd run``'s progress on stderr when stderr is a terminal and not ``--quiet``: one
     live line, the stage and how long it has lasted (redrawn 4 times a second, gone at the
@@ -501,9 +488,8 @@ def _run(
         last_q = None
     src = rd.path / "config.yaml" if rd is not None else config_path or DEFAULT_CONFIG
     inject = parse_inject(inject_spec, cfg, dry_run)
-    if not dry_run:  # first: a real run with a recorded frame is wrong whether it exists
+    if not dry_run:  # before anything is written; a dry run's camera is the simulated one
         _check_real_run(cfg, src)
-    _check_inputs_exist(cfg, dry_run, src)
     stop.check()  # nothing written yet: a stop here leaves nothing behind
     mode = "dry" if dry_run else "real"
     jobs = JobStore(resolve_path(cfg.run.runs_dir) / "jobs.sqlite")

@@ -134,11 +134,16 @@ def run_records(tmp_path: Path) -> list[dict[str, Any]]:
 
 
 @pytest.mark.slow
-def test_missing_camera_file_is_found_before_the_run_folder_exists(tmp_path: Path) -> None:
+def test_a_camera_file_on_a_real_run_is_refused_before_the_run_folder_exists(
+    tmp_path: Path,
+) -> None:
+    """A real run plans the live scene: a recorded frame (here one that does not even exist)
+    is a one-line error naming camera.source before anything is written (a dry run's camera
+    is the simulated one, whatever camera.source says)."""
     cfg = config(tmp_path, camera={"source": "file", "file": str(tmp_path / "none.pcd")})
     r = uvd("run", "--config", str(cfg), timeout=60)
     assert r.returncode == 2
-    one_line_error(r, "camera.file")
+    one_line_error(r, "camera.source: 'file' is for dry runs")
     assert not (tmp_path / "runs").exists()
 
 
