@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from perception.config import GeometricDetectorConfig
 from perception.detection import Detection, DetectionRole
-from perception.surfaces import armrest_top, base_points, find_surface, near_in_plan
+from perception.surfaces import armrest_top, base_points, find_surface, horizontal, near_in_plan
 from perception.vocabulary import Kind, require_kind
 from uvd.errors import PerceptionError
 from uvd.frame import RgbdFrame
@@ -167,12 +167,13 @@ def _analyse_kind(
         objects += _components(hung, nan, cfg)
     first: tuple[NDArray[np.float64], NDArray[np.float32]] | None = None
     base = base_points(frame) if kind == "rail" or len(found.parts) > 1 else None
+    flat = horizontal(base, cfg) if base is not None and kind != "rail" else None
     for i, part in enumerate(found.parts):
         if base is not None and kind == "rail":  # bars: no plane; objects by colour, depth
             parts.append(_bar_part(frame, cfg, part, base, objects))
             continue
-        if base is not None and i > 0:  # armrests, a backrest: no plane; objects by colour
-            parts.append(_side_part(frame, cfg, part, base, objects))
+        if flat is not None and i > 0:  # armrests, a backrest: no plane; objects by colour
+            parts.append(_side_part(frame, cfg, part, flat, objects))
             continue
         plane = _plane_of(pts, part)
         height, surface, objs = _support(frame, cfg, pts, valid, plane, part)
@@ -245,14 +246,14 @@ def _side_part(
     frame: RgbdFrame,
     cfg: GeometricDetectorConfig,
     part: NDArray[np.bool_],
-    base: NDArray[np.float32],
+    flat: NDArray[np.bool_],
     objects: list[SceneObject],
 ) -> NDArray[np.bool_]:
     """An armrest or a backrest, less what lies on it in a colour unlike its top's (which goes
     to ``objects``)."""
     if not cfg.color_outliers:
         return part
-    above = color_outliers(frame.color, armrest_top(base, part, cfg), _hull(part), cfg)
+    above = color_outliers(frame.color, armrest_top(part, flat), _hull(part), cfg)
     if not above.any():
         return part
     objects += _components(above, np.full(part.shape, np.nan, np.float32), cfg)

@@ -360,14 +360,21 @@ def _armrests(
     return out
 
 
-def armrest_top(
-    p: NDArray[np.float32], part: NDArray[np.bool_], cfg: GeometricDetectorConfig
-) -> NDArray[np.bool_]:
-    """The near-horizontal pixels of an armrest ``part`` (its top): the colour the armrest
-    is, where the whole part also holds the panel under it (whose colour spread hid a dark
-    thing lying on the top from the colour test); the whole part when under 100 px."""
+def horizontal(p: NDArray[np.float32], cfg: GeometricDetectorConfig) -> NDArray[np.bool_]:
+    """The pixels of the base-frame cloud ``p`` whose normal is within ``surface_tilt_deg``
+    of vertical."""
     with np.errstate(invalid="ignore"):
-        flat = np.abs(pixel_normals(p)[..., 2]) >= np.cos(np.radians(cfg.surface_tilt_deg))
+        out: NDArray[np.bool_] = np.abs(pixel_normals(p)[..., 2]) >= np.cos(
+            np.radians(cfg.surface_tilt_deg)
+        )
+    return out
+
+
+def armrest_top(part: NDArray[np.bool_], flat: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """The near-horizontal pixels (``flat``, :func:`horizontal`) of an armrest ``part``
+    (its top): the colour the armrest is, where the whole part also holds the panel under it
+    (whose colour spread hid a dark thing lying on the top from the colour test); the whole
+    part when under 100 px."""
     top = part & flat
     return top if top.sum() >= 100 else part
 
