@@ -20,6 +20,7 @@ Rules it keeps:
 from __future__ import annotations
 
 import enum
+import gc
 import logging
 import os
 import threading
@@ -90,6 +91,40 @@ def _thread_times() -> tuple[float, float]:
         return int(run_ns) * 1e-9, int(wait_ns) * 1e-9
     except (OSError, ValueError):
         return 0.0, 0.0
+
+
+class _CollectorPauses:
+    """The garbage collector's passes in this process (``gc.callbacks``, installed once):
+    per generation the count and the longest (ms) since :meth:`restart`, and the total so
+    far, which a tick reads before and after (a pass holds the interpreter lock, whichever
+    thread it runs in: a tick waits it out)."""
+
+    def __init__(self) -> None:
+        self.passes = [0, 0, 0]
+        self.max_ms = [0.0, 0.0, 0.0]
+        self.total_ms = 0.0
+        self._t0 = 0.0
+        gc.callbacks.append(self._on)
+
+    def _on(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        ms = (time.perf_counter() - self._t0) * 1e3
+        g = min(2, max(0, int(info.get("generation", 0))))
+        self.passes[g] += 1
+        self.max_ms[g] = max(self.max_ms[g], ms)
+        self.total_ms += ms
+
+    def restart(self) -> None:
+        """A new run's counts (one run per process in ``uvd run``; tests make many)."""
+        self.passes, self.max_ms = [0, 0, 0], [0.0, 0.0, 0.0]
+
+    def report(self) -> dict[str, Any]:
+        return {"passes": list(self.passes), "max_ms": [round(v, 2) for v in self.max_ms]}
+
+
+_GC_PAUSES = _CollectorPauses()
 
 
 class _OtherThreadWaits:
@@ -322,6 +357,8 @@ class Machine:
         #: the longest ticks over TICK_BUDGET_MS: state, ms, and the ms of each part
         self.slow_ticks: list[dict[str, Any]] = []
         self._other_waits = _OtherThreadWaits()
+        self._gc = _GC_PAUSES
+        self._gc.restart()
         self._marks: list[tuple[str, float]] = []
         self.preflight: dict[str, Any] | None = None  # the readings and the failed items
         #: multi-view (run.capture.multi_view, a wrist camera): the capture's views
@@ -407,6 +444,7 @@ class Machine:
             return
         c0 = _thread_times()
         o0 = self._other_waits.read()
+        g0 = self._gc.total_ms
         t0 = time.perf_counter()
         state0 = str(self.state)
         self._marks = [("start", t0)]
@@ -414,14 +452,20 @@ class Machine:
             self._tick()
         finally:
             t1 = time.perf_counter()
-            self._account(state0, t0, t1, c0, o0)
+            self._account(state0, t0, t1, c0, o0, self._gc.total_ms - g0)
 
     def _mark(self, what: str) -> None:
         """Where a tick's time goes: a named point, kept only for a slow tick."""
         self._marks.append((what, time.perf_counter()))
 
     def _account(
-        self, state0: str, t0: float, t1: float, c0: tuple[float, float], o0: dict[str, float]
+        self,
+        state0: str,
+        t0: float,
+        t1: float,
+        c0: tuple[float, float],
+        o0: dict[str, float],
+        gc_ms: float = 0.0,
     ) -> None:
         ms = (t1 - t0) * 1e3
         self.ticks += 1
@@ -456,6 +500,7 @@ class Machine:
             "runnable_ms": round(runnable, 1),
             "asleep_ms": round(asleep, 1),
             "other_runnable_ms": round(others, 1),  # of asleep: another thread's CPU wait
+            "gc_ms": round(gc_ms, 1),  # the garbage collector's passes in the tick
             "time": time.time(),
         }
         self.slow_ticks.append(rec)
@@ -480,6 +525,7 @@ class Machine:
             "max_own_ms_by_state": {k: round(v, 1) for k, v in self.tick_own_ms_by_state.items()},
             "over_budget": dict(self.ticks_over_budget),
             "slowest": list(self.slow_ticks),
+            "gc": self._gc.report(),
         }
 
     def _tick(self) -> None:
@@ -592,6 +638,11 @@ class Machine:
             self._lamp_off_after_motion()
             self._mark("lamp off and read back")
         self.state, self.entered = dst, now
+        # what the stage made (a perception result, a plan: 10^4 to 10^5 objects) stays for
+        # the run: out of the collector's full passes, which would walk it again in whichever
+        # later tick allocates at the wrong moment (O(1): the generations' lists are spliced;
+        # only reference cycles that die later are kept to the end of the process)
+        gc.freeze()
         tr = Transition(time.time(), str(src), str(dst), reason)
         self.transitions.append(tr)
         self.log_line(f"{src} -> {dst}: {reason}")

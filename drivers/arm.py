@@ -34,10 +34,15 @@ script, each step in its own ``try``.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import multiprocessing as mp
+import os
+import shutil
+import tempfile
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -783,6 +788,42 @@ def warm_gate() -> float:
     return time.monotonic() - t0
 
 
+def _spool_dir() -> str:
+    """A private folder for trajectories handed to the driver process: in memory
+    (``/dev/shm``) where the system has it."""
+    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+    return tempfile.mkdtemp(prefix="uvd-traj-", dir=base)
+
+
+def _put_trajectory(
+    folder: str, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_]
+) -> str:
+    """Write a trajectory for the driver process: one ``.npy`` of rows ``t, q1..q6, lamp``.
+
+    A tick hands a stream over this way, not through the pipe: a 60 s trajectory is 1.7 MB,
+    and a pipe write that size waits for the driver process to read every 64 kB of it (under
+    load, a write that waited 145 ms against 17 ms through a file, measured side by side; a
+    426 ms EXECUTE tick in a soak). The file is written whole before its path is sent."""
+    rows = np.empty((len(t), 8))
+    rows[:, 0], rows[:, 1:7], rows[:, 7] = t, q, lamp
+    fd, path = tempfile.mkstemp(suffix=".npy", dir=folder)
+    with os.fdopen(fd, "wb") as f:
+        np.save(f, rows, allow_pickle=False)
+    return path
+
+
+def _take_trajectory(
+    path: str,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Read (and remove) a trajectory :func:`_put_trajectory` wrote."""
+    try:
+        rows = np.load(path, allow_pickle=False)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+    return rows[:, 0].copy(), rows[:, 1:7].copy(), rows[:, 7] > 0.5
+
+
 def _driver_main(
     host: str,
     lamp_output: int,
@@ -848,13 +889,14 @@ def _driver_main(
                     warm_gate()  # before any stream, off SCHED_FIFO
                 conn.send((rid, "ok", _preflight(host, recv, req[2])))
             elif op == "execute":
+                t, q, lamp = _take_trajectory(req[2])
                 _stream_worker(
                     host,
                     recv,
                     io,
-                    req[2],
-                    req[3],
-                    req[4],
+                    t,
+                    q,
+                    lamp,
                     lamp_output,
                     interlock_input,
                     lookahead,
@@ -863,7 +905,7 @@ def _driver_main(
                     stop,
                     stale_s,
                     watchdog_hz,
-                    req[5],
+                    req[3],
                     presence_inputs,
                     rid,
                 )
@@ -871,6 +913,8 @@ def _driver_main(
                 break
         except RuntimeError as e:
             conn.send((rid, "error", str(e).splitlines()[0] if str(e) else "ur_rtde error"))
+        except (OSError, ValueError) as e:  # a trajectory file that cannot be read: no stream
+            conn.send((rid, "error", f"the trajectory handed to the driver: {e}"))
     for th in _PENDING_DISCONNECT:
         th.join(3.0)
     for x in (recv, io):
@@ -913,6 +957,10 @@ class UrRtdeArm:
         self._state_sent: dict[int, float] = {}
         #: whether the driver process got SCHED_FIFO (None: not connected yet)
         self.sched_fifo: bool | None = None
+        #: where trajectories are handed to the driver (made at the first stream; removed,
+        #: with what a dead driver left unread, when the driver ends)
+        self._spool: str | None = None
+        self._spool_gone: weakref.finalize[Any, Any] | None = None
 
     def connect(self, timeout_s: float = 20.0) -> None:
         ctx = mp.get_context("spawn")
@@ -1010,6 +1058,12 @@ class UrRtdeArm:
                 self._proc.kill()
                 self._proc.join(1.0)
         self._proc = self._conn = None
+        self._drop_spool()
+
+    def _drop_spool(self) -> None:
+        if self._spool_gone is not None:
+            self._spool_gone()
+        self._spool = self._spool_gone = None
 
     @property
     def connected(self) -> bool:
@@ -1100,18 +1154,16 @@ class UrRtdeArm:
         if self._stop is not None:
             self._stop.clear()
         rid = next(self._ids)
+        if self._spool is None:
+            self._spool = _spool_dir()
+            # removed with the arm, or at exit, even when nobody disconnects it
+            self._spool_gone = weakref.finalize(self, shutil.rmtree, self._spool, True)
+        path = _put_trajectory(self._spool, np.asarray(t), np.asarray(q), np.asarray(lamp, bool))
         try:
-            self._conn.send(
-                (
-                    rid,
-                    "execute",
-                    np.asarray(t),
-                    np.asarray(q),
-                    np.asarray(lamp, bool),
-                    checks or StreamChecks(),
-                )
-            )
+            self._conn.send((rid, "execute", path, checks or StreamChecks()))
         except (OSError, BrokenPipeError):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
             raise DriverError(f"{self.host}: the driver process died (connection lost)") from None
         deadline = time.monotonic() + (
             timeout_s if timeout_s is not None else float(t[-1] - t[0]) + 30.0
@@ -1230,6 +1282,7 @@ class UrRtdeArm:
             self._proc.kill()
             self._proc.join(2.0)
         self._proc = self._conn = None
+        self._drop_spool()
 
     @property
     def streaming(self) -> bool:
