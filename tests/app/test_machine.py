@@ -293,3 +293,29 @@ def test_other_thread_waits_are_read_per_thread_and_ended_threads_let_go() -> No
     assert tid not in w.read() and tid not in w._fds  # its descriptor closed
     w.close()
     assert w._fds == {}
+
+
+def test_a_collector_pass_in_a_slow_tick_is_in_its_record_and_a_transition_freezes() -> None:
+    import gc
+
+    m = machine()
+    made = [[1.0, 2.0]]  # made by a stage
+    assert any(o is made for o in gc.get_objects())  # the collector's passes walk it
+    m.tick()  # IDLE -> CONNECT: what the stages made is out of the full passes from here
+    assert not any(o is made for o in gc.get_objects())
+    cycles = [[] for _ in range(50_000)]
+    for c in cycles:
+        c.append(c)  # reference cycles: only the collector frees them
+    del cycles
+
+    def slow_step() -> None:
+        gc.collect()
+        time.sleep(0.06)  # past the tick budget: the tick is recorded with its parts
+
+    m._step_connect = slow_step  # type: ignore[method-assign]
+    m.tick()
+    rec = m.tick_report()
+    slow = [r for r in rec["slowest"] if r["state"] == "CONNECT"]
+    assert slow and slow[0]["gc_ms"] > 0.0, rec["slowest"]
+    assert rec["gc"]["passes"][2] >= 1 and rec["gc"]["max_ms"][2] > 0.0, rec["gc"]
+    m.close()

@@ -465,11 +465,13 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     # kernels and fonts a worker would load during a tick are loaded before the ticks start
     # (app.run_cmd.warm_before_ticks: a 660 ms tick in CONNECT, 127 ms in PLAN). Perception,
     # selection and the simulated camera run in their own process too (in the worker thread
-    # PERCEIVE's own time was up to 96 ms at load 7; 2 to 11 ms since, at load 3 to 5)
-    own = meta["history"][-1]["ticks"]["max_own_ms_by_state"]
+    # PERCEIVE's own time was up to 96 ms at load 7; 2 to 11 ms since, at load 3 to 5). A
+    # stream's trajectory goes to the driver through a file: a 1.7 MB pipe write waited for
+    # the driver's reads (a 426 ms EXECUTE tick in a soak). Issue 16's bound: 50 ms
+    ticks = meta["history"][-1]["ticks"]
+    own = ticks["max_own_ms_by_state"]
     assert set(own) >= {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "PLAN", "EXECUTE"}, own
-    assert max(own[s] for s in ("CONNECT", "PERCEIVE", "SELECT", "PLAN", "EXECUTE")) < 100.0, own
-    assert max(own.values()) < 250.0, own
+    assert max(own.values()) < 50.0, ticks
 
 
 def lamp_on_errors(run_dir: Path) -> tuple[float, float]:
