@@ -121,7 +121,11 @@ class _CollectorPauses:
         self.passes, self.max_ms = [0, 0, 0], [0.0, 0.0, 0.0]
 
     def report(self) -> dict[str, Any]:
-        return {"passes": list(self.passes), "max_ms": [round(v, 2) for v in self.max_ms]}
+        return {
+            "passes": list(self.passes),
+            "max_ms": [round(v, 2) for v in self.max_ms],
+            "frozen": gc.get_freeze_count(),  # objects out of the passes (the transitions')
+        }
 
 
 _GC_PAUSES = _CollectorPauses()
@@ -337,6 +341,9 @@ class Machine:
         self.started = time.time()
         self.ended: float | None = None
         self._connected = False
+        #: whether the controller was ever reached (preflight read): from then on uvd could
+        #: have commanded an output, and a lamp that cannot be read back fails the run
+        self.ever_connected = False
         self._motion_done = False
         self._home_replanned = False
         self._state_ok = time.monotonic()  # when the current streak of misses began
@@ -500,7 +507,9 @@ class Machine:
             "runnable_ms": round(runnable, 1),
             "asleep_ms": round(asleep, 1),
             "other_runnable_ms": round(others, 1),  # of asleep: another thread's CPU wait
-            "gc_ms": round(gc_ms, 1),  # the garbage collector's passes in the tick
+            # the garbage collector's passes during the tick, in any thread (a pass holds
+            # the interpreter lock: the tick waited for it unless it was itself asleep)
+            "gc_ms": round(gc_ms, 1),
             "time": time.time(),
         }
         self.slow_ticks.append(rec)
@@ -828,7 +837,12 @@ class Machine:
         if self._job is None or not self._job.done():
             return False, None
         job, self._job = self._job, None
-        return True, job.result()
+        try:
+            return True, job.result()
+        finally:
+            # a raised result's traceback holds this frame, which would hold the future and
+            # so the exception: a reference cycle that a transition's gc.freeze() would keep
+            del job
 
     def _start_motion(self, what: str, traj: Trajectory) -> None:
         from app.preflight import stream_checks
@@ -902,7 +916,7 @@ class Machine:
         done, res = self._job_result(job)
         if not done:
             return
-        self._connected = True
+        self._connected = self.ever_connected = True
         pf, problems = res
         self.preflight = {
             "readings": {k: v for k, v in pf.__dict__.items()},

@@ -774,16 +774,31 @@ def _run(
                 )
         print(f"report: {rd.path / 'report.html'}")
     print(rd.path)
-    if isinstance(error, ConfigError):
-        return 2
-    if lamp_rtde is None and machine is not None and machine.transitions:
-        print("uvd: the lamp output could not be read back over RTDE", file=sys.stderr)
-        if state == State.DONE:
-            return 3  # DONE needs the lamp seen off (FAULT is 3 already, ABORTED stays 4)
-    if lamp_rtde is False:
-        print("uvd: WARNING: the lamp output reads ON after the run", file=sys.stderr)
-        return 3
-    return EXIT[state]
+    code, problem = exit_code(
+        state,
+        isinstance(error, ConfigError),
+        lamp_rtde,
+        machine is not None and machine.ever_connected,
+    )
+    if problem:
+        print(f"uvd: {problem}", file=sys.stderr)
+    return code
+
+
+def exit_code(
+    state: State, config_error: bool, lamp_off_rtde: bool | None, reached_controller: bool
+) -> tuple[int, str | None]:
+    """A run's exit code and the line that says why it is not the state's own: 2 for a
+    configuration error; 3 on every way out (DONE, FAULT, ABORTED) when the lamp output reads
+    on over RTDE, or could not be read once the controller was reached (a run stopped before
+    that commanded no output, and keeps its state's code); otherwise 0, 3, 4 (``EXIT``)."""
+    if config_error:
+        return 2, None
+    if lamp_off_rtde is False:
+        return 3, "WARNING: the lamp output reads ON after the run"
+    if lamp_off_rtde is None and reached_controller:
+        return 3, "the lamp output could not be read back over RTDE"
+    return EXIT[state], None
 
 
 def _final_readback(machine: Machine | None) -> bool | None:

@@ -788,11 +788,39 @@ def warm_gate() -> float:
     return time.monotonic() - t0
 
 
-def _spool_dir() -> str:
-    """A private folder for trajectories handed to the driver process: in memory
-    (``/dev/shm``) where the system has it."""
-    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
-    return tempfile.mkdtemp(prefix="uvd-traj-", dir=base)
+SPOOL_PREFIX = "uvd-traj-"
+
+
+def _spool_dir(base: str | None) -> str:
+    """A private folder (mode 0700) for trajectories handed to the driver process, named for
+    this process; folders that processes now gone left (killed before they could remove
+    them) are removed first."""
+    root = base or tempfile.gettempdir()
+    with contextlib.suppress(OSError):
+        for name in os.listdir(root):
+            if not name.startswith(SPOOL_PREFIX):
+                continue
+            pid = name[len(SPOOL_PREFIX) :].partition("-")[0]
+            if pid.isdigit() and not _alive(int(pid)):
+                shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{SPOOL_PREFIX}{os.getpid()}-", dir=root)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _spool_bases() -> list[str | None]:
+    """Where trajectories are written: in memory (``/dev/shm``) where the system has it,
+    else the temporary folder."""
+    shm = "/dev/shm"
+    return [shm, None] if os.path.isdir(shm) and os.access(shm, os.W_OK) else [None]
 
 
 def _put_trajectory(
@@ -807,8 +835,13 @@ def _put_trajectory(
     rows = np.empty((len(t), 8))
     rows[:, 0], rows[:, 1:7], rows[:, 7] = t, q, lamp
     fd, path = tempfile.mkstemp(suffix=".npy", dir=folder)
-    with os.fdopen(fd, "wb") as f:
-        np.save(f, rows, allow_pickle=False)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, rows, allow_pickle=False)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        raise
     return path
 
 
@@ -889,7 +922,11 @@ def _driver_main(
                     warm_gate()  # before any stream, off SCHED_FIFO
                 conn.send((rid, "ok", _preflight(host, recv, req[2])))
             elif op == "execute":
-                t, q, lamp = _take_trajectory(req[2])
+                try:
+                    t, q, lamp = _take_trajectory(req[2])
+                except (OSError, ValueError) as e:  # no stream: nothing was commanded
+                    conn.send((rid, "error", f"the trajectory handed to the driver: {e}"))
+                    continue
                 _stream_worker(
                     host,
                     recv,
@@ -913,8 +950,6 @@ def _driver_main(
                 break
         except RuntimeError as e:
             conn.send((rid, "error", str(e).splitlines()[0] if str(e) else "ur_rtde error"))
-        except (OSError, ValueError) as e:  # a trajectory file that cannot be read: no stream
-            conn.send((rid, "error", f"the trajectory handed to the driver: {e}"))
     for th in _PENDING_DISCONNECT:
         th.join(3.0)
     for x in (recv, io):
@@ -1060,6 +1095,30 @@ class UrRtdeArm:
         self._proc = self._conn = None
         self._drop_spool()
 
+    def _write_trajectory(
+        self, t: NDArray[np.float64], q: NDArray[np.float64], lamp: NDArray[np.bool_]
+    ) -> str:
+        """The trajectory's file for the driver (:func:`_put_trajectory`): in this arm's
+        folder, or a new one in ``/dev/shm`` or else the temporary folder when that is full
+        or refused; :class:`DriverError` when none takes it (nothing was streamed)."""
+        why = ""
+        if self._spool is not None:
+            try:
+                return _put_trajectory(self._spool, t, q, lamp)
+            except OSError as e:
+                why = f"{self._spool}: {e.strerror or e}"
+                self._drop_spool()
+        for base in _spool_bases():
+            try:
+                self._spool = _spool_dir(base)
+                # removed with the arm, or at exit, even when nobody disconnects it
+                self._spool_gone = weakref.finalize(self, shutil.rmtree, self._spool, True)
+                return _put_trajectory(self._spool, t, q, lamp)
+            except OSError as e:
+                why = f"{base or tempfile.gettempdir()}: {e.strerror or e}"
+                self._drop_spool()
+        raise DriverError(f"the trajectory could not be written for the driver ({why})")
+
     def _drop_spool(self) -> None:
         if self._spool_gone is not None:
             self._spool_gone()
@@ -1153,12 +1212,14 @@ class UrRtdeArm:
             raise DriverError("a trajectory is already streaming")
         if self._stop is not None:
             self._stop.clear()
+        t, q, lamp = np.asarray(t), np.asarray(q), np.asarray(lamp, bool)
+        if q.shape != (len(t), 6) or lamp.shape != (len(t),):
+            raise DriverError(
+                f"a trajectory of {len(t)} samples needs q of ({len(t)}, 6) and lamp of "
+                f"({len(t)},), not {q.shape} and {lamp.shape}"
+            )
         rid = next(self._ids)
-        if self._spool is None:
-            self._spool = _spool_dir()
-            # removed with the arm, or at exit, even when nobody disconnects it
-            self._spool_gone = weakref.finalize(self, shutil.rmtree, self._spool, True)
-        path = _put_trajectory(self._spool, np.asarray(t), np.asarray(q), np.asarray(lamp, bool))
+        path = self._write_trajectory(t, q, lamp)
         try:
             self._conn.send((rid, "execute", path, checks or StreamChecks()))
         except (OSError, BrokenPipeError):

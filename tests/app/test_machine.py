@@ -319,3 +319,26 @@ def test_a_collector_pass_in_a_slow_tick_is_in_its_record_and_a_transition_freez
     assert slow and slow[0]["gc_ms"] > 0.0, rec["slowest"]
     assert rec["gc"]["passes"][2] >= 1 and rec["gc"]["max_ms"][2] > 0.0, rec["gc"]
     m.close()
+
+
+@pytest.mark.parametrize("state", [State.DONE, State.FAULT, State.ABORTED])
+def test_every_way_out_exits_3_when_the_lamp_cannot_be_seen_off(state: State) -> None:
+    from app.run_cmd import EXIT, exit_code
+
+    assert exit_code(state, False, None, True) == (
+        3,
+        "the lamp output could not be read back over RTDE",
+    )
+    assert exit_code(state, False, False, True)[0] == 3  # read back on: always 3
+    assert exit_code(state, False, True, True) == (EXIT[state], None)
+    # stopped before the controller was reached: nothing was commanded, the state's own code
+    assert exit_code(state, False, None, False) == (EXIT[state], None)
+    assert exit_code(state, True, None, True) == (2, None)
+
+
+def test_the_machine_says_when_it_reached_the_controller() -> None:
+    m = machine()
+    assert not m.ever_connected
+    run_until(m, lambda m: m.state not in (State.IDLE, State.CONNECT))
+    assert m.ever_connected and m.preflight is not None
+    m.close()

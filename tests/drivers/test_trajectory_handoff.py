@@ -10,11 +10,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from drivers.arm import UrRtdeArm, _put_trajectory, _take_trajectory
+from drivers.arm import SPOOL_PREFIX, UrRtdeArm, _put_trajectory, _spool_dir, _take_trajectory
+from uvd.errors import DriverError
 
 pytestmark = pytest.mark.fast
 
@@ -67,3 +69,57 @@ def test_start_execute_sends_a_path_and_a_killed_driver_leaves_no_file() -> None
     assert not os.path.exists(spool)
     client.close()
     end.close()
+
+
+def _connected_arm() -> tuple[UrRtdeArm, Any]:
+    client, end = mp.Pipe()
+    arm = UrRtdeArm("127.0.0.1")
+    arm._conn, arm._proc = client, _Proc()
+    return arm, end
+
+
+def test_a_malformed_trajectory_is_a_driver_error_and_nothing_is_sent() -> None:
+    arm, end = _connected_arm()
+    t, q, lamp = _trajectory(100)
+    with pytest.raises(DriverError, match=r"q of \(100, 6\)"):
+        arm.start_execute(t, q[:, :5], lamp)
+    with pytest.raises(DriverError, match=r"lamp of \(100,\)"):
+        arm.start_execute(t, q, lamp[:50])
+    assert not end.poll(0.05) and not arm.streaming
+
+
+def test_a_folder_that_refuses_the_file_falls_back_and_then_is_a_driver_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import drivers.arm as arm_mod
+
+    blocked = tmp_path / "blocked"  # a /dev/shm that refuses (a file where a folder goes)
+    blocked.write_text("not a folder")
+    ok = tmp_path / "ok"
+    ok.mkdir()
+    monkeypatch.setattr(arm_mod.tempfile, "tempdir", str(ok))  # the temporary folder
+    monkeypatch.setattr(arm_mod, "_spool_bases", lambda: [str(blocked), None])
+    arm, end = _connected_arm()
+    t, q, lamp = _trajectory(100)
+    arm.start_execute(t, q, lamp)  # /dev/shm stand-in refused: the temporary folder
+    path = end.recv()[2]
+    assert path.startswith(str(ok)) and os.path.exists(path)
+    arm.abandon_stream()
+    monkeypatch.setattr(arm_mod, "_spool_bases", lambda: [str(blocked)])
+    arm2, end2 = _connected_arm()
+    with pytest.raises(DriverError, match="could not be written for the driver"):
+        arm2.start_execute(t, q, lamp)
+    assert not end2.poll(0.05) and not arm2.streaming
+
+
+def test_folders_of_processes_gone_are_swept_and_live_ones_kept(tmp_path: Path) -> None:
+    gone = tmp_path / f"{SPOOL_PREFIX}999999999-abc"  # no such pid
+    gone.mkdir()
+    (gone / "t.npy").write_bytes(b"x")
+    live = tmp_path / f"{SPOOL_PREFIX}{os.getpid()}-def"
+    live.mkdir()
+    other = tmp_path / "unrelated"
+    other.mkdir()
+    new = _spool_dir(str(tmp_path))
+    assert not gone.exists() and live.exists() and other.exists()
+    assert os.path.basename(new).startswith(f"{SPOOL_PREFIX}{os.getpid()}-")
