@@ -342,3 +342,94 @@ def test_the_machine_says_when_it_reached_the_controller() -> None:
     run_until(m, lambda m: m.state not in (State.IDLE, State.CONNECT))
     assert m.ever_connected and m.preflight is not None
     m.close()
+
+
+class EmptyFirst(ScriptedHooks):
+    """A scene whose first ``empty`` frames show no target."""
+
+    def __init__(self, points: np.ndarray, empty: int) -> None:
+        super().__init__(points)
+        self.empty = empty
+
+    def perceive(self, frame: Any) -> Any:
+        r = super().perceive(frame)
+        if self.captures <= self.empty:
+            r.target_cloud = Cloud(self.points[:0])
+        return r
+
+
+def test_no_target_captures_again_and_goes_on_when_one_is_found() -> None:
+    hooks = EmptyFirst(np.array([[0.8, 0.0, 0.0], [0.8, 0.07, 0.0]]), empty=1)
+    m = machine(hooks=hooks)
+    run_until(m, lambda m: m.state == State.PLAN)
+    assert hooks.captures == 2 and not m.faults
+    assert [t.dst for t in m.transitions].count("CAPTURE") == 2
+
+
+def test_no_target_in_every_capture_is_a_no_target_fault() -> None:
+    cfg = UvdConfig()
+    hooks = EmptyFirst(np.array([[0.8, 0.0, 0.0]]), empty=100)
+    m = machine(cfg, hooks=hooks)
+    run_until(m, lambda m: m.finished)
+    assert m.state == State.FAULT and m.faults[0].kind == "no-target"
+    assert hooks.captures == cfg.run.capture.max_attempts
+    assert m.lamp_readback and m.lamp_readback[-1]["off"] is True
+
+
+def test_a_failed_plan_is_planned_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    import app.machine as machine_mod
+    from uvd.errors import PlanningError
+
+    real, calls = machine_mod.run_request, []
+
+    def fails_once(req: Any) -> Any:
+        calls.append(req)
+        if len(calls) == 1:
+            raise PlanningError("no collision-free path (scripted)")
+        return real(req)
+
+    monkeypatch.setattr(machine_mod, "run_request", fails_once)
+    m = machine()
+    run_until(m, lambda m: m.state == State.EXECUTE)
+    assert len(calls) == 2 and m.work.plan is not None and not m.faults
+    assert m.work.plan_attempts == 2
+
+
+class AbandonCounting(ScriptedArm):
+    def __init__(self, cfg: UvdConfig) -> None:
+        super().__init__(cfg)
+        self.abandoned = 0
+
+    def abandon_stream(self) -> None:
+        self.abandoned += 1
+        super().abandon_stream()
+
+
+def test_a_silent_driver_mid_stream_is_abandoned_and_a_heartbeat_fault() -> None:
+    cfg = UvdConfig()
+    arm = AbandonCounting(cfg)
+    m = machine(cfg, arm)
+    run_until(m, lambda m: m.state == State.EXECUTE)
+    late = cfg.run.heartbeat_timeout_s + 0.1
+    arm.stream_script = [StreamProgress(0.2, arm.q, True, 0.0)] + [
+        StreamProgress(0.2, arm.q, True, late)
+    ] * 5
+    run_until(m, lambda m: m.finished, 10.0)
+    assert m.state == State.FAULT and m.faults[0].kind == "heartbeat"
+    assert arm.abandoned == 1  # the driver killed: the script's watchdog drops the lamp
+    assert "no report from the driver" in m.faults[0].detail
+
+
+def test_an_abort_mid_stream_stops_it_and_ends_aborted_with_the_lamp_off() -> None:
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg)
+    m = machine(cfg, arm)
+    run_until(m, lambda m: m.state == State.EXECUTE)
+    arm.stream_script = [StreamProgress(0.1 * k, arm.q, True, 0.0) for k in range(200)]
+    m.tick()
+    m.request_abort("stopped by SIGTERM")
+    run_until(m, lambda m: m.finished, 10.0)
+    assert m.state == State.ABORTED and "SIGTERM" in (m.abort_reason or "")
+    assert len(arm.stream_script) > 150 and not arm.streaming  # stopped, not run out
+    assert False in arm.lamp_calls  # the lamp switched off on the way out
+    assert m.lamp_readback and m.lamp_readback[-1]["off"] is True
