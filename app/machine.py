@@ -29,7 +29,7 @@ import weakref
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 from uvd.errors import PlanningError, UvdError
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 
 class State(enum.StrEnum):
@@ -258,17 +259,34 @@ class Work:
     views: dict[str, Any] | None = None  # multi-view: app.multiview.Views.summary()
 
 
+def _given(value: _T | None, what: str) -> _T:
+    """A stage's input, which the state before it set (a machine bug otherwise)."""
+    if value is None:
+        raise UvdError(f"internal: no {what} for this stage")
+    return value
+
+
+class StatusSink(Protocol):
+    """Where the machine publishes (``app.status.StatusBus``; a list in tests)."""
+
+    def status(self, msg: dict[str, Any]) -> None: ...
+
+    def event(self, msg: dict[str, Any]) -> None: ...
+
+    def set_summary(self, summary: dict[str, Any]) -> None: ...
+
+
 class Hooks:
     """What the machine calls outside itself (overridden by the run command)."""
 
-    def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
+    def capture(self, T_base_camera: NDArray[np.float64] | None) -> RgbdFrame:
         """A frame; ``T_base_camera`` is the wrist camera's pose (None: a fixed camera)."""
         raise NotImplementedError
 
-    def perceive(self, frame: Any) -> Any:
+    def perceive(self, frame: RgbdFrame) -> PerceptionResult:
         raise NotImplementedError
 
-    def select(self, perception: Any) -> Any:
+    def select(self, perception: PerceptionResult) -> Selection:
         raise NotImplementedError
 
     def saved(self, what: str, work: Work, extra: dict[str, Any] | None = None) -> None:
@@ -295,7 +313,7 @@ class Machine:
         cfg: UvdConfig,
         arm: Arm,
         hooks: Hooks,
-        bus: Any,
+        bus: StatusSink,
         run_id: str,
         mode: str,
         log_line: Callable[[str], None],
@@ -1083,7 +1101,7 @@ class Machine:
             self._planner.warm()  # no stream runs in PERCEIVE: the child's start costs no jitter
         if self._views is not None:
             return self._perceive_views()
-        done, res = self._job_result(lambda: self.hooks.perceive(self.work.frame))
+        done, res = self._job_result(lambda: self.hooks.perceive(_given(self.work.frame, "frame")))
         if not done:
             return
         self.work.perception = res
@@ -1159,7 +1177,9 @@ class Machine:
             self._fault("no-target", f"{why} in {self.work.capture_attempts} captures")
 
     def _step_select(self) -> None:
-        done, sel = self._job_result(lambda: self.hooks.select(self.work.perception))
+        done, sel = self._job_result(
+            lambda: self.hooks.select(_given(self.work.perception, "perception"))
+        )
         if not done:
             return
         w = self.work

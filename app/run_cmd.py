@@ -45,7 +45,9 @@ from drivers.protocols import Camera
 from uvd.errors import ConfigError, DriverError, PerceptionError, UvdError
 
 if TYPE_CHECKING:
-    from app.perceive import StackInfo
+    from app.perceive import PerceptionResult, StackInfo
+    from selection.pipeline import Selection
+    from uvd.frame import RgbdFrame
     from app.perception_process import PerceptionProcess
     from drivers.arm import UrRtdeArm
     from drivers.ursim.launch import SimulatorProcess
@@ -102,7 +104,7 @@ class RunHooks(Hooks):
         self,
         cfg: UvdConfig,
         rd: RunDir,
-        camera: Any,
+        camera: Camera,
         sim: Any,
         perception: PerceptionProcess | None = None,
     ):
@@ -113,13 +115,13 @@ class RunHooks(Hooks):
         self._info: StackInfo | None = None
         self.stage_ms: dict[str, float] = {}
 
-    def capture(self, T_base_camera: NDArray[np.float64] | None) -> Any:
+    def capture(self, T_base_camera: NDArray[np.float64] | None) -> RgbdFrame:
         t0 = time.perf_counter()
         frame = self.camera.capture(T_base_camera)
         self.stage_ms["capture"] = (time.perf_counter() - t0) * 1e3
         return frame
 
-    def perceive(self, frame: Any) -> Any:
+    def perceive(self, frame: RgbdFrame) -> PerceptionResult:
         from app.perceive import build_stack, perceive
 
         if self.perception is not None:  # this thread only waits on the child
@@ -136,7 +138,7 @@ class RunHooks(Hooks):
         self.stage_ms["perceive"] = res.total_ms
         return res
 
-    def select(self, result: Any) -> Any:
+    def select(self, result: PerceptionResult) -> Selection:
         from app.overlay import perception_overlay
         from app.perceive import OutputDir, summary, write_perception
         from app.select_stage import draw_selection, select, write_selection
