@@ -832,7 +832,12 @@ def scene_case(cfg: Any, views: int = 1, scene: list[Any] | None = None) -> dict
     sel, _ = select(res, cfg)
     keep = np.asarray(sel.nontarget_down)
     surf = (
-        surface_samples(res.target_cloud.points, sel.points, sel.normals, pc.dose.sample_spacing_m)
+        surface_samples(
+            res.target_cloud.points if sel.dose_points is None else sel.dose_points,
+            sel.points,
+            sel.normals,
+            pc.dose.sample_spacing_m,
+        )
         if len(sel.points) and pc.dose.enabled
         else None
     )
@@ -857,7 +862,12 @@ def scene_case(cfg: Any, views: int = 1, scene: list[Any] | None = None) -> dict
             if k == cfg.run.max_replans:
                 raise
     plan_ms = (time.perf_counter() - t0) * 1e3
-    cov = run_coverage(p, cfg, scene, target=res.target_cloud.points)
+    cov = run_coverage(
+        p,
+        cfg,
+        scene,
+        target=res.target_cloud.points if sel.dose_points is None else sel.dose_points,
+    )
     vf = views_figures(mv.summary() if mv is not None else None)
     if mv is None:
         vf["seconds_per_view"] = round(per_view[0], 3)

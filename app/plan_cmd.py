@@ -309,11 +309,11 @@ def run_plan(
     if frame_dir is not None:
         from app.plan_process import surface_samples
 
-        from app.select_stage import buffer_points
+        from app.select_stage import buffer_points, dose_surface_points
 
         keep_out = buffer_points(frame_dir)
         surface = surface_samples(
-            np.load(frame_dir / "target_points.npy"), pts, nrm, pc.dose.sample_spacing_m
+            dose_surface_points(frame_dir), pts, nrm, pc.dose.sample_spacing_m
         )
     out = OutputDir(out_dir)  # an unwritable --out is found before the planning
     try:

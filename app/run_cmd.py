@@ -299,11 +299,10 @@ def restore_work(rd: RunDir) -> Work:
     pts, nrm = read_points_csv(per / "cleaning_points.csv")
     prog = read_progress(rd.path / "progress.json")
     w = Work(points=pts, normals=nrm, cloud=scene_cloud(per))  # scene_cloud checks the .npy
-    from app.select_stage import buffer_points
+    from app.select_stage import buffer_points, dose_surface_points
 
     w.keep_out = buffer_points(per)  # what the lamp keeps away from (selection.buffer_from)
-    tc = np.load(per / "target_points.npy")
-    w.target_cloud = tc[np.isfinite(tc).all(axis=1)]
+    w.target_cloud = dose_surface_points(per)
     w.done = set(prog.done)
     w.unreachable = {int(k): v for k, v in prog.unreachable.items()}
     w.plan_attempts = 0

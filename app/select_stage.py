@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,27 @@ def select(result: PerceptionResult, cfg: UvdConfig) -> tuple[Selection, float]:
         sc,
         flags,
     )
+    if cfg.planning.dose.surface == "segmented":
+        sel = dataclasses.replace(sel, dose_points=dose_points(result, cfg))
     return sel, (time.perf_counter() - t0) * 1e3
+
+
+def dose_points(result: PerceptionResult, cfg: UvdConfig) -> NDArray[np.float64] | None:
+    """The target cloud and the rim the mask algebra's erosion cut off, held to the target
+    (selection/dose_surface.py); None when the raw mask adds nothing (a fused multi-view
+    result: its target mask is not eroded)."""
+    from perception.clouds import mask_to_cloud
+    from perception.masks import dose_mask
+    from selection.dose_surface import hold_to_plane
+
+    m = result.masks
+    extra = dose_mask(m.target_raw, m.target, m.object_mask, cfg.perception.masks.target_erode_px)
+    if not extra.any():
+        return None
+    target = np.asarray(result.target_cloud.points, np.float64)
+    added = mask_to_cloud(result.frame, extra, cfg.perception.clouds).points
+    keep = hold_to_plane(added, target)
+    return np.vstack([target, added[keep]]) if keep.any() else None
 
 
 def write_selection(out: Any, sel: Selection) -> None:
@@ -58,6 +79,18 @@ def write_selection(out: Any, sel: Selection) -> None:
     near them and their dose is the spill) into ``out`` (an OutputDir)."""
     out.path("cleaning_points.csv").write_text(cleaning_points_csv(sel))
     np.save(out.path("buffer_points.npy"), np.asarray(sel.nontarget_down, np.float64))
+    if sel.dose_points is not None:  # the dose's surface (planning.dose.surface: segmented)
+        np.save(out.path("dose_points.npy"), np.asarray(sel.dose_points, np.float64))
+
+
+def dose_surface_points(folder: Path) -> NDArray[np.float64]:
+    """The surface a perception folder's plan doses: ``dose_points.npy`` (the target with the
+    rim its erosion cut off), or the target cloud where there is none (planning.dose.surface:
+    eroded, a fused result, or a folder written before it existed)."""
+    f = folder / "dose_points.npy"
+    tc = np.load(f if f.is_file() else folder / "target_points.npy")
+    out: NDArray[np.float64] = np.asarray(tc, np.float64)[np.isfinite(tc).all(axis=1)]
+    return out
 
 
 def buffer_points(folder: Path) -> NDArray[np.float64]:

@@ -132,6 +132,8 @@ planning:                       # cleaning points -> joint trajectory (uvd plan)
     lamp_off_intervals: true    # with the bound: the programme may switch the lamp off over part of a stroke
     required_margin_m: null     # m: every target sample this far from objects must get the dose; null: the
                                 # paper's rule (the samples the cleaning points stand for, outside the buffer)
+    surface: segmented          # what is dosed: segmented = the target as segmented, less the objects, held
+                                # to its plane (the rim the erosion cut off is dosed); eroded = the eroded target
   sample_hz: 500.0              # trajectory.csv rate (the e-series servo rate)
   lamp_on_tolerance_m: 0.005    # lamp on only within this of the standoff...
   lamp_on_angle_deg: 5.0        # ...and facing the surface within this

@@ -129,3 +129,20 @@ def combine_masks(
         target=target,
         fine_kept=tuple(kept),
     )
+
+
+def dose_mask(
+    raw: NDArray[np.bool_],
+    target: NDArray[np.bool_],
+    objects: NDArray[np.bool_],
+    reach_px: int,
+) -> NDArray[np.bool_]:
+    """The pixels the dose adds to the target (``selection.dose_surface``): raw target, not an
+    object's, not the target already, within ``reach_px`` of a target pixel (the erosion's
+    rim; an island the erosion removed whole stays out)."""
+    if reach_px <= 0 or not target.any():
+        return np.zeros_like(target)
+    k = np.ones((2 * reach_px + 1, 2 * reach_px + 1), np.uint8)
+    near = cv2.dilate(target.astype(np.uint8), k).astype(bool)
+    out: NDArray[np.bool_] = raw & ~objects & ~target & near
+    return out

@@ -84,6 +84,12 @@ class DoseConfig(Frozen):
     #: 66% to 88% but the objects from 0.39 to 1.39 D and lamp time 2.2x: the lamp slows
     #: beside the objects. With object_max_fraction it is the frontier between the two.
     required_margin_m: float | None = Field(None, ge=0.0, le=0.5)
+    #: the surface whose samples the dose is computed over: 'segmented' (the default), the
+    #: target as the segmenter gave it less the detected objects, held to the perceived target
+    #: (selection/dose_surface.py: the rim the mask algebra's erosion cuts off is real surface
+    #: and is dosed, the lamp overhanging the edge); 'eroded': the eroded target cloud the
+    #: cleaning points are chosen from (before 2026-12-24: the rim was never asked for)
+    surface: Literal["segmented", "eroded"] = "segmented"
 
 
 class PlanningConfig(Frozen):

@@ -66,6 +66,9 @@ class Selection:
     counts: dict[str, int] = field(default_factory=dict)
     #: the corner of the target's voxel grid (voxel_cells(points, v_t, lo) are its voxels)
     target_grid_lo: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    #: the surface the dose is computed over (selection/dose_surface.py), None: the target
+    #: cloud the points were chosen from
+    dose_points: NDArray[np.float64] | None = None
 
 
 def _empty(nt_down: NDArray[np.float64], counts: dict[str, int]) -> Selection:
