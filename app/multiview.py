@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from app.config import UvdConfig
 from app.perceive import PerceptionResult
-from perception.fusion import Fused, Observation, VirtualView, VoxelMap, virtual_view
+from perception.fusion import NONTARGET, Fused, Observation, VirtualView, VoxelMap, virtual_view
 from planning.planner import build_world
 from planning.robot import ArmModel
 from planning.viewpoints import View, Viewpoint, in_frustum, plan_views, surface_cells
@@ -118,6 +118,7 @@ class Views:
         self._owner: list[int] = []
         self._views: list[View] = []
         self._scene: NDArray[np.float64] | None = None
+        self._rims: list[NDArray[np.float64]] = []  # each used view's rim (the dose's surface)
 
     @property
     def max_views(self) -> int:
@@ -175,6 +176,8 @@ class Views:
         self._edge.append(edge[::step])
         self._owner.append(len(self._views))
         self._views.append(view)
+        if res.rim_points is not None and len(res.rim_points):
+            self._rims.append(np.asarray(res.rim_points, np.float64))
         r.used = True
         r.fuse_ms = (time.perf_counter() - t0) * 1e3
         return True
@@ -271,7 +274,27 @@ class Views:
             target_cloud=vv.target_cloud,
             nontarget_cloud=vv.nontarget_cloud,
             stages_ms={"fuse": ms},
+            rim_points=self._fused_rim(),
         )
+
+    def _fused_rim(self) -> NDArray[np.float64] | None:
+        """The views' rims (what each view's target erosion cut off), less what lies within
+        a voxel of a point any view saw as an object (it stays non-target, as in the fusion),
+        thinned to the map's voxels."""
+        if not self._rims or self.fused is None:
+            return None
+        from scipy.spatial import cKDTree
+
+        from selection.voxels import voxel_nearest_to_centroid
+
+        rim = np.vstack(self._rims)
+        rim = rim[np.isfinite(rim).all(axis=1)]
+        f = self.fused
+        obj = f.points[f.object & (f.label == NONTARGET)]
+        if len(obj) and len(rim):
+            d = cKDTree(obj).query(rim, distance_upper_bound=2 * f.voxel_m)[0]
+            rim = rim[~np.isfinite(d)]
+        return rim[voxel_nearest_to_centroid(rim, f.voxel_m)] if len(rim) else None
 
     def summary(self) -> dict[str, Any]:
         """views.json: each view, the fusion's counts, the unseen estimate."""

@@ -20,7 +20,7 @@ from app.models import sha256_file
 from perception.clouds import Cloud, mask_to_cloud
 from perception.detection import Detection, DetectionRole, Detector, dedupe, split_phrases
 from perception.geometric import GeometricDetector
-from perception.masks import MaskSet, combine_masks
+from perception.masks import MaskSet, combine_masks, dose_mask
 from perception.segmenter import ImageEmbedding, SamSegmenter
 from uvd import __version__
 from uvd.errors import ConfigError, PerceptionError
@@ -84,6 +84,10 @@ class PerceptionResult:
     target_cloud: Cloud
     nontarget_cloud: Cloud
     stages_ms: dict[str, float]
+    #: (R, 3) the rim the target mask's erosion cut off, less detected objects, in the target
+    #: cloud's frame (perception.masks.dose_mask): the dose's surface beside the target
+    #: (app.select_stage.dose_points); None: none computed
+    rim_points: NDArray[np.float64] | None = None
 
     @property
     def total_ms(self) -> float:
@@ -185,9 +189,14 @@ def perceive(
         ),
     )
     cc = cfg.perception.clouds
-    tc, ntc = timed(
+    rim = dose_mask(masks.target_raw, masks.target, masks.object_mask, mc.target_erode_px)
+    tc, ntc, rc = timed(
         "clouds",
-        lambda: (mask_to_cloud(frame, masks.target, cc), mask_to_cloud(frame, masks.nontarget, cc)),
+        lambda: (
+            mask_to_cloud(frame, masks.target, cc),
+            mask_to_cloud(frame, masks.nontarget, cc),
+            mask_to_cloud(frame, rim, cc),
+        ),
     )
     return PerceptionResult(
         frame=frame,
@@ -199,6 +208,7 @@ def perceive(
         target_cloud=tc,
         nontarget_cloud=ntc,
         stages_ms=stages,
+        rim_points=rc.points,
     )
 
 

@@ -56,21 +56,17 @@ def select(result: PerceptionResult, cfg: UvdConfig) -> tuple[Selection, float]:
 
 
 def dose_points(result: PerceptionResult, cfg: UvdConfig) -> NDArray[np.float64] | None:
-    """The target cloud and the rim the mask algebra's erosion cut off, held to the target
-    (selection/dose_surface.py); None when the raw mask adds nothing (a fused multi-view
-    result: its target mask is not eroded)."""
-    from perception.clouds import mask_to_cloud
-    from perception.masks import dose_mask
+    """The target cloud and the rim the mask algebra's erosion cut off, held to the target's
+    plane (selection/dose_surface.py); None when there is no rim to add (a target that is
+    not a plane, or a result without one)."""
     from selection.dose_surface import hold_to_plane
 
-    m = result.masks
-    extra = dose_mask(m.target_raw, m.target, m.object_mask, cfg.perception.masks.target_erode_px)
-    if not extra.any():
+    rim = result.rim_points
+    if rim is None or not len(rim):
         return None
     target = np.asarray(result.target_cloud.points, np.float64)
-    added = mask_to_cloud(result.frame, extra, cfg.perception.clouds).points
-    keep = hold_to_plane(added, target)
-    return np.vstack([target, added[keep]]) if keep.any() else None
+    keep = hold_to_plane(np.asarray(rim, np.float64), target)
+    return np.vstack([target, rim[keep]]) if keep.any() else None
 
 
 def write_selection(out: Any, sel: Selection) -> None:

@@ -203,3 +203,40 @@ def test_a_further_view_whose_capture_fails_is_left_out_and_the_run_goes_on() ->
     reasons = [t.reason for t in m.transitions]
     assert any("view 2 left out: capture failed" in r for r in reasons)
     assert not m.work.lamp and arm.lamp_calls and not any(arm.lamp_calls)
+
+
+def test_the_views_rims_are_fused_for_the_dose_less_what_an_object_holds() -> None:
+    """Each view's rim (what its target mask's erosion cut off) joins the dose's surface of
+    the fused result; a rim point where a view saw an object stays out (the buffer holds
+    against an object seen in one view only)."""
+    from app.multiview import Views
+    from app.select_stage import dose_points
+    from perception.clouds import Cloud
+    from planning.planner import build_arm
+    from uvd.geometry import look_at
+
+    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
+    mv = Views(cfg, build_arm(cfg.planning))
+    T = look_at((0.35, 0.0, 0.8), (0.85, 0.0, 0.0))
+    top = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+    rim = np.array([[0.8 + 0.01 * i, 0.105, 0.0] for i in range(10)])  # past one edge
+    phone = np.array([[0.805 + 0.01 * i, -0.02, 0.004] for i in range(3)])  # an object there
+    mv.start(T)
+    assert mv.add(dataclasses.replace(_result(T, top), rim_points=rim[:5]), 12.0)
+    mv.start(T)
+    seen = dataclasses.replace(
+        _result(T, top),
+        rim_points=np.vstack([rim[5:], phone]),  # a rim the second view's objects overlap
+        nontarget_cloud=Cloud(phone, np.arange(3, dtype=np.int64), "base"),
+        masks=dataclasses.replace(_result(T, top).masks, objects=np.ones((48, 64), bool)),
+    )
+    assert mv.add(seen, 12.0)
+    fused = mv.fused_result("white table")
+    assert fused.rim_points is not None
+    got = fused.rim_points
+    assert np.min(np.linalg.norm(got[:, None] - rim[None], axis=2), axis=1).max() < 0.005
+    assert len(got) >= 8  # the rim of both views (thinned to the map's voxels)
+    d = np.linalg.norm(got[:, None] - phone[None], axis=2)
+    assert d.min() > 0.008, "a rim point where a view saw an object"
+    dp = dose_points(fused, cfg)
+    assert dp is not None and len(dp) == len(fused.target_cloud) + len(got)
