@@ -60,8 +60,12 @@ def test_ticks_within_the_budget_leave_no_slow_records() -> None:
     run_until(m, lambda m: m.state == State.HOME, 120.0)
     rep = m.tick_report()
     within = {s for s, ms in rep["max_ms_by_state"].items() if ms <= TICK_BUDGET_MS}
-    assert within  # some states' ticks were all within the budget: none of them is listed
-    assert not [r for r in rep["slowest"] if r["state"] in within]
+    # a state whose ticks were all within the budget is never listed, and every listed tick
+    # was over it (which states those are, the machine's load decides: under a loaded suite
+    # every state had a tick over 50 ms once, so which ones is not asserted)
+    assert not [r for r in rep["slowest"] if r["state"] in within], rep
+    assert all(r["ms"] > TICK_BUDGET_MS for r in rep["slowest"]), rep["slowest"]
+    assert set(rep["max_ms_by_state"]) >= {"IDLE", "CONNECT"}, rep
 
 
 def test_the_frame_is_saved_in_the_worker_and_the_checks_run_there() -> None:
