@@ -37,6 +37,7 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
         "summary.json",
         "cleaning_points.csv",
         "buffer_points.npy",
+        "dose_points.npy",  # the table's rim the erosion cut off joins the dose's surface
     }
     for m in ("target_mask.png", "nontarget_mask.png"):
         img = cv2.imread(str(out / m), cv2.IMREAD_UNCHANGED)
@@ -49,6 +50,8 @@ def test_perceive_writes_every_output(tmp_path: Path, shared_frame_paths, stack)
     # the buffer's points (selection.buffer_from: objects) are some of the non-target points
     buf = np.load(out / "buffer_points.npy")
     assert buf.shape == (s["counts"]["selection_nontarget_down"], 3)
+    dose = np.load(out / "dose_points.npy")
+    assert len(dose) > len(pts) and np.array_equal(dose[: len(pts)], pts)
     assert s["counts"]["target_mask_px"] == int(
         (cv2.imread(str(out / "target_mask.png"), 0) > 0).sum()
     )
