@@ -23,7 +23,8 @@ commands (see :class:`StreamChecks`):
 - speed scaling: the controller's slider times its runtime scaling below 0.999: FAULT
   ``speed-scaling`` (the trajectory's timing, and with it the dose, would not hold);
 - lamp read-back: the digital output bit must equal the command (or the one before it for
-  ``LAMP_SETTLE_S`` of controller time after a change: the write's latency); past that, two
+  ``LAMP_SETTLE_S`` of controller time from the first package after a change: the write's
+  latency, whatever the machine stalled between the last package and the write); past that, two
   packages of mismatch (one, for an output high while commanded low): FAULT ``lamp-mismatch``;
 - before the first command: every joint within ``start_tol_rad`` (5 mrad) of the first
   sample, or FAULT ``start-pose`` with nothing moved.
@@ -500,7 +501,8 @@ def _stream_worker(
     stall_allow = np.zeros(6)  # per joint: the tracking allowance after a send gap (rad)
     stall_until, stall_gap = -1.0, 0.0
     lamp_prev = False  # the command before the last change (read-back latency)
-    lamp_changed_ts = -1.0  # controller time when the last change was sent
+    lamp_changed_ts = -1.0  # controller time of the first package after the last change
+    lamp_change_pending = False  # a change sent, no package after it yet
     gc.disable()  # no collector pause inside the 2 ms loop
     try:
         lamp_off()
@@ -630,6 +632,13 @@ def _stream_worker(
             # time, so a paused controller is not a mismatch); two packages in a row wrong:
             # fault
             if fresh:
+                if lamp_change_pending:
+                    # the latency allowance starts at the first package after the write, not
+                    # at the one before it: a machine that stalled between the two (a soak at
+                    # load 6: the controller's first cycle after a 23 ms stall reported the
+                    # old bit, 25 ms of controller time after the last package seen, before
+                    # the write reached it) is not a mismatch
+                    lamp_changed_ts, lamp_change_pending = ts, False
                 bit = bool(recv.getActualDigitalOutputBits() & lamp_bit)
                 settling = ts <= lamp_changed_ts + LAMP_SETTLE_S
                 if bit != lamp_on and not (settling and bit == lamp_prev):
@@ -660,7 +669,7 @@ def _stream_worker(
                 sgap[1], sgap[2] = sent - sgap[0], float(t[kq])
             sgap[0] = sent
             if want != lamp_on:
-                lamp_prev, lamp_changed_ts = lamp_on, stamp
+                lamp_prev, lamp_change_pending = lamp_on, True
                 if io.setStandardDigitalOut(lamp_output, want) is False and want:
                     return fault("lamp-mismatch", "the controller refused the lamp output write")
                 lamp_on = want
