@@ -122,11 +122,9 @@ class _CollectorPauses:
         self.passes, self.max_ms = [0, 0, 0], [0.0, 0.0, 0.0]
 
     def report(self) -> dict[str, Any]:
-        return {
-            "passes": list(self.passes),
-            "max_ms": [round(v, 2) for v in self.max_ms],
-            "frozen": gc.get_freeze_count(),  # objects out of the passes (the transitions')
-        }
+        # (not gc.get_freeze_count(): it walks the frozen objects, 29 ms for 200,000 in
+        # every publish of the summary, measured in a soak's slow ticks)
+        return {"passes": list(self.passes), "max_ms": [round(v, 2) for v in self.max_ms]}
 
 
 _GC_PAUSES = _CollectorPauses()
