@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from uvd.errors import ConfigError
+from uvd.procs import pid_alive
 
 COLUMNS = (
     "run_id",
@@ -80,13 +81,7 @@ def process_alive(pid: int | None, start: int | None) -> bool:
     if Path("/proc/self/stat").exists():
         now = process_start(pid)
         return now is not None and (start is None or now == start)
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    return pid_alive(pid)
 
 
 class JobStore:

@@ -23,6 +23,7 @@ from perception.geometric import GeometricDetector
 from perception.masks import MaskSet, combine_masks, dose_mask
 from perception.segmenter import ImageEmbedding, SamSegmenter
 from uvd import __version__
+from uvd.procs import pid_alive
 from uvd.errors import ConfigError, PerceptionError
 from uvd.frame import RgbdFrame
 
@@ -263,16 +264,6 @@ def summary(result: PerceptionResult, stack: StackInfo, cfg: UvdConfig) -> dict[
     }
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _stage_pid(name: str) -> int | None:
     tail = name.rsplit("-", 1)[-1]
     return int(tail) if tail.isdigit() else None
@@ -320,11 +311,11 @@ class OutputDir:
         legacy = list(self.out.glob(".partial-*")) if self.out.is_dir() else []
         for d in [*parent.glob(f".{name}.partial-*"), *legacy]:
             pid = _stage_pid(d.name)
-            if pid is not None and pid != os.getpid() and not _pid_alive(pid):
+            if pid is not None and pid != os.getpid() and not pid_alive(pid):
                 shutil.rmtree(d, ignore_errors=True)
         for d in parent.glob(f".{name}.old-*"):
             pid = _stage_pid(d.name)
-            if pid is None or pid == os.getpid() or _pid_alive(pid):
+            if pid is None or pid == os.getpid() or pid_alive(pid):
                 continue
             if not self.out.exists():
                 os.replace(d, self.out)  # the new folder never appeared: the old one is back

@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 
 from drivers.rt import normal_priority, realtime_priority, wait_until
 from uvd.errors import DriverError
+from uvd.procs import pid_alive
 from uvd.lamp_rule import LampGate, gate_allows
 
 
@@ -810,19 +811,9 @@ def _spool_dir(base: str | None) -> str:
             if not name.startswith(SPOOL_PREFIX):
                 continue
             pid = name[len(SPOOL_PREFIX) :].partition("-")[0]
-            if pid.isdigit() and not _alive(int(pid)):
+            if pid.isdigit() and not pid_alive(int(pid)):
                 shutil.rmtree(os.path.join(root, name), ignore_errors=True)
     return tempfile.mkdtemp(prefix=f"{SPOOL_PREFIX}{os.getpid()}-", dir=root)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _spool_bases() -> list[str | None]:
