@@ -190,7 +190,11 @@ def perceive(
         ),
     )
     cc = cfg.perception.clouds
-    rim = dose_mask(masks.target_raw, masks.target, masks.object_mask, mc.target_erode_px)
+    rim = (  # the dose's rim only where the dose asks for it (planning.dose.surface)
+        dose_mask(masks.target_raw, masks.target, masks.object_mask, mc.target_erode_px)
+        if cfg.planning.dose.surface == "segmented"
+        else np.zeros_like(masks.target)
+    )
     tc, ntc, rc = timed(
         "clouds",
         lambda: (
