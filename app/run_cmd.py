@@ -225,10 +225,7 @@ class RunHooks(Hooks):
                 ",".join(f"{v:.6f}" for v in (*p, *n))
                 for p, n in zip(work.points, work.normals, strict=True)
             ]
-            csv = self.rd.path / "perception" / "cleaning_points.csv"
-            tmp = csv.with_name(".cleaning_points.csv.tmp")
-            tmp.write_text("\n".join(rows) + "\n")
-            tmp.replace(csv)
+            self.rd.write_text("perception/cleaning_points.csv", "\n".join(rows) + "\n")
         self.rd.write_json("progress.json", progress_json(work))
 
     def inject(self, kind: str) -> None:
@@ -547,6 +544,7 @@ def _run(
     hooks: RunHooks | None = None
     bus: StatusBus | None = None
     error: BaseException | None = None
+    folder_error: str | None = None
     lamp_after = None
     lamp_rtde: bool | None = None
     t_start = time.monotonic()
@@ -624,6 +622,7 @@ def _run(
             )
             hooks = RunHooks(cfg, rd, camera, sim, perception)
             warm_before_ticks(cfg)
+            rd.start_background()  # the ticks' run-folder writes wait in their own thread
 
             def log_line(line: str) -> None:
                 rd.log(line)
@@ -659,6 +658,7 @@ def _run(
             stop.on_stop = None
             lamp_rtde = _final_readback(machine)
             lamp_after = _shut_down(cfg, rd, machine, arm, sim, camera)
+            folder_error = rd.stop_background()  # every queued write done before run.json
 
         if isinstance(error, RunStopped | KeyboardInterrupt):
             state, reason = State.ABORTED, stop.reason or "stopped by SIGINT"
@@ -677,6 +677,9 @@ def _run(
                 )
         if reason is not None:
             rd.log(f"{state}: {reason}")
+        if folder_error is not None:
+            rd.log(f"WARNING: {folder_error}")
+            say(f"warning: {folder_error}")
         summary = machine.summary() if machine is not None else {}
         summary["run_dir"] = str(rd.path)
         wall = time.monotonic() - t_start
@@ -702,6 +705,7 @@ def _run(
                 "stream": machine.work.stream if machine else None,
                 "inject": inject_spec,
                 "recaptured": machine.recapture if machine else None,
+                "run_folder_error": folder_error,  # a queued run-folder write that failed
                 **({"reason": reason} if reason else {}),
             },
         ]

@@ -433,3 +433,38 @@ def test_an_abort_mid_stream_stops_it_and_ends_aborted_with_the_lamp_off() -> No
     assert len(arm.stream_script) > 150 and not arm.streaming  # stopped, not run out
     assert False in arm.lamp_calls  # the lamp switched off on the way out
     assert m.lamp_readback and m.lamp_readback[-1]["off"] is True
+
+
+class FolderHooks(ScriptedHooks):
+    """The run folder's writes as `uvd run` makes them: through the writer thread."""
+
+    def __init__(self, points: np.ndarray, rd: Any) -> None:
+        super().__init__(points)
+        self.rd = rd
+
+    def saved(self, what: str, work: Work, extra: dict[str, Any] | None = None) -> None:
+        self.rd.write_json("progress.json", {"what": what, "t": work.t_reached})
+
+
+def test_a_run_folder_that_fails_mid_stream_is_a_fault_with_the_lamp_off(tmp_path: Any) -> None:
+    import shutil
+
+    from app.rundir import RunDir
+
+    cfg = UvdConfig()
+    arm = ScriptedArm(cfg)
+    rd = RunDir(tmp_path / "run")
+    rd.path.mkdir()
+    rd.start_background()
+    pts = np.array([[0.8, 0.0, 0.0], [0.8, 0.07, 0.0], [0.8, 0.14, 0.0]])
+    m = machine(cfg, arm, hooks=FolderHooks(pts, rd))
+    run_until(m, lambda m: m.state == State.EXECUTE and m._motion == "clean")
+    arm.stream_script = [StreamProgress(0.001 * k, arm.q, True, 0.0) for k in range(3000)]
+    shutil.rmtree(rd.path)  # the disk is gone: the next progress write fails in the thread
+    run_until(m, lambda m: m.finished, 15.0)
+    assert m.state == State.FAULT and m.faults[0].kind == "run-folder", m.faults
+    assert "cannot write the run folder" in m.faults[0].detail
+    assert len(arm.stream_script) > 0 and not arm.streaming  # stopped, not run out
+    assert False in arm.lamp_calls and m.lamp_readback[-1]["off"] is True
+    err = rd.stop_background()
+    assert err is not None and "progress.json" in err

@@ -460,22 +460,19 @@ def test_kiosk_dry_run_ends_done(tmp_path: Path) -> None:
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] >= 5
     # each tick's own time: its wall time less the time its thread was runnable but waiting
     # for a CPU, which a loaded machine decides (the wall time is not bounded here: the suite
-    # beside this run, or anything else on the machine, sets it). The planner runs in its own
-    # process (in a thread it held the interpreter for seconds, 4.3 s measured), and the
-    # kernels and fonts a worker would load during a tick are loaded before the ticks start
-    # (app.run_cmd.warm_before_ticks: a 660 ms tick in CONNECT, 127 ms in PLAN). Perception,
-    # selection and the simulated camera run in their own process too (in the worker thread
-    # PERCEIVE's own time was up to 96 ms at load 7; 2 to 11 ms since, at load 3 to 5). A
-    # stream's trajectory goes to the driver through a file: a 1.7 MB pipe write waited for
-    # the driver's reads (a 426 ms EXECUTE tick in a soak). Issue 16's bound is 50 ms; not
-    # asserted: a tick still writes the run folder (progress.json each second, log.txt at
-    # each transition), and beside a test suite one such write waited 53 ms on the disk
-    # (a kiosk soak, 1 run of 5; every other tick of those runs under 21 ms)
+    # beside this run, or anything else on the machine, sets it). Issue 16's bound: 50 ms in
+    # every state. What it took (design.md, "Ticks that never block"): the planner, perception
+    # and the simulated camera in their own processes (in threads they held the interpreter
+    # for up to 4.3 s); kernels and fonts loaded before the ticks start (a 660 ms CONNECT
+    # tick); the trajectory to the driver through a file (a 1.7 MB pipe write: a 426 ms
+    # EXECUTE tick); a transition freezing the stages' objects out of the collector's passes;
+    # and the run folder's writes in their own thread (a progress.json write waited 53 ms on
+    # the disk beside a test suite)
     ticks = meta["history"][-1]["ticks"]
     own = ticks["max_own_ms_by_state"]
     assert set(own) >= {"CONNECT", "HOME", "CAPTURE", "PERCEIVE", "PLAN", "EXECUTE"}, own
-    assert max(own[s] for s in ("CONNECT", "PERCEIVE", "SELECT", "PLAN", "EXECUTE")) < 100.0, ticks
-    assert max(own.values()) < 250.0, ticks
+    assert max(own.values()) < 50.0, ticks
+    assert meta["history"][-1]["run_folder_error"] is None
 
 
 def lamp_on_errors(run_dir: Path) -> tuple[float, float]:
