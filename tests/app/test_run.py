@@ -325,11 +325,14 @@ def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) 
     assert r.returncode == 3, r.stdout + r.stderr
     run_dir = Path(r.stdout.strip().splitlines()[-1])
     meta = json.loads((run_dir / "run.json").read_text())
-    assert meta["outcome"] == "FAULT"
-    assert meta["faults"][0]["kind"] == kind, meta["faults"]
-    assert meta["faults"][0]["state"] == "EXECUTE"
+    # every assertion says what the run did (the disconnect case failed once under a suite's
+    # load, and its message was not kept)
+    seen = {"faults": meta["faults"], "transitions": meta["history"][-1]["transitions"]}
+    assert meta["outcome"] == "FAULT", seen
+    assert meta["faults"][0]["kind"] == kind, seen
+    assert meta["faults"][0]["state"] == "EXECUTE", seen
     sim = json.loads((run_dir / "simulator.json").read_text())
-    assert sim["dout"] & 1 == 0
+    assert sim["dout"] & 1 == 0, seen
 
 
 @pytest.mark.slow
