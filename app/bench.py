@@ -708,6 +708,14 @@ def run(
 
         print_cases(res)
         return 0
+    if what == "coverage-bound":  # the ceiling under a bound on the objects' dose (issue 15)
+        from app.coverage_bound import bench_bound, print_bound
+
+        res = bench_bound(config)
+        if as_json:
+            return _print_json(res)
+        print_bound(res)
+        return 0
     if what == "perception":
         res = bench_perception(runs, config)
         if as_json:
@@ -872,5 +880,5 @@ def run(
         return 0
     raise ConfigError(
         f"bench: unknown benchmark '{what}' (allowed: perception, selection, planning, "
-        "streaming, coverage, fleet)"
+        "streaming, coverage, coverage-bound, fleet, calibration)"
     )

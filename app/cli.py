@@ -391,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
             "planning",
             "streaming",
             "coverage",
+            "coverage-bound",
             "fleet",
             "calibration",
         ],
