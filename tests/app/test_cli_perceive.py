@@ -16,9 +16,9 @@ from uvd.frame import CameraIntrinsics, RgbdFrame
 pytestmark = pytest.mark.slow
 
 
-def uvd(*args: str) -> subprocess.CompletedProcess[str]:
+def uvd(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=timeout
     )
 
 
@@ -113,7 +113,9 @@ def test_bench_perception_json(stack) -> None:
 
 
 def test_bench_selection_json(stack) -> None:
-    r = uvd("bench", "selection", "--json", "--runs", "1")
+    # the exact path and Open3D's on three frames (about 30 s idle; a fresh clone compiles the
+    # kernels first): beside a suite and a soak it ran past 300 s
+    r = uvd("bench", "selection", "--json", "--runs", "1", timeout=1200)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
     names = [c["name"] for c in res["cases"]]
