@@ -73,8 +73,6 @@ class BackgroundWrites:
         self._closed = False
         self.error: str | None = None  # the first failed write, one line
         self.error_raised = False  # raised once (at the next write), then kept for the stop
-        self.written = 0
-        self.coalesced = 0
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -84,7 +82,6 @@ class BackgroundWrites:
                 raise RuntimeError("the run folder's writer is closed")
             if key is not None and self._queue and self._queue[-1][0] == key:
                 self._queue[-1] = (key, fn)
-                self.coalesced += 1
             else:
                 self._queue.append((key, fn))
             self._cond.notify_all()
@@ -110,7 +107,6 @@ class BackgroundWrites:
             finally:
                 with self._cond:
                     self._busy = False
-                    self.written += 1
                     self._cond.notify_all()
 
     def flush(self, timeout: float = 30.0) -> bool:
