@@ -100,14 +100,21 @@ def _raycast_down(
     return z, nz
 
 
-def scene_surface(scene: list[Any], free_margin_m: float) -> tuple[Surface, list[ObjectSamples]]:
-    """The true top of the scene's target parts (label 1) and the objects on it (every other
-    label but context 9 and background 0); ``scene``: the simulated camera's SceneObjects."""
+def scene_parts(scene: list[Any]) -> tuple[list[Any], list[Any]]:
+    """The scene's target parts (label 1) and its objects (every other label but context 9
+    and background 0); ``scene``: the simulated camera's SceneObjects."""
     from drivers.meshes import TARGET
     from drivers.sim_scenes import CONTEXT
 
-    target = [o for o in scene if o.label == TARGET]
-    objects = [o for o in scene if o.label not in (TARGET, CONTEXT, 0)]
+    return (
+        [o for o in scene if o.label == TARGET],
+        [o for o in scene if o.label not in (TARGET, CONTEXT, 0)],
+    )
+
+
+def scene_surface(scene: list[Any], free_margin_m: float) -> tuple[Surface, list[ObjectSamples]]:
+    """The true top of the scene's target parts and the objects on it (:func:`scene_parts`)."""
+    target, objects = scene_parts(scene)
     if not target:
         raise ValueError("the scene has no target part")
     v = np.vstack([o.vertices for o in target])

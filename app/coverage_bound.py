@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from app.coverage import CUTOFF_M, NEAR_M, Surface, disc_nodes, scene_surface
+from app.coverage import CUTOFF_M, NEAR_M, Surface, disc_nodes, scene_parts, scene_surface
 
 #: a sample share is reported per bound on the objects' dose (x D)
 FRACTIONS = (0.1, 0.25, 0.5)
@@ -162,17 +162,10 @@ def scene_bound(
     """The ceiling (module docstring) over ``scene``'s true free surface (the reachable
     part), for each bound in ``fractions``. More than ``max_samples`` free samples are
     thinned evenly (the figures are then over the thinned set: ``samples``)."""
-    from drivers.meshes import TARGET
-    from drivers.sim_scenes import CONTEXT
-
     pl, sc = cfg.planning, cfg.selection
     surf, objs = scene_surface(scene, cfg.report.free_margin_m)
     origin = np.asarray(sc.reach_origin_m, np.float64)
-    boxes = [
-        (o.vertices.min(axis=0), o.vertices.max(axis=0))
-        for o in scene
-        if o.label not in (TARGET, CONTEXT, 0)
-    ]
+    boxes = [(o.vertices.min(axis=0), o.vertices.max(axis=0)) for o in scene_parts(scene)[1]]
     r = pl.lamp_diameter_m / 2
     t0 = time.perf_counter()
     poses = candidate_poses(

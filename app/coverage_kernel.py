@@ -30,10 +30,19 @@ def _pair(
     ex: NDArray[np.float64],
     ey: NDArray[np.float64],
     ez: NDArray[np.float64],
-    nodes: NDArray[np.float64],
+    near_nodes: NDArray[np.float64],
+    far_nodes: NDArray[np.float64],
+    cut2: float,
+    near2: float,
 ) -> float:
     """One point (``d``: from pose ``k``'s disc centre; ``n`` its unit normal) and one pose:
-    the sum over the disc's nodes of cos(emission) cos(incidence) / d^2 dA."""
+    0 past the cut-off (``cut2``: its square), else the sum over the disc's nodes (the near
+    set within ``near2``'s distance, the far one beyond) of cos(emission) cos(incidence) /
+    d^2 dA."""
+    d2c = dx * dx + dy * dy + dz * dz
+    if d2c > cut2:
+        return 0.0
+    nodes = near_nodes if d2c <= near2 else far_nodes
     acc = 0.0
     for m in range(len(nodes)):
         u, v, wgt = nodes[m, 0], nodes[m, 1], nodes[m, 2]
@@ -76,12 +85,10 @@ def disc_dose_sums(
             j0, j1 = column(ia, ib, ic, col, dims, start)
             for j in range(j0, j1):
                 k = order[j]
-                dx, dy, dz = px - c[k, 0], py - c[k, 1], pz - c[k, 2]
-                d2c = dx * dx + dy * dy + dz * dz
-                if d2c > cut2:
-                    continue
-                nodes = near_nodes if d2c <= near2 else far_nodes
-                acc += _pair(dx, dy, dz, n[i, 0], n[i, 1], n[i, 2], k, ex, ey, ez, nodes)
+                acc += _pair(
+                    px - c[k, 0], py - c[k, 1], pz - c[k, 2], n[i, 0], n[i, 1], n[i, 2],
+                    k, ex, ey, ez, near_nodes, far_nodes, cut2, near2,
+                )  # fmt: skip
         out[i] = acc
     return out
 
@@ -107,10 +114,8 @@ def disc_dose_matrix(
     for i in nb.prange(len(p)):
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
         for k in range(len(c)):
-            dx, dy, dz = px - c[k, 0], py - c[k, 1], pz - c[k, 2]
-            d2c = dx * dx + dy * dy + dz * dz
-            if d2c > cut2:
-                continue
-            nodes = near_nodes if d2c <= near2 else far_nodes
-            out[i, k] = _pair(dx, dy, dz, n[i, 0], n[i, 1], n[i, 2], k, ex, ey, ez, nodes)
+            out[i, k] = _pair(
+                px - c[k, 0], py - c[k, 1], pz - c[k, 2], n[i, 0], n[i, 1], n[i, 2],
+                k, ex, ey, ez, near_nodes, far_nodes, cut2, near2,
+            )  # fmt: skip
     return out

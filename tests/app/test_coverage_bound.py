@@ -65,3 +65,17 @@ def test_the_ceiling_on_the_tray_bounds_its_own_schedule(tray) -> None:  # noqa:
     # with the objects gone, every free sample can be dosed
     bare = [o for o in tray if o.label <= 1 or o.label == 9]
     assert scene_bound(cfg, bare, (0.1,), 0.04, 300)["bounds"][0]["upper_share"] == 1.0
+
+
+def test_the_matrix_rows_sum_to_the_coverage_models_dose() -> None:
+    from app.coverage import disc_dose
+    from app.coverage_bound import dose_matrix
+
+    rng = np.random.default_rng(1)
+    p = np.c_[rng.uniform(0, 0.4, (300, 2)), np.zeros(300)]
+    n = np.tile([0.0, 0.0, 1.0], (300, 1))
+    T = np.tile(np.eye(4), (200, 1, 1))
+    T[:, :3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:, :3, 3] = np.c_[rng.uniform(0, 0.4, (200, 2)), np.full(200, 0.038)]
+    rows = dose_matrix(p, n, T, 0.0625).astype(np.float64).sum(axis=1)
+    assert np.allclose(rows, disc_dose(p, n, T, 0.0625, 1.0, 1.0), rtol=1e-5)
