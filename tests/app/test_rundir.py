@@ -12,13 +12,19 @@ import pytest
 from app.rundir import BackgroundWrites, RunDir, RunFolderError
 
 
-@pytest.mark.fast
-def test_writes_keep_their_order_and_the_latest_progress_wins(tmp_path: Path) -> None:
-    rd = RunDir(tmp_path)
+def held(rd: RunDir) -> threading.Event:
+    """``rd`` writing through its thread, held by a slow disk until the event is set."""
     rd.start_background()
     assert rd._bg is not None
     gate = threading.Event()
-    rd._bg.submit(gate.wait)  # the disk is slow: nothing below is written yet
+    rd._bg.submit(gate.wait)
+    return gate
+
+
+@pytest.mark.fast
+def test_writes_keep_their_order_and_the_latest_progress_wins(tmp_path: Path) -> None:
+    rd = RunDir(tmp_path)
+    gate = held(rd)  # the disk is slow: nothing below is written yet
     rd.log("first")
     for i in range(5):
         rd.write_json("progress.json", {"i": i})
@@ -39,10 +45,7 @@ def test_writes_keep_their_order_and_the_latest_progress_wins(tmp_path: Path) ->
 @pytest.mark.fast
 def test_a_value_changed_after_the_call_is_written_as_it_was(tmp_path: Path) -> None:
     rd = RunDir(tmp_path)
-    rd.start_background()
-    assert rd._bg is not None
-    gate = threading.Event()
-    rd._bg.submit(gate.wait)
+    gate = held(rd)
     data = {"done": [1, 2]}
     rd.write_json("views.json", data)
     data["done"].append(3)
