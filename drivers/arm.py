@@ -1239,6 +1239,15 @@ class UrRtdeArm:
             "started": False,
         }
 
+    def _exit_status(self) -> str:
+        """' (exit -11)' for a driver process that has ended, '' while it still runs; the
+        report of a crash names the signal (ur_rtde's reconnect can crash it, docs/design.md)."""
+        proc = self._proc
+        if proc is None:
+            return ""
+        proc.join(0.2)
+        return "" if proc.exitcode is None else f" (exit {proc.exitcode})"
+
     def poll_execute(self, wait_s: float = 0.0) -> StreamProgress | StreamResult:
         """Progress of the running stream, or its result when it ended; a fault raises
         :class:`StreamFault` (lamp off, servo stopped) with the trajectory time reached."""
@@ -1268,7 +1277,9 @@ class UrRtdeArm:
                         f"{self.host}: the driver process died while stopping on {kind} ({detail})",
                     ) from None
                 raise StreamFault(
-                    "disconnect", st["t"], f"{self.host}: the driver process died"
+                    "disconnect",
+                    st["t"],
+                    f"{self.host}: the driver process died{self._exit_status()}",
                 ) from None
             if msg is not None and msg[0] != st["id"]:
                 continue  # a late reply to a request given up on

@@ -487,3 +487,35 @@ def test_a_push_right_after_a_driver_stall_is_still_a_tracking_fault() -> None:
     e, _rec = _driver_stall_mid_stream(_cruise, 0.8, 0.1, 4.0, "push 4 0.05")
     assert isinstance(e, StreamFault) and e.kind == "tracking", e
     assert "joint 5" in str(e), e
+
+
+@pytest.mark.timing
+def test_a_driver_process_that_crashes_mid_stream_is_a_disconnect_that_names_the_signal() -> None:
+    """ur_rtde's reconnect can crash the driver process (SIGSEGV, docs/design.md) before it
+    reports anything: the stream ends as a disconnect whose detail gives the exit status, and
+    the script's watchdog has the controller drop the lamp."""
+    import os
+    import signal
+
+    with SimulatorProcess(HOST, FAULTS) as sim:
+        arm = UrRtdeArm(HOST, stale_s=0.2, watchdog_hz=10.0)
+        arm.connect()
+        try:
+            t, q = sweep(np.array(arm.state().q), 4.0)
+            arm.start_execute(t, q, t > 0.2)
+            while arm.poll_execute(0.01).t_reached < 0.6:
+                pass
+            os.kill(arm._proc.pid, signal.SIGSEGV)
+            with pytest.raises(StreamFault) as e:
+                while True:
+                    arm.poll_execute(0.05)
+            assert e.value.kind == "disconnect", e.value
+            assert "driver process died (exit -11)" in e.value.detail, e.value.detail
+            assert 0.6 <= e.value.t_reached < 4.0
+            assert not arm.streaming
+            deadline = time.monotonic() + 1.0
+            while sim.record()["dout"] & 1 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert sim.record()["dout"] & 1 == 0
+        finally:
+            arm.disconnect()

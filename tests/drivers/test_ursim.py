@@ -157,7 +157,11 @@ def test_a_link_that_stays_down_ends_the_stream_as_disconnect_not_heartbeat(sim)
             assert isinstance(arm.poll_execute(0.01), StreamProgress)
     assert dropped is not None and time.monotonic() - dropped < 20.0, "waited for the link"
     assert e.value.kind == "disconnect", e.value
-    assert "did not return" in e.value.detail or "stopping" in e.value.detail, e.value.detail
+    # the watcher's report, the stop it started, or ur_rtde's crash in the reconnect (exit -11,
+    # docs/design.md) before either: each is a disconnect, none waited for the link or the deadline
+    detail = e.value.detail
+    assert any(s in detail for s in ("did not return", "stopping", "process died")), detail
+    assert "deadline" not in detail, detail
     assert not arm.streaming
     # the script's watchdog stopped the program: the controller dropped the lamp
     deadline = time.monotonic() + 1.0
