@@ -44,7 +44,7 @@ from uvd import __version__
 from uvd.frame import RgbdFrame
 
 if TYPE_CHECKING:
-    from app.perceive import PerceptionResult
+    from app.perceive import PerceptionResult, ScoutClouds
     from selection.pipeline import Selection
 from uvd.errors import PlanningError, UvdError
 
@@ -283,6 +283,21 @@ class Hooks:
 
     def perceive(self, frame: RgbdFrame) -> PerceptionResult:
         raise NotImplementedError
+
+    def scout(self, frame: RgbdFrame) -> ScoutClouds | None:
+        """Multi-view: the frame's target from depth alone, to choose the next view while
+        the frame's full perception (:meth:`perceive_later`) runs; None: no scout here, the
+        view is perceived in full before the next is chosen."""
+        return None
+
+    def perceive_later(self, frame: RgbdFrame) -> Callable[[], PerceptionResult]:
+        """The frame's perception started now; the function returned waits for it."""
+        return lambda: self.perceive(frame)
+
+    def capture_wait_ms(self) -> float:
+        """Of the last capture's time, what it waited for something else (a dry run's
+        camera renders in the perception process, behind a view's perception)."""
+        return 0.0
 
     def select(self, perception: PerceptionResult) -> Selection:
         raise NotImplementedError
@@ -1035,6 +1050,7 @@ class Machine:
                     return e  # a further view's capture failed: left out, the run goes on
                 if mv is not None:
                     mv.records[-1].capture_ms = (time.perf_counter() - t0) * 1e3
+                    mv.records[-1].capture_wait_ms = self.hooks.capture_wait_ms()
                 # saved in the worker (a frame folder takes up to a second to write under
                 # load; the tick only reads work.frame once the job is done)
                 self.work.frame = frame
@@ -1113,31 +1129,45 @@ class Machine:
     def _perceive_views(self) -> None:
         """Multi-view: this view's perception into the map and the next view planned (or
         the views fused) in the worker; a further view that fails or shows no target is
-        left out, named, and the run goes on with the views it has."""
+        left out, named, and the run goes on with the views it has.
+
+        Pipelined (the hooks scout, ``run.capture.pipelined``): the next view is chosen from
+        the view's depth-only scout, and its full perception runs in the perception process
+        during the move to the next view; the last view waits for them all, then fuses."""
         mv, w = self._views, self.work
-        frame, first = w.frame, not mv.used
+        frame, first = w.frame, not mv.planned
 
         def job() -> tuple[str, Any]:
             res = None
             if frame is not None:
                 t0 = time.perf_counter()
                 try:
-                    res = self.hooks.perceive(frame)
+                    sc = self.hooks.scout(frame)
+                    if sc is None:
+                        res = self.hooks.perceive(frame)
                 except UvdError as e:
                     if first:
                         raise
                     mv.leave_out(f"perception failed: {e}")
-                if res is not None:
-                    ms = (time.perf_counter() - t0) * 1e3
-                    if not mv.add(res, ms) and first:
+                else:
+                    if sc is not None:
+                        later = self.hooks.perceive_later(frame)
+                        if not mv.scouted(sc, frame, later) and first:
+                            return "retry", None
+                    elif not mv.add(res, (time.perf_counter() - t0) * 1e3) and first:
                         return "retry", res
             nxt = mv.plan_next(np.asarray(w.q, np.float64))
             w.views = mv.summary()
             if nxt is None:
+                mv.collect()  # the pipelined views' perceptions
+                if not mv.used:  # every view's perception found no target after all
+                    return "retry", None
                 fused = mv.fused_result(self.cfg.run.prompt)
+                mv.records[-1].exposed_ms = (time.monotonic() - self.entered) * 1e3
                 w.views = mv.summary()
                 self.hooks.saved("views", w)
                 return "fused", fused
+            mv.records[-1].exposed_ms = (time.monotonic() - self.entered) * 1e3
             self.hooks.saved("views", w)
             return "next", res
 
@@ -1145,9 +1175,10 @@ class Machine:
         if not done:
             return
         what, res = out
-        r = mv.records[-1]
-        if not r.used and r.reason:
-            self.log_line(f"view {r.index} left out: {r.reason}")
+        for r in mv.records:  # a pipelined view's perception may leave it out views later
+            if not r.used and r.reason and not r.told:
+                r.told = True
+                self.log_line(f"view {r.index} left out: {r.reason}")
         if what == "retry":
             w.perception = res
             self._views = None

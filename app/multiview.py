@@ -12,6 +12,7 @@ its input.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,11 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.config import UvdConfig
-from app.perceive import PerceptionResult
+from app.perceive import PerceptionResult, ScoutClouds
+from perception.clouds import Cloud
 from perception.fusion import NONTARGET, Fused, Observation, VirtualView, VoxelMap, virtual_view
 from planning.planner import build_world
 from planning.robot import ArmModel
 from planning.viewpoints import View, Viewpoint, in_frustum, plan_views, surface_cells
+from uvd.errors import UvdError
+from uvd.frame import RgbdFrame
 
 #: the fusion's voxel (m): finer than the cleaning points' spacing (50 to 70 mm) and the
 #: dose samples' (10 mm), coarse enough that four views' points stay a fast sort
@@ -55,6 +59,10 @@ class ViewRecord:
     perceive_ms: float = 0.0
     fuse_ms: float = 0.0
     plan_next_ms: float = 0.0
+    scout_ms: float | None = None  # pipelined: the depth-only scout the next view came from
+    capture_wait_ms: float = 0.0  # of capture_ms, waiting behind the perception process
+    exposed_ms: float = 0.0  # the machine in PERCEIVE for this view (not moving, capturing)
+    told: bool = False  # the run's log has named it left out
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -73,6 +81,9 @@ class ViewRecord:
             "perceive_ms": round(self.perceive_ms, 1),
             "fuse_ms": round(self.fuse_ms, 1),
             "plan_next_ms": round(self.plan_next_ms, 1),
+            "scout_ms": None if self.scout_ms is None else round(self.scout_ms, 1),
+            "capture_wait_ms": round(self.capture_wait_ms, 1),
+            "exposed_ms": round(self.exposed_ms, 1),
         }
 
 
@@ -119,10 +130,18 @@ class Views:
         self._views: list[View] = []
         self._scene: NDArray[np.float64] | None = None
         self._rims: list[NDArray[np.float64]] = []  # each used view's rim (the dose's surface)
+        #: pipelined views whose full perception runs in the perception process meanwhile
+        self._pending: list[tuple[ViewRecord, Callable[[], PerceptionResult]]] = []
 
     @property
     def max_views(self) -> int:
         return self.cfg.run.capture.max_views
+
+    @property
+    def planned(self) -> bool:
+        """A view's target has been seen (in full or by a scout): further views can be
+        chosen; False for the first view of a capture."""
+        return self._first is not None
 
     @property
     def used(self) -> list[ViewRecord]:
@@ -143,44 +162,85 @@ class Views:
         self.records.append(r)
         return r
 
-    def leave_out(self, reason: str) -> None:
-        r = self.records[-1]
+    def leave_out(self, reason: str, record: ViewRecord | None = None) -> None:
+        r = self.records[-1] if record is None else record
         r.used, r.reason = False, reason
 
-    def add(self, res: PerceptionResult, perceive_ms: float) -> bool:
-        """The current view's perception into the map; False (and left out, with the reason)
+    def add(
+        self,
+        res: PerceptionResult,
+        perceive_ms: float,
+        record: ViewRecord | None = None,
+        plan: bool = True,
+    ) -> bool:
+        """A view's perception (the current view's unless ``record``) into the map, and with
+        ``plan`` into what :meth:`plan_next` covers; False (and left out, with the reason)
         when it shows no target."""
-        r = self.records[-1]
+        r = self.records[-1] if record is None else record
         r.perceive_ms = perceive_ms
         r.target_points, r.nontarget_points = len(res.target_cloud), len(res.nontarget_cloud)
         if not len(res.target_cloud):
-            self.leave_out(f"no target found for '{self.cfg.run.prompt}'")
+            self.leave_out(f"no target found for '{self.cfg.run.prompt}'", r)
             return False
         t0 = time.perf_counter()
-        f = res.frame
-        view = View(np.asarray(f.T_base_camera, np.float64), f.intrinsics)
         self.map.add(observation(res, self._object_flags(res)))
-        if self._first is None:
-            self._first = view
-            from selection.voxels import voxel_nearest_to_centroid
-
-            sc = np.vstack([res.target_cloud.points, res.nontarget_cloud.points])
-            sc = sc[np.isfinite(sc).all(axis=1)]
-            self._scene = sc[voxel_nearest_to_centroid(sc, SCENE_VOXEL_M)] if len(sc) else None
-        pix = res.target_cloud.pixel_index
-        v, u = np.divmod(pix, f.width)
-        b = EDGE_PX + self.cfg.perception.masks.target_erode_px
-        edge = (u < b) | (v < b) | (u >= f.width - b) | (v >= f.height - b)
-        step = max(1, len(pix) // 40000)  # the cells need a thinned cloud only
-        self._pts.append(np.asarray(res.target_cloud.points)[::step])
-        self._edge.append(edge[::step])
-        self._owner.append(len(self._views))
-        self._views.append(view)
+        if plan:
+            self._plan_from(res.frame, res.target_cloud, res.nontarget_cloud)
         if res.rim_points is not None and len(res.rim_points):
             self._rims.append(np.asarray(res.rim_points, np.float64))
         r.used = True
         r.fuse_ms = (time.perf_counter() - t0) * 1e3
         return True
+
+    def scouted(
+        self, scout: ScoutClouds, frame: RgbdFrame, later: Callable[[], PerceptionResult]
+    ) -> bool:
+        """Pipelined: the current view's depth-only scout into what :meth:`plan_next`
+        covers, and ``later`` (its full perception, started) kept until :meth:`collect`;
+        False (and left out) when the scout shows no target: the full perception, with the
+        same detector, would find none either."""
+        r = self.records[-1]
+        r.scout_ms = scout.ms
+        if not len(scout.target_cloud):
+            self.leave_out(f"no target found for '{self.cfg.run.prompt}'")
+            return False
+        self._plan_from(frame, scout.target_cloud, scout.nontarget_cloud)
+        self._pending.append((r, later))
+        return True
+
+    def collect(self) -> None:
+        """Wait for the pipelined views' perceptions and add them to the map (not to the
+        views' plan: their scouts are in it); a view whose perception fails or shows no
+        target is left out, named."""
+        pending, self._pending = self._pending, []
+        for r, wait in pending:
+            try:
+                res = wait()
+            except UvdError as e:
+                self.leave_out(f"perception failed: {e}", r)
+                continue
+            self.add(res, res.total_ms, r, plan=False)
+
+    def _plan_from(self, f: RgbdFrame, target: Cloud, rest: Cloud) -> None:
+        """A view's target points, their open edges and its frustum into what plan_next
+        covers; the first view's points also make the moves' collision scene."""
+        view = View(np.asarray(f.T_base_camera, np.float64), f.intrinsics)
+        if self._first is None:
+            self._first = view
+            from selection.voxels import voxel_nearest_to_centroid
+
+            sc = np.vstack([target.points, rest.points])
+            sc = sc[np.isfinite(sc).all(axis=1)]
+            self._scene = sc[voxel_nearest_to_centroid(sc, SCENE_VOXEL_M)] if len(sc) else None
+        pix = target.pixel_index
+        v, u = np.divmod(pix, f.width)
+        b = EDGE_PX + self.cfg.perception.masks.target_erode_px
+        edge = (u < b) | (v < b) | (u >= f.width - b) | (v >= f.height - b)
+        step = max(1, len(pix) // 40000)  # the cells need a thinned cloud only
+        self._pts.append(np.asarray(target.points)[::step])
+        self._edge.append(edge[::step])
+        self._owner.append(len(self._views))
+        self._views.append(view)
 
     def _object_flags(self, res: PerceptionResult) -> NDArray[np.bool_]:
         """The view's non-target points its detections (the object mask) hold, less those
@@ -311,4 +371,19 @@ class Views:
             "observed_m2": None if self.observed_m2 is None else round(self.observed_m2, 4),
             "unseen_estimate_m2": None if self.unseen_m2 is None else round(self.unseen_m2, 4),
             "rejected_poses": self.rejected[:20],
+            "pipelined": any(r.scout_ms is not None for r in self.records),
+            "overhead_s_per_extra_view": self.overhead_s_per_extra_view(),
         }
+
+    def overhead_s_per_extra_view(self) -> float | None:
+        """What each view after the first added to the capture, on top of its capture and
+        the move to it: the machine's time in PERCEIVE and the captures' waits behind the
+        perception process, over every view, less one view's perception (a one-view run
+        waits for that too: the median of the used views'), over the further views. None
+        before the views were fused or with one view."""
+        if self.fused is None or len(self.records) < 2:
+            return None
+        exposed = sum(r.exposed_ms + r.capture_wait_ms for r in self.records)
+        own = [r.perceive_ms for r in self.used]
+        one = float(np.median(own)) if own else 0.0
+        return round(max(0.0, exposed - one) / 1e3 / (len(self.records) - 1), 3)

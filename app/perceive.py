@@ -217,6 +217,46 @@ def perceive(
     )
 
 
+@dataclass(frozen=True)
+class ScoutClouds:
+    """A view's target and the rest of what it saw, from depth alone (no segmenter): what
+    choosing the next view needs while the view's full perception runs (app.multiview)."""
+
+    target_cloud: Cloud
+    nontarget_cloud: Cloud
+    ms: float
+
+
+def scout(frame: RgbdFrame, prompt: str, stack: PerceptionStack, cfg: UvdConfig) -> ScoutClouds:
+    """The geometric detector's target surface in ``frame`` (its parts, less the objects on
+    it, eroded as the mask algebra erodes the target) and every other pixel with depth: tens
+    of ms where the segmenter's encoder takes seconds. Only a ``geometric`` detector scouts
+    (:class:`PerceptionError` otherwise); the full perception of the frame still decides
+    what is cleaned, the scout only where to look next."""
+    from perception.masks import erode
+    from perception.vocabulary import require_kind
+
+    det = stack.detector
+    if not isinstance(det, GeometricDetector):
+        raise PerceptionError(f"the {det.name} detector cannot scout a view (geometric only)")
+    phrases = split_phrases(prompt)
+    if not phrases:
+        raise PerceptionError("the prompt is empty; give the target, e.g. --prompt 'white table'")
+    t0 = time.perf_counter()
+    g = det.scene(frame, require_kind(phrases[0]))
+    target = np.zeros((frame.height, frame.width), bool)
+    for part in g.parts or (g.surface,):
+        target |= part
+    if g.within is not None:
+        target &= g.within
+    for o in g.objects:
+        target &= ~o.mask
+    target = erode(target, cfg.perception.masks.target_erode_px)
+    cc = cfg.perception.clouds
+    tc, nc = mask_to_cloud(frame, target, cc), mask_to_cloud(frame, ~target, cc)
+    return ScoutClouds(tc, nc, (time.perf_counter() - t0) * 1e3)
+
+
 def summary(result: PerceptionResult, stack: StackInfo, cfg: UvdConfig) -> dict[str, Any]:
     def dets(ds: tuple[Detection, ...]) -> list[dict[str, Any]]:
         return [

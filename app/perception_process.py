@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,7 +30,7 @@ from uvd.errors import PerceptionError
 
 if TYPE_CHECKING:
     from app.config import UvdConfig
-    from app.perceive import PerceptionResult, PerceptionStack, StackInfo
+    from app.perceive import PerceptionResult, PerceptionStack, ScoutClouds, StackInfo
     from selection.pipeline import Selection
     from uvd.frame import RgbdFrame
 
@@ -93,6 +94,12 @@ def _perceive(frame: RgbdFrame, prompt: str) -> tuple[PerceptionResult, StackInf
     return perceive(frame, prompt, stack, _CFG), stack.info(), load_ms
 
 
+def _scout(frame: RgbdFrame, prompt: str) -> ScoutClouds:
+    from app.perceive import scout
+
+    return scout(frame, prompt, _stack()[0], _CFG)
+
+
 def _capture(T_base_camera: NDArray[np.float64] | None) -> tuple[RgbdFrame, float]:
     """A dry run's simulated frame (its ray casting holds the interpreter lock 100 ms and
     more), and the ms the capture took."""
@@ -116,6 +123,7 @@ class PerceptionProcess(ChildProcess):
         """``load``: start the child now and load the models (and with ``sim_camera`` build
         the dry run's simulated camera) in it, in the background."""
         self._cfg = cfg
+        self.last_capture_ms: float | None = None
         super().__init__(_init, (cfg,))
         if load:
             self._submit_in_background(_load, sim_camera)
@@ -128,11 +136,35 @@ class PerceptionProcess(ChildProcess):
         )
         return out
 
+    def perceive_later(
+        self, frame: RgbdFrame
+    ) -> Callable[[], tuple[PerceptionResult, StackInfo, float]]:
+        """The frame's perception started in the child now (queued behind what it runs);
+        the function returned waits for it, as :meth:`perceive` returns."""
+        fut = self._submit(_perceive, frame, self._cfg.run.prompt)
+
+        def wait() -> tuple[PerceptionResult, StackInfo, float]:
+            out: tuple[PerceptionResult, StackInfo, float] = self._wait(
+                fut, PerceptionError, "perception"
+            )
+            return out
+
+        return wait
+
+    def scout(self, frame: RgbdFrame) -> ScoutClouds:
+        """The frame's target from depth alone (:func:`app.perceive.scout`)."""
+        out: ScoutClouds = self._wait(
+            self._submit(_scout, frame, self._cfg.run.prompt), PerceptionError, "perception"
+        )
+        return out
+
     def capture_simulated(self, T_base_camera: NDArray[np.float64] | None) -> RgbdFrame:
-        """A dry run's simulated frame, rendered in the child."""
+        """A dry run's simulated frame, rendered in the child (the time of the rendering
+        itself in :attr:`last_capture_ms`: the job may have waited behind another)."""
         out: tuple[RgbdFrame, float] = self._wait(
             self._submit(_capture, T_base_camera), PerceptionError, "perception"
         )
+        self.last_capture_ms = out[1]
         return out[0]
 
     def select(self, result: PerceptionResult) -> tuple[Selection, float]:

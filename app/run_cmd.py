@@ -45,7 +45,7 @@ from drivers.protocols import Camera
 from uvd.errors import ConfigError, DriverError, PerceptionError, UvdError
 
 if TYPE_CHECKING:
-    from app.perceive import PerceptionResult, StackInfo
+    from app.perceive import PerceptionResult, ScoutClouds, StackInfo
     from selection.pipeline import Selection
     from uvd.frame import RgbdFrame
     from app.perception_process import PerceptionProcess
@@ -114,12 +114,45 @@ class RunHooks(Hooks):
         self._stack: Any = None
         self._info: StackInfo | None = None
         self.stage_ms: dict[str, float] = {}
+        self._capture_wait_ms = 0.0
 
     def capture(self, T_base_camera: NDArray[np.float64] | None) -> RgbdFrame:
         t0 = time.perf_counter()
+        if self.perception is not None:
+            self.perception.last_capture_ms = None
         frame = self.camera.capture(T_base_camera)
-        self.stage_ms["capture"] = (time.perf_counter() - t0) * 1e3
+        ms = (time.perf_counter() - t0) * 1e3
+        own = None if self.perception is None else self.perception.last_capture_ms
+        self.stage_ms["capture"] = ms
+        self._capture_wait_ms = 0.0 if own is None else max(0.0, ms - own)
         return frame
+
+    def capture_wait_ms(self) -> float:
+        return self._capture_wait_ms
+
+    def scout(self, frame: RgbdFrame) -> ScoutClouds | None:
+        c = self.cfg.run.capture
+        if (
+            self.perception is None  # perception in this process: no parallel to gain
+            or not c.pipelined
+            or self.cfg.perception.detector.backend != "geometric"
+        ):
+            return None
+        return self.perception.scout(frame)
+
+    def perceive_later(self, frame: RgbdFrame) -> Callable[[], PerceptionResult]:
+        if self.perception is None:
+            return super().perceive_later(frame)
+        wait = self.perception.perceive_later(frame)
+
+        def result() -> PerceptionResult:
+            res, self._info, load_ms = wait()
+            if load_ms:
+                self.stage_ms["load_models"] = load_ms
+            self.stage_ms["perceive"] = res.total_ms
+            return res
+
+        return result
 
     def perceive(self, frame: RgbdFrame) -> PerceptionResult:
         from app.perceive import build_stack, perceive

@@ -28,6 +28,11 @@ class CaptureConfig(Frozen):
     min_gain_m2: float = Field(
         0.01, ge=0.0, le=10.0, description="no further view when less unseen area is left, m^2"
     )
+    # the next view is chosen from a depth-only scout of this one (geometric detector, the
+    # perception process) while the view's full perception runs during the move
+    pipelined: bool = Field(
+        True, description="perceive each view during the move to the next (multi_view)"
+    )
 
 
 class RunConfig(Frozen):

@@ -189,6 +189,8 @@ run:                            # uvd run
     multi_view: false             # true: more views over the target, fused (docs/multiview.md)
     max_views: 4                  # ...at most this many views (uvd run --views N overrides)
     min_gain_m2: 0.01             # ...no further view when less unseen reachable area is left
+    pipelined: true               # ...each view's perception runs during the move to the next; the
+                                  # next view is chosen from a depth-only scout (geometric detector)
 
 report:                         # coverage.json and report.html's coverage table
   free_margin_m: 0.01           # free surface = the target's top minus the objects' footprint

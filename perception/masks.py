@@ -65,7 +65,8 @@ class MaskSet:
         return out
 
 
-def _erode(mask: BoolMask, k: int) -> BoolMask:
+def erode(mask: BoolMask, k: int) -> BoolMask:
+    """``mask`` eroded by a k x k kernel of ones, as the paper calls ``cv2.erode``."""
     if k <= 0:
         return mask.copy()
     out = cv2.erode(mask.astype(np.uint8), np.ones((k, k), np.uint8))
@@ -98,8 +99,8 @@ def combine_masks(
     for m, s in zip(target_masks, target_scores, strict=True):
         if s >= cfg.target_box_threshold:
             target_raw |= m
-    target_eroded = _erode(target_raw, cfg.target_erode_px)
-    inverse_eroded = _erode(~target_raw, cfg.inverse_erode_px)
+    target_eroded = erode(target_raw, cfg.target_erode_px)
+    inverse_eroded = erode(~target_raw, cfg.inverse_erode_px)
     if cfg.inverse_filter == "opening" and cfg.inverse_erode_px > 0:
         n = cfg.inverse_erode_px
         k = np.ones((n, n), np.uint8)

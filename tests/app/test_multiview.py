@@ -240,3 +240,122 @@ def test_the_views_rims_are_fused_for_the_dose_less_what_an_object_holds() -> No
     assert d.min() > 0.008, "a rim point where a view saw an object"
     dp = dose_points(fused, cfg)
     assert dp is not None and len(dp) == len(fused.target_cloud) + len(got)
+
+
+def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_out() -> None:
+    """With a scout (the geometric detector's depth-only target), the next view is chosen
+    from it and the view's full perception starts before the move to the next view; the
+    last view waits for them all and fuses. View 2's perception fails after the arm left
+    it: view 2 is left out, named, and the run goes on with view 1."""
+    from types import SimpleNamespace
+
+    from app.machine import Hooks, Machine, State
+    from app.multiview import Views
+    from app.perceive import ScoutClouds
+    from perception.clouds import Cloud
+    from planning.viewpoints import Viewpoint
+    from tests.app.test_machine import Bus, ScriptedArm
+    from uvd.errors import PerceptionError
+
+    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
+    cfg = cfg.model_copy(
+        update={
+            "robot": cfg.robot.model_copy(update={"presence_inputs": ()}),
+            "run": cfg.run.model_copy(update={"arming_delay_s": 0.0}),
+        }
+    )
+    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+    arm = ScriptedArm(cfg)
+
+    class Pipelined(Hooks):
+        def __init__(self) -> None:
+            self.frames: list[object] = []
+            self.started_at_streams: list[int] = []
+            self.selected: object = None
+
+        def capture(self, T_base_camera: np.ndarray) -> object:
+            f = _result(T_base_camera, pts).frame
+            self.frames.append(f)
+            return f
+
+        def perceive(self, frame: object) -> object:
+            raise AssertionError("a scouted view is perceived through perceive_later")
+
+        def scout(self, frame: object) -> ScoutClouds:
+            r = _result(frame.T_base_camera, pts)
+            empty = Cloud(np.zeros((0, 3)), np.zeros(0, np.int64), "base")
+            return ScoutClouds(r.target_cloud, empty, 3.0)
+
+        def perceive_later(self, frame: object):
+            index = len(self.started_at_streams) + 1
+            self.started_at_streams.append(len(arm.streams))
+
+            def wait() -> object:
+                time.sleep(0.2)
+                if index == 2:
+                    raise PerceptionError("the perception process died (test)")
+                return _result(frame.T_base_camera, pts)
+
+            return wait
+
+        def select(self, perception: object) -> object:
+            self.selected = perception
+            n = np.tile([0.0, 0.0, 1.0], (3, 1))
+            return SimpleNamespace(points=pts[:3], normals=n, nontarget_down=np.zeros((0, 3)))
+
+    def plan_next(self: Views, q_now: np.ndarray) -> Viewpoint | None:
+        self.goal, self.arrived = None, False
+        if len(self.records) == 1:
+            q = np.asarray(q_now) + np.array([0.05, 0, 0, 0, 0, 0])
+            T = self.arm.pose(q, "camera")
+            self.goal = Viewpoint(T[:3, 3], T[:3, 3] + T[:3, 2], q, T, 0.2)
+        return self.goal
+
+    hooks, lines = Pipelined(), []
+    orig = Views.plan_next
+    Views.plan_next = plan_next  # type: ignore[method-assign]
+    try:
+        m = Machine(cfg, arm, hooks, Bus(), "r", "dry", lines.append)
+        deadline = time.monotonic() + 60
+        while m.state not in (State.PLAN, State.FAULT) and time.monotonic() < deadline:
+            m.tick()
+            time.sleep(0.002)
+    finally:
+        Views.plan_next = orig  # type: ignore[method-assign]
+        m.close()
+    assert m.state == State.PLAN, [t.reason for t in m.transitions]
+    # view 1's perception started with only HOME streamed: before the move to view 2
+    assert hooks.started_at_streams == [1, 2] and len(arm.streams) == 2
+    v = m.work.views
+    assert v is not None and v["used"] == 1 and v["pipelined"]
+    assert v["left_out"] == [
+        {"index": 2, "reason": "perception failed: the perception process died (test)"}
+    ]
+    assert [r["scout_ms"] for r in v["views"]] == [3.0, 3.0]
+    # the last view waited for both perceptions (0.2 s each, in turn): its PERCEIVE shows it
+    assert v["views"][1]["exposed_ms"] >= 390.0
+    assert v["overhead_s_per_extra_view"] is not None
+    assert any("view 2 left out: perception failed" in s for s in lines)
+    assert "fused" in hooks.selected.frame.source
+
+
+def test_a_first_view_whose_scout_sees_no_target_starts_no_perception() -> None:
+    from app.multiview import Views
+    from app.perceive import ScoutClouds
+    from perception.clouds import Cloud
+    from planning.planner import build_arm
+    from uvd.geometry import look_at
+
+    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
+    mv = Views(cfg, build_arm(cfg.planning))
+    T = look_at((0.35, 0.0, 0.8), (0.85, 0.0, 0.0))
+    mv.start(T)
+    empty = Cloud(np.zeros((0, 3)), np.zeros(0, np.int64), "base")
+    started = []
+    assert not mv.scouted(
+        ScoutClouds(empty, empty, 2.0),
+        _result(T, np.zeros((0, 3))).frame,
+        lambda: started.append(1),
+    )
+    assert not mv.planned and not started
+    assert mv.summary()["left_out"] == [{"index": 1, "reason": "no target found for 'white table'"}]
