@@ -98,6 +98,17 @@ def one_run(config: str, views: int | None, timeout_s: float) -> dict[str, Any]:
         "period_ms_max": round(float(stream.get("period_ms_max", 0.0)), 1),
         "lamp_off_rtde": h.get("lamp_off_rtde"),
     }
+    views_path = run_dir / "views.json"
+    if views_path.is_file():  # multi-view: what the views added on top of capture and motion
+        v = json.loads(views_path.read_text())
+        row.update(
+            views_used=v.get("used"),
+            views_pipelined=v.get("pipelined"),
+            view_overhead_s=v.get("overhead_s_per_extra_view"),
+        )
+    cov_path = run_dir / "coverage.json"
+    if cov_path.is_file():
+        row["reachable_dosed_share"] = json.loads(cov_path.read_text()).get("reachable_dosed_share")
     sim_path = run_dir / "simulator.json"
     if sim_path.is_file():
         sim = json.loads(sim_path.read_text())
@@ -143,6 +154,11 @@ def soak(
                     if "lamp_err_mm" in row
                     else ""
                 )
+                + (
+                    f", {row['views_used']} views, {row['view_overhead_s']} s per extra view"
+                    if row.get("view_overhead_s") is not None
+                    else ""
+                )
                 + f", load {row['load_avg']}"
             )
     finally:
@@ -170,11 +186,17 @@ def soak(
         "lamp_tolerance": [tol_mm, tol_deg],
         "tick_own_ms_max": max((r["tick_own_ms_max"] or 0.0) for r in done) if done else None,
         "wall_s_median": round(statistics.median(r["wall_s"] for r in done), 1) if done else None,
+        "view_overhead_s_median": _median(r.get("view_overhead_s") for r in done),
         "ok": len(done) == runs
         and all(m <= tol_mm for m in errs_mm)
         and all(a <= tol_deg for a in errs_deg),
     }
     return {"summary": summary, "runs": rows}
+
+
+def _median(values: Any) -> float | None:
+    vs = [float(v) for v in values if v is not None]
+    return round(statistics.median(vs), 3) if vs else None
 
 
 def _loadavg() -> float:

@@ -26,18 +26,27 @@ def test_mobile_dry_run_with_three_views_reaches_done(tmp_path: Path) -> None:
     cfg["sim"]["scene"].update(table_size_m=[0.5, 1.0], table_center_m=[0.76, 0.0])
     p = tmp_path / "mobile.yaml"
     p.write_text(yaml.safe_dump(cfg))
+    # through `uvd soak` (one run), which reads the views' figures out of the run folder
     r = subprocess.run(
-        [sys.executable, "-m", "app", "run", "--config", str(p), "--dry-run", "--views", "3"],
+        [sys.executable, "-m", "app", "soak", "--config", str(p), "--runs", "1", "--views", "3"]
+        + ["--json"],
         capture_output=True,
         text=True,
         timeout=1500,
     )
     assert r.returncode == 0, r.stdout + r.stderr
-    rd = Path(r.stdout.strip().splitlines()[-1])
+    row = json.loads(r.stdout)["runs"][0]
+    rd = Path(row["run_dir"])
     meta = json.loads((rd / "run.json").read_text())
     assert meta["outcome"] == "DONE" and meta["points_done"] == meta["points_planned"] > 0
     views = json.loads((rd / "views.json").read_text())
     assert views["max_views"] == 3 and 2 <= views["used"] <= 3
+    # pipelined: each view scouted, its full perception run during the move to the next
+    assert views["pipelined"] and all(v["scout_ms"] is not None for v in views["views"])
+    assert views["overhead_s_per_extra_view"] is not None
+    assert row["views_used"] == views["used"] and row["views_pipelined"]
+    assert row["view_overhead_s"] == views["overhead_s_per_extra_view"]
+    assert row["reachable_dosed_share"] is not None
     assert views["fusion"]["views"] == views["used"]
     assert (rd / "capture").is_dir() and (rd / "capture-2").is_dir()
     tr = [(t["src"], t["dst"]) for t in meta["history"][-1]["transitions"]]
