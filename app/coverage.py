@@ -598,6 +598,9 @@ def views_figures(views: dict[str, Any] | None) -> dict[str, Any]:
         "left_out": views.get("left_out", []),
         "seconds_per_view": round(float(np.mean(per)), 3) if per else None,
         "seconds_per_extra_view": round(float(np.mean(extra)), 3) if extra else None,
+        # what the views added to the run on top of their captures and moves (pipelined:
+        # each view's perception runs during the move to the next; app.multiview)
+        "overhead_s_per_extra_view": views.get("overhead_s_per_extra_view"),
         "unseen_estimate_m2": views.get("unseen_estimate_m2"),
     }
 
@@ -1006,7 +1009,12 @@ def print_cases(res: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title="coverage of the free surface (the scene's true geometry)")
+    t = Table(
+        title="coverage of the free surface (the scene's true geometry)",
+        caption="s/view: perception + fusion of a view in process, one after another; a run "
+        "perceives each view during the move to the next (views.json: "
+        "overhead_s_per_extra_view)",
+    )
     cols = [
         ("scene", "scene"),
         ("rules", "rules"),

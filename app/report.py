@@ -236,6 +236,8 @@ def views_rows(rd: RunDir) -> list[list[Any]]:
                 v["nontarget_points"],
                 v["perceive_ms"],
                 v["fuse_ms"],
+                "-" if v.get("scout_ms") is None else v["scout_ms"],
+                v.get("exposed_ms", "-"),
             ]
         )
     return rows
@@ -311,6 +313,8 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
                     "non-target points",
                     "perception (ms)",
                     "fusion (ms)",
+                    "scout (ms)",
+                    "waited in PERCEIVE (ms)",
                 ],
             )
         )
@@ -319,7 +323,15 @@ def write_report(rd: RunDir, meta: dict[str, Any]) -> Path:
             f"<p>fused: {fu.get('voxels', '-')} voxels of {vs.get('voxel_m', '-')} m, "
             f"{fu.get('target', '-')} target, {fu.get('nontarget', '-')} non-target "
             f"({fu.get('object', '-')} objects); unseen estimate "
-            f"{vs.get('unseen_estimate_m2', '-')} m^2</p>"
+            f"{vs.get('unseen_estimate_m2', '-')} m^2"
+            + (
+                f"; each view's perception during the move to the next (pipelined): "
+                f"{vs['overhead_s_per_extra_view']} s per further view on top of its "
+                "capture and move"
+                if vs.get("pipelined") and vs.get("overhead_s_per_extra_view") is not None
+                else ""
+            )
+            + "</p>"
         )
     tmp_views = rd.path / ".views.png"
     if views_png(rd, tmp_views):

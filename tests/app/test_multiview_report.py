@@ -51,10 +51,19 @@ def _run(tmp_path: Path, views: bool, coverage_map: bool) -> RunDir:
             }
             for i, T in enumerate(poses, start=1)
         ]
+        for r in rec[:2]:  # pipelined views; view 3's record is as views.json had it before
+            r.update(scout_ms=210.0, exposed_ms=450.0)
         fusion = {"voxels": 9, "target": 8, "nontarget": 1, "object": 1, "views": 2}
         (rd.path / "views.json").write_text(
             json.dumps(
-                {"views": rec, "fusion": fusion, "voxel_m": 0.004, "unseen_estimate_m2": 0.0}
+                {
+                    "views": rec,
+                    "fusion": fusion,
+                    "voxel_m": 0.004,
+                    "unseen_estimate_m2": 0.0,
+                    "pipelined": True,
+                    "overhead_s_per_extra_view": 0.42,
+                }
             )
         )
     if coverage_map:
@@ -73,6 +82,8 @@ def test_the_report_holds_the_views_the_fused_cloud_frusta_and_coverage_map(
     assert "<h2>Views</h2>" in page
     assert "left out: no target found for &#x27;white table&#x27;" in page
     assert "0.350, 0.500, 0.800" in page  # view 2's camera
+    assert "<td>210.0</td><td>450.0</td>" in page  # view 1's scout and wait in PERCEIVE
+    assert "0.42 s per further view on top of its capture and move" in page
     fig = page.split("alt='from above: the fused cloud")
     assert len(fig) == 2 and "frustum" in fig[1][:200] and "coverage map" in fig[1][:400]
     assert fig[1].split("src='data:image/png;base64,")[1][:10]  # the image is inlined
