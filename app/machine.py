@@ -1111,10 +1111,10 @@ class Machine:
         return False
 
     def _step_perceive(self) -> None:
-        if self._planner is not None:
-            self._planner.warm()  # no stream runs in PERCEIVE: the child's start costs no jitter
         if self._views is not None:
             return self._perceive_views()
+        if self._planner is not None:
+            self._planner.warm()  # no stream runs in PERCEIVE: the child's start costs no jitter
         done, res = self._job_result(lambda: self.hooks.perceive(_given(self.work.frame, "frame")))
         if not done:
             return
@@ -1131,9 +1131,10 @@ class Machine:
         the views fused) in the worker; a further view that fails or shows no target is
         left out, named, and the run goes on with the views it has.
 
-        Pipelined (the hooks scout, ``run.capture.pipelined``): the next view is chosen from
-        the view's depth-only scout, and its full perception runs in the perception process
-        during the move to the next view; the last view waits for them all, then fuses."""
+        Pipelined (the hooks scout, ``run.capture.pipelined``): the first view is perceived
+        in full; for each further view the next is chosen from its depth-only scout, and its
+        full perception runs in the perception process during the move to the next view; the
+        last view waits for them all, then fuses."""
         mv, w = self._views, self.work
         frame, first = w.frame, not mv.planned
 
@@ -1142,7 +1143,9 @@ class Machine:
             if frame is not None:
                 t0 = time.perf_counter()
                 try:
-                    sc = self.hooks.scout(frame)
+                    # the first view in full: its target seeds the views' plan (a scout's
+                    # border differs, and the next views' choice with it: docs/multiview.md)
+                    sc = None if first else self.hooks.scout(frame)
                     if sc is None:
                         res = self.hooks.perceive(frame)
                 except UvdError as e:
@@ -1206,6 +1209,11 @@ class Machine:
             self._fault("no-target", f"{why} in {self.work.capture_attempts} captures")
 
     def _step_select(self) -> None:
+        if self._planner is not None:
+            # multi-view warms the planner here, not in the first PERCEIVE: there its start
+            # and warm-up ran beside the first view's perception during the move to the
+            # second, which the second view's capture then waited for
+            self._planner.warm()
         done, sel = self._job_result(
             lambda: self.hooks.select(_given(self.work.perception, "perception"))
         )

@@ -243,10 +243,11 @@ def test_the_views_rims_are_fused_for_the_dose_less_what_an_object_holds() -> No
 
 
 def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_out() -> None:
-    """With a scout (the geometric detector's depth-only target), the next view is chosen
-    from it and the view's full perception starts before the move to the next view; the
-    last view waits for them all and fuses. View 2's perception fails after the arm left
-    it: view 2 is left out, named, and the run goes on with view 1."""
+    """With a scout (the geometric detector's depth-only target), the first view is
+    perceived in full; for a further view the next is chosen from its scout and its full
+    perception starts before the move to the next view; the last view waits for them all and
+    fuses. View 2's perception fails after the arm left it: view 2 is left out, named, and
+    the run goes on with views 1 and 3."""
     from types import SimpleNamespace
 
     from app.machine import Hooks, Machine, State
@@ -279,7 +280,8 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
             return f
 
         def perceive(self, frame: object) -> object:
-            raise AssertionError("a scouted view is perceived through perceive_later")
+            assert len(self.frames) == 1, "a scouted view is perceived through perceive_later"
+            return _result(frame.T_base_camera, pts)
 
         def scout(self, frame: object) -> ScoutClouds:
             r = _result(frame.T_base_camera, pts)
@@ -287,7 +289,7 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
             return ScoutClouds(r.target_cloud, empty, 3.0)
 
         def perceive_later(self, frame: object):
-            index = len(self.started_at_streams) + 1
+            index = len(self.started_at_streams) + 2
             self.started_at_streams.append(len(arm.streams))
 
             def wait() -> object:
@@ -305,7 +307,7 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
 
     def plan_next(self: Views, q_now: np.ndarray) -> Viewpoint | None:
         self.goal, self.arrived = None, False
-        if len(self.records) == 1:
+        if len(self.records) in (1, 2):  # two further views, the arm turning a little each
             q = np.asarray(q_now) + np.array([0.05, 0, 0, 0, 0, 0])
             T = self.arm.pose(q, "camera")
             self.goal = Viewpoint(T[:3, 3], T[:3, 3] + T[:3, 2], q, T, 0.2)
@@ -324,16 +326,17 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
         Views.plan_next = orig  # type: ignore[method-assign]
         m.close()
     assert m.state == State.PLAN, [t.reason for t in m.transitions]
-    # view 1's perception started with only HOME streamed: before the move to view 2
-    assert hooks.started_at_streams == [1, 2] and len(arm.streams) == 2
+    # view 2's perception started with HOME and the move to view 2 streamed: before the move
+    # to view 3; view 3's after that move
+    assert hooks.started_at_streams == [2, 3] and len(arm.streams) == 3
     v = m.work.views
-    assert v is not None and v["used"] == 1 and v["pipelined"]
+    assert v is not None and v["used"] == 2 and v["pipelined"]
     assert v["left_out"] == [
         {"index": 2, "reason": "perception failed: the perception process died (test)"}
     ]
-    assert [r["scout_ms"] for r in v["views"]] == [3.0, 3.0]
+    assert [r["scout_ms"] for r in v["views"]] == [None, 3.0, 3.0]
     # the last view waited for both perceptions (0.2 s each, in turn): its PERCEIVE shows it
-    assert v["views"][1]["exposed_ms"] >= 390.0
+    assert v["views"][2]["exposed_ms"] >= 390.0
     assert v["overhead_s_per_extra_view"] is not None
     assert any("view 2 left out: perception failed" in s for s in lines)
     assert "fused" in hooks.selected.frame.source
