@@ -20,6 +20,7 @@ import multiprocessing as mp
 import os
 import signal
 import threading
+import weakref
 from concurrent.futures import CancelledError, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -130,6 +131,11 @@ class ChildProcess:
     def __init__(self, initializer: Any = None, initargs: tuple[Any, ...] = ()) -> None:
         self._init, self._initargs = initializer, initargs
         self._pool: ProcessPoolExecutor | None = None
+        #: each job's pool: a job of a child that died, waited for after the next submit
+        #: started a new child (a pipelined view's perception), must not drop the new one
+        self._pool_of: weakref.WeakKeyDictionary[Future[Any], ProcessPoolExecutor] = (
+            weakref.WeakKeyDictionary()
+        )
         self._closed = False
         self._start()
 
@@ -152,11 +158,13 @@ class ChildProcess:
             self._start()
         assert self._pool is not None
         try:
-            return self._pool.submit(fn, *args)
+            fut = self._pool.submit(fn, *args)
         except BrokenProcessPool:  # the child died since the last job: a new one
             self._start()
             assert self._pool is not None
-            return self._pool.submit(fn, *args)
+            fut = self._pool.submit(fn, *args)
+        self._pool_of[fut] = self._pool
+        return fut
 
     def _submit_in_background(self, fn: Any, *args: Any) -> None:
         """Submit without waiting here: the child's start (an interpreter spawned, tens of
@@ -179,7 +187,8 @@ class ChildProcess:
         try:
             return fut.result()
         except BrokenProcessPool as e:
-            self._pool = None
+            if self._pool_of.get(fut, self._pool) is self._pool:  # not a newer child's
+                self._pool = None
             raise error(f"the {what} process died ({e})") from None
         except CancelledError:
             raise error(f"the {what} process was closed") from None

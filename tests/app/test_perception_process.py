@@ -100,3 +100,27 @@ def test_a_dry_runs_camera_renders_in_the_child_what_it_renders_here() -> None:
     np.testing.assert_array_equal(a.T_base_camera, b.T_base_camera)
     # the coverage's true geometry: the same objects as the camera renders
     assert [o.name for o in cam.scene] == [o.name for o in here.scene] and cam.scene
+
+
+def test_a_queued_perception_whose_child_died_leaves_the_restarted_child_alone() -> None:
+    """Pipelined views: a view's queued perception dies with its child; the next view's scout
+    starts a new child before the first is waited for. The wait on the dead job is a
+    PerceptionError and the new child (models loaded) keeps serving: no third child."""
+    cfg, frame = _setup()
+    pp = PerceptionProcess(cfg, load=False)
+    try:
+        dead = pp._submit(os._exit, 3)  # the child dies on it
+        deadline = time.monotonic() + 60
+        while not dead.done() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert dead.done()
+        sc = pp.scout(frame)  # a new child: the old pool is broken
+        assert len(sc.target_cloud)
+        new_pid = pp.pid()
+        assert new_pid is not None
+        with pytest.raises(PerceptionError, match="perception process died"):
+            pp._wait(dead, PerceptionError, "perception")
+        assert pp._pool is not None and pp.pid() == new_pid
+        assert len(pp.scout(frame).target_cloud) and pp.pid() == new_pid
+    finally:
+        pp.close()
