@@ -1245,7 +1245,7 @@ class UrRtdeArm:
         proc = self._proc
         if proc is None:
             return ""
-        proc.join(0.2)
+        proc.join(0.05)  # a tick's poll reports it: the pipe broke, the exit is near
         return "" if proc.exitcode is None else f" (exit {proc.exitcode})"
 
     def poll_execute(self, wait_s: float = 0.0) -> StreamProgress | StreamResult:
