@@ -357,6 +357,8 @@ class Machine:
         self.arm_model = arm_model(cfg)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="uvd-work")
         #: the planner's own process (run.planner_process), started and warmed in PERCEIVE
+        #: (in SELECT with multi-view: beside the first view's perception it held the
+        #: second view's capture up)
         self._planner = (
             PlannerProcess(cfg.planning, self.arm_model, warm=False)
             if cfg.run.planner_process
@@ -1142,29 +1144,28 @@ class Machine:
             res = None
             if frame is not None:
                 t0 = time.perf_counter()
+                later = None
                 try:
                     # the first view in full: its target seeds the views' plan (a scout's
                     # border differs, and the next views' choice with it: docs/multiview.md)
                     sc = None if first else self.hooks.scout(frame)
                     if sc is None:
                         res = self.hooks.perceive(frame)
+                    elif len(sc.target_cloud):  # no target in the scout: nothing to perceive
+                        later = self.hooks.perceive_later(frame)
                 except UvdError as e:
                     if first:
                         raise
                     mv.leave_out(f"perception failed: {e}")
                 else:
                     if sc is not None:
-                        later = self.hooks.perceive_later(frame)
-                        if not mv.scouted(sc, frame, later) and first:
-                            return "retry", None
+                        mv.scouted(sc, frame, later)
                     elif not mv.add(res, (time.perf_counter() - t0) * 1e3) and first:
                         return "retry", res
             nxt = mv.plan_next(np.asarray(w.q, np.float64))
             w.views = mv.summary()
             if nxt is None:
-                mv.collect()  # the pipelined views' perceptions
-                if not mv.used:  # every view's perception found no target after all
-                    return "retry", None
+                mv.collect()  # the pipelined views' perceptions (the first view is used)
                 fused = mv.fused_result(self.cfg.run.prompt)
                 mv.records[-1].exposed_ms = (time.monotonic() - self.entered) * 1e3
                 w.views = mv.summary()

@@ -193,17 +193,22 @@ class Views:
         return True
 
     def scouted(
-        self, scout: ScoutClouds, frame: RgbdFrame, later: Callable[[], PerceptionResult]
+        self,
+        scout: ScoutClouds,
+        frame: RgbdFrame,
+        later: Callable[[], PerceptionResult] | None,
     ) -> bool:
         """Pipelined: the current view's depth-only scout into what :meth:`plan_next`
-        covers, and ``later`` (its full perception, started) kept until :meth:`collect`;
-        False (and left out) when the scout shows no target: the full perception, with the
-        same detector, would find none either."""
+        covers, and ``later`` (its full perception, started only when the scout saw the
+        target) kept until :meth:`collect`; False (and left out) when the scout shows no
+        target: the full perception, with the same detector, would find none either."""
         r = self.records[-1]
         r.scout_ms = scout.ms
         if not len(scout.target_cloud):
             self.leave_out(f"no target found for '{self.cfg.run.prompt}'")
             return False
+        if later is None:
+            raise ValueError("a scout that saw the target needs its perception started")
         self._plan_from(frame, scout.target_cloud, scout.nontarget_cloud)
         self._pending.append((r, later))
         return True
@@ -299,8 +304,10 @@ class Views:
             world,
             np.asarray(q_now, np.float64),
             max_new=1,
-            avoid=tuple(
-                r.T_base_camera for r in self.records if not r.used and r.T_base_camera is not None
+            avoid=tuple(  # views left out, not those whose perception still runs
+                r.T_base_camera
+                for r in self.records
+                if not r.used and r.reason and r.T_base_camera is not None
             ),
         )
         self.rejected += vp.rejected
@@ -362,8 +369,10 @@ class Views:
             "max_views": self.max_views,
             "views": [r.as_dict() for r in self.records],
             "used": len(self.used),
-            "left_out": [
-                {"index": r.index, "reason": r.reason} for r in self.records if not r.used
+            "left_out": [  # not a pipelined view whose perception still runs
+                {"index": r.index, "reason": r.reason}
+                for r in self.records
+                if not r.used and r.reason
             ],
             "voxel_m": VOXEL_M,
             "fusion": None if self.fused is None else self.fused.counts(),

@@ -284,8 +284,10 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
             return _result(frame.T_base_camera, pts)
 
         def scout(self, frame: object) -> ScoutClouds:
-            r = _result(frame.T_base_camera, pts)
             empty = Cloud(np.zeros((0, 3)), np.zeros(0, np.int64), "base")
+            if len(self.frames) == 4:  # the fourth view sees no target
+                return ScoutClouds(empty, empty, 3.0)
+            r = _result(frame.T_base_camera, pts)
             return ScoutClouds(r.target_cloud, empty, 3.0)
 
         def perceive_later(self, frame: object):
@@ -307,7 +309,7 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
 
     def plan_next(self: Views, q_now: np.ndarray) -> Viewpoint | None:
         self.goal, self.arrived = None, False
-        if len(self.records) in (1, 2):  # two further views, the arm turning a little each
+        if len(self.records) in (1, 2, 3):  # three further views, the arm turning a little each
             q = np.asarray(q_now) + np.array([0.05, 0, 0, 0, 0, 0])
             T = self.arm.pose(q, "camera")
             self.goal = Viewpoint(T[:3, 3], T[:3, 3] + T[:3, 2], q, T, 0.2)
@@ -328,37 +330,67 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
     assert m.state == State.PLAN, [t.reason for t in m.transitions]
     # view 2's perception started with HOME and the move to view 2 streamed: before the move
     # to view 3; view 3's after that move
-    assert hooks.started_at_streams == [2, 3] and len(arm.streams) == 3
+    # (view 4's scout saw no target: no perception started for it)
+    assert hooks.started_at_streams == [2, 3] and len(arm.streams) == 4
     v = m.work.views
     assert v is not None and v["used"] == 2 and v["pipelined"]
     assert v["left_out"] == [
-        {"index": 2, "reason": "perception failed: the perception process died (test)"}
+        {"index": 2, "reason": "perception failed: the perception process died (test)"},
+        {"index": 4, "reason": "no target found for 'white table'"},
     ]
-    assert [r["scout_ms"] for r in v["views"]] == [None, 3.0, 3.0]
+    assert [r["scout_ms"] for r in v["views"]] == [None, 3.0, 3.0, 3.0]
     # the last view waited for both perceptions (0.2 s each, in turn): its PERCEIVE shows it
-    assert v["views"][2]["exposed_ms"] >= 390.0
-    assert v["overhead_s_per_extra_view"] is not None
-    assert any("view 2 left out: perception failed" in s for s in lines)
+    assert v["views"][3]["exposed_ms"] >= 390.0
+    views = v["views"]
+    exposed = sum(r["exposed_ms"] + r["capture_wait_ms"] for r in views)
+    one = float(np.median([r["perceive_ms"] for r in views if r["used"]]))
+    assert v["overhead_s_per_extra_view"] == pytest.approx((exposed - one) / 1e3 / 3, abs=2e-3)
+    assert v["overhead_s_per_extra_view"] >= 0.39 / 3
+    # each left-out view named once in the run's log
+    assert sum("view 2 left out: perception failed" in s for s in lines) == 1
+    assert sum("view 4 left out: no target found" in s for s in lines) == 1
     assert "fused" in hooks.selected.frame.source
 
 
-def test_a_first_view_whose_scout_sees_no_target_starts_no_perception() -> None:
-    from app.multiview import Views
+def test_a_view_whose_perception_still_runs_is_neither_avoided_nor_left_out(monkeypatch) -> None:
+    """A scouted view waits for its full perception until the last view: meanwhile the next
+    views' choice must not avoid poses framed like it (that is for views that gave nothing)
+    and views.json must not list it left out; a view whose scout saw no target is both."""
+    import app.multiview as mvmod
     from app.perceive import ScoutClouds
     from perception.clouds import Cloud
     from planning.planner import build_arm
     from uvd.geometry import look_at
 
     cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
-    mv = Views(cfg, build_arm(cfg.planning))
-    T = look_at((0.35, 0.0, 0.8), (0.85, 0.0, 0.0))
-    mv.start(T)
+    mv = mvmod.Views(cfg, build_arm(cfg.planning))
+    avoided: list[tuple[np.ndarray, ...]] = []
+    real = mvmod.plan_views
+
+    def spy(*a: object, **k: object) -> object:
+        avoided.append(k["avoid"])  # type: ignore[arg-type]
+        return real(*a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(mvmod, "plan_views", spy)
+    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
     empty = Cloud(np.zeros((0, 3)), np.zeros(0, np.int64), "base")
-    started = []
-    assert not mv.scouted(
-        ScoutClouds(empty, empty, 2.0),
-        _result(T, np.zeros((0, 3))).frame,
-        lambda: started.append(1),
+    q = np.asarray(cfg.planning.home_q, np.float64)
+    T1, T2, T3 = (look_at((0.35, y, 0.8), (0.85, y, 0.0)) for y in (0.0, -0.4, 0.4))
+    mv.start(T1)
+    assert mv.add(_result(T1, pts), 12.0)
+    mv.start(T2)
+    r2 = _result(T2, pts)
+    waited: list[int] = []
+    assert mv.scouted(
+        ScoutClouds(r2.target_cloud, empty, 2.0), r2.frame, lambda: waited.append(2) or r2
     )
-    assert not mv.planned and not started
-    assert mv.summary()["left_out"] == [{"index": 1, "reason": "no target found for 'white table'"}]
+    mv.plan_next(q)
+    assert avoided[-1] == () and mv.summary()["left_out"] == [] and not waited
+    mv.start(T3)
+    r3 = _result(T3, np.zeros((0, 3)))
+    assert not mv.scouted(ScoutClouds(empty, empty, 2.0), r3.frame, None)
+    mv.plan_next(q)
+    assert len(avoided[-1]) == 1 and np.allclose(avoided[-1][0], T3)
+    assert mv.summary()["left_out"] == [{"index": 3, "reason": "no target found for 'white table'"}]
+    mv.collect()
+    assert waited == [2] and [r.used for r in mv.records] == [True, True, False]
