@@ -116,8 +116,13 @@ def test_fleet_dashboard_in_chromium(tmp_path: Path, procs: Procs) -> None:
         # abort of B from the page: a wrong token first (401, shown), then the right one
         # (as soon as it is under way: the abort button shows for the active states)
         until("B under way", lambda: cell(driver, B, ".state") in ACTIVE - {"CONNECT"}, 240, 0.1)
+        # the operator's button stays the same element while the row updates (a row rebuilt
+        # on every sample replaced it under the pointer: CI lost a click that way)
+        button = driver.find_element("css selector", f"#r-{B[0]}-{B[1]} button.abort")
+        time.sleep(1.5)  # B publishes at 1 Hz at least (status.idle_rate_hz), 20 Hz moving
+        assert button.is_displayed()  # not stale: the same element, still shown
         driver.find_element("id", "token").send_keys("wrong-token-wrong-token")
-        click(driver, f"#r-{B[0]}-{B[1]} button.abort")
+        button.click()
         until(
             "the refusal shown",
             lambda: "refused (401)" in driver.find_element("id", "msg").text,
@@ -132,6 +137,7 @@ def test_fleet_dashboard_in_chromium(tmp_path: Path, procs: Procs) -> None:
         )
         until("B ABORTED on the page", lambda: cell(driver, B, ".state") == "ABORTED", 20)
         abort_s = time.time() - t_abort
+        assert not button.is_displayed(), "an ABORTED robot's row still offers abort"
         rc_b = dict(procs.procs)["b"].wait(120)
         assert rc_b == 4, procs.log("b")
         (run_b,) = [p for p in (tmp_path / f"runs-{B[1]}").iterdir() if p.is_dir()]
