@@ -39,6 +39,42 @@ def test_shipped_multi_view_configs_load() -> None:
         assert cfg.sim.scene.kind == kind
 
 
+#: a 0.1 x 0.1 m patch of table top in the base frame (the scripted views' target)
+TABLE_PTS = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+
+
+def _scripted_mobile():
+    """The mobile config for the scripted arm's inputs: no presence sensor, no arming delay."""
+    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
+    return cfg.model_copy(
+        update={
+            "robot": cfg.robot.model_copy(update={"presence_inputs": ()}),
+            "run": cfg.run.model_copy(update={"arming_delay_s": 0.0}),
+        }
+    )
+
+
+def _run_to_plan(cfg, arm, hooks, plan_next, log):
+    """A machine over ``hooks`` and the scripted ``arm``, with ``plan_next`` in place of
+    Views.plan_next, ticked until PLAN or FAULT (60 s at most); closed, returned."""
+    from app.machine import Machine, State
+    from app.multiview import Views
+    from tests.app.test_machine import Bus
+
+    orig = Views.plan_next
+    Views.plan_next = plan_next  # type: ignore[method-assign]
+    try:
+        m = Machine(cfg, arm, hooks, Bus(), "r", "dry", log)
+        deadline = time.monotonic() + 60
+        while m.state not in (State.PLAN, State.FAULT) and time.monotonic() < deadline:
+            m.tick()
+            time.sleep(0.002)
+    finally:
+        Views.plan_next = orig  # type: ignore[method-assign]
+        m.close()
+    return m
+
+
 def _result(frame_pose: np.ndarray, target: np.ndarray):
     from app.perceive import PerceptionResult
     from perception.clouds import Cloud
@@ -77,7 +113,7 @@ def test_a_view_without_target_is_left_out_and_named() -> None:
     mv = Views(cfg, build_arm(cfg.planning))
     T = look_at((0.35, 0.0, 0.8), (0.85, 0.0, 0.0))
     mv.start(T)
-    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+    pts = TABLE_PTS
     assert mv.add(_result(T, pts), 12.0)
     mv.start(T)
     assert not mv.add(_result(T, np.zeros((0, 3))), 10.0)
@@ -134,21 +170,13 @@ def test_an_object_seen_through_the_target_gets_no_object_vote() -> None:
 def test_a_further_view_whose_capture_fails_is_left_out_and_the_run_goes_on() -> None:
     from types import SimpleNamespace
 
-    from app.machine import Hooks, Machine, State
+    from app.machine import Hooks, State
     from app.multiview import Views
     from planning.viewpoints import Viewpoint
-    from tests.app.test_machine import Bus, ScriptedArm
+    from tests.app.test_machine import ScriptedArm
     from uvd.errors import DriverError
 
-    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
-    # the scripted arm's inputs: no presence sensor, no arming delay
-    cfg = cfg.model_copy(
-        update={
-            "robot": cfg.robot.model_copy(update={"presence_inputs": ()}),
-            "run": cfg.run.model_copy(update={"arming_delay_s": 0.0}),
-        }
-    )
-    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+    cfg, pts = _scripted_mobile(), TABLE_PTS
 
     class TwoViews(Hooks):
         def __init__(self) -> None:
@@ -182,17 +210,7 @@ def test_a_further_view_whose_capture_fails_is_left_out_and_the_run_goes_on() ->
 
     arm = ScriptedArm(cfg)
     hooks = TwoViews()
-    orig = Views.plan_next
-    Views.plan_next = plan_next  # type: ignore[method-assign]
-    try:
-        m = Machine(cfg, arm, hooks, Bus(), "r", "dry", lambda _s: None)
-        deadline = time.monotonic() + 60
-        while m.state not in (State.PLAN, State.FAULT) and time.monotonic() < deadline:
-            m.tick()
-            time.sleep(0.002)
-    finally:
-        Views.plan_next = orig  # type: ignore[method-assign]
-        m.close()
+    m = _run_to_plan(cfg, arm, hooks, plan_next, lambda _s: None)
     assert m.state == State.PLAN, [t.reason for t in m.transitions]
     assert len(hooks.poses) == 2 and len(arm.streams) == 2  # home, then the move to view 2
     assert not np.allclose(hooks.poses[0], hooks.poses[1])
@@ -250,22 +268,15 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
     the run goes on with views 1 and 3."""
     from types import SimpleNamespace
 
-    from app.machine import Hooks, Machine, State
+    from app.machine import Hooks, State
     from app.multiview import Views
     from app.perceive import ScoutClouds
     from perception.clouds import Cloud
     from planning.viewpoints import Viewpoint
-    from tests.app.test_machine import Bus, ScriptedArm
+    from tests.app.test_machine import ScriptedArm
     from uvd.errors import PerceptionError
 
-    cfg = load_config(PROJECT_HOME / "config" / "mobile.yaml")
-    cfg = cfg.model_copy(
-        update={
-            "robot": cfg.robot.model_copy(update={"presence_inputs": ()}),
-            "run": cfg.run.model_copy(update={"arming_delay_s": 0.0}),
-        }
-    )
-    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+    cfg, pts = _scripted_mobile(), TABLE_PTS
     arm = ScriptedArm(cfg)
 
     class Pipelined(Hooks):
@@ -316,17 +327,7 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
         return self.goal
 
     hooks, lines = Pipelined(), []
-    orig = Views.plan_next
-    Views.plan_next = plan_next  # type: ignore[method-assign]
-    try:
-        m = Machine(cfg, arm, hooks, Bus(), "r", "dry", lines.append)
-        deadline = time.monotonic() + 60
-        while m.state not in (State.PLAN, State.FAULT) and time.monotonic() < deadline:
-            m.tick()
-            time.sleep(0.002)
-    finally:
-        Views.plan_next = orig  # type: ignore[method-assign]
-        m.close()
+    m = _run_to_plan(cfg, arm, hooks, plan_next, lines.append)
     assert m.state == State.PLAN, [t.reason for t in m.transitions]
     # view 2's perception started with HOME and the move to view 2 streamed: before the move
     # to view 3; view 3's after that move
@@ -372,7 +373,7 @@ def test_a_view_whose_perception_still_runs_is_neither_avoided_nor_left_out(monk
         return real(*a, **k)  # type: ignore[arg-type]
 
     monkeypatch.setattr(mvmod, "plan_views", spy)
-    pts = np.array([[0.8 + 0.01 * i, 0.01 * j, 0.0] for i in range(10) for j in range(10)])
+    pts = TABLE_PTS
     empty = Cloud(np.zeros((0, 3)), np.zeros(0, np.int64), "base")
     q = np.asarray(cfg.planning.home_q, np.float64)
     T1, T2, T3 = (look_at((0.35, y, 0.8), (0.85, y, 0.0)) for y in (0.0, -0.4, 0.4))
