@@ -131,10 +131,7 @@ class PerceptionProcess(ChildProcess):
     def perceive(self, frame: RgbdFrame) -> tuple[PerceptionResult, StackInfo, float]:
         """The frame's perception, the models' description, and the ms the models took to
         load (with the first perception only; 0 after)."""
-        out: tuple[PerceptionResult, StackInfo, float] = self._wait(
-            self._submit(_perceive, frame, self._cfg.run.prompt), PerceptionError, "perception"
-        )
-        return out
+        return self.perceive_later(frame)()
 
     def perceive_later(
         self, frame: RgbdFrame

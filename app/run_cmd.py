@@ -144,23 +144,21 @@ class RunHooks(Hooks):
         if self.perception is None:
             return super().perceive_later(frame)
         wait = self.perception.perceive_later(frame)
+        return lambda: self._from_child(wait())
 
-        def result() -> PerceptionResult:
-            res, self._info, load_ms = wait()
-            if load_ms:
-                self.stage_ms["load_models"] = load_ms
-            self.stage_ms["perceive"] = res.total_ms
-            return res
-
-        return result
+    def _from_child(self, out: tuple[PerceptionResult, StackInfo, float]) -> PerceptionResult:
+        """The child's perception, its models' description and load time recorded."""
+        res, self._info, load_ms = out
+        if load_ms:
+            self.stage_ms["load_models"] = load_ms
+        self.stage_ms["perceive"] = res.total_ms
+        return res
 
     def perceive(self, frame: RgbdFrame) -> PerceptionResult:
         from app.perceive import build_stack, perceive
 
         if self.perception is not None:  # this thread only waits on the child
-            res, self._info, load_ms = self.perception.perceive(frame)
-            if load_ms:
-                self.stage_ms["load_models"] = load_ms
+            return self._from_child(self.perception.perceive(frame))
         else:
             if self._stack is None:
                 t0 = time.perf_counter()
