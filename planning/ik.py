@@ -5,6 +5,11 @@ and Jacobians. Residual e = [p(q) - p*, z(q) x z*]; with w the frame's angular v
 Jacobian, d(z x z*) = (w x z) x z* gives J_r = -(z* . z) J_w + z (z*^T J_w). Seeded from the
 previous waypoint, so a stroke keeps one arm configuration; joint limits are enforced by
 clamping each step. Every failure says why.
+
+A solution is returned at the turn of each joint nearest the seed (:func:`nearest_turn`):
+the UR joints range over +-2 pi, and a solve that wanders may converge a full turn away on
+several joints; that is the same arm shape, but to the planner a configuration 2 pi from
+the start, with no path found to it (a multi-view run's last view, 2026-12-25).
 """
 
 from __future__ import annotations
@@ -71,6 +76,7 @@ class LampIk:
             s_ang = float(np.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]))
             c_ang = float(z @ zt)
             if err_p < self.tol_p and s_ang < self.tol_a and c_ang > 0:
+                q = nearest_turn(q, seed, arm.lower, arm.upper)
                 return IkResult(q, True, it, err_p, float(np.arctan2(s_ang, c_ang)))
             err_a = float(np.arctan2(s_ang, c_ang))
             c = err_p * err_p + s_ang * s_ang
@@ -87,6 +93,28 @@ class LampIk:
             f"{self.max_iter} iterations"
         )
         return IkResult(q, False, self.max_iter, err_p, err_a, reason)
+
+
+def nearest_turn(
+    q: NDArray[np.float64],
+    ref: NDArray[np.float64],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``q`` with each joint moved by whole turns (2 pi) to the angle nearest ``ref`` that
+    lies within [``lower``, ``upper``] (a joint with no such turn is left as it is). The
+    forward kinematics do not change: every joint of the arm is revolute."""
+    q = np.asarray(q, np.float64)
+    ref = np.asarray(ref, np.float64)
+    two_pi = 2.0 * np.pi
+    near = ref + (q - ref + np.pi) % two_pi - np.pi
+    out, done = q.copy(), np.zeros(len(q), bool)
+    for k in (0.0, two_pi, -two_pi):  # the nearest turn, else the one on its other side
+        cand = near + k
+        take = (cand >= lower) & (cand <= upper) & ~done
+        out[take] = cand[take]
+        done |= take
+    return out
 
 
 def canonical_seeds(position: NDArray[np.float64]) -> list[NDArray[np.float64]]:

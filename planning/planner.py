@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from planning.collision import Box, CollisionWorld
 from planning.config import PlanningConfig
-from planning.ik import IkResult, LampIk, canonical_seeds
+from planning.ik import IkResult, LampIk, canonical_seeds, nearest_turn
 from planning.ordering import path_length, tsp, zigzag
 from planning.paths import joint_path
 from planning.robot import ArmModel, arm_spec
@@ -343,7 +343,8 @@ def solve_waypoints(
                 r2 = ik.solve(tg.position, tg.axis, s)
                 tried.append(r2)
                 if r2.ok and not world.in_collision(r2.q):
-                    res = r2
+                    # at the turns nearest the arm's last configuration, not the seed's
+                    res = replace(r2, q=nearest_turn(r2.q, seed, arm.lower, arm.upper))
                     break
         if res.ok and not world.in_collision(res.q):
             waypoints.append(Waypoint(tg, res.q, arm.pose(res.q, "lamp"), int(i)))

@@ -105,6 +105,43 @@ def test_ik_round_trips_and_seeds() -> None:
     assert not far.ok and "no IK solution" in far.reason
 
 
+def test_ik_returns_the_turn_of_each_joint_nearest_its_seed() -> None:
+    """Seeded from a multi-view run's last view (2026-12-25), the solve converged with four
+    joints a full turn (2 pi) from the seed: the same arm shape, but no path from the start
+    to it was found in four plan attempts (FAULT strokeunreachable, the lamp never on). Each
+    joint now comes back at the turn nearest the seed, and the plan from there succeeds."""
+    from planning.ik import nearest_turn
+
+    cfg = PlanningConfig(obstacles=(TABLE,), dose=DoseConfig(enabled=False))
+    arm = build_arm(cfg)
+    # the run's numbers in full: the solve's course depends on their last digits
+    start = np.array([-1.6122464373361578, -1.8230764639429624, 1.5626711221895924] + [
+        -1.3366710325148004, -2.1283360523245785, -0.04984701792467537])  # fmt: skip
+    pos = np.array([0.5370882439920227, 0.4735697179519052, 0.03865908099029118])
+    axis = np.array([-0.001137999790072629, -0.006860998734348251, -0.9999758155339784])
+    r = LampIk(arm).solve(pos, axis, start)
+    assert r.ok and np.abs(r.q - start).max() < np.pi
+    lamp = arm.pose(r.q, "lamp")
+    assert np.linalg.norm(lamp[:3, 3] - pos) < 1e-4
+    # the turns: nearest the reference within the limits, else the turn on the other side,
+    # else unchanged; the pose never changes
+    lo, hi = arm.lower, arm.upper
+    q = np.array([5.12, -4.17, 3.76, 4.71, 0.1, 6.2])
+    ref = np.array([-1.16, 2.11, -2.52, -1.57, 0.1, -6.2])
+    out = nearest_turn(q, ref, lo, hi)
+    assert np.allclose(out, [5.12 - 2 * np.pi, -4.17 + 2 * np.pi, 3.76 - 2 * np.pi] + [
+        4.71 - 2 * np.pi, 0.1, 6.2 - 2 * np.pi])  # fmt: skip
+    assert np.allclose(arm.pose(out, "lamp"), arm.pose(q, "lamp"), atol=1e-9)
+    narrow = nearest_turn(np.array([3.0]), np.array([-3.0]), np.array([-3.2]), np.array([3.2]))
+    assert np.allclose(narrow, [3.0])  # 3 - 2 pi = -3.28 is outside the limits: kept
+    # a patch at the far end of the table planned from that start: one stroke, flown
+    xs = np.array([0.54, 0.60, 0.66])
+    pts = np.stack([xs, np.full(3, 0.47), np.zeros(3)], axis=1)
+    p = plan(pts, np.tile([0.0, 0.0, 1.0], (3, 1)), cfg, start_q=start)
+    assert not p.unreachable and len(p.waypoints) == 3
+    assert all(np.abs(w.q - start).max() < np.pi for w in p.waypoints)
+
+
 def test_unreachable_points_are_listed_with_reasons() -> None:
     pts = np.array([[0.8, 0.0, 0.0], [2.0, 0.0, 0.0]])
     p = plan(pts, np.tile([0.0, 0.0, 1.0], (2, 1)), PlanningConfig(obstacles=(TABLE,)))
