@@ -84,8 +84,11 @@ class ArmSpec:
     dh: dict[str, tuple[float, ...]] = field(default_factory=lambda: dict(UR10E_DH))
     max_vel: tuple[float, ...] = UR10E_MAX_VEL
     max_acc: tuple[float, ...] = UR10E_MAX_ACC
-    lower: tuple[float, ...] = (-2 * np.pi,) * 6
-    upper: tuple[float, ...] = (2 * np.pi,) * 6
+    #: +-2 pi on every joint but the elbow, +-pi: past that the forearm meets the upper arm
+    #: (UR's own ROS description limits the elbow so, "due to hardware limitations"; the
+    #: collision model cannot see it, a configuration a turn away having the same shape)
+    lower: tuple[float, ...] = (-2 * np.pi, -2 * np.pi, -np.pi, -2 * np.pi, -2 * np.pi, -2 * np.pi)
+    upper: tuple[float, ...] = (2 * np.pi, 2 * np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi)
     link_radius_m: tuple[float, ...] = (0.08, 0.065, 0.055, 0.05, 0.05, 0.045)
     meshes: bool = False  # collision from example-robot-data's UR10 meshes instead of capsules
 

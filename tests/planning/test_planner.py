@@ -132,6 +132,8 @@ def test_ik_returns_the_turn_of_each_joint_nearest_its_seed() -> None:
     assert np.allclose(out, [5.12 - 2 * np.pi, -4.17 + 2 * np.pi, 3.76 - 2 * np.pi] + [
         4.71 - 2 * np.pi, 0.1, 6.2 - 2 * np.pi])  # fmt: skip
     assert np.allclose(arm.pose(out, "lamp"), arm.pose(q, "lamp"), atol=1e-9)
+    # the elbow turns +-pi at most (a real UR10e's forearm meets its upper arm past that)
+    assert arm.lower[2] == -np.pi and arm.upper[2] == np.pi
     narrow = nearest_turn(np.array([3.0]), np.array([-3.0]), np.array([-3.2]), np.array([3.2]))
     assert np.allclose(narrow, [3.0])  # 3 - 2 pi = -3.28 is outside the limits: kept
     # a patch at the far end of the table planned from that start: one stroke, flown

@@ -53,7 +53,9 @@ def test_limits_and_geometry() -> None:
     a = arm()
     assert np.allclose(a.max_vel, UR10E_MAX_VEL)
     assert np.allclose(np.degrees(a.max_vel), [120, 120, 180, 180, 180, 180])
-    assert np.allclose(a.upper, 2 * np.pi) and np.allclose(a.lower, -2 * np.pi)
+    # +-2 pi, but the elbow +-pi (past that its forearm meets the upper arm)
+    turn = np.array([2, 2, 1, 2, 2, 2]) * np.pi
+    assert np.allclose(a.upper, turn) and np.allclose(a.lower, -turn)
     names = [o.name for o in a.geom.geometryObjects]
     assert "lamp" in names and "camera" in names and sum(n.startswith("link") for n in names) == 6
     assert len(a.geom.collisionPairs) > 0
