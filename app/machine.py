@@ -284,6 +284,11 @@ class Hooks:
     def perceive(self, frame: RgbdFrame) -> PerceptionResult:
         raise NotImplementedError
 
+    def pipelined(self) -> bool:
+        """Multi-view: whether further views are scouted (:meth:`scout`) and perceived in
+        the perception process during the moves (:meth:`perceive_later`)."""
+        return False
+
     def scout(self, frame: RgbdFrame) -> ScoutClouds | None:
         """Multi-view: the frame's target from depth alone, to choose the next view while
         the frame's full perception (:meth:`perceive_later`) runs; None: no scout here, the
@@ -1033,7 +1038,9 @@ class Machine:
                 if self._multi_view():
                     from app.multiview import Views
 
-                    self._views = mv = Views(self.cfg, self.arm_model)
+                    self._views = mv = Views(
+                        self.cfg, self.arm_model, pipelined=self.hooks.pipelined()
+                    )
             pose = (
                 self.arm_model.pose(np.asarray(self.work.q), "camera")
                 if self.cfg.camera.mount == "wrist"
@@ -1135,24 +1142,32 @@ class Machine:
 
         Pipelined (the hooks scout, ``run.capture.pipelined``): the first view is perceived
         in full; for each further view the next is chosen from its depth-only scout, and its
-        full perception runs in the perception process during the move to the next view; the
-        last view waits for them all, then fuses."""
+        full perception runs in the perception process during the move to the next view. The
+        last view by count has no next view to choose: it is not scouted, its perception
+        starts at once, and the views before it are fused into the map meanwhile."""
         mv, w = self._views, self.work
         frame, first = w.frame, not mv.planned
+        last = not first and len(mv.records) >= mv.max_views and self.hooks.pipelined()
 
         def job() -> tuple[str, Any]:
             res = None
             if frame is not None:
                 t0 = time.perf_counter()
                 later = None
+                sc = None
                 try:
-                    # the first view in full: its target seeds the views' plan (a scout's
-                    # border differs, and the next views' choice with it: docs/multiview.md)
-                    sc = None if first else self.hooks.scout(frame)
-                    if sc is None:
-                        res = self.hooks.perceive(frame)
-                    elif len(sc.target_cloud):  # no target in the scout: nothing to perceive
-                        later = self.hooks.perceive_later(frame)
+                    if last:
+                        wait = self.hooks.perceive_later(frame)
+                        mv.collect()  # beside this view's perception, in the other process
+                        res = wait()
+                    else:
+                        # the first view in full: its target seeds the views' plan (a scout's
+                        # border differs, the next views' choice with it: docs/multiview.md)
+                        sc = None if first else self.hooks.scout(frame)
+                        if sc is None:
+                            res = self.hooks.perceive(frame)
+                        elif len(sc.target_cloud):  # no target in the scout: none to perceive
+                            later = self.hooks.perceive_later(frame)
                 except UvdError as e:
                     if first:
                         raise
@@ -1160,8 +1175,10 @@ class Machine:
                 else:
                     if sc is not None:
                         mv.scouted(sc, frame, later)
-                    elif not mv.add(res, (time.perf_counter() - t0) * 1e3) and first:
-                        return "retry", res
+                    elif res is not None:
+                        ms = res.total_ms if last else (time.perf_counter() - t0) * 1e3
+                        if not mv.add(res, ms) and first:
+                            return "retry", res
             nxt = mv.plan_next(np.asarray(w.q, np.float64))
             w.views = mv.summary()
             if nxt is None:

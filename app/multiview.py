@@ -120,6 +120,8 @@ class Views:
     fused: Fused | None = None
     virtual: VirtualView | None = None
     rejected: list[str] = field(default_factory=list)
+    #: further views scouted and perceived during the moves (the run's hooks say)
+    pipelined: bool = False
 
     def __post_init__(self) -> None:
         self.map = VoxelMap(VOXEL_M)
@@ -380,7 +382,7 @@ class Views:
             "observed_m2": None if self.observed_m2 is None else round(self.observed_m2, 4),
             "unseen_estimate_m2": None if self.unseen_m2 is None else round(self.unseen_m2, 4),
             "rejected_poses": self.rejected[:20],
-            "pipelined": any(r.scout_ms is not None for r in self.records),
+            "pipelined": self.pipelined or any(r.scout_ms is not None for r in self.records),
             "overhead_s_per_extra_view": self.overhead_s_per_extra_view(),
         }
 

@@ -130,13 +130,15 @@ class RunHooks(Hooks):
     def capture_wait_ms(self) -> float:
         return self._capture_wait_ms
 
+    def pipelined(self) -> bool:
+        return (
+            self.perception is not None  # perception in this process: no parallel to gain
+            and self.cfg.run.capture.pipelined
+            and self.cfg.perception.detector.backend == "geometric"
+        )
+
     def scout(self, frame: RgbdFrame) -> ScoutClouds | None:
-        c = self.cfg.run.capture
-        if (
-            self.perception is None  # perception in this process: no parallel to gain
-            or not c.pipelined
-            or self.cfg.perception.detector.backend != "geometric"
-        ):
+        if not self.pipelined() or self.perception is None:
             return None
         return self.perception.scout(frame)
 

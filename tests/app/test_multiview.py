@@ -263,9 +263,11 @@ def test_the_views_rims_are_fused_for_the_dose_less_what_an_object_holds() -> No
 def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_out() -> None:
     """With a scout (the geometric detector's depth-only target), the first view is
     perceived in full; for a further view the next is chosen from its scout and its full
-    perception starts before the move to the next view; the last view waits for them all and
-    fuses. View 2's perception fails after the arm left it: view 2 is left out, named, and
-    the run goes on with views 1 and 3."""
+    perception starts before the move to the next view. The last view by count (4 of 4) is
+    not scouted: its perception starts at once and the views before it are fused meanwhile.
+    View 2's perception fails after the arm left it, view 3's scout sees no target (no
+    perception started for it): both are left out, named, and the run goes on with views 1
+    and 4."""
     from types import SimpleNamespace
 
     from app.machine import Hooks, State
@@ -283,7 +285,11 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
         def __init__(self) -> None:
             self.frames: list[object] = []
             self.started_at_streams: list[int] = []
+            self.events: list[tuple[str, int]] = []
             self.selected: object = None
+
+        def pipelined(self) -> bool:
+            return True
 
         def capture(self, T_base_camera: np.ndarray) -> object:
             f = _result(T_base_camera, pts).frame
@@ -296,16 +302,19 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
 
         def scout(self, frame: object) -> ScoutClouds:
             empty = Cloud(np.zeros((0, 3)), np.zeros(0, np.int64), "base")
-            if len(self.frames) == 4:  # the fourth view sees no target
+            assert len(self.frames) < 4, "the last view is not scouted"
+            if len(self.frames) == 3:  # the third view sees no target
                 return ScoutClouds(empty, empty, 3.0)
             r = _result(frame.T_base_camera, pts)
             return ScoutClouds(r.target_cloud, empty, 3.0)
 
         def perceive_later(self, frame: object):
-            index = len(self.started_at_streams) + 2
+            index = len(self.frames)
             self.started_at_streams.append(len(arm.streams))
+            self.events.append(("start", index))
 
             def wait() -> object:
+                self.events.append(("wait", index))
                 time.sleep(0.2)
                 if index == 2:
                     raise PerceptionError("the perception process died (test)")
@@ -330,16 +339,17 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
     m = _run_to_plan(cfg, arm, hooks, plan_next, lines.append)
     assert m.state == State.PLAN, [t.reason for t in m.transitions]
     # view 2's perception started with HOME and the move to view 2 streamed: before the move
-    # to view 3; view 3's after that move
-    # (view 4's scout saw no target: no perception started for it)
-    assert hooks.started_at_streams == [2, 3] and len(arm.streams) == 4
+    # to view 3; view 3's scout saw no target: no perception started for it; view 4's after
+    # the move to it, and view 2's was waited for (fused) after view 4's started
+    assert hooks.started_at_streams == [2, 4] and len(arm.streams) == 4
+    assert hooks.events == [("start", 2), ("start", 4), ("wait", 2), ("wait", 4)]
     v = m.work.views
     assert v is not None and v["used"] == 2 and v["pipelined"]
     assert v["left_out"] == [
         {"index": 2, "reason": "perception failed: the perception process died (test)"},
-        {"index": 4, "reason": "no target found for 'white table'"},
+        {"index": 3, "reason": "no target found for 'white table'"},
     ]
-    assert [r["scout_ms"] for r in v["views"]] == [None, 3.0, 3.0, 3.0]
+    assert [r["scout_ms"] for r in v["views"]] == [None, 3.0, 3.0, None]
     # the last view waited for both perceptions (0.2 s each, in turn): its PERCEIVE shows it
     assert v["views"][3]["exposed_ms"] >= 390.0
     views = v["views"]
@@ -349,7 +359,7 @@ def test_pipelined_views_are_perceived_during_the_move_and_a_failed_one_is_left_
     assert v["overhead_s_per_extra_view"] >= 0.39 / 3
     # each left-out view named once in the run's log
     assert sum("view 2 left out: perception failed" in s for s in lines) == 1
-    assert sum("view 4 left out: no target found" in s for s in lines) == 1
+    assert sum("view 3 left out: no target found" in s for s in lines) == 1
     assert "fused" in hooks.selected.frame.source
 
 

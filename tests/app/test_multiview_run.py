@@ -42,10 +42,13 @@ def test_mobile_dry_run_with_three_views_reaches_done(tmp_path: Path) -> None:
     views = json.loads((rd / "views.json").read_text())
     assert views["max_views"] == 3 and 2 <= views["used"] <= 3
     # pipelined: the first view perceived in full, each further one scouted and its full
-    # perception run during the move to the next
+    # perception run during the move to the next; the last by count is not scouted (no next
+    # view to choose: its perception starts at once)
     vs = views["views"]
     assert views["pipelined"] and vs[0]["scout_ms"] is None
-    assert all(v["scout_ms"] is not None for v in vs[1:] if v["used"])
+    for v in vs[1:]:
+        if v["used"]:
+            assert (v["scout_ms"] is None) == (v["index"] == views["max_views"]), v
     assert views["overhead_s_per_extra_view"] is not None
     assert row["views_used"] == views["used"] and row["views_pipelined"]
     assert row["view_overhead_s"] == views["overhead_s_per_extra_view"]
