@@ -14,6 +14,8 @@ from numpy.typing import NDArray
 from app.config import UvdConfig
 from app.perceive import PerceptionResult
 from perception.clouds import object_flags
+from perception.vocabulary import kind_of
+from selection.config import SelectionConfig
 from selection.pipeline import CloudIn, Selection, select_cleaning_points
 
 CSV_HEADER = "x,y,z,nx,ny,nz"
@@ -50,9 +52,53 @@ def select(result: PerceptionResult, cfg: UvdConfig) -> tuple[Selection, float]:
         sc,
         flags,
     )
-    if cfg.planning.dose.surface == "segmented":
+    if sc.rail_tops and kind_of(cfg.run.prompt) == "rail":
+        sel = rail_selection(sel, result, sc)
+    elif cfg.planning.dose.surface == "segmented":
         sel = dataclasses.replace(sel, dose_points=dose_points(result, cfg))
     return sel, (time.perf_counter() - t0) * 1e3
+
+
+def rail_selection(sel: Selection, result: PerceptionResult, sc: SelectionConfig) -> Selection:
+    """``sel`` (Algorithm 1's, for its non-target points and buffer) with the cleaning
+    points laid along the rail's top bar instead (selection/rail.py), the buffer applied to
+    them from the object points less those on the bar's own faces (``nontarget_down``
+    without them: the planner's lamp-off rule keeps to the same points); the dose's surface
+    is the bar's top face."""
+    from selection.kernels import take_within
+    from selection.rail import ON_BAR_M, rail_tops
+    from selection.voxels import outside_buffer
+
+    tc = result.target_cloud
+    origin = np.asarray(sc.reach_origin_m, np.float64)
+    t_idx, tp, tpix = take_within(
+        np.asarray(tc.points, np.float64), np.asarray(tc.pixel_index), origin, sc.max_reach_m
+    )
+    rt = rail_tops(tp, sc.voxel_target_m)
+    cand = tp[rt.chosen]
+    nt = np.asarray(sel.nontarget_down, np.float64).reshape(-1, 3)
+    own = rt.on_bar(nt, ON_BAR_M)  # the bar's own faces, marked by an object box over it
+    ok = outside_buffer(cand, nt[~own], sc.buffer)
+    off = np.setdiff1d(np.arange(len(cand)), ok)
+    counts = dict(
+        sel.counts,
+        rail_bins=rt.bins,
+        rail_tops=len(cand),
+        rail_own_faces=int(own.sum()),
+        cleaning_points=len(ok),
+    )
+    return dataclasses.replace(
+        sel,
+        nontarget_down=nt[~own],
+        points=cand[ok],
+        normals=rt.normals[ok],
+        target_index=t_idx[rt.chosen[ok]],
+        pixel_index=tpix[rt.chosen[ok]],
+        removed_by_buffer=cand[off],
+        removed_pixel_index=tpix[rt.chosen[off]],
+        counts=counts,
+        dose_points=tp[rt.top_face] if len(rt.top_face) else None,
+    )
 
 
 def dose_points(result: PerceptionResult, cfg: UvdConfig) -> NDArray[np.float64] | None:

@@ -82,6 +82,8 @@ selection:                      # the paper's Algorithm 1 (cleaning points) plus
                                 # (detections, anything above its plane); its rim, sides and the
                                 # background are context | nontarget-mask: the paper's (all of it)
   object_min_height_m: 0.01     # objects: a non-target point this far above the target's plane (m)
+  rail_tops: true               # a rail prompt ('railing', 'grab bar'): cleaning points along the
+                                # top bar's top, normals up (selection/rail.py) | false: Algorithm 1
   normal_radius_m: 0.035        # neighbours of a cleaning point for its normal
   normal_max_window_px: 40
   seed: 0

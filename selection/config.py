@@ -31,6 +31,10 @@ class SelectionConfig(Frozen):
     #: with ``buffer_from: objects``, a non-target point this far above the target's plane
     #: (and over the target) is an object though no detection covers it (m)
     object_min_height_m: float = Field(0.01, gt=0.0, le=0.5)
+    #: a rail-like target (the prompt names a rail: perception/vocabulary.py): the cleaning
+    #: points along its top bar's top, normals up, instead of Algorithm 1's voxels
+    #: (selection/rail.py); False: Algorithm 1 for every target
+    rail_tops: bool = True
     normal_radius_m: float = Field(0.035, gt=0.0, le=0.5)
     normal_max_window_px: int = Field(40, ge=2, le=200)
     seed: int = 0
