@@ -51,9 +51,12 @@ SEAT_BAND_M = (0.35, 0.65)
 FLOOR_MIN_AREA_M2 = 0.25
 #: the least of a mattress seen beside its rail: a wrist camera looking along the rail sees
 #: a strip of it (seed 0, pose 17: 0.095 m^2, 0.29 m wide, and the floor was taken for the
-#: bed, its band then holding the mattress; 0.1 and 0.3 before)
+#: bed, its band then holding the mattress; 0.1 and 0.3 before). A multi-view run's low
+#: views along the bed rail (camera 0.44 m up, 0.31 m in front) see a strip 0.145 m wide
+#: (0.09 m^2): with 0.2 the floor was the bed, the mattress an object hung on the rail and
+#: the top bar missed (2026-12-25; 0.12 since)
 BED_MIN_AREA_M2 = 0.05
-BED_MIN_SIDE_M = 0.2
+BED_MIN_SIDE_M = 0.12
 #: a thin piece this long joins a rail found (a bar is seen in pieces where something hangs
 #: on it or stands in front of it)
 RAIL_PIECE_MIN_M = 0.05

@@ -164,6 +164,30 @@ def test_rail_is_the_thin_bar_above_the_bed_not_the_mattress() -> None:
     assert (gb.surface & top).sum() >= 0.9 * gb.surface.sum()
 
 
+def test_a_low_view_along_the_rail_takes_the_mattress_strip_for_the_bed() -> None:
+    """A multi-view run's low view along a bed rail (camera 0.44 m up, 0.31 m in front of
+    the bars) sees the mattress as a strip under 0.2 m wide: the floor was then taken for
+    the bed, the mattress for the rail's band, and the top bar was not found ("no rail found
+    in view"; the bench's views on 2026-12-25). The strip is the bed, and the top bar the
+    rail."""
+    floor: Box = ((-0.5, -1.5, -0.57), (2.5, 1.5, -0.55))
+    bar: Box = ((0.605, -1.0, 0.01), (0.635, 1.0, 0.05))
+    low: Box = ((0.605, -1.0, -0.215), (0.635, 1.0, -0.185))
+    posts = [((0.605, y - 0.015, -0.215), (0.635, y + 0.015, 0.01)) for y in (-0.3, 0.3)]
+    grey = [(b, (225, 228, 232)) for b in (bar, low, *posts)]
+    f = _render(
+        [(floor, (120, 118, 112)), (MATTRESS, (150, 185, 215)), *grey],
+        (0.31, 0.6, 0.44),
+        (0.62, 0.6, -0.17),
+    )
+    g = GeometricDetector(GeometricDetectorConfig()).scene(f, "rail")
+    rail = _mask_of(f, bar[0], bar[1])
+    found = np.any(np.stack(g.parts), axis=0)
+    assert (found & rail).sum() >= 0.9 * rail.sum()
+    top = _mask_of(f, MATTRESS[0], MATTRESS[1])
+    assert (found & top).sum() <= 0.02 * top.sum()  # the mattress is not the rail
+
+
 def test_a_box_hung_on_the_rail_in_its_colour_is_cut_off_and_the_bars_are_the_detection() -> None:
     bar: Box = ((0.6, -0.5, 0.01), (0.63, 0.6, 0.05))
     posts = [((0.6, y - 0.015, -0.16), (0.63, y + 0.015, 0.01)) for y in (-0.45, 0.55)]
