@@ -1147,7 +1147,7 @@ class Machine:
         starts at once, and the views before it are fused into the map meanwhile."""
         mv, w = self._views, self.work
         frame, first = w.frame, not mv.planned
-        last = not first and len(mv.records) >= mv.max_views and self.hooks.pipelined()
+        last = not first and len(mv.records) >= mv.max_views and mv.pipelined
 
         def job() -> tuple[str, Any]:
             res = None
