@@ -148,6 +148,10 @@ class State:
     #: (sim time, ms) of every controller cycle that started over 10 ms late (this process
     #: did not run: its own stall, not the client's)
     cycle_stalls: list[tuple[float, float]] = field(default_factory=list)
+    #: s this cycle started late (this process not run): the targets read in it may span
+    #: that time (see JOINT_SPEED_MAX), also when the last one was applied after the stall
+    #: (a stall inside the cycle before, once it had read its inputs)
+    stall_s: float = 0.0
     #: (sim time, code) of every regular (handshake) command the script took
     command_log: list[tuple[float, int]] = field(default_factory=list)
     input_seen: float = 0.0  # sim time of the last control input (input_int_register_0)
@@ -497,6 +501,7 @@ class Sim:
             ref = s.target if s.mode == "servoj" else s.q
             # the simulator's own lateness since the last applied target (see JOINT_SPEED_MAX)
             late = max(0.0, self.now() - s.servo_log[-1] - PERIOD_S) if s.servo_log else 0.0
+            late = max(late, s.stall_s)
             allowed = SERVO_JUMP_RAD + JOINT_SPEED_MAX * (late if s.mode == "servoj" else 0.0)
             if not np.isfinite(new).all() or bool((np.abs(new - ref) > allowed).any()):
                 # a real controller refuses a target it cannot reach in one cycle; the record
@@ -572,6 +577,7 @@ class Sim:
         """One controller cycle: the RTDE watchdog, the control script, the motion."""
         with self.lock:
             s = self.s
+            s.stall_s = max(0.0, stalled)
             if stalled > 0.01:
                 s.cycle_stalls.append((self.now(), round(stalled * 1e3, 1)))
                 del s.cycle_stalls[:-50]
@@ -632,9 +638,18 @@ class Sim:
             else:
                 # what arrived meanwhile is read before the cycle, also when the loop runs
                 # late and cycles follow each other (a real controller reads its inputs every
-                # cycle: a lamp write must not wait for the loop to catch up)
-                self._rtde_poll(clients, 0.0)
-                now = time.monotonic()
+                # cycle: a lamp write must not wait for the loop to catch up). The cycle's
+                # time is read after its inputs, and the read is repeated when this process
+                # stalled in it (a stopped process is mostly stopped on a system call's
+                # return: after recv, the targets sent in the stall would wait for the next
+                # cycle while this one's time had covered the stall, and the next would apply
+                # them in one step): what a cycle applies arrived before its time, within 5 ms
+                while True:
+                    before = time.monotonic()
+                    self._rtde_poll(clients, 0.0)
+                    now = time.monotonic()
+                    if now - before < 0.005:
+                        break
                 # motion follows the wall clock, even when late (a stall longer than 0.2 s
                 # is lost time: the client's stale-state check has stopped the stream by then)
                 dt = min(max(now - last, 1e-4), 0.2)
