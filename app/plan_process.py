@@ -34,6 +34,14 @@ from planning.planner import Plan
 from planning.robot import ArmModel
 from uvd.errors import PlanningError
 
+#: s that closing a child waits at most for its pool's manager thread to end (it ends once
+#: the child has, which was just told to: milliseconds). Python 3.11's exit hook for process
+#: pools wakes every manager thread still running through a pipe that the thread may be
+#: closing at that moment: an exit right after a close (a start-up fault) then printed
+#: "Exception ignored ... Bad file descriptor". An ended thread's pipe is marked closed and
+#: is skipped.
+CLOSE_JOIN_S = 2.0
+
 
 @dataclass(frozen=True)
 class PlanRequest:
@@ -220,7 +228,10 @@ class ChildProcess:
                     p.terminate()
                 except (OSError, AttributeError):
                     pass
+        manager = getattr(pool, "_executor_manager_thread", None)  # shutdown() drops it
         pool.shutdown(wait=False, cancel_futures=True)
+        if isinstance(manager, threading.Thread) and manager is not threading.current_thread():
+            manager.join(CLOSE_JOIN_S)
 
 
 class PlannerProcess(ChildProcess):

@@ -70,6 +70,28 @@ def test_a_child_killed_mid_plan_is_a_planning_error_and_the_next_plan_works() -
         pp.close()
 
 
+def test_close_mid_plan_ends_the_child_and_the_pools_thread() -> None:
+    """close() while a plan runs: the child is gone and the pool's manager thread has ended
+    when it returns (an exit right after it, a start-up fault's, once met Python 3.11's
+    process-pool exit hook waking that thread as it closed its pipe: "Exception ignored ...
+    Bad file descriptor")."""
+    import threading
+
+    r = request(n_rows=8)
+    pp = PlannerProcess(r.cfg, r.arm, warm=False)
+    fut = pp.submit(r)
+    deadline = time.monotonic() + 30
+    while pp.pid() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pid = pp.pid()
+    assert pid is not None
+    pp.close()
+    assert not [t for t in threading.enumerate() if "ExecutorManager" in type(t).__name__]
+    assert fut.done()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
 def test_the_child_dies_with_its_parent() -> None:
     code = textwrap.dedent(
         """
