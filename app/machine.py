@@ -793,6 +793,40 @@ class Machine:
             self.log_line("WARNING: the lamp output could not be read back")
         self._motion = None
 
+    def lamp_off_over_a_new_link(self) -> bool | None:
+        """The run is over and its lamp output could not be read back (the driver process
+        died: ur_rtde can crash on a dropped link, seen as exit -11 in the disconnect dry
+        runs): a new driver connects, switches the lamp off and reads it back (True: off;
+        None: the controller could not be reached within ``robot.connect_timeout_s``). Nothing
+        moves: the control script is uploaded, no motion is commanded, and the driver is
+        disconnected again. Without this the lamp was left to the controller's RTDE watchdog
+        (the program stops 1 / ``robot.watchdog_hz`` after the last input, and the I/O setup
+        uvd requires drops the outputs), unconfirmed."""
+        if not self.ever_connected or self.arm.streaming:
+            return None
+        try:
+            self.arm.disconnect()  # the dead driver reaped
+            self.arm.connect(self.cfg.robot.connect_timeout_s)
+        except UvdError as e:
+            self.log_line(f"lamp off over a new link: the controller was not reached ({e})")
+            self.lamp_readback.append({"time": time.time(), "where": "new link", "off": None})
+            return None
+        off: bool | None = None
+        try:
+            self.arm.lamp(False)
+            bits = self.arm.state(1.0).digital_out
+            off = not (bits >> self.cfg.robot.lamp_output & 1)
+        except UvdError as e:
+            self.log_line(f"lamp off over a new link failed ({e})")
+        finally:
+            self.arm.disconnect()
+        self.lamp_readback.append({"time": time.time(), "where": "new link", "off": off})
+        self.log_line(
+            "lamp output switched off over a new link and read back: "
+            + {True: "off", False: "ON", None: "not read"}[off]
+        )
+        return off
+
     def read_lamp_back(self, where: str) -> bool | None:
         """The lamp output read back over RTDE (True: off; None: it could not be read);
         every read-back is kept for run.json."""

@@ -847,6 +847,8 @@ def _final_readback(machine: Machine | None) -> bool | None:
     try:
         if machine.state not in FINAL or not machine.lamp_readback:
             machine.read_lamp_back("shutdown")
+        if machine.lamp_readback and machine.lamp_readback[-1]["off"] is None:
+            machine.lamp_off_over_a_new_link()  # the driver died: a new one, off, read
     except Exception:  # noqa: BLE001 - a read-back that fails is reported as not read
         return None
     return machine.lamp_readback[-1]["off"] if machine.lamp_readback else None

@@ -333,6 +333,11 @@ def test_other_faults_end_in_fault_with_the_lamp_off(tmp_path: Path, kind: str) 
     assert meta["faults"][0]["state"] == "EXECUTE", seen
     sim = json.loads((run_dir / "simulator.json").read_text())
     assert sim["dout"] & 1 == 0, seen
+    # the lamp read back off over RTDE as the run ended, also when the driver process died
+    # on the dropped link (ur_rtde, exit -11): then over a new link (a fresh clone's CI read
+    # the output still on, before the controller's watchdog had stopped the program)
+    h = meta["history"][-1]
+    assert h["lamp_off_rtde"] is True, h["lamp_readback"]
 
 
 @pytest.mark.slow
