@@ -16,6 +16,7 @@ from app.machine import Hooks, IllegalTransition, Machine, State, Work
 from app.preflight import T_BASE_DH, pose_vector, tcp_offset, uvd_dh
 from drivers.arm import (
     ArmState,
+    DriverError,
     Preflight,
     StateTimeout,
     StreamChecks,
@@ -341,6 +342,78 @@ def test_the_machine_says_when_it_reached_the_controller() -> None:
     assert not m.ever_connected
     run_until(m, lambda m: m.state not in (State.IDLE, State.CONNECT))
     assert m.ever_connected and m.preflight is not None
+    m.close()
+
+
+class Reconnecting(ScriptedArm):
+    """An arm whose driver died: the machine's arm calls fail until ``connect`` (which fails
+    while ``reachable`` is False); what a new link reads is ``lamp_on``."""
+
+    def __init__(self, cfg: UvdConfig, reachable: bool, lamp_on: bool = False) -> None:
+        super().__init__(cfg)
+        self.reachable, self.lamp_on, self.up = reachable, lamp_on, False
+        self.stuck = False  # the output stays on whatever is commanded
+        self.calls: list[str] = []
+
+    def connect(self, timeout_s: float = 20.0) -> None:
+        self.calls.append("connect")
+        if not self.reachable:
+            raise DriverError("127.0.0.1: no answer to connect within 2000 ms")
+        self.up = True
+
+    def disconnect(self) -> None:
+        self.calls.append("disconnect")
+        self.up = False
+
+    def lamp(self, on: bool, timeout_s: float = 1.0) -> None:
+        if not self.up:
+            raise DriverError("the driver process died (connection lost)")
+        self.calls.append(f"lamp {on}")
+        self.lamp_on = self.stuck or on
+
+    def state(self, timeout_s: float = 1.0) -> ArmState:
+        if not self.up:
+            raise DriverError("the driver process died (connection lost)")
+        out = int(self.lamp_on) << self.cfg.robot.lamp_output
+        return ArmState(self.q, (0.0,) * 6, 7, 1, False, False, 1, out, True)
+
+
+@pytest.mark.parametrize("reachable", [True, False])
+def test_a_dead_drivers_lamp_is_switched_off_over_a_new_link(reachable: bool) -> None:
+    """The driver died (ur_rtde's crash on a dropped link): the run's end connects a new
+    one, switches the lamp off and reads it back; a controller not reached stays not read
+    (exit 3), with a line saying why."""
+    cfg = UvdConfig()
+    arm = Reconnecting(cfg, reachable, lamp_on=True)
+    m = machine(cfg, arm)
+    m.ever_connected = True
+    m.lamp_readback.append({"time": 0.0, "where": "FAULT (from EXECUTE)", "off": None})
+    off = m.lamp_off_over_a_new_link()
+    if reachable:
+        assert off is True and arm.calls == ["disconnect", "connect", "lamp False", "disconnect"]
+        assert m.lamp_readback[-1]["where"] == "new link" and m.lamp_readback[-1]["off"] is True
+    else:
+        assert off is None and arm.calls == ["disconnect", "connect"]
+        assert m.lamp_readback[-1] == {**m.lamp_readback[-1], "where": "new link", "off": None}
+    m.close()
+
+
+def test_a_lamp_that_reads_on_over_the_new_link_is_reported_on() -> None:
+    cfg = UvdConfig()
+    arm = Reconnecting(cfg, True, lamp_on=True)
+    arm.stuck = True
+    m = machine(cfg, arm)
+    m.ever_connected = True
+    assert m.lamp_off_over_a_new_link() is False and m.lamp_readback[-1]["off"] is False
+    assert arm.calls[-1] == "disconnect"
+    m.close()
+
+
+def test_a_run_that_never_reached_the_controller_opens_no_new_link() -> None:
+    cfg = UvdConfig()
+    arm = Reconnecting(cfg, True)
+    m = machine(cfg, arm)
+    assert m.lamp_off_over_a_new_link() is None and arm.calls == []
     m.close()
 
 
