@@ -365,7 +365,9 @@ def test_a_stalled_simulator_does_not_blame_the_client_for_a_jump() -> None:
     assert not [w for _t, w in rec["fault_log"] if "target jump" in w], rec["fault_log"]
     assert rec["safety_mode"] == 1
     assert any(ms >= 40.0 for _t, ms in rec["cycle_stalls_ms"]), rec["cycle_stalls_ms"]
-    assert rec["servo_err_max"] < 0.055, rec["servo_err_max"]
+    # 47.0 to 49.8 mrad in 45 runs idle, up to 64.9 in 30 runs beside two CPU burners (the
+    # stall's cycles split by the scheduler); the one-step catch-up this guards against: 113
+    assert rec["servo_err_max"] < 0.08, rec["servo_err_max"]
 
 
 @pytest.mark.timing
