@@ -644,7 +644,7 @@ class Sim:
                 # return: after recv, the targets sent in the stall would wait for the next
                 # cycle while this one's time had covered the stall, and the next would apply
                 # them in one step): what a cycle applies arrived before its time, within 5 ms
-                while True:
+                for _ in range(3):  # bounded: a machine that stalls every read still ticks
                     before = time.monotonic()
                     self._rtde_poll(clients, 0.0)
                     now = time.monotonic()

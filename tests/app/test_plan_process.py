@@ -35,6 +35,16 @@ def request(n_rows: int = 3) -> PlanRequest:
     )
 
 
+def child_pid(pp: PlannerProcess) -> int:
+    """The child's pid once it has started (within 30 s)."""
+    deadline = time.monotonic() + 30
+    while pp.pid() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pid = pp.pid()
+    assert pid is not None
+    return pid
+
+
 def test_the_child_plans_what_this_process_plans() -> None:
     r = request()
     here = run_request(r)
@@ -54,11 +64,7 @@ def test_a_child_killed_mid_plan_is_a_planning_error_and_the_next_plan_works() -
     pp = PlannerProcess(r.cfg, r.arm, warm=False)
     try:
         fut = pp.submit(r)
-        deadline = time.monotonic() + 30
-        while pp.pid() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        pid = pp.pid()
-        assert pid is not None
+        pid = child_pid(pp)
         time.sleep(1.0)  # inside the plan (imports and the plan take seconds)
         os.kill(pid, signal.SIGKILL)
         with pytest.raises(PlanningError, match="planner process died"):
@@ -80,11 +86,7 @@ def test_close_mid_plan_ends_the_child_and_the_pools_thread() -> None:
     r = request(n_rows=8)
     pp = PlannerProcess(r.cfg, r.arm, warm=False)
     fut = pp.submit(r)
-    deadline = time.monotonic() + 30
-    while pp.pid() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    pid = pp.pid()
-    assert pid is not None
+    pid = child_pid(pp)
     pp.close()
     assert not [t for t in threading.enumerate() if "ExecutorManager" in type(t).__name__]
     assert fut.done()
